@@ -1,0 +1,260 @@
+"""Every setting of rigd, as validated pydantic models (SI units throughout).
+
+Configuration comes in layers: a preset or TOML file (which may declare its own units in a
+`[units]` table and is converted to SI once, here), then `--set key.path=value` overrides
+(always SI). Unknown keys and bad values are rejected with the source, the dotted key and
+the reason.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from rigd import units as _units
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message names source, key and reason."""
+
+
+def _dim(name: str) -> dict:
+    return {"json_schema_extra": {"dim": name}}
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class InertiaConfig(Strict):
+    """Link mass properties about the link's centre of mass."""
+    mode: Literal["rod", "explicit"] = "rod"
+    transverse: float | None = Field(None, gt=0, description="kg m^2, explicit mode", **_dim("inertia"))
+    axial: float | None = Field(None, gt=0, description="kg m^2, explicit mode", **_dim("inertia"))
+
+    @model_validator(mode="after")
+    def _explicit_needs_values(self):
+        if self.mode == "explicit" and (self.transverse is None or self.axial is None):
+            raise ValueError("mode 'explicit' needs both 'transverse' and 'axial'")
+        if self.mode == "explicit" and self.axial > 2 * self.transverse:
+            raise ValueError("axial inertia exceeds twice the transverse one (not a physical body)")
+        return self
+
+
+class TetherConfig(Strict):
+    length: float = Field(gt=0, description="m", **_dim("length"))
+    diameter: float = Field(gt=0, description="m", **_dim("length"))
+    linear_mass: float = Field(gt=0, description="kg/m", **_dim("linear_mass"))
+    links: int = Field(ge=1, le=400, description="number of rigid links")
+    inertia: InertiaConfig = InertiaConfig()
+
+
+PerJoint = float | list[float]
+
+
+class JointConfig(Strict):
+    """Joints between arm and first link and between links ("bushings")."""
+    kind: Literal["ball", "hinge2"] = Field(
+        "ball", description="ball: spherical joint; hinge2: two hinges (no spin about the link)")
+    stiffness: PerJoint = Field(0.0, description="N m/rad, one value or one per joint", **_dim("rot_stiffness"))
+    damping: PerJoint = Field(0.0, description="N m s/rad, one value or one per joint", **_dim("rot_damping"))
+
+    @field_validator("stiffness", "damping")
+    @classmethod
+    def _non_negative(cls, v):
+        vals = v if isinstance(v, list) else [v]
+        if any(x < 0 or not math.isfinite(x) for x in vals):
+            raise ValueError("must be finite and >= 0")
+        return v
+
+
+class DrogueConfig(Strict):
+    """End mass: a sphere at the lower end of the last link."""
+    mass: float = Field(gt=0, description="kg", **_dim("mass"))
+    diameter: float = Field(gt=0, description="m", **_dim("length"))
+    cd: float = Field(0.47, ge=0, description="drag coefficient on pi/4 d^2")
+    inertia: float | None = Field(None, gt=0, description="kg m^2 (default: solid sphere)", **_dim("inertia"))
+
+
+class DragConfig(Strict):
+    model: Literal["adams", "crossflow", "none"] = Field(
+        "crossflow",
+        description="adams: isotropic on the COM velocity, applied at the link's lower end "
+        "(as the thesis's ADAMS dataset); crossflow: Hoerner cross-flow at the COM")
+    cd: float = Field(1.2, ge=0, description="isotropic (adams) or normal (crossflow) coefficient on D*l")
+    ct: float = Field(0.0, ge=0, description="tangential coefficient on the wetted area pi*D*l (crossflow)")
+    fade_in: float = Field(0.0, ge=0, description="s; drag faded in smoothly from t=0", **_dim("time"))
+
+
+class EnvironmentConfig(Strict):
+    air_density: float = Field(1.2014, ge=0, description="kg/m^3", **_dim("density"))
+    gravity: float = Field(9.80665, ge=0, description="m/s^2, acting along -z", **_dim("acceleration"))
+    wind: list[float] = Field([0.0, 0.0, 0.0], min_length=3, max_length=3,
+                              description="m/s, constant cross-wind (world frame)", **_dim("velocity"))
+
+
+class PhysicsConfig(Strict):
+    timestep: float = Field(1e-3, gt=0, le=0.05, description="s", **_dim("time"))
+    integrator: Literal["Euler", "implicitfast", "RK4"] = "implicitfast"
+    arm_inertia: float = Field(
+        1.0, gt=0, description="kg m^2; the arm is driven kinematically, so it only has to "
+        "dwarf the tether's inertia about the axis", **_dim("inertia"))
+
+
+class TwinConfig(Strict):
+    """The tether twin: geometry, mass, joints, drag, environment, integration."""
+    tow_radius: float = Field(ge=0, description="m, axis to the tow point", **_dim("length"))
+    tether: TetherConfig
+    joint: JointConfig = JointConfig()
+    drogue: DrogueConfig | None = None
+    drag: DragConfig = DragConfig()
+    environment: EnvironmentConfig = EnvironmentConfig()
+    physics: PhysicsConfig = PhysicsConfig()
+
+    @model_validator(mode="after")
+    def _per_joint_lengths(self):
+        for name in ("stiffness", "damping"):
+            v = getattr(self.joint, name)
+            if isinstance(v, list) and len(v) != self.tether.links:
+                raise ValueError(
+                    f"joint.{name} has {len(v)} values but there are {self.tether.links} joints")
+        return self
+
+    def joint_values(self, name: str) -> list[float]:
+        v = getattr(self.joint, name)
+        return list(v) if isinstance(v, list) else [float(v)] * self.tether.links
+
+    @property
+    def link_length(self) -> float:
+        return self.tether.length / self.tether.links
+
+    @property
+    def link_mass(self) -> float:
+        return self.tether.linear_mass * self.link_length
+
+
+# ---------------------------------------------------------------- loading and overrides
+
+def _convert_units(raw: dict, model: type[BaseModel], factors: dict[str, str], where: str) -> dict:
+    """Scale every dimensioned value in `raw` (nested like `model`) to SI."""
+    out = {}
+    for key, value in raw.items():
+        field = model.model_fields.get(key)
+        if field is None:
+            out[key] = value  # left for validation to reject with its full path
+            continue
+        sub = _nested_model(field.annotation)
+        if sub is not None and isinstance(value, dict):
+            out[key] = _convert_units(value, sub, factors, f"{where}{key}.")
+            continue
+        dim = (field.json_schema_extra or {}).get("dim")
+        if dim is None:
+            out[key] = value
+            continue
+        f = _units.si_factor(dim, factors)
+        if isinstance(value, list):
+            out[key] = [x * f if isinstance(x, (int, float)) else x for x in value]
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            out[key] = value * f
+        else:
+            out[key] = value
+    return out
+
+
+def _nested_model(annotation) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in getattr(annotation, "__args__", ()):  # Optional[Model]
+        if isinstance(arg, type) and issubclass(arg, BaseModel):
+            return arg
+    return None
+
+
+def read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def layer_from_toml(data: dict, source: str, model: type[BaseModel] = TwinConfig) -> dict:
+    """A TOML table as an SI dict: its optional [units] table applied and removed."""
+    data = copy.deepcopy(data)
+    factors = data.pop("units", {})
+    if not isinstance(factors, dict):
+        raise ConfigError(f"{source}: units: must be a table like {{length = \"in\"}}")
+    try:
+        _units.check_units(factors)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: units: {exc}") from None
+    return _convert_units(data, model, factors, "")
+
+
+def deep_merge(base: dict, top: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in top.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word such as crossflow or none
+
+
+def apply_override(data: dict, assignment: str, model: type[BaseModel] = TwinConfig) -> dict:
+    """Apply one `a.b.c=value` (SI) to `data`, checking the key path exists in the schema."""
+    source = f"--set {assignment}"
+    if "=" not in assignment:
+        raise ConfigError(f"{source}: expected KEY=VALUE, e.g. drag.cd=0.3")
+    key, text = (s.strip() for s in assignment.split("=", 1))
+    parts = key.split(".")
+    out = copy.deepcopy(data)
+    node, cls = out, model
+    for i, part in enumerate(parts):
+        field = cls.model_fields.get(part) if cls is not None else None
+        if field is None:
+            known = ", ".join(cls.model_fields) if cls is not None else "(none: not a table)"
+            raise ConfigError(f"{source}: unknown key '{'.'.join(parts[:i + 1])}' (known here: {known})")
+        if i == len(parts) - 1:
+            value = _parse_value(text)
+            if isinstance(value, str) and value.lower() == "none" and _nested_model(field.annotation):
+                node[part] = None
+            else:
+                node[part] = value
+        else:
+            if not isinstance(node.get(part), dict):
+                node[part] = {}
+            node = node[part]
+            cls = _nested_model(field.annotation)
+    return out
+
+
+def format_validation_error(exc: ValidationError, source: str) -> str:
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"{source}: {loc or '(top level)'}: {msg}")
+    return "\n".join(lines)
+
+
+def validate(data: dict, source: str, model: type[BaseModel] = TwinConfig):
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, source)) from None

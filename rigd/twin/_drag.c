@@ -1,0 +1,96 @@
+/* Aerodynamic drag on the tether, run inside mj_step as MuJoCo's passive-force callback.
+ *
+ * Why C: for 5-30 links the per-call overhead of numpy dominates (a numpy drag costs ~20x
+ * the bare step); here it costs a few percent. The callback is process-global in MuJoCo,
+ * so all per-model data lives in the model itself: a custom numeric field "rigd_drag".
+ * A model without that field is left untouched, so other models in the process are safe.
+ *
+ * Layout of rigd_drag (all doubles), version 1:
+ *   [0] version (=1)  [1] record count n  [2] fade-in time (s, 0 = none)  [3..5] wind (m/s)
+ *   then n records of RIGD_REC doubles:
+ *   body id, kind, k_a, k_b, end offset along the body's local z (m), 3 spare
+ * kinds: 0 isotropic drag on the COM velocity, applied at the link's lower end (ADAMS);
+ *        1 cross-flow: k_a on the normal component, k_b on the tangential one, at the COM;
+ *        2 isotropic drag at the COM (sphere / drogue).
+ * The k's already include 1/2 rho C A. Forces go to xfrc_applied, which MuJoCo accumulates
+ * into qfrc_smooth later in the same step (the passive stage runs before the acceleration
+ * stage), so nothing here needs MuJoCo functions: only its struct layout.
+ */
+#include <math.h>
+#include <string.h>
+#include <Python.h>
+#include <mujoco/mujoco.h>
+
+#define RIGD_HDR 6
+#define RIGD_REC 8
+
+static int find_params(const mjModel* m) {
+  for (int i = 0; i < m->nnumeric; i++) {
+    if (strcmp(m->names + m->name_numericadr[i], "rigd_drag") == 0) return i;
+  }
+  return -1;
+}
+
+static double smoothstep(double x, double x1) {
+  if (x1 <= 0 || x >= x1) return 1.0;
+  if (x <= 0) return 0.0;
+  double s = x / x1;
+  return s * s * (3.0 - 2.0 * s);
+}
+
+int rigd_abi_version(void) { return mjVERSION_HEADER; }
+
+void rigd_passive(const mjModel* m, mjData* d) {
+  int id = find_params(m);
+  if (id < 0) return;
+  const mjtNum* p = m->numeric_data + m->numeric_adr[id];
+  if ((int)p[0] != 1) return;
+  int n = (int)p[1];
+  double fade = smoothstep(d->time, p[2]);
+  const mjtNum* wind = p + 3;
+  for (int r = 0; r < n; r++) {
+    const mjtNum* rec = p + RIGD_HDR + RIGD_REC * r;
+    int b = (int)rec[0];
+    int kind = (int)rec[1];
+    const mjtNum* xi = d->xipos + 3 * b;
+    const mjtNum* root = d->subtree_com + 3 * m->body_rootid[b];
+    const mjtNum* w = d->cvel + 6 * b;      /* angular velocity */
+    const mjtNum* vc = d->cvel + 6 * b + 3; /* linear velocity at the root's subtree com */
+    double rx = xi[0] - root[0], ry = xi[1] - root[1], rz = xi[2] - root[2];
+    /* COM velocity relative to the air */
+    double v[3] = {vc[0] + w[1] * rz - w[2] * ry - wind[0],
+                   vc[1] + w[2] * rx - w[0] * rz - wind[1],
+                   vc[2] + w[0] * ry - w[1] * rx - wind[2]};
+    double f[3], arm[3] = {0, 0, 0};
+    if (kind == 1) {
+      const mjtNum* R = d->xmat + 9 * b;    /* row-major: local z axis is column 2 */
+      double t[3] = {R[2], R[5], R[8]};
+      double vt = v[0] * t[0] + v[1] * t[1] + v[2] * t[2];
+      double vn[3] = {v[0] - vt * t[0], v[1] - vt * t[1], v[2] - vt * t[2]};
+      double sn = rec[2] * sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]);
+      double st = rec[3] * fabs(vt);
+      for (int k = 0; k < 3; k++) f[k] = -(sn * vn[k] + st * vt * t[k]);
+    } else {
+      double s = rec[2] * sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+      for (int k = 0; k < 3; k++) f[k] = -s * v[k];
+      if (kind == 0) {
+        /* point of application: body origin + R * (0,0,offset), relative to the COM */
+        const mjtNum* R = d->xmat + 9 * b;
+        const mjtNum* x = d->xpos + 3 * b;
+        for (int k = 0; k < 3; k++) arm[k] = x[k] + R[3 * k + 2] * rec[4] - xi[k];
+      }
+    }
+    mjtNum* out = d->xfrc_applied + 6 * b;
+    out[0] = fade * f[0];
+    out[1] = fade * f[1];
+    out[2] = fade * f[2];
+    out[3] = fade * (arm[1] * f[2] - arm[2] * f[1]);
+    out[4] = fade * (arm[2] * f[0] - arm[0] * f[2]);
+    out[5] = fade * (arm[0] * f[1] - arm[1] * f[0]);
+  }
+}
+
+/* A Python extension module only so that setuptools builds and installs this file; the
+ * functions above are reached through ctypes by address. */
+static struct PyModuleDef drag_module = {PyModuleDef_HEAD_INIT, "_drag", NULL, -1, NULL};
+PyMODINIT_FUNC PyInit__drag(void) { return PyModule_Create(&drag_module); }

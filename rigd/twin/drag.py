@@ -1,0 +1,75 @@
+"""Installs the compiled drag callback (see _drag.c), and a numpy twin of it for tests.
+
+MuJoCo's passive callback is process-global; the compiled one only acts on models that
+carry the `rigd_drag` field, so installing it never disturbs another model.
+"""
+from __future__ import annotations
+
+import ctypes
+
+import mujoco
+import numpy as np
+
+from rigd.twin import _drag
+from rigd.twin.mjcf import DRAG_FIELD, DRAG_HEADER, DRAG_RECORD, KIND_ADAMS, KIND_CROSSFLOW
+
+_lib = ctypes.CDLL(_drag.__file__)
+_lib.rigd_abi_version.restype = ctypes.c_int
+# a ctypes function pointer: MuJoCo's bindings call its address directly, without Python
+_CALLBACK = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)(
+    ctypes.cast(_lib.rigd_passive, ctypes.c_void_p).value)
+
+
+def check_abi() -> None:
+    built = _lib.rigd_abi_version()
+    running = mujoco.mj_version()
+    if built != running:
+        raise RuntimeError(
+            f"rigd's drag callback was compiled against MuJoCo {built} but MuJoCo {running} is "
+            "installed; reinstall rigd (pip install -e .) so it is rebuilt")
+
+
+def install() -> None:
+    """Make the compiled drag active in this process (idempotent)."""
+    check_abi()
+    mujoco.set_mjcb_passive(_CALLBACK)
+
+
+def uninstall() -> None:
+    mujoco.set_mjcb_passive(None)
+
+
+def drag_wrench_numpy(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """The same forces as the C callback, as an (nbody, 6) force:torque array at each COM.
+
+    Slow (Python loop); it exists so tests can check the compiled one independently.
+    """
+    p = model.numeric(DRAG_FIELD).data
+    n, fade_t, wind = int(p[1]), p[2], p[3:6]
+    fade = 1.0
+    if fade_t > 0 and data.time < fade_t:
+        s = max(data.time, 0.0) / fade_t
+        fade = s * s * (3 - 2 * s)
+    out = np.zeros((model.nbody, 6))
+    for r in range(n):
+        rec = p[DRAG_HEADER + DRAG_RECORD * r: DRAG_HEADER + DRAG_RECORD * (r + 1)]
+        b, kind = int(rec[0]), int(rec[1])
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_XBODY, b, vel, 0)
+        # mj_objectVelocity gives the body frame origin's velocity; move it to the COM
+        w, v0 = vel[:3], vel[3:]
+        v = v0 + np.cross(w, data.xipos[b] - data.xpos[b]) - wind
+        R = data.xmat[b].reshape(3, 3)
+        arm = np.zeros(3)
+        if kind == KIND_CROSSFLOW:
+            t = R[:, 2]
+            vt = v @ t
+            vn = v - vt * t
+            f = -(rec[2] * np.linalg.norm(vn) * vn + rec[3] * abs(vt) * vt * t)
+        else:
+            f = -rec[2] * np.linalg.norm(v) * v
+            if kind == KIND_ADAMS:
+                arm = data.xpos[b] + R[:, 2] * rec[4] - data.xipos[b]
+        out[b, :3] = fade * f
+        out[b, 3:] = fade * np.cross(arm, f)
+    return out
