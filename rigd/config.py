@@ -99,7 +99,7 @@ class EnvironmentConfig(Strict):
 
 class PhysicsConfig(Strict):
     timestep: float = Field(1e-3, gt=0, le=0.05, description="s", **_dim("time"))
-    integrator: Literal["Euler", "implicitfast", "RK4"] = "implicitfast"
+    integrator: Literal["Euler", "implicitfast", "implicit", "RK4"] = "implicit"
     arm_inertia: float = Field(
         1.0, gt=0, description="kg m^2; the arm is driven kinematically, so it only has to "
         "dwarf the tether's inertia about the axis", **_dim("inertia"))

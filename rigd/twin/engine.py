@@ -19,6 +19,10 @@ from rigd.twin.mjcf import ARM_BODY, ARM_JOINT, build_mjcf, link_name
 from rigd.twin.motion import Motion
 
 
+class TwinUnstable(RuntimeError):
+    """The physics diverged; the message says where and what to change."""
+
+
 @dataclass(frozen=True)
 class Observation:
     time_s: float
@@ -72,7 +76,13 @@ class Twin:
         d.qvel[self._arm_dof] = omega0
         alpha = (omega1 - omega0) / (nsteps * self.dt)
         d.qfrc_applied[self._arm_dof] = self._arm_inertia * alpha
+        t0 = d.time
         mujoco.mj_step(self.model, d, nsteps)
+        if d.time < t0:  # MuJoCo resets the data when the integration blows up
+            raise TwinUnstable(
+                f"the twin's integration diverged near t = {t0:.3f} s (timestep "
+                f"{self.dt:g} s, integrator {self.cfg.physics.integrator}); try a smaller "
+                "physics.timestep or joint.kind=hinge2")
 
     def follow(self, motion: Motion, until_s: float,
                on_chunk: Callable[["Twin"], bool | None] | None = None) -> None:

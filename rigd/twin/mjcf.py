@@ -110,8 +110,10 @@ def build_mjcf(cfg: TwinConfig, body_ids: dict[str, int] | None = None) -> str:
         if cfg.joint.kind == "ball":
             ET.SubElement(body, "joint", name=f"j{i + 1}", type="ball", **jargs)
         else:
-            ET.SubElement(body, "joint", name=f"j{i + 1}x", type="hinge", axis="1 0 0", **jargs)
-            ET.SubElement(body, "joint", name=f"j{i + 1}y", type="hinge", axis="0 1 0", **jargs)
+            # radial swing first, then lag: the pair is singular only for a link lying
+            # horizontal along the direction of travel, which gravity never allows
+            ET.SubElement(body, "joint", name=f"j{i + 1}r", type="hinge", axis="0 1 0", **jargs)
+            ET.SubElement(body, "joint", name=f"j{i + 1}t", type="hinge", axis="1 0 0", **jargs)
         ET.SubElement(body, "inertial", pos=_fmt(0, 0, -l / 2), mass=repr(m), diaginertia=_fmt(it, it, ia))
         ET.SubElement(body, "geom", type="capsule", fromto=_fmt(0, 0, 0, 0, 0, -l),
                       size=repr(max(radius, 1e-4)), mass="0", rgba="0.2 0.4 0.9 1")

@@ -1,0 +1,1 @@
+"""Recordings: Rerun streams of the rig and the twin (entities documented in README.md)."""

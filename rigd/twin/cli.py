@@ -1,0 +1,179 @@
+"""`rigd twin ...`: export, config, run and steady (a contract other tools call exactly so)."""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from rigd.config import ConfigError, TwinConfig
+from rigd.twin.motion import ConstantSpeed, parse_profile
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", help="named tether preset (russell-anderson-1977, spiderwire-58in)")
+    p.add_argument("--config", metavar="FILE.toml", help="TOML over the preset (may set `preset`)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="SI override of one key, e.g. drag.cd=0.3 (repeatable)")
+
+
+def _load(args) -> TwinConfig:
+    from rigd.twin.presets import load_twin_config
+    return load_twin_config(args.preset, args.config, args.overrides)
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
+
+
+def add_parser(sub) -> None:
+    twin = sub.add_parser("twin", help="the MuJoCo tether twin")
+    tsub = twin.add_subparsers(dest="twin_command", required=True)
+
+    p = tsub.add_parser("export", help="write the twin's MJCF")
+    _add_config_args(p)
+    p.add_argument("-o", "--output", help="file to write (default: stdout)")
+    p.set_defaults(func=cmd_export)
+
+    p = tsub.add_parser("config", help="print the resolved configuration in SI")
+    _add_config_args(p)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_config)
+
+    p = tsub.add_parser("steady", help="steady whirl at each speed, by time integration")
+    _add_config_args(p)
+    p.add_argument("--omega", type=_floats, required=True, metavar="W1,W2,...", help="rad/s")
+    p.add_argument("--approach", choices=["up", "down"], default="up",
+                   help="up: spin up from rest; down: come down from --from-omega")
+    p.add_argument("--from-omega", type=float, help="start speed for --approach down (default 2x)")
+    p.add_argument("--spinup-s", type=float, default=10.0)
+    p.add_argument("--ramp-s", type=float, default=20.0, help="down: ramp time to the target")
+    p.add_argument("--tolerance", type=float, default=1e-3,
+                   help="steadiness: peak-to-peak over the window, fraction of tether length")
+    p.add_argument("--window-s", type=float, default=3.0)
+    p.add_argument("--max-time-s", type=float, default=300.0)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_steady)
+
+    p = tsub.add_parser("run", help="integrate the twin along an arm motion")
+    _add_config_args(p)
+    motion = p.add_mutually_exclusive_group(required=True)
+    motion.add_argument("--omega", type=float, help="constant speed, rad/s (smooth spin-up)")
+    motion.add_argument("--profile", help="const:W[:SPINUP] | ramp:T=W,... | adams-angle:X0,H0,X1,H1 "
+                                          "| adams-speed:X0,H0,X1,H1")
+    p.add_argument("--spinup-s", type=float, default=5.0, help="spin-up time with --omega")
+    p.add_argument("--duration", type=float, required=True, help="simulated seconds")
+    p.add_argument("--csv", help="write every sample (one per 10 physics steps)")
+    p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+
+def cmd_export(args) -> int:
+    from rigd.twin.mjcf import build_mjcf
+    xml = build_mjcf(_load(args))
+    if args.output:
+        Path(args.output).write_text(xml)
+    else:
+        sys.stdout.write(xml + "\n")
+    return 0
+
+
+def cmd_config(args) -> int:
+    cfg = _load(args)
+    if args.json:
+        print(json.dumps(cfg.model_dump(), indent=2))
+    else:
+        for key, value in _dotted(cfg.model_dump()):
+            print(f"{key} = {json.dumps(value)}")
+    return 0
+
+
+def _dotted(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _dotted(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def cmd_steady(args) -> int:
+    from rigd.twin.steady import SteadySettings, steady_points
+    cfg = _load(args)
+    settings = SteadySettings(approach=args.approach, spinup_s=args.spinup_s, from_omega=args.from_omega,
+                              ramp_s=args.ramp_s, window_s=args.window_s, tolerance=args.tolerance,
+                              max_time_s=args.max_time_s)
+    points = steady_points(cfg, args.omega, settings, args.workers)
+    if args.json:
+        print(json.dumps([asdict(p) for p in points], indent=2))
+    else:
+        print(f"{'omega rad/s':>12} {'tip radius m':>13} {'verticality m':>14} {'settled':>8} {'sim s':>7}")
+        for p in points:
+            print(f"{p.omega_rad_s:12.4f} {p.tip_radius_m:13.5f} {p.verticality_m:14.5f} "
+                  f"{str(p.settled):>8} {p.sim_s:7.1f}")
+    return 0
+
+
+CSV_COLUMNS = ["time_s", "arm_angle_rad", "omega_rad_s", "tip_radius_m", "verticality_m",
+               "tip_x_m", "tip_y_m", "tip_z_m", "load_torque_Nm"]
+
+
+def cmd_run(args) -> int:
+    from rigd.twin.engine import Twin
+    cfg = _load(args)
+    try:
+        motion = parse_profile(args.profile) if args.profile else ConstantSpeed(args.omega, args.spinup_s)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if args.duration <= 0:
+        raise ConfigError(f"--duration {args.duration}: must be > 0")
+    twin = Twin(cfg)
+    writer = stream = rec = None
+    csv_file = open(args.csv, "w", newline="") if args.csv else None
+    if csv_file:
+        writer = csv.writer(csv_file)
+        writer.writerow(CSV_COLUMNS)
+    if args.record:
+        from rigd.record.twin_stream import TwinStream, file_recording
+        rec = file_recording(args.record)
+        stream = TwinStream(rec)
+
+    def sample(tw) -> None:
+        if writer is None and stream is None:
+            return
+        o = tw.observe()
+        if writer is not None:
+            writer.writerow([f"{o.time_s:.6f}", o.arm_angle_rad, o.omega_rad_s, o.tip_radius_m,
+                             o.verticality_m, *o.tip_position_m, o.load_torque_Nm])
+        if stream is not None:
+            stream.add(o)
+
+    t0 = time.perf_counter()
+    try:
+        twin.follow(motion, args.duration, sample)
+    finally:
+        wall = time.perf_counter() - t0
+        if csv_file:
+            csv_file.close()
+        if stream is not None:
+            stream.flush()
+            rec.flush()
+    o = twin.observe()
+    result = {"sim_s": round(twin.time, 9), "steps": int(round(twin.time / twin.dt)), "wall_s": wall,
+              "tip_radius_m": o.tip_radius_m, "verticality_m": o.verticality_m,
+              "omega_rad_s": o.omega_rad_s, "load_torque_Nm": o.load_torque_Nm}
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(" ".join(f"{k}={v:.6g}" for k, v in result.items()))
+    return 0
