@@ -1,0 +1,84 @@
+"""The compiled drag: same forces as an independent numpy version, only on rigd's models."""
+import mujoco
+import numpy as np
+import pytest
+
+from rigd.twin import drag
+from rigd.twin.engine import Twin
+from rigd.twin.motion import ConstantSpeed
+from rigd.twin.presets import load_twin_config
+
+
+def _forces_after(cfg, seconds=3.0, omega=6.0):
+    twin = Twin(cfg)
+    twin.follow(ConstantSpeed(omega, 1.0), seconds)
+    m, d = twin.model, twin.data
+    mujoco.mj_forward(m, d)          # runs the C callback at this state
+    return twin, d.xfrc_applied.copy(), drag.drag_wrench_numpy(m, d)
+
+
+@pytest.mark.parametrize("overrides", [
+    [],                                                            # adams, drogue, fade done
+    ["drag.model=crossflow", "drag.ct=0.05", "environment.wind=[1.5, -0.5, 0.2]"],
+    ["drag.model=adams", "environment.wind=[0.0, 2.0, 0.0]", "drag.fade_in=10.0"],
+])
+def test_compiled_drag_matches_numpy(overrides):
+    cfg = load_twin_config("russell-anderson-1977", overrides=overrides)
+    _, c_forces, np_forces = _forces_after(cfg)
+    assert np.abs(np_forces).max() > 1e-6
+    np.testing.assert_allclose(c_forces, np_forces, rtol=1e-9, atol=1e-15)
+
+
+def test_fade_in_scales_drag_smoothly():
+    cfg = load_twin_config("russell-anderson-1977", overrides=["drag.fade_in=4.0"])
+    twin = Twin(cfg)
+    twin.follow(ConstantSpeed(5.0, 0.0), 2.0)  # half-way through the fade: STEP = 0.5
+    m, d = twin.model, twin.data
+    mujoco.mj_forward(m, d)
+    faded = d.xfrc_applied.copy()
+    cfg_full = load_twin_config("russell-anderson-1977", overrides=["drag.fade_in=0.0"])
+    full = Twin(cfg_full)
+    full.data.qpos[:] = d.qpos
+    full.data.qvel[:] = d.qvel
+    full.data.time = d.time
+    mujoco.mj_forward(full.model, full.data)
+    np.testing.assert_allclose(faded, 0.5 * full.data.xfrc_applied, rtol=1e-9, atol=1e-15)
+
+
+def test_crosswind_pushes_the_hanging_tether_downwind():
+    cfg = load_twin_config("spiderwire-58in", overrides=["drag.model=crossflow", "drag.cd=1.2",
+                                                         "environment.wind=[0.0, 3.0, 0.0]",
+                                                         "joint.damping=1e-6"])
+    twin = Twin(cfg)
+    twin.follow(ConstantSpeed(0.0, 0.0), 10.0)
+    tip = twin.observe().tip_position_m
+    assert tip[1] > 0.05 * cfg.tether.length   # blown along +y
+    assert abs(tip[0] - cfg.tow_radius) < 0.2 * tip[1]
+
+
+def test_model_without_drag_field_is_untouched():
+    xml = """<mujoco><worldbody><body><joint type="ball"/>
+             <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.01"/></body></worldbody></mujoco>"""
+    runs = []
+    for installed in (True, False):
+        drag.install() if installed else drag.uninstall()
+        m = mujoco.MjModel.from_xml_string(xml)
+        d = mujoco.MjData(m)
+        d.qvel[:] = [1.0, 0.5, 0.0]
+        mujoco.mj_step(m, d, 500)
+        runs.append(d.qpos.copy())
+    drag.install()
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_steady_load_torque_balances_drag_torque(benchmark_cfg):
+    """At steady whirl the tether's angular momentum is constant: the torque it takes from
+    the arm equals the moment of the drag about the axis."""
+    twin = Twin(benchmark_cfg)
+    twin.follow(ConstantSpeed(4.0, 5.0), 40.0)
+    obs = twin.observe()
+    f = drag.drag_wrench_numpy(twin.model, twin.data)
+    xi = twin.data.xipos
+    drag_moment_z = sum(np.cross(xi[b], f[b, :3])[2] + f[b, 5] for b in range(twin.model.nbody))
+    assert obs.load_torque_Nm > 0
+    assert obs.load_torque_Nm == pytest.approx(-drag_moment_z, rel=2e-3)
