@@ -139,3 +139,13 @@ def test_steady_radius_converges_as_timestep_halves():
     d1, d2 = abs(radii[0] - radii[1]), abs(radii[1] - radii[2])
     assert d2 <= d1 + 1e-6
     assert d2 / radii[2] < 1e-3
+
+
+@pytest.mark.parametrize("omega", [12.0, 25.0])
+def test_experiment_preset_is_stable_over_the_thesis_speed_range(omega):
+    """The 58 in line over the experiment's 12-25 rad/s: settles, hangs below the arm."""
+    cfg = load_twin_config("spiderwire-58in")
+    p = steady_point(cfg, omega, SteadySettings(max_time_s=90))
+    assert p.settled
+    assert 0 < p.verticality_m < cfg.tether.length
+    assert p.tip_radius_m > cfg.tow_radius
