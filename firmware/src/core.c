@@ -1,0 +1,273 @@
+/* Portable core of the rig firmware: commands, safety, parameters, tach, telemetry. */
+#include "core.h"
+
+#include <string.h>
+#include "rigd/mavlink.h"
+
+#ifdef __AVR__
+#include <avr/io.h>
+#include <avr/interrupt.h>
+/* the capture ISR writes the tach fields: read them with interrupts off */
+#define CRITICAL_BEGIN uint8_t sreg_ = SREG; cli()
+#define CRITICAL_END SREG = sreg_
+#else
+#define CRITICAL_BEGIN
+#define CRITICAL_END
+#endif
+
+#define TICKS_PER_MS (1000u * TICKS_PER_US)
+#define EDGE_SEEN 1u
+#define EDGE_OVERSPEED 2u
+
+static mavlink_message_t tx_msg;
+static uint8_t tx_buf[MAVLINK_NUM_NON_PAYLOAD_BYTES + MAVLINK_MAX_PAYLOAD_LEN];
+static mavlink_message_t rx_msg;
+static mavlink_status_t rx_status;
+
+uint64_t tach_extend(uint32_t overflows, uint16_t count, uint8_t overflow_pending) {
+  /* An overflow that is pending (flag set, ISR not yet run) belongs to a count read after
+   * it, i.e. a small count; a large count was read before the wrap. */
+  uint64_t ovf = overflows;
+  if (overflow_pending && count < 0x8000u) ovf++;
+  return (ovf << 16) | count;
+}
+
+/* Replies are small; if even one does not fit the host's retry covers it. */
+static void send(void) {
+  uint16_t len = mavlink_msg_to_send_buffer(tx_buf, &tx_msg);
+  (void)hal_uart_write(tx_buf, len);
+}
+
+static void apply_output(rig_core_t *c) {
+  hal_set_output(c->duty, c->direction, c->state == RIG_STATE_ARMED);
+}
+
+static void stop_motor(rig_core_t *c, uint8_t new_state) {
+  c->duty = 0;
+  c->state = new_state;
+  apply_output(c);
+}
+
+void core_init(rig_core_t *c, uint8_t reset_by_watchdog) {
+  memset(c, 0, sizeof(*c));
+  c->watchdog_ms = DEF_WATCHDOG_MS;
+  c->telemetry_hz = DEF_TELEMETRY_HZ;
+  c->min_edge_us = DEF_MIN_EDGE_US;
+  c->max_duty = DEF_MAX_DUTY;
+  c->pwm_hz = DEF_PWM_HZ;
+  c->markers = DEF_MARKERS;
+  c->overspeed_us = DEF_OVERSPEED_US;
+  c->state = RIG_STATE_DISARMED;   /* powers up disarmed */
+  if (reset_by_watchdog) c->faults |= RIG_FAULT_WDT_RESET;
+  memset(&rx_status, 0, sizeof(rx_status));
+  hal_set_pwm_hz(c->pwm_hz);
+  apply_output(c);
+}
+
+void core_on_edge(rig_core_t *c, uint64_t ticks) {
+  if (c->edge_flags & EDGE_SEEN) {
+    uint64_t dt = ticks - c->last_edge_ticks;
+    if (dt < (uint64_t)c->min_edge_us * TICKS_PER_US) {
+      c->rejected_edges++;                    /* glitch: too close to the last edge */
+      return;
+    }
+    c->period_ticks = dt > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)dt;
+    if (c->state == RIG_STATE_ARMED && c->overspeed_us &&
+        c->period_ticks < (uint32_t)c->overspeed_us * TICKS_PER_US)
+      c->edge_flags |= EDGE_OVERSPEED;
+  }
+  c->edge_flags |= EDGE_SEEN;
+  c->last_edge_ticks = ticks;
+  c->edge_count++;
+}
+
+static void check_trips(rig_core_t *c) {
+  uint8_t over;
+  CRITICAL_BEGIN;
+  over = c->edge_flags & EDGE_OVERSPEED;
+  c->edge_flags &= (uint8_t)~EDGE_OVERSPEED;
+  CRITICAL_END;
+  if (over && c->state == RIG_STATE_ARMED) {
+    c->faults |= RIG_FAULT_OVERSPEED;
+    stop_motor(c, RIG_STATE_DISARMED);
+  }
+}
+
+static uint8_t run_command(rig_core_t *c, const mavlink_rig_command_t *cmd) {
+  switch (cmd->command) {
+    case RIG_CMD_KEEPALIVE:
+      return RIG_RESULT_OK;
+    case RIG_CMD_SET_DUTY:
+      if (c->state == RIG_STATE_ESTOP) return RIG_RESULT_DENIED_ESTOP;
+      if (c->state != RIG_STATE_ARMED) return RIG_RESULT_DENIED_DISARMED;
+      if (cmd->direction > 1) return RIG_RESULT_BAD_ARGUMENT;
+      c->direction = cmd->direction;
+      c->duty = cmd->duty > c->max_duty ? c->max_duty : cmd->duty;
+      apply_output(c);
+      return RIG_RESULT_OK;
+    case RIG_CMD_ARM:
+      if (c->state == RIG_STATE_ESTOP) return RIG_RESULT_DENIED_ESTOP;
+      c->faults &= (uint8_t)~(RIG_FAULT_FAILSAFE | RIG_FAULT_OVERSPEED);
+      c->duty = 0;
+      c->state = RIG_STATE_ARMED;
+      apply_output(c);
+      return RIG_RESULT_OK;
+    case RIG_CMD_DISARM:
+      if (c->state != RIG_STATE_ESTOP) stop_motor(c, RIG_STATE_DISARMED);
+      return RIG_RESULT_OK;
+    case RIG_CMD_ESTOP:
+      c->faults |= RIG_FAULT_ESTOP;
+      stop_motor(c, RIG_STATE_ESTOP);
+      return RIG_RESULT_OK;
+    case RIG_CMD_CLEAR_ESTOP:
+      if (c->state == RIG_STATE_ESTOP) {
+        c->faults &= (uint8_t)~RIG_FAULT_ESTOP;
+        stop_motor(c, RIG_STATE_DISARMED);
+      }
+      return RIG_RESULT_OK;
+    default:
+      return RIG_RESULT_UNKNOWN;
+  }
+}
+
+static int32_t param_value(const rig_core_t *c, uint8_t p) {
+  switch (p) {
+    case RIG_PARAM_WATCHDOG_MS: return c->watchdog_ms;
+    case RIG_PARAM_TELEMETRY_HZ: return c->telemetry_hz;
+    case RIG_PARAM_MIN_EDGE_US: return c->min_edge_us;
+    case RIG_PARAM_MAX_DUTY: return c->max_duty;
+    case RIG_PARAM_PWM_HZ: return c->pwm_hz;
+    case RIG_PARAM_MARKERS_PER_REV: return c->markers;
+    case RIG_PARAM_OVERSPEED_US: return c->overspeed_us;
+    case RIG_PARAM_STACK_FREE: return hal_stack_free();
+    default: return -1;
+  }
+}
+
+static uint8_t param_set(rig_core_t *c, uint8_t p, int32_t v) {
+  switch (p) {
+    case RIG_PARAM_WATCHDOG_MS:
+      if (v < 20 || v > 5000) return RIG_RESULT_BAD_ARGUMENT;
+      c->watchdog_ms = (uint16_t)v; return RIG_RESULT_OK;
+    case RIG_PARAM_TELEMETRY_HZ:
+      if (v < 1 || v > 200) return RIG_RESULT_BAD_ARGUMENT;
+      c->telemetry_hz = (uint16_t)v; return RIG_RESULT_OK;
+    case RIG_PARAM_MIN_EDGE_US:
+      if (v < 0 || v > 60000) return RIG_RESULT_BAD_ARGUMENT;
+      c->min_edge_us = (uint16_t)v; return RIG_RESULT_OK;
+    case RIG_PARAM_MAX_DUTY:
+      if (v < 0 || v > 65535) return RIG_RESULT_BAD_ARGUMENT;
+      c->max_duty = (uint16_t)v;
+      if (c->duty > c->max_duty) { c->duty = c->max_duty; apply_output(c); }
+      return RIG_RESULT_OK;
+    case RIG_PARAM_PWM_HZ:
+      if (!hal_set_pwm_hz(v)) return RIG_RESULT_BAD_ARGUMENT;
+      c->pwm_hz = v; return RIG_RESULT_OK;
+    case RIG_PARAM_MARKERS_PER_REV:
+      if (v < 1 || v > 64) return RIG_RESULT_BAD_ARGUMENT;
+      c->markers = (uint16_t)v; return RIG_RESULT_OK;
+    case RIG_PARAM_OVERSPEED_US:
+      if (v < 0 || v > 60000) return RIG_RESULT_BAD_ARGUMENT;
+      c->overspeed_us = (uint16_t)v; return RIG_RESULT_OK;
+    case RIG_PARAM_STACK_FREE:
+      return RIG_RESULT_BAD_ARGUMENT;           /* read-only */
+    default:
+      return RIG_RESULT_UNKNOWN;
+  }
+}
+
+static void handle(rig_core_t *c, const mavlink_message_t *m, uint64_t now) {
+  switch (m->msgid) {
+    case MAVLINK_MSG_ID_RIG_COMMAND: {
+      mavlink_rig_command_t cmd;
+      mavlink_msg_rig_command_decode(m, &cmd);
+      check_trips(c);
+      c->last_cmd_ticks = now;                  /* any valid command feeds the watchdog */
+      c->last_cmd_seq = cmd.seq;
+      uint8_t result = run_command(c, &cmd);
+      mavlink_msg_rig_ack_pack(RIG_SYSID, RIG_COMPID, &tx_msg, cmd.seq, cmd.command, result);
+      send();
+      break;
+    }
+    case MAVLINK_MSG_ID_RIG_PARAM_SET: {
+      uint8_t p = mavlink_msg_rig_param_set_get_param(m);
+      uint8_t result = param_set(c, p, mavlink_msg_rig_param_set_get_value(m));
+      mavlink_msg_rig_param_value_pack(RIG_SYSID, RIG_COMPID, &tx_msg, param_value(c, p), p, result);
+      send();
+      break;
+    }
+    case MAVLINK_MSG_ID_RIG_PARAM_GET: {
+      uint8_t p = mavlink_msg_rig_param_get_get_param(m);
+      int32_t v = param_value(c, p);
+      mavlink_msg_rig_param_value_pack(RIG_SYSID, RIG_COMPID, &tx_msg, v, p,
+                                       v < 0 ? RIG_RESULT_UNKNOWN : RIG_RESULT_OK);
+      send();
+      break;
+    }
+    default:
+      break;                                    /* e.g. the host's HEARTBEAT */
+  }
+}
+
+void core_on_byte(rig_core_t *c, uint8_t byte, uint64_t now) {
+  uint8_t r = mavlink_frame_char(MAVLINK_COMM_0, byte, &rx_msg, &rx_status);
+  if (r == MAVLINK_FRAMING_OK) {
+    handle(c, &rx_msg, now);
+  } else if (r == MAVLINK_FRAMING_BAD_CRC || r == MAVLINK_FRAMING_BAD_SIGNATURE) {
+    c->bad_frames++;                            /* bad CRC or unknown id: dropped */
+  }
+}
+
+static void send_telemetry(rig_core_t *c, uint64_t now) {
+  uint64_t last_edge;
+  uint32_t count, period;
+  uint16_t rejected;
+  CRITICAL_BEGIN;
+  last_edge = c->last_edge_ticks;
+  count = c->edge_count;
+  period = c->period_ticks;
+  rejected = c->rejected_edges;
+  CRITICAL_END;
+  mavlink_msg_rig_telemetry_pack(RIG_SYSID, RIG_COMPID, &tx_msg, now / TICKS_PER_US, last_edge, count,
+                                 period, c->duty, c->last_cmd_seq, rejected, c->bad_frames, c->state,
+                                 c->faults, c->direction);
+  uint16_t len = mavlink_msg_to_send_buffer(tx_buf, &tx_msg);
+  if (hal_uart_write(tx_buf, len)) c->faults &= (uint8_t)~RIG_FAULT_TX_OVERFLOW;
+  else c->faults |= RIG_FAULT_TX_OVERFLOW;
+}
+
+void core_poll(rig_core_t *c, uint64_t now) {
+  check_trips(c);
+  if (c->state == RIG_STATE_ARMED &&
+      now - c->last_cmd_ticks > (uint64_t)c->watchdog_ms * TICKS_PER_MS) {
+    /* the PC went silent: ramp the duty to zero from the moment it expired, then disarm */
+    if (!(c->faults & RIG_FAULT_FAILSAFE)) {
+      c->faults |= RIG_FAULT_FAILSAFE;
+      c->last_ramp_ticks = c->last_cmd_ticks + (uint64_t)c->watchdog_ms * TICKS_PER_MS;
+    }
+    while (now - c->last_ramp_ticks >= TICKS_PER_MS) {
+      c->last_ramp_ticks += TICKS_PER_MS;
+      uint16_t step = 65535u / FAILSAFE_RAMP_MS;
+      c->duty = c->duty > step ? c->duty - step : 0;
+    }
+    if (c->duty == 0) c->state = RIG_STATE_DISARMED;
+    apply_output(c);
+  }
+  uint32_t period = (1000000u / c->telemetry_hz) * TICKS_PER_US;
+  if (now >= c->next_telemetry_ticks) {
+    send_telemetry(c, now);
+    c->next_telemetry_ticks += period;
+    if (now >= c->next_telemetry_ticks) c->next_telemetry_ticks = now + period;  /* fell behind */
+  }
+  if (now >= c->next_heartbeat_ticks) {
+    uint8_t status = c->state == RIG_STATE_ESTOP ? MAV_STATE_EMERGENCY
+                   : c->state == RIG_STATE_ARMED ? MAV_STATE_ACTIVE : MAV_STATE_STANDBY;
+    uint32_t version = ((uint32_t)RIG_DIALECT << 24) | ((uint32_t)RIG_FW_MAJOR << 16) |
+                       ((uint32_t)RIG_FW_MINOR << 8) | RIG_FW_PATCH;
+    mavlink_msg_heartbeat_pack(RIG_SYSID, RIG_COMPID, &tx_msg, MAV_TYPE_GENERIC,
+                               MAV_AUTOPILOT_INVALID, 0, version, status);
+    send();
+    c->next_heartbeat_ticks += 1000u * TICKS_PER_MS;
+    if (now >= c->next_heartbeat_ticks) c->next_heartbeat_ticks = now + 1000u * TICKS_PER_MS;
+  }
+}

@@ -1,0 +1,170 @@
+/* ATmega328P platform: timers, capture, UART, PWM with dithering, watchdogs.
+ *
+ * Pins (Arduino Uno/Nano):  D11 / PB3 / OC2A  PWM to the motor driver
+ *                           D7  / PD7         direction
+ *                           D6  / PD6         driver enable (high while armed)
+ *                           D8  / PB0 / ICP1  tach pulse in (rising edge)
+ *                           D13 / PB5         LED: on while armed
+ * Timer1 (F_CPU/8, 0.5 us) is the clock and the tach capture; Timer2 makes the PWM.
+ * PD2/PD3 are left unused (simavr polls external interrupts on them when low).
+ */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/wdt.h>
+#include <stdint.h>
+
+#include "core.h"
+
+#define RX_SIZE 64u    /* powers of two: the index arithmetic wraps with a mask */
+#define TX_SIZE 128u
+
+static rig_core_t core;
+static volatile uint32_t t1_overflows;
+static volatile uint8_t rx_buf[RX_SIZE];
+static volatile uint8_t rx_head, rx_tail;
+static volatile uint8_t tx_buf[TX_SIZE];
+static volatile uint8_t tx_head, tx_tail;
+static volatile uint8_t pwm_hi, pwm_frac_hi;
+static volatile uint16_t pwm_frac, pwm_acc;
+
+/* ------------------------------------------------------------------ clock and tach */
+ISR(TIMER1_OVF_vect) { t1_overflows++; }
+
+ISR(TIMER1_CAPT_vect) {
+  uint16_t icr = ICR1;
+  uint8_t pending = (TIFR1 & _BV(TOV1)) != 0;
+  core_on_edge(&core, tach_extend(t1_overflows, icr, pending));
+}
+
+static uint64_t now_ticks(void) {
+  uint8_t sreg = SREG;
+  cli();
+  uint16_t count = TCNT1;
+  uint8_t pending = (TIFR1 & _BV(TOV1)) != 0;
+  uint32_t ovf = t1_overflows;
+  SREG = sreg;
+  return tach_extend(ovf, count, pending);
+}
+
+static void timer1_init(void) {
+  TCCR1A = 0;
+  TCCR1B = _BV(ICNC1) | _BV(ICES1) | _BV(CS11);   /* noise canceller, rising, /8 */
+  TIMSK1 = _BV(ICIE1) | _BV(TOIE1);
+  DDRB &= (uint8_t)~_BV(PB0);
+  PORTB |= _BV(PB0);                               /* pull-up for an open-collector tach */
+}
+
+/* ------------------------------------------------------------------ PWM */
+/* Duty has 16 bits; Timer2 has 8. The low bits are dithered: each PWM period adds the
+ * fraction to an accumulator and carries one count into OCR2A when it overflows. */
+ISR(TIMER2_OVF_vect) {
+  uint16_t before = pwm_acc;
+  pwm_acc = before + pwm_frac;
+  OCR2A = pwm_hi + (pwm_acc < before ? 1 : 0);
+}
+
+void hal_set_output(uint16_t duty, uint8_t direction, uint8_t enabled) {
+  if (!enabled) duty = 0;
+  uint32_t scaled = (uint32_t)duty * 255u;          /* 65535 -> 255 << 16 exactly */
+  uint8_t sreg = SREG;
+  cli();
+  pwm_hi = (uint8_t)(scaled >> 16);
+  pwm_frac = (uint16_t)scaled;
+  if (duty == 0) OCR2A = 0;                         /* off at once, not next period */
+  SREG = sreg;
+  if (direction) PORTD |= _BV(PD7); else PORTD &= (uint8_t)~_BV(PD7);
+  if (enabled) { PORTD |= _BV(PD6); PORTB |= _BV(PB5); }
+  else { PORTD &= (uint8_t)~_BV(PD6); PORTB &= (uint8_t)~_BV(PB5); }
+}
+
+uint8_t hal_set_pwm_hz(int32_t hz) {
+  uint8_t wgm, cs;                                  /* fast PWM: WGM21|WGM20; phase-correct: WGM20 */
+  switch (hz) {
+    case 62500: wgm = _BV(WGM21) | _BV(WGM20); cs = _BV(CS20); break;
+    case 31372: wgm = _BV(WGM20); cs = _BV(CS20); break;
+    case 7812:  wgm = _BV(WGM21) | _BV(WGM20); cs = _BV(CS21); break;
+    case 3921:  wgm = _BV(WGM20); cs = _BV(CS21); break;
+    case 976:   wgm = _BV(WGM21) | _BV(WGM20); cs = _BV(CS22); break;
+    case 490:   wgm = _BV(WGM20); cs = _BV(CS22); break;
+    default: return 0;
+  }
+  TCCR2A = _BV(COM2A1) | wgm;                       /* non-inverting on OC2A */
+  TCCR2B = cs;
+  TIMSK2 = _BV(TOIE2);
+  return 1;
+}
+
+static void outputs_init(void) {
+  OCR2A = 0;
+  DDRB |= _BV(PB3) | _BV(PB5);
+  DDRD |= _BV(PD6) | _BV(PD7);
+}
+
+/* ------------------------------------------------------------------ UART, 250 kbaud */
+ISR(USART_RX_vect) {
+  uint8_t b = UDR0;
+  uint8_t next = (uint8_t)((rx_head + 1u) & (RX_SIZE - 1u));
+  if (next != rx_tail) { rx_buf[rx_head] = b; rx_head = next; }  /* full: byte lost, CRC tells */
+}
+
+ISR(USART_UDRE_vect) {
+  if (tx_head == tx_tail) { UCSR0B &= (uint8_t)~_BV(UDRIE0); return; }
+  UDR0 = tx_buf[tx_tail];
+  tx_tail = (uint8_t)((tx_tail + 1u) & (TX_SIZE - 1u));
+}
+
+uint8_t hal_uart_write(const uint8_t *buf, uint16_t len) {
+  uint8_t used = (uint8_t)((tx_head - tx_tail) & (TX_SIZE - 1u));
+  if (len > (uint16_t)(TX_SIZE - 1u - used)) return 0;   /* whole frames only */
+  for (uint16_t i = 0; i < len; i++) { tx_buf[tx_head] = buf[i]; tx_head = (uint8_t)((tx_head + 1u) & (TX_SIZE - 1u)); }
+  UCSR0B |= _BV(UDRIE0);
+  return 1;
+}
+
+static void uart_init(void) {
+  UCSR0A = _BV(U2X0);
+  UBRR0 = 7;                                        /* 16 MHz / (8 * 8) = 250000 exactly */
+  UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);
+  UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+}
+
+/* ------------------------------------------------------------------ stack high-water */
+extern uint8_t __heap_start;
+#define STACK_PAINT 0xC5
+
+/* runs before main: paint the free RAM between the data and the stack */
+void paint_stack(void) __attribute__((naked, used, section(".init3")));
+void paint_stack(void) {
+  uint8_t *p = &__heap_start;
+  while (p < (uint8_t *)SP) *p++ = STACK_PAINT;
+}
+
+uint16_t hal_stack_free(void) {
+  const uint8_t *p = &__heap_start;
+  uint16_t n = 0;
+  while (p <= (const uint8_t *)RAMEND && *p == STACK_PAINT) { p++; n++; }
+  return n;
+}
+
+/* ------------------------------------------------------------------ main */
+int main(void) {
+  uint8_t by_wdt = (MCUSR & _BV(WDRF)) != 0;
+  MCUSR = 0;
+  wdt_disable();
+  outputs_init();
+  timer1_init();
+  uart_init();
+  core_init(&core, by_wdt);
+  wdt_enable(WDTO_120MS);                           /* against hangs: the loop runs in us */
+  sei();
+  for (;;) {
+    wdt_reset();
+    uint64_t now = now_ticks();
+    while (rx_tail != rx_head) {
+      uint8_t b = rx_buf[rx_tail];
+      rx_tail = (uint8_t)((rx_tail + 1u) & (RX_SIZE - 1u));
+      core_on_byte(&core, b, now);
+    }
+    core_poll(&core, now);
+  }
+}

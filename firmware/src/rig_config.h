@@ -1,0 +1,31 @@
+/* Build-time facts of the rig firmware: version, defaults, limits. */
+#ifndef RIG_CONFIG_H
+#define RIG_CONFIG_H
+
+#define RIG_FW_MAJOR 0
+#define RIG_FW_MINOR 1
+#define RIG_FW_PATCH 0
+#define RIG_DIALECT 1               /* must match RIG_DIALECT_VERSION_CURRENT in rigd.xml */
+
+#define RIG_SYSID 1
+#define RIG_COMPID 1
+
+#define TICKS_PER_US 2u             /* Timer1 at F_CPU/8 = 2 MHz: 0.5 us ticks */
+
+#define DEF_WATCHDOG_MS 250
+#define DEF_TELEMETRY_HZ 100
+#define DEF_MIN_EDGE_US 200
+#define DEF_MAX_DUTY 65535u
+#define DEF_PWM_HZ 31372            /* phase-correct, no prescaler: above hearing */
+#define DEF_MARKERS 1
+#define DEF_OVERSPEED_US 10000      /* one marker: 628 rad/s; set it for your arm */
+
+#define FAILSAFE_RAMP_MS 100        /* full scale to zero when the PC goes silent */
+
+/* MAVLink on a 2 KB part: one channel, short frames, no signing (see design notes). */
+#define MAVLINK_COMM_NUM_BUFFERS 1
+#define MAVLINK_MAX_PAYLOAD_LEN 40
+#define MAVLINK_NO_SIGN_PACKET
+#define MAVLINK_NO_SIGNATURE_CHECK
+
+#endif
