@@ -15,7 +15,7 @@
 #define CRITICAL_END
 #endif
 
-#define TICKS_PER_MS (1000u * TICKS_PER_US)
+#define TICKS_PER_MS (1000ul * TICKS_PER_US)   /* unsigned long: int is 16 bits on AVR */
 #define EDGE_SEEN 1u
 #define EDGE_OVERSPEED 2u
 

@@ -55,22 +55,30 @@ static void timer1_init(void) {
 }
 
 /* ------------------------------------------------------------------ PWM */
-/* Duty has 16 bits; Timer2 has 8. The low bits are dithered: each PWM period adds the
- * fraction to an accumulator and carries one count into OCR2A when it overflows. */
+/* Fast PWM on OC2A: high for (OCR2A + 1) of 256 counts. Duty has 16 bits, Timer2 8: the
+ * low bits are dithered (each PWM period adds the fraction to an accumulator and carries
+ * one count into OCR2A when it overflows). Duty 0 disconnects the pin (fully off); the
+ * smallest nonzero duty is 1/256. (Phase-correct mode would halve the frequency at the
+ * same resolution, but simavr 1.6 never raises Timer2's overflow in it, so it could not
+ * be tested against the real binary.) */
 ISR(TIMER2_OVF_vect) {
   uint16_t before = pwm_acc;
   pwm_acc = before + pwm_frac;
-  OCR2A = pwm_hi + (pwm_acc < before ? 1 : 0);
+  uint8_t carry = pwm_acc < before ? 1 : 0;
+  OCR2A = pwm_hi + (pwm_hi < 255 ? carry : 0);
 }
 
 void hal_set_output(uint16_t duty, uint8_t direction, uint8_t enabled) {
   if (!enabled) duty = 0;
-  uint32_t scaled = (uint32_t)duty * 255u;          /* 65535 -> 255 << 16 exactly */
+  /* fraction f = duty/65535 -> OCR2A + 1 = 256 f, in 8.16 fixed point */
+  uint32_t scaled = (uint32_t)duty * 256u + (duty >> 8);
+  scaled = scaled > 65536u ? scaled - 65536u : 0;
   uint8_t sreg = SREG;
   cli();
   pwm_hi = (uint8_t)(scaled >> 16);
   pwm_frac = (uint16_t)scaled;
-  if (duty == 0) OCR2A = 0;                         /* off at once, not next period */
+  if (duty == 0) { TCCR2A &= (uint8_t)~_BV(COM2A1); PORTB &= (uint8_t)~_BV(PB3); }
+  else TCCR2A |= _BV(COM2A1);
   SREG = sreg;
   if (direction) PORTD |= _BV(PD7); else PORTD &= (uint8_t)~_BV(PD7);
   if (enabled) { PORTD |= _BV(PD6); PORTB |= _BV(PB5); }
@@ -78,19 +86,21 @@ void hal_set_output(uint16_t duty, uint8_t direction, uint8_t enabled) {
 }
 
 uint8_t hal_set_pwm_hz(int32_t hz) {
-  uint8_t wgm, cs;                                  /* fast PWM: WGM21|WGM20; phase-correct: WGM20 */
-  switch (hz) {
-    case 62500: wgm = _BV(WGM21) | _BV(WGM20); cs = _BV(CS20); break;
-    case 31372: wgm = _BV(WGM20); cs = _BV(CS20); break;
-    case 7812:  wgm = _BV(WGM21) | _BV(WGM20); cs = _BV(CS21); break;
-    case 3921:  wgm = _BV(WGM20); cs = _BV(CS21); break;
-    case 976:   wgm = _BV(WGM21) | _BV(WGM20); cs = _BV(CS22); break;
-    case 490:   wgm = _BV(WGM20); cs = _BV(CS22); break;
+  uint8_t cs;
+  switch (hz) {                                     /* 16 MHz / (prescaler * 256) */
+    case 62500: cs = _BV(CS20); break;
+    case 7812:  cs = _BV(CS21); break;
+    case 1953:  cs = _BV(CS21) | _BV(CS20); break;
+    case 976:   cs = _BV(CS22); break;
+    case 488:   cs = _BV(CS22) | _BV(CS20); break;
     default: return 0;
   }
-  TCCR2A = _BV(COM2A1) | wgm;                       /* non-inverting on OC2A */
+  uint8_t sreg = SREG;
+  cli();
+  TCCR2A = (uint8_t)((TCCR2A & _BV(COM2A1)) | _BV(WGM21) | _BV(WGM20));
   TCCR2B = cs;
   TIMSK2 = _BV(TOIE2);
+  SREG = sreg;
   return 1;
 }
 

@@ -16,7 +16,7 @@
 #define DEF_TELEMETRY_HZ 100
 #define DEF_MIN_EDGE_US 200
 #define DEF_MAX_DUTY 65535u
-#define DEF_PWM_HZ 31372            /* phase-correct, no prescaler: above hearing */
+#define DEF_PWM_HZ 62500            /* fast PWM, no prescaler: above hearing */
 #define DEF_MARKERS 1
 #define DEF_OVERSPEED_US 10000      /* one marker: 628 rad/s; set it for your arm */
 

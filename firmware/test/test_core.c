@@ -14,7 +14,7 @@ static int passed, failed;
 static uint16_t out_duty; static uint8_t out_dir, out_en;
 static uint8_t tx[65536]; static size_t tx_len;
 void hal_set_output(uint16_t d, uint8_t dir, uint8_t en) { out_duty = en ? d : 0; out_dir = dir; out_en = en; }
-uint8_t hal_set_pwm_hz(int32_t hz) { return hz == 31372 || hz == 62500 || hz == 7812 || hz == 3921 || hz == 976 || hz == 490; }
+uint8_t hal_set_pwm_hz(int32_t hz) { return hz == 62500 || hz == 7812 || hz == 1953 || hz == 976 || hz == 488; }
 uint8_t hal_uart_write(const uint8_t *b, uint16_t n) {
   if (tx_len + n > sizeof tx) return 0;
   memcpy(tx + tx_len, b, n); tx_len += n; return 1;
@@ -214,7 +214,7 @@ static void test_params_validate_and_telemetry_rate_follows(void) {
   CHECK(s.param.result == RIG_RESULT_OK && core.watchdog_ms == 1000);
   param_set(RIG_PARAM_PWM_HZ, 20000, 0);
   s = drain();
-  CHECK(s.param.result == RIG_RESULT_BAD_ARGUMENT && core.pwm_hz == 31372);
+  CHECK(s.param.result == RIG_RESULT_BAD_ARGUMENT && core.pwm_hz == 62500);
   param_set(RIG_PARAM_TELEMETRY_HZ, 50, 0);
   drain();
   for (uint64_t t = 0; t < MS(1000); t += 200) core_poll(&core, t);   /* poll every 100 us */
