@@ -50,8 +50,8 @@ static void timer1_init(void) {
   TCCR1A = 0;
   TCCR1B = _BV(ICNC1) | _BV(ICES1) | _BV(CS11);   /* noise canceller, rising, /8 */
   TIMSK1 = _BV(ICIE1) | _BV(TOIE1);
-  DDRB &= (uint8_t)~_BV(PB0);
-  PORTB |= _BV(PB0);                               /* pull-up for an open-collector tach */
+  DDRB &= (uint8_t)~_BV(PB0);                      /* input, no pull-up: an open-collector
+                                                      tach needs its own 4.7 k to 5 V */
 }
 
 /* ------------------------------------------------------------------ PWM */

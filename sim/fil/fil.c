@@ -14,7 +14,6 @@
 #include <simavr/sim_elf.h>
 #include <simavr/sim_irq.h>
 #include <simavr/sim_io.h>
-#include <simavr/sim_cycle_timers.h>
 #include <simavr/avr_uart.h>
 #include <simavr/avr_ioport.h>
 #include <simavr/avr_timer.h>
@@ -40,6 +39,7 @@ typedef struct fil {
   uint8_t pin_level;
   avr_cycle_count_t pin_since;
   double pin_high;
+  avr_cycle_count_t burst_limit;  /* simavr's own run_cycle_limit */
 } fil_t;
 
 static int q_put(queue_t *q, uint8_t b) {
@@ -73,18 +73,6 @@ static void on_pwm_pin(avr_irq_t *irq, uint32_t v, void *p) {
   f->pin_level = v ? 1 : 0; f->pin_since = now;
 }
 
-static avr_cycle_count_t on_pin_event(avr_t *avr, avr_cycle_count_t when, void *p) {
-  (void)when; fil_t *f = p;
-  uint32_t i = 0;
-  while (i < f->n_events && f->events[i].when <= avr->cycle) {
-    avr_raise_irq(f->icp_pin, f->events[i].level);
-    i++;
-  }
-  memmove(f->events, f->events + i, (f->n_events - i) * sizeof(pin_event_t));
-  f->n_events -= i;
-  return f->n_events ? f->events[0].when : 0;
-}
-
 fil_t *fil_new(const char *elf_path, uint32_t frequency) {
   elf_firmware_t fw;
   memset(&fw, 0, sizeof fw);
@@ -97,6 +85,7 @@ fil_t *fil_new(const char *elf_path, uint32_t frequency) {
   avr_load_firmware(avr, &fw);
   fil_t *f = calloc(1, sizeof *f);
   f->avr = avr;
+  f->burst_limit = avr->run_cycle_limit ? avr->run_cycle_limit : 1024;
   avr->log = 0;
   uint32_t flags = 0;
   avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
@@ -107,6 +96,7 @@ fil_t *fil_new(const char *elf_path, uint32_t frequency) {
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), on_xon, f);
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), on_xoff, f);
   f->icp_pin = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), IOPORT_IRQ_PIN0);
+  avr_raise_irq(f->icp_pin, 0);     /* the tach output idles low and pulses high */
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_TIMER_GETIRQ('2'), TIMER_IRQ_OUT_PWM0), on_ocr, f);
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), IOPORT_IRQ_PIN3), on_pwm_pin, f);
   return f;
@@ -120,13 +110,32 @@ void fil_free(fil_t *f) {
 
 uint64_t fil_cycle(fil_t *f) { return f->avr->cycle; }
 
-/* Run until the cycle counter reaches `cycle`. Returns the CPU state (see sim_avr.h). */
+/* Run until the cycle counter reaches `cycle`, driving the capture pin at the exact
+ * instruction boundary of each pending event on the way. (Events are applied here rather
+ * than from simavr cycle timers: timers registered shortly ahead were seen firing up to
+ * ~600 cycles late.) Returns the CPU state (see sim_avr.h). */
 int fil_run_until(fil_t *f, uint64_t cycle) {
   int state = f->avr->state;
+  uint32_t done = 0;
   while (f->avr->cycle < cycle) {
+    while (done < f->n_events && f->events[done].when <= f->avr->cycle) {
+      avr_raise_irq(f->icp_pin, f->events[done].level);
+      done++;
+    }
+    /* simavr runs bursts of instructions between timer checks; bound the burst so we
+     * stop at the next pin event and at `cycle` instead of hundreds of cycles past them */
+    uint64_t target = done < f->n_events && f->events[done].when < cycle ? f->events[done].when : cycle;
+    uint64_t left = target > f->avr->cycle ? target - f->avr->cycle : 1;
+    f->avr->run_cycle_limit = left < f->burst_limit ? left : f->burst_limit;
     state = avr_run(f->avr);
     if (state == cpu_Done || state == cpu_Crashed) break;
   }
+  while (done < f->n_events && f->events[done].when <= f->avr->cycle) {
+    avr_raise_irq(f->icp_pin, f->events[done].level);
+    done++;
+  }
+  memmove(f->events, f->events + done, (f->n_events - done) * sizeof(pin_event_t));
+  f->n_events -= done;
   return state;
 }
 
@@ -149,9 +158,6 @@ int fil_pin_event(fil_t *f, uint64_t cycle, int level) {
   f->events[f->n_events].when = cycle;
   f->events[f->n_events].level = (uint8_t)level;
   f->n_events++;
-  avr_cycle_timer_cancel(f->avr, on_pin_event, f);
-  avr_cycle_timer_register(f->avr, f->events[0].when > f->avr->cycle ? f->events[0].when - f->avr->cycle : 1,
-                           on_pin_event, f);
   return 1;
 }
 

@@ -1,0 +1,190 @@
+"""Firmware-in-the-loop: the real rig ELF in simavr, its UART on a pseudo-terminal, its
+tach input fed from the shared plant model driven by the PWM it produces.
+
+Time is simulated and owned here: `step(dt)` advances the MCU and the plant together in
+1 ms slices (lockstep with any outside clock), and `serve()` loops over it either as fast
+as the pty's reader keeps up or throttled to the wall clock. Back-pressure: while the
+reader does not take the bytes already sent, simulated time stands still, so no byte is
+ever dropped.
+"""
+from __future__ import annotations
+
+import ctypes
+import errno
+import os
+import time
+import tty
+from pathlib import Path
+from typing import Protocol
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_ELF = REPO / "firmware" / "build" / "rig.elf"
+LIBFIL = Path(__file__).resolve().parent / "build" / "libfil.so"
+F_CPU = 16_000_000
+CYCLES_PER_TICK = 8                     # Timer1 at F_CPU/8
+CYCLES_PER_SLICE = F_CPU // 1000
+SLICE_S = 1e-3
+LEAD_SLICES = 2                         # the plant runs this far ahead (see _slice)
+OCR2A, PORTD = 0xB3, 0x2B
+PD6_ENABLE, PD7_DIRECTION = 0x40, 0x80
+MAX_BACKLOG = 4096                      # bytes written but not yet read before time stops
+
+
+class FilError(RuntimeError):
+    """Something needed to run the firmware in the loop is missing; says how to get it."""
+
+
+class Plant(Protocol):
+    time_s: float
+
+    def step(self, dt: float, duty: float, direction: int = 0) -> list[float]: ...
+
+
+def _load_lib() -> ctypes.CDLL:
+    if not LIBFIL.exists():
+        raise FilError(f"{LIBFIL} not found: build it with `make -C sim/fil` "
+                       "(needs Debian's simavr and libsimavr-dev)")
+    lib = ctypes.CDLL(str(LIBFIL))
+    p, u64, c_int = ctypes.c_void_p, ctypes.c_uint64, ctypes.c_int
+    lib.fil_new.restype, lib.fil_new.argtypes = p, [ctypes.c_char_p, ctypes.c_uint32]
+    lib.fil_free.argtypes = [p]
+    lib.fil_cycle.restype, lib.fil_cycle.argtypes = u64, [p]
+    lib.fil_run_until.restype, lib.fil_run_until.argtypes = c_int, [p, u64]
+    lib.fil_uart_put.restype, lib.fil_uart_put.argtypes = c_int, [p, ctypes.c_char_p, c_int]
+    lib.fil_uart_get.restype, lib.fil_uart_get.argtypes = c_int, [p, ctypes.c_char_p, c_int]
+    lib.fil_pin_event.restype, lib.fil_pin_event.argtypes = c_int, [p, u64, c_int]
+    dptr = ctypes.POINTER(ctypes.c_double)
+    lib.fil_pwm_mean.argtypes = [p, dptr, dptr]
+    lib.fil_read_data.restype, lib.fil_read_data.argtypes = ctypes.c_uint8, [p, ctypes.c_uint16]
+    return lib
+
+
+class FirmwareInTheLoop:
+    def __init__(self, plant: Plant, elf: str | Path = DEFAULT_ELF, pulse_s: float = 20e-6):
+        elf = Path(elf)
+        if not elf.exists():
+            raise FilError(f"firmware ELF {elf} not found: build it with `make -C firmware` "
+                           "(needs Debian's gcc-avr and avr-libc)")
+        self._lib = _load_lib()
+        self._fil = self._lib.fil_new(str(elf).encode(), F_CPU)
+        if not self._fil:
+            raise FilError(f"simavr could not load {elf}")
+        self.plant = plant
+        self.pulse_s = pulse_s
+        self._buf = ctypes.create_string_buffer(65536)
+        self._out = bytearray()
+        self.duty = 0.0                  # mean OC2A pin level over the last slice
+        self.direction = 0
+        self.edges_fed = 0
+        for _ in range(LEAD_SLICES):
+            self._plant_slice()
+
+    def close(self) -> None:
+        if self._fil:
+            self._lib.fil_free(self._fil)
+            self._fil = None
+
+    # ------------------------------------------------------------------ time
+    @property
+    def time_s(self) -> float:
+        return self._lib.fil_cycle(self._fil) / F_CPU
+
+    def step(self, dt: float) -> None:
+        """Advance MCU and plant together by dt (whole 1 ms slices)."""
+        for _ in range(max(1, int(round(dt / SLICE_S)))):
+            self._slice()
+
+    def _slice(self) -> None:
+        lib, f = self._lib, self._fil
+        end = (int(round(lib.fil_cycle(f) / CYCLES_PER_SLICE)) + 1) * CYCLES_PER_SLICE
+        lib.fil_run_until(f, end)
+        ocr, pin = ctypes.c_double(), ctypes.c_double()
+        lib.fil_pwm_mean(f, ctypes.byref(ocr), ctypes.byref(pin))
+        portd = lib.fil_read_data(f, PORTD)
+        self.duty = pin.value if portd & PD6_ENABLE else 0.0
+        self.direction = 1 if portd & PD7_DIRECTION else 0
+        n = lib.fil_uart_get(f, self._buf, len(self._buf))
+        if n:
+            self._out += self._buf.raw[:n]
+        self._plant_slice()
+
+    def _plant_slice(self) -> None:
+        """The plant computes LEAD_SLICES ahead of the MCU with the PWM of the slice just
+        run: simavr stops a few hundred cycles past a slice's end, so edges computed for
+        the very next slice could already be due (2 ms of transport delay; the motor's
+        time constant is ~0.3 s)."""
+        for t in self.plant.step(SLICE_S, self.duty, self.direction):
+            self.schedule_edge(t)
+
+    def schedule_edge(self, t_s: float) -> None:
+        """A tach pulse whose rising edge is at plant time t_s, placed mid-tick of Timer1
+        so that the capture reads exactly the tick it falls in."""
+        cycle = int(t_s * F_CPU) // CYCLES_PER_TICK * CYCLES_PER_TICK + CYCLES_PER_TICK // 2
+        cycle = max(cycle, self._lib.fil_cycle(self._fil) + 1)
+        self._lib.fil_pin_event(self._fil, cycle, 1)
+        self._lib.fil_pin_event(self._fil, cycle + int(self.pulse_s * F_CPU), 0)
+        self.edges_fed += 1
+
+    # ------------------------------------------------------------------ bytes
+    def write(self, data: bytes) -> None:
+        """Bytes from the PC to the MCU's UART (queued; none are dropped)."""
+        view = memoryview(data)
+        while view:
+            n = self._lib.fil_uart_put(self._fil, bytes(view), len(view))
+            view = view[n:]
+            if view:
+                self._slice()            # the 64 KB queue is full: let the MCU drain it
+
+    def read(self) -> bytes:
+        """Bytes the MCU sent since the last read."""
+        out, self._out = bytes(self._out), bytearray()
+        return out
+
+    def register(self, addr: int) -> int:
+        return self._lib.fil_read_data(self._fil, addr)
+
+    # ------------------------------------------------------------------ serving a pty
+    def serve(self, link: str | Path, realtime: bool = False, stop=None, duration_s: float | None = None) -> None:
+        """Serve the MCU's UART on a new pty, `link` a symlink to it, until `stop()` is
+        true or `duration_s` of simulated time has passed."""
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        link = Path(link)
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to(os.ttyname(slave))
+        pending = bytearray()
+        t_wall0, t_sim0 = time.monotonic(), self.time_s
+        try:
+            while not (stop and stop()) and (duration_s is None or self.time_s - t_sim0 < duration_s):
+                try:
+                    data = os.read(master, 4096)
+                    if data:
+                        self.write(data)
+                except BlockingIOError:
+                    pass
+                except OSError as exc:       # EIO: no reader has the slave open (fine)
+                    if exc.errno != errno.EIO:
+                        raise
+                if pending:
+                    try:
+                        pending = pending[os.write(master, pending):]
+                    except (BlockingIOError, OSError):
+                        pass
+                if len(pending) > MAX_BACKLOG:
+                    time.sleep(0.001)        # the reader is behind: simulated time waits
+                    t_wall0, t_sim0 = time.monotonic(), self.time_s
+                    continue
+                self._slice()
+                pending += self.read()
+                if realtime:
+                    ahead = (self.time_s - t_sim0) - (time.monotonic() - t_wall0)
+                    if ahead > 0.002:
+                        time.sleep(ahead)
+                    elif ahead < -0.1:       # fell behind (slow machine): re-anchor
+                        t_wall0, t_sim0 = time.monotonic(), self.time_s
+        finally:
+            link.unlink(missing_ok=True)
+            os.close(master)
+            os.close(slave)

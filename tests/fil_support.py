@@ -1,0 +1,110 @@
+"""Helpers for firmware-in-the-loop tests: build once, serve the real ELF on a pty from a
+thread, and talk to it through the pty with pyserial and the generated dialect."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import serial
+
+from rigd.link import rigd_mavlink as mav
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def build_firmware_and_harness() -> str:
+    out = subprocess.run(["make", "-C", str(ROOT / "firmware"), f"PYTHON={sys.executable}"],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    lib = subprocess.run(["make", "-C", str(ROOT / "sim" / "fil")], capture_output=True, text=True)
+    assert lib.returncode == 0, lib.stdout + lib.stderr
+    return out.stdout
+
+
+class ScriptedPlant:
+    """A plant that emits tach edges at given times and records the duty it is fed."""
+
+    def __init__(self, edge_times=()):
+        self.time_s = 0.0
+        self.edges = sorted(edge_times)
+        self.duty_log: list[tuple[float, float, int]] = []
+
+    def step(self, dt, duty, direction=0):
+        t0, t1 = self.time_s, self.time_s + dt
+        out = [t for t in self.edges if t0 <= t < t1]
+        self.duty_log.append((t0, duty, direction))
+        self.time_s = t1
+        return out
+
+
+class ServedFirmware:
+    """The harness serving a pty in a background thread, in real time."""
+
+    def __init__(self, plant, link: Path):
+        from sim.fil.harness import FirmwareInTheLoop
+        self.fil = FirmwareInTheLoop(plant)
+        self.link = link
+        self._stop = False
+        self.thread = threading.Thread(target=self.fil.serve, args=(link,),
+                                       kwargs=dict(realtime=True, stop=lambda: self._stop), daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 5
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    def close(self):
+        self._stop = True
+        self.thread.join(5)
+        self.fil.close()
+
+
+class RigPort:
+    """The PC side, minimal: send frames, collect what comes back."""
+
+    def __init__(self, path: Path):
+        self.port = serial.Serial(str(path), 250000, timeout=0)
+        self.mav = mav.MAVLink(None, srcSystem=255, srcComponent=0)
+        self.mav.robust_parsing = True
+        self.seq = 0
+        self.received: list = []
+
+    def send(self, msg) -> None:
+        self.port.write(msg.pack(self.mav))
+
+    def command(self, cmd: int, duty: int = 0, direction: int = 0) -> int:
+        self.seq += 1
+        self.send(self.mav.rig_command_encode(duty, self.seq, cmd, direction))
+        return self.seq
+
+    def pump(self, seconds: float, keepalive: bool = False) -> list:
+        """Read for `seconds` of wall time (sending keepalives every 50 ms if asked)."""
+        got = []
+        end = time.monotonic() + seconds
+        next_keep = 0.0
+        while time.monotonic() < end:
+            if keepalive and time.monotonic() >= next_keep:
+                self.command(mav.RIG_CMD_KEEPALIVE)
+                next_keep = time.monotonic() + 0.05
+            data = self.port.read(4096)
+            if data:
+                got += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+            time.sleep(0.005)
+        self.received += got
+        return got
+
+    def wait_for(self, kind: str, pred=lambda m: True, timeout: float = 2.0, keepalive=False):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for m in self.pump(0.02, keepalive):
+                if m.get_type() == kind and pred(m):
+                    return m
+        raise AssertionError(f"no {kind} within {timeout} s")
+
+    def telemetry(self, msgs=None) -> list:
+        return [m for m in (msgs if msgs is not None else self.received) if m.get_type() == "RIG_TELEMETRY"]
+
+    def close(self):
+        self.port.close()
