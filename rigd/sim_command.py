@@ -13,27 +13,55 @@ def add_parser(sub) -> None:
     p.add_argument("--fil", action="store_true",
                    help="run the real firmware ELF in simavr (firmware-in-the-loop)")
     p.add_argument("--elf", help="firmware ELF for --fil (default: firmware/build/rig.elf)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="garbage=RATE, drop=RATE, unplug=AT_S:FOR_S, tach-dropout=AT_S:FOR_S, "
+                        "stall=AT_S:FOR_S, sag=AT_S:FOR_S:VOLTS (device time; repeatable)")
     p.add_argument("--realtime", action="store_true",
                    help="throttle simulated time to the wall clock (default: as fast as the reader reads)")
     p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    p.add_argument("--firmware-version", default=None, metavar="X.Y.Z",
+                   help="virtual rig only: the version its HEARTBEAT claims (to test refusal)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the fault and noise generators")
     p.set_defaults(func=cmd_sim)
 
 
 def cmd_sim(args) -> int:
-    if not args.fil:
-        raise ConfigError("rigd sim: the virtual rig (without --fil) is not built yet; use --fil")
-    from sim.fil.harness import DEFAULT_ELF, FilError, FirmwareInTheLoop
+    from sim.faults import Faults
     from sim.plant import MotorPlant
+    from sim.pty_server import serve_pty
     try:
-        fil = FirmwareInTheLoop(MotorPlant(), args.elf or DEFAULT_ELF)
-    except FilError as exc:
+        faults = Faults.parse(args.fault, seed=args.seed)
+    except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    if args.fil:
+        from sim.fil.harness import DEFAULT_ELF, FilError, FirmwareInTheLoop
+        if args.firmware_version:
+            raise ConfigError("--firmware-version: only the virtual rig can pretend; the ELF says its own")
+        try:
+            device = FirmwareInTheLoop(MotorPlant(), args.elf or DEFAULT_ELF, faults=faults)
+        except FilError as exc:
+            raise ConfigError(str(exc)) from None
+        what = "firmware in the loop"
+    else:
+        from sim.virtual_rig import FIRMWARE_VERSION, VirtualRig
+        version = FIRMWARE_VERSION
+        if args.firmware_version:
+            try:
+                version = tuple(int(x) for x in args.firmware_version.split("."))
+                assert len(version) == 3 and all(0 <= v < 256 for v in version)
+            except (ValueError, AssertionError):
+                raise ConfigError(f"--firmware-version {args.firmware_version}: expected X.Y.Z") from None
+        device = VirtualRig(MotorPlant(), faults=faults, firmware_version=version)
+        what = "virtual rig"
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     signal.signal(signal.SIGINT, lambda *_: stopping.append(1))
-    print(f"rigd sim: firmware in the loop on {args.link}", file=sys.stderr, flush=True)
+    print(f"rigd sim: {what} on {args.link}", file=sys.stderr, flush=True)
     try:
-        fil.serve(args.link, realtime=args.realtime, stop=lambda: bool(stopping), duration_s=args.duration)
+        serve_pty(device, args.link, realtime=args.realtime, stop=lambda: bool(stopping),
+                  duration_s=args.duration, faults=faults)
     finally:
-        fil.close()
+        close = getattr(device, "close", None)
+        if close:
+            close()
     return 0

@@ -17,6 +17,7 @@ Inductance (2 mH) and inertia (rotor + arm, 2e-3 kg m^2) are typical of the clas
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -35,8 +36,14 @@ class MotorParams:
 
 @dataclass
 class TachParams:
+    """An optical tach reading reflective markers on the arm."""
     markers_per_rev: int = 1
     pulse_s: float = 20e-6            # width of each pulse (rising edge is the event)
+    marker_error_rad: float = 0.0     # std. dev. of each marker's fixed placement error
+    jitter_s: float = 0.0             # std. dev. of each edge's timing noise
+    miss_prob: float = 0.0            # chance an edge is not seen
+    spurious_hz: float = 0.0          # rate of edges from nothing (reflections)
+    seed: int = 7
 
 
 @dataclass
@@ -53,8 +60,23 @@ class MotorPlant:
     omega_rad_s: float = 0.0
     current_a: float = 0.0
 
-    def step(self, dt: float, duty: float, direction: int = 0, supply_v: float | None = None) -> list[float]:
-        """Advance by dt with the PWM's mean duty (0..1); returns rising-edge times."""
+    def __post_init__(self):
+        self._rng = random.Random(self.tach.seed)
+        n = self.tach.markers_per_rev
+        self._marker_offsets = [self._rng.gauss(0.0, self.tach.marker_error_rad) if self.tach.marker_error_rad else 0.0
+                                for _ in range(n)]
+
+    def step(self, dt: float, duty: float, direction: int = 0, supply_v: float | None = None,
+             stalled: bool = False) -> list[float]:
+        """Advance by dt with the PWM's mean duty (0..1); returns rising-edge times.
+        `stalled` locks the rotor (a jam); `supply_v` overrides the supply (a sag)."""
+        if stalled:
+            m = self.motor
+            volts = (m.supply_v if supply_v is None else supply_v) * min(max(duty, 0.0), 1.0)
+            self.current_a = (-volts if direction else volts) / m.resistance_ohm
+            self.omega_rad_s = 0.0
+            self.time_s += dt
+            return self._noise([], dt)
         m = self.motor
         volts = (m.supply_v if supply_v is None else supply_v) * min(max(duty, 0.0), 1.0)
         if direction:
@@ -79,21 +101,35 @@ class MotorPlant:
         theta1 = theta0 + 0.5 * (w0 + w1) * dt
         edges = self._edges(theta0, theta1, w0, w1, dt)
         self.angle_rad, self.omega_rad_s = theta1, w1
+        edges = self._noise(edges, dt)
         self.time_s += dt
         return edges
 
+    def _noise(self, edges: list[float], dt: float) -> list[float]:
+        t = self.tach
+        rng = self._rng
+        if t.jitter_s:
+            edges = [e + rng.gauss(0.0, t.jitter_s) for e in edges]
+        if t.miss_prob:
+            edges = [e for e in edges if rng.random() >= t.miss_prob]
+        if t.spurious_hz and rng.random() < t.spurious_hz * dt:
+            edges.append(self.time_s + rng.random() * dt)
+        return sorted(edges)
+
     def _edges(self, th0: float, th1: float, w0: float, w1: float, dt: float) -> list[float]:
         """Times at which a marker passes the sensor (angle crosses k * 2 pi / markers)."""
-        pitch = 2 * math.pi / self.tach.markers_per_rev
+        n = self.tach.markers_per_rev
+        pitch = 2 * math.pi / n
         lo, hi = sorted((th0, th1))
-        first = math.floor(lo / pitch) + 1
-        last = math.floor(hi / pitch)
-        if last < first:
-            return []
+        first = math.floor(lo / pitch)
+        last = math.floor(hi / pitch) + 1
         out = []
         a = 0.5 * (w1 - w0) / dt                         # theta(s) = th0 + w0 s + a s^2
         for k in range(first, last + 1):
-            target = k * pitch - th0
+            mark = k * pitch + self._marker_offsets[k % n]
+            if not lo < mark <= hi:
+                continue
+            target = mark - th0
             if abs(a) < 1e-12:
                 s = target / w0
             else:

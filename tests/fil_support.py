@@ -32,7 +32,7 @@ class ScriptedPlant:
         self.edges = sorted(edge_times)
         self.duty_log: list[tuple[float, float, int]] = []
 
-    def step(self, dt, duty, direction=0):
+    def step(self, dt, duty, direction=0, supply_v=None, stalled=False):
         t0, t1 = self.time_s, self.time_s + dt
         out = [t for t in self.edges if t0 <= t < t1]
         self.duty_log.append((t0, duty, direction))
@@ -48,7 +48,8 @@ class ServedFirmware:
         self.fil = FirmwareInTheLoop(plant)
         self.link = link
         self._stop = False
-        self.thread = threading.Thread(target=self.fil.serve, args=(link,),
+        from sim.pty_server import serve_pty
+        self.thread = threading.Thread(target=serve_pty, args=(self.fil, link),
                                        kwargs=dict(realtime=True, stop=lambda: self._stop), daemon=True)
         self.thread.start()
         deadline = time.monotonic() + 5

@@ -2,20 +2,15 @@
 tach input fed from the shared plant model driven by the PWM it produces.
 
 Time is simulated and owned here: `step(dt)` advances the MCU and the plant together in
-1 ms slices (lockstep with any outside clock), and `serve()` loops over it either as fast
-as the pty's reader keeps up or throttled to the wall clock. Back-pressure: while the
-reader does not take the bytes already sent, simulated time stands still, so no byte is
-ever dropped.
+1 ms slices (lockstep with any outside clock); sim.pty_server serves it on a pty.
 """
 from __future__ import annotations
 
 import ctypes
-import errno
-import os
-import time
-import tty
 from pathlib import Path
 from typing import Protocol
+
+from sim.faults import Faults
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_ELF = REPO / "firmware" / "build" / "rig.elf"
@@ -27,7 +22,6 @@ SLICE_S = 1e-3
 LEAD_SLICES = 2                         # the plant runs this far ahead (see _slice)
 OCR2A, PORTD = 0xB3, 0x2B
 PD6_ENABLE, PD7_DIRECTION = 0x40, 0x80
-MAX_BACKLOG = 4096                      # bytes written but not yet read before time stops
 
 
 class FilError(RuntimeError):
@@ -37,7 +31,8 @@ class FilError(RuntimeError):
 class Plant(Protocol):
     time_s: float
 
-    def step(self, dt: float, duty: float, direction: int = 0) -> list[float]: ...
+    def step(self, dt: float, duty: float, direction: int = 0, supply_v: float | None = None,
+             stalled: bool = False) -> list[float]: ...
 
 
 def _load_lib() -> ctypes.CDLL:
@@ -60,7 +55,8 @@ def _load_lib() -> ctypes.CDLL:
 
 
 class FirmwareInTheLoop:
-    def __init__(self, plant: Plant, elf: str | Path = DEFAULT_ELF, pulse_s: float = 20e-6):
+    def __init__(self, plant: Plant, elf: str | Path = DEFAULT_ELF, pulse_s: float = 20e-6,
+                 faults: Faults | None = None):
         elf = Path(elf)
         if not elf.exists():
             raise FilError(f"firmware ELF {elf} not found: build it with `make -C firmware` "
@@ -70,6 +66,7 @@ class FirmwareInTheLoop:
         if not self._fil:
             raise FilError(f"simavr could not load {elf}")
         self.plant = plant
+        self.faults = faults or Faults()
         self.pulse_s = pulse_s
         self._buf = ctypes.create_string_buffer(65536)
         self._out = bytearray()
@@ -113,8 +110,13 @@ class FirmwareInTheLoop:
         run: simavr stops a few hundred cycles past a slice's end, so edges computed for
         the very next slice could already be due (2 ms of transport delay; the motor's
         time constant is ~0.3 s)."""
-        for t in self.plant.step(SLICE_S, self.duty, self.direction):
-            self.schedule_edge(t)
+        t0 = self.plant.time_s
+        f = self.faults
+        edges = self.plant.step(SLICE_S, self.duty, self.direction, supply_v=f.supply(t0, 12.0),
+                                stalled=f.stalled(t0))
+        for t in edges:
+            if not f.tach_lost(t):
+                self.schedule_edge(t)
 
     def schedule_edge(self, t_s: float) -> None:
         """A tach pulse whose rising edge is at plant time t_s, placed mid-tick of Timer1
@@ -143,48 +145,6 @@ class FirmwareInTheLoop:
     def register(self, addr: int) -> int:
         return self._lib.fil_read_data(self._fil, addr)
 
-    # ------------------------------------------------------------------ serving a pty
-    def serve(self, link: str | Path, realtime: bool = False, stop=None, duration_s: float | None = None) -> None:
-        """Serve the MCU's UART on a new pty, `link` a symlink to it, until `stop()` is
-        true or `duration_s` of simulated time has passed."""
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        os.set_blocking(master, False)
-        link = Path(link)
-        if link.is_symlink() or link.exists():
-            link.unlink()
-        link.symlink_to(os.ttyname(slave))
-        pending = bytearray()
-        t_wall0, t_sim0 = time.monotonic(), self.time_s
-        try:
-            while not (stop and stop()) and (duration_s is None or self.time_s - t_sim0 < duration_s):
-                try:
-                    data = os.read(master, 4096)
-                    if data:
-                        self.write(data)
-                except BlockingIOError:
-                    pass
-                except OSError as exc:       # EIO: no reader has the slave open (fine)
-                    if exc.errno != errno.EIO:
-                        raise
-                if pending:
-                    try:
-                        pending = pending[os.write(master, pending):]
-                    except (BlockingIOError, OSError):
-                        pass
-                if len(pending) > MAX_BACKLOG:
-                    time.sleep(0.001)        # the reader is behind: simulated time waits
-                    t_wall0, t_sim0 = time.monotonic(), self.time_s
-                    continue
-                self._slice()
-                pending += self.read()
-                if realtime:
-                    ahead = (self.time_s - t_sim0) - (time.monotonic() - t_wall0)
-                    if ahead > 0.002:
-                        time.sleep(ahead)
-                    elif ahead < -0.1:       # fell behind (slow machine): re-anchor
-                        t_wall0, t_sim0 = time.monotonic(), self.time_s
-        finally:
-            link.unlink(missing_ok=True)
-            os.close(master)
-            os.close(slave)
+    def slice(self) -> None:
+        """One 1 ms slice (the device interface of sim.pty_server)."""
+        self._slice()

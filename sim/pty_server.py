@@ -1,0 +1,85 @@
+"""Serve a simulated device's UART on a pseudo-terminal, as a USB serial port would.
+
+A device has `time_s`, `slice()` (advance one 1 ms slice), `write(bytes)` (PC -> device)
+and `read() -> bytes` (device -> PC). Time is the device's: free-running it advances as fast
+as the pty's reader takes the bytes (back-pressure: while more than MAX_BACKLOG bytes wait,
+time stands still, so nothing is dropped), or throttled to the wall clock. An unplug fault
+closes the pty and removes the link, then makes a new pty behind the same link.
+"""
+from __future__ import annotations
+
+import errno
+import os
+import time
+import tty
+from pathlib import Path
+
+from sim.faults import Faults
+
+MAX_BACKLOG = 4096
+
+
+class _Pty:
+    def __init__(self, link: Path):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to(os.ttyname(self.slave))
+        self.link = link
+
+    def close(self) -> None:
+        self.link.unlink(missing_ok=True)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def serve_pty(device, link: str | Path, realtime: bool = False, stop=None,
+              duration_s: float | None = None, faults: Faults | None = None) -> None:
+    link = Path(link)
+    faults = faults or Faults()
+    pty: _Pty | None = _Pty(link)
+    pending = bytearray()
+    t_wall0, t_sim0 = time.monotonic(), device.time_s
+    start = device.time_s
+    try:
+        while not (stop and stop()) and (duration_s is None or device.time_s - start < duration_s):
+            if faults.unplugged(device.time_s):
+                if pty is not None:               # the cable is pulled: bytes in flight are lost
+                    pty.close()
+                    pty, pending = None, bytearray()
+            elif pty is None:
+                pty = _Pty(link)
+            if pty is not None:
+                try:
+                    data = os.read(pty.master, 4096)
+                    if data:
+                        device.write(faults.corrupt(data))
+                except BlockingIOError:
+                    pass
+                except OSError as exc:            # EIO: nobody has the port open (fine)
+                    if exc.errno != errno.EIO:
+                        raise
+                if pending:
+                    try:
+                        pending = pending[os.write(pty.master, pending):]
+                    except (BlockingIOError, OSError):
+                        pass
+                if len(pending) > MAX_BACKLOG:
+                    time.sleep(0.001)             # the reader is behind: device time waits
+                    t_wall0, t_sim0 = time.monotonic(), device.time_s
+                    continue
+            device.slice()
+            out = device.read()
+            if pty is not None:
+                pending += faults.corrupt(out)
+            if realtime:
+                ahead = (device.time_s - t_sim0) - (time.monotonic() - t_wall0)
+                if ahead > 0.002:
+                    time.sleep(ahead)
+                elif ahead < -0.1:                # fell behind (slow machine): re-anchor
+                    t_wall0, t_sim0 = time.monotonic(), device.time_s
+    finally:
+        if pty is not None:
+            pty.close()

@@ -1,0 +1,247 @@
+"""The virtual rig: a stand-in for the MCU that speaks the dialect exactly as the firmware
+does (firmware/src/core.c), written independently so that one conformance suite run
+against both finds where either is wrong. Same plant as firmware-in-the-loop.
+
+Timing follows the real part: 1 ms slices, a 250 kbaud UART (25 bytes per ms each way),
+a 128-byte transmit buffer (a telemetry frame that does not fit is dropped and flagged),
+0.5 us tach ticks, the same watchdog ramp.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rigd.link import rigd_mavlink as mav
+from sim.faults import Faults
+
+FIRMWARE_VERSION = (0, 1, 0)          # the firmware this stands in for (rig_config.h)
+SLICE_S = 1e-3
+TICKS_PER_S = 2_000_000
+UART_BYTES_PER_SLICE = 25             # 250 kbaud, 10 bits a byte
+TX_BUFFER = 127                       # the firmware's 128-byte ring holds 127
+FAILSAFE_RAMP_MS = 100
+PWM_HZ = (62500, 7812, 1953, 976, 488)
+
+
+@dataclass
+class Params:
+    watchdog_ms: int = 250
+    telemetry_hz: int = 100
+    min_edge_us: int = 200
+    max_duty: int = 65535
+    pwm_hz: int = 62500
+    markers: int = 1
+    overspeed_us: int = 10000
+
+
+class VirtualRig:
+    def __init__(self, plant, faults: Faults | None = None, firmware_version=FIRMWARE_VERSION,
+                 dialect_version: int = mav.RIG_DIALECT_VERSION_CURRENT):
+        self.plant = plant
+        self.faults = faults or Faults()
+        self.version = (dialect_version << 24) | (firmware_version[0] << 16) | \
+                       (firmware_version[1] << 8) | firmware_version[2]
+        self.p = Params()
+        self.ticks = 0
+        self.state = mav.RIG_STATE_DISARMED
+        self.faults_bits = 0
+        self.direction = 0
+        self.duty = 0
+        self.last_cmd_seq = 0
+        self.last_cmd_ticks = 0
+        self.ramp_ticks = 0
+        self.have_edge = False
+        self.last_edge_ticks = 0
+        self.edge_count = 0
+        self.period_ticks = 0
+        self.rejected = 0
+        self.bad_frames = 0
+        self.next_telemetry = 0
+        self.next_heartbeat = 0
+        self._tx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        self._rx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        self._rx.robust_parsing = True
+        self._rx_queue = bytearray()
+        self._tx_buffer = bytearray()
+        self._out = bytearray()
+
+    # ---------------------------------------------------------------- device interface
+    @property
+    def time_s(self) -> float:
+        return self.ticks / TICKS_PER_S
+
+    def write(self, data: bytes) -> None:
+        self._rx_queue += data
+
+    def read(self) -> bytes:
+        out, self._out = bytes(self._out), bytearray()
+        return out
+
+    def step(self, dt: float) -> None:
+        for _ in range(max(1, int(round(dt / SLICE_S)))):
+            self.slice()
+
+    def slice(self) -> None:
+        t0 = self.time_s
+        f = self.faults
+        duty = self.duty / 65535 if self.state == mav.RIG_STATE_ARMED else 0.0
+        edges = self.plant.step(SLICE_S, duty, self.direction, supply_v=f.supply(t0, 12.0),
+                                stalled=f.stalled(t0))
+        for t in edges:
+            if not f.tach_lost(t):
+                self._edge(int(t * TICKS_PER_S))
+        self.ticks += int(SLICE_S * TICKS_PER_S)
+        now = self.ticks
+        rx, self._rx_queue = self._rx_queue[:UART_BYTES_PER_SLICE], self._rx_queue[UART_BYTES_PER_SLICE:]
+        for m in self._rx.parse_buffer(bytes(rx)) or []:
+            self._handle(m, now)
+        self._poll(now)
+        sent = self._tx_buffer[:UART_BYTES_PER_SLICE]
+        self._tx_buffer = self._tx_buffer[UART_BYTES_PER_SLICE:]
+        self._out += sent
+
+    # ---------------------------------------------------------------- the MCU's behaviour
+    def _edge(self, ticks: int) -> None:
+        if self.have_edge:
+            dt = ticks - self.last_edge_ticks
+            if dt < self.p.min_edge_us * 2:
+                self.rejected = (self.rejected + 1) & 0xFFFF
+                return
+            self.period_ticks = min(dt, 0xFFFFFFFF)
+            if (self.state == mav.RIG_STATE_ARMED and self.p.overspeed_us and
+                    self.period_ticks < self.p.overspeed_us * 2):
+                self.faults_bits |= mav.RIG_FAULT_OVERSPEED
+                self._stop(mav.RIG_STATE_DISARMED)
+        self.have_edge = True
+        self.last_edge_ticks = ticks
+        self.edge_count += 1
+
+    def _stop(self, state: int) -> None:
+        self.duty = 0
+        self.state = state
+
+    def _send(self, msg) -> bool:
+        frame = msg.pack(self._tx)
+        if len(self._tx_buffer) + len(frame) > TX_BUFFER:
+            return False
+        self._tx_buffer += frame
+        return True
+
+    def _command(self, c) -> int:
+        R, S = mav, self.state
+        if c.command == R.RIG_CMD_KEEPALIVE:
+            return R.RIG_RESULT_OK
+        if c.command == R.RIG_CMD_SET_DUTY:
+            if S == R.RIG_STATE_ESTOP:
+                return R.RIG_RESULT_DENIED_ESTOP
+            if S != R.RIG_STATE_ARMED:
+                return R.RIG_RESULT_DENIED_DISARMED
+            if c.direction > 1:
+                return R.RIG_RESULT_BAD_ARGUMENT
+            self.direction = c.direction
+            self.duty = min(c.duty, self.p.max_duty)
+            return R.RIG_RESULT_OK
+        if c.command == R.RIG_CMD_ARM:
+            if S == R.RIG_STATE_ESTOP:
+                return R.RIG_RESULT_DENIED_ESTOP
+            self.faults_bits &= ~(R.RIG_FAULT_FAILSAFE | R.RIG_FAULT_OVERSPEED)
+            self.duty = 0
+            self.state = R.RIG_STATE_ARMED
+            return R.RIG_RESULT_OK
+        if c.command == R.RIG_CMD_DISARM:
+            if S != R.RIG_STATE_ESTOP:
+                self._stop(R.RIG_STATE_DISARMED)
+            return R.RIG_RESULT_OK
+        if c.command == R.RIG_CMD_ESTOP:
+            self.faults_bits |= R.RIG_FAULT_ESTOP
+            self._stop(R.RIG_STATE_ESTOP)
+            return R.RIG_RESULT_OK
+        if c.command == R.RIG_CMD_CLEAR_ESTOP:
+            if S == R.RIG_STATE_ESTOP:
+                self.faults_bits &= ~R.RIG_FAULT_ESTOP
+                self._stop(R.RIG_STATE_DISARMED)
+            return R.RIG_RESULT_OK
+        return R.RIG_RESULT_UNKNOWN
+
+    _LIMITS = {mav.RIG_PARAM_WATCHDOG_MS: ("watchdog_ms", 20, 5000),
+               mav.RIG_PARAM_TELEMETRY_HZ: ("telemetry_hz", 1, 200),
+               mav.RIG_PARAM_MIN_EDGE_US: ("min_edge_us", 0, 60000),
+               mav.RIG_PARAM_MAX_DUTY: ("max_duty", 0, 65535),
+               mav.RIG_PARAM_MARKERS_PER_REV: ("markers", 1, 64),
+               mav.RIG_PARAM_OVERSPEED_US: ("overspeed_us", 0, 60000)}
+
+    def _param_value(self, p: int) -> int:
+        if p == mav.RIG_PARAM_PWM_HZ:
+            return self.p.pwm_hz
+        if p == mav.RIG_PARAM_STACK_FREE:
+            return 1301                      # as measured on the firmware
+        if p in self._LIMITS:
+            return getattr(self.p, self._LIMITS[p][0])
+        return -1
+
+    def _param_set(self, p: int, v: int) -> int:
+        if p == mav.RIG_PARAM_PWM_HZ:
+            if v not in PWM_HZ:
+                return mav.RIG_RESULT_BAD_ARGUMENT
+            self.p.pwm_hz = v
+            return mav.RIG_RESULT_OK
+        if p == mav.RIG_PARAM_STACK_FREE:
+            return mav.RIG_RESULT_BAD_ARGUMENT
+        if p not in self._LIMITS:
+            return mav.RIG_RESULT_UNKNOWN
+        name, lo, hi = self._LIMITS[p]
+        if not lo <= v <= hi:
+            return mav.RIG_RESULT_BAD_ARGUMENT
+        setattr(self.p, name, v)
+        if p == mav.RIG_PARAM_MAX_DUTY:
+            self.duty = min(self.duty, v)
+        return mav.RIG_RESULT_OK
+
+    def _handle(self, m, now: int) -> None:
+        kind = m.get_type()
+        if kind == "BAD_DATA":
+            if "CRC" in m.reason or "unknown" in m.reason.lower():
+                self.bad_frames = (self.bad_frames + 1) & 0xFFFF
+            return
+        if kind == "RIG_COMMAND":
+            self.last_cmd_ticks = now
+            self.last_cmd_seq = m.seq
+            result = self._command(m)
+            self._send(self._tx.rig_ack_encode(m.seq, m.command, result))
+        elif kind == "RIG_PARAM_SET":
+            result = self._param_set(m.param, m.value)
+            self._send(self._tx.rig_param_value_encode(self._param_value(m.param), m.param, result))
+        elif kind == "RIG_PARAM_GET":
+            v = self._param_value(m.param)
+            self._send(self._tx.rig_param_value_encode(
+                v, m.param, mav.RIG_RESULT_UNKNOWN if v < 0 else mav.RIG_RESULT_OK))
+
+    def _poll(self, now: int) -> None:
+        wd = self.p.watchdog_ms * 2000
+        if self.state == mav.RIG_STATE_ARMED and now - self.last_cmd_ticks > wd:
+            if not self.faults_bits & mav.RIG_FAULT_FAILSAFE:
+                self.faults_bits |= mav.RIG_FAULT_FAILSAFE
+                self.ramp_ticks = self.last_cmd_ticks + wd
+            while now - self.ramp_ticks >= 2000:
+                self.ramp_ticks += 2000
+                self.duty = max(self.duty - 65535 // FAILSAFE_RAMP_MS, 0)
+            if self.duty == 0:
+                self.state = mav.RIG_STATE_DISARMED
+        period = (1_000_000 // self.p.telemetry_hz) * 2
+        if now >= self.next_telemetry:
+            ok = self._send(self._tx.rig_telemetry_encode(
+                now // 2, self.last_edge_ticks, self.edge_count & 0xFFFFFFFF, self.period_ticks,
+                self.duty, self.last_cmd_seq, self.rejected, self.bad_frames, self.state,
+                self.faults_bits, self.direction))
+            self.faults_bits = (self.faults_bits & ~mav.RIG_FAULT_TX_OVERFLOW) if ok else \
+                (self.faults_bits | mav.RIG_FAULT_TX_OVERFLOW)
+            self.next_telemetry += period
+            if now >= self.next_telemetry:
+                self.next_telemetry = now + period
+        if now >= self.next_heartbeat:
+            status = {mav.RIG_STATE_ESTOP: mav.MAV_STATE_EMERGENCY,
+                      mav.RIG_STATE_ARMED: mav.MAV_STATE_ACTIVE}.get(self.state, mav.MAV_STATE_STANDBY)
+            self._send(self._tx.heartbeat_encode(mav.MAV_TYPE_GENERIC, mav.MAV_AUTOPILOT_INVALID, 0,
+                                                 self.version, status))
+            self.next_heartbeat += 2_000_000
+            if now >= self.next_heartbeat:
+                self.next_heartbeat = now + 2_000_000
