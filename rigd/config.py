@@ -137,6 +137,21 @@ class TwinConfig(Strict):
         return self.tether.linear_mass * self.link_length
 
 
+class LinkConfig(Strict):
+    """The serial link to the rig's MCU (or a simulated one)."""
+    port: str = Field("/dev/ttyACM0", description="device path or pyserial URL (socket://, loop://)")
+    baud: int = Field(250000, gt=0)
+    heartbeat_timeout_s: float = Field(3.0, gt=0, description="wait this long for the first HEARTBEAT")
+    ack_timeout_s: float = Field(0.1, gt=0, description="per try")
+    retries: int = Field(3, ge=1, description="tries per command before reporting failure")
+    reconnect_min_s: float = Field(0.05, gt=0)
+    reconnect_max_s: float = Field(0.4, gt=0, description="backoff cap: a returning device is found this fast")
+    firmware_major: int = Field(0, ge=0, description="accepted firmware major version")
+    firmware_min_minor: int = Field(1, ge=0, description="oldest accepted minor version")
+    dialect_version: int = Field(1, ge=1, description="HEARTBEAT custom_mode bits 24-31")
+    tlog: str | None = Field(None, description="write all traffic to this .tlog")
+
+
 # ---------------------------------------------------------------- loading and overrides
 
 def _convert_units(raw: dict, model: type[BaseModel], factors: dict[str, str], where: str) -> dict:

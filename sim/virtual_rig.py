@@ -123,6 +123,7 @@ class VirtualRig:
         frame = msg.pack(self._tx)
         if len(self._tx_buffer) + len(frame) > TX_BUFFER:
             return False
+        self._tx.seq = (self._tx.seq + 1) % 256      # pack() does not advance it
         self._tx_buffer += frame
         return True
 
@@ -198,8 +199,8 @@ class VirtualRig:
 
     def _handle(self, m, now: int) -> None:
         kind = m.get_type()
-        if kind == "BAD_DATA":
-            if "CRC" in m.reason or "unknown" in m.reason.lower():
+        if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):   # bad CRC or unknown id
+            if kind != "BAD_DATA" or "CRC" in m.reason or "unknown" in m.reason.lower():
                 self.bad_frames = (self.bad_frames + 1) & 0xFFFF
             return
         if kind == "RIG_COMMAND":

@@ -1,0 +1,262 @@
+"""The PC side of the serial link: find the firmware, decode telemetry, send commands with
+sequence numbers and acknowledgements, keep statistics, log everything, and reconnect.
+
+One reader thread owns the port; commands wait on a condition for their ack. A vanished
+port (a USB unplug) is reopened with exponential backoff; bytes that do not decode are
+counted and skipped, never fatal.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+import serial
+
+from rigd.config import LinkConfig
+from rigd.link import rigd_mavlink as mav
+from rigd.link.tlog import TlogWriter
+
+HOST_SYSID, HOST_COMPID = 255, 190
+
+
+class LinkError(RuntimeError):
+    """The rig did not answer as it must; the message says what and what to check."""
+
+
+class FirmwareMismatch(LinkError):
+    pass
+
+
+def version_text(custom_mode: int) -> str:
+    return f"{(custom_mode >> 16) & 0xFF}.{(custom_mode >> 8) & 0xFF}.{custom_mode & 0xFF}"
+
+
+@dataclass
+class LinkStats:
+    frames: int = 0
+    bad_crc: int = 0
+    seq_gaps: int = 0
+    reconnects: int = 0
+    commands: int = 0
+    retries: int = 0
+    failed_commands: int = 0
+    latency_s: deque = field(default_factory=lambda: deque(maxlen=200))
+    telemetry_times_us: deque = field(default_factory=lambda: deque(maxlen=2000))
+
+    def telemetry_hz(self) -> float:
+        """Frames per second of MCU time over the recent window."""
+        t = list(self.telemetry_times_us)
+        if len(t) < 2 or t[-1] <= t[0]:
+            return 0.0
+        return (len(t) - 1) / ((t[-1] - t[0]) / 1e6)
+
+
+class RigLink:
+    def __init__(self, cfg: LinkConfig, on_telemetry: Callable | None = None):
+        self.cfg = cfg
+        self.on_telemetry = on_telemetry
+        self.stats = LinkStats()
+        self.telemetry = None               # the latest RIG_TELEMETRY
+        self.heartbeat = None
+        self.firmware_version: str | None = None
+        self._mav = mav.MAVLink(None, srcSystem=HOST_SYSID, srcComponent=HOST_COMPID)
+        self._mav.robust_parsing = True
+        self._port: serial.SerialBase | None = None
+        self._tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
+        self._lock = threading.Condition()
+        self._acks: dict[int, object] = {}
+        self._params: dict[int, object] = {}
+        self._seq = 0
+        self._last_rx_seq: int | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._write_lock = threading.Lock()
+
+    # ---------------------------------------------------------------- lifecycle
+    def open(self) -> "RigLink":
+        """Open the port and wait for a HEARTBEAT of an accepted firmware."""
+        self._port = self._open_port()
+        self._thread = threading.Thread(target=self._reader, name="rigd-link", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + self.cfg.heartbeat_timeout_s
+        with self._lock:
+            while self.heartbeat is None and time.monotonic() < deadline:
+                self._lock.wait(0.05)
+        if self.heartbeat is None:
+            self.close()
+            raise LinkError(f"{self.cfg.port}: no HEARTBEAT within {self.cfg.heartbeat_timeout_s} s "
+                            "(is the rig firmware flashed and the baud rate 250000?)")
+        self._check_version(self.heartbeat)
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2)
+        self._close_port()
+        if self._tlog:
+            self._tlog.close()
+
+    def __enter__(self):
+        return self.open()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _open_port(self):
+        return serial.serial_for_url(self.cfg.port, baudrate=self.cfg.baud, timeout=0.01)
+
+    def _close_port(self) -> None:
+        port, self._port = self._port, None
+        if port is not None:
+            try:
+                port.close()
+            except (OSError, serial.SerialException):
+                pass
+
+    def _check_version(self, hb) -> None:
+        cm = hb.custom_mode
+        dialect, major, minor = cm >> 24, (cm >> 16) & 0xFF, (cm >> 8) & 0xFF
+        if dialect != self.cfg.dialect_version:
+            self.close()
+            raise FirmwareMismatch(f"{self.cfg.port}: the rig speaks dialect version {dialect}, rigd "
+                                   f"speaks {self.cfg.dialect_version}: reflash with `make -C firmware flash`")
+        if major != self.cfg.firmware_major or minor < self.cfg.firmware_min_minor:
+            self.close()
+            raise FirmwareMismatch(
+                f"{self.cfg.port}: firmware {version_text(cm)} is not accepted (need "
+                f"{self.cfg.firmware_major}.{self.cfg.firmware_min_minor} or newer within major "
+                f"{self.cfg.firmware_major}): reflash with `make -C firmware flash`")
+
+    # ---------------------------------------------------------------- reading
+    def _reader(self) -> None:
+        backoff = self.cfg.reconnect_min_s
+        while not self._stop.is_set():
+            port = self._port
+            if port is None:
+                try:
+                    self._port = self._open_port()
+                    self.stats.reconnects += 1
+                    self._last_rx_seq = None
+                    backoff = self.cfg.reconnect_min_s
+                except (OSError, serial.SerialException):
+                    self._stop.wait(backoff)
+                    backoff = min(2 * backoff, self.cfg.reconnect_max_s)
+                continue
+            try:
+                data = port.read(4096)
+            except (OSError, serial.SerialException, TypeError):
+                self._close_port()                   # unplugged: reopen with backoff
+                continue
+            if data:
+                self._feed(data)
+
+    def _feed(self, data: bytes) -> None:
+        for m in self._mav.parse_buffer(data) or []:
+            kind = m.get_type()
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+                # a bad CRC, or an id this dialect lacks (whose CRC cannot be checked)
+                if kind != "BAD_DATA" or "CRC" in m.reason or "unknown" in m.reason.lower():
+                    self.stats.bad_crc += 1
+                continue
+            self.stats.frames += 1
+            seq = m.get_seq()
+            if self._last_rx_seq is not None:
+                self.stats.seq_gaps += (seq - self._last_rx_seq - 1) % 256
+            self._last_rx_seq = seq
+            if self._tlog:
+                self._tlog.write(bytes(m.get_msgbuf()))
+            self._dispatch(m, kind)
+
+    def _dispatch(self, m, kind: str) -> None:
+        if kind == "RIG_TELEMETRY":
+            self.telemetry = m
+            self.stats.telemetry_times_us.append(m.time_us)
+            if self.on_telemetry:
+                self.on_telemetry(m)
+        elif kind == "HEARTBEAT":
+            with self._lock:
+                self.heartbeat = m
+                self.firmware_version = version_text(m.custom_mode)
+                self._lock.notify_all()
+        elif kind == "RIG_ACK":
+            with self._lock:
+                self._acks[m.seq] = m
+                self._lock.notify_all()
+        elif kind == "RIG_PARAM_VALUE":
+            with self._lock:
+                self._params[m.param] = m
+                self._lock.notify_all()
+
+    # ---------------------------------------------------------------- writing
+    def _send(self, msg) -> None:
+        with self._write_lock:
+            frame = msg.pack(self._mav)
+            self._mav.seq = (self._mav.seq + 1) % 256   # pack() does not advance it
+        if self._tlog:
+            self._tlog.write(frame)
+        with self._write_lock:
+            port = self._port
+            if port is None:
+                raise LinkError(f"{self.cfg.port}: not connected")
+            try:
+                port.write(frame)
+            except (OSError, serial.SerialException) as exc:
+                raise LinkError(f"{self.cfg.port}: write failed: {exc}") from None
+
+    def command(self, command: int, duty: int = 0, direction: int = 0) -> int:
+        """Send a RIG_COMMAND and wait for its ack (retrying); returns the RIG_RESULT."""
+        self._seq = (self._seq + 1) & 0xFFFF
+        seq = self._seq
+        self.stats.commands += 1
+        for attempt in range(self.cfg.retries):
+            if attempt:
+                self.stats.retries += 1
+            t0 = time.monotonic()
+            try:
+                self._send(self._mav.rig_command_encode(duty, seq, command, direction))
+            except LinkError:
+                time.sleep(self.cfg.ack_timeout_s)
+                continue
+            with self._lock:
+                if self._lock.wait_for(lambda: seq in self._acks, self.cfg.ack_timeout_s):
+                    ack = self._acks.pop(seq)
+                    self.stats.latency_s.append(time.monotonic() - t0)
+                    return ack.result
+        self.stats.failed_commands += 1
+        raise LinkError(f"{self.cfg.port}: command {command} (seq {seq}) not acknowledged after "
+                        f"{self.cfg.retries} tries of {self.cfg.ack_timeout_s} s")
+
+    def _param(self, msg, param: int):
+        for _ in range(self.cfg.retries):
+            with self._lock:
+                self._params.pop(param, None)
+            self._send(msg)
+            with self._lock:
+                if self._lock.wait_for(lambda: param in self._params, self.cfg.ack_timeout_s):
+                    reply = self._params.pop(param)
+                    return reply.value, reply.result
+        raise LinkError(f"{self.cfg.port}: parameter {param} not answered after {self.cfg.retries} tries")
+
+    def param_set(self, param: int, value: int) -> tuple[int, int]:
+        return self._param(self._mav.rig_param_set_encode(int(value), param), param)
+
+    def param_get(self, param: int) -> tuple[int, int]:
+        return self._param(self._mav.rig_param_get_encode(param), param)
+
+    def summary(self) -> dict:
+        s = self.stats
+        lat = list(s.latency_s)
+        return {
+            "firmware_version": self.firmware_version,
+            "telemetry_hz": round(s.telemetry_hz(), 3),
+            "frames": s.frames,
+            "bad_crc": s.bad_crc,
+            "seq_gaps": s.seq_gaps,
+            "edges": self.telemetry.edge_count if self.telemetry is not None else 0,
+            "reconnects": s.reconnects,
+            "latency_ms_mean": round(1e3 * sum(lat) / len(lat), 3) if lat else None,
+        }
