@@ -25,3 +25,20 @@ class TlogWriter:
     def close(self) -> None:
         with self._lock:
             self._fh.close()
+
+
+def register_with_pymavlink() -> str:
+    """Make the generated dialect importable by pymavlink's tools as dialect "rigd", so that
+    mavutil.mavlink_connection(tlog, dialect="rigd") and mavlogdump.py --dialect rigd read
+    a rigd .tlog. Returns the dialect name."""
+    import importlib
+    import os
+    import sys
+
+    from rigd.link import rigd_mavlink
+    os.environ["MAVLINK20"] = "1"
+    for wire in ("v10", "v20"):
+        package = importlib.import_module(f"pymavlink.dialects.{wire}")
+        sys.modules[f"pymavlink.dialects.{wire}.rigd"] = rigd_mavlink
+        setattr(package, "rigd", rigd_mavlink)
+    return "rigd"
