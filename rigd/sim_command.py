@@ -29,6 +29,7 @@ def cmd_sim(args) -> int:
     from sim.faults import Faults
     from sim.plant import MotorPlant
     from sim.pty_server import serve_pty
+    from sim.tether_load import SteadyTetherLoad
     try:
         faults = Faults.parse(args.fault, seed=args.seed)
     except ValueError as exc:
@@ -38,7 +39,7 @@ def cmd_sim(args) -> int:
         if args.firmware_version:
             raise ConfigError("--firmware-version: only the virtual rig can pretend; the ELF says its own")
         try:
-            device = FirmwareInTheLoop(MotorPlant(), args.elf or DEFAULT_ELF, faults=faults)
+            device = FirmwareInTheLoop(MotorPlant(load=SteadyTetherLoad()), args.elf or DEFAULT_ELF, faults=faults)
         except FilError as exc:
             raise ConfigError(str(exc)) from None
         what = "firmware in the loop"
@@ -51,7 +52,7 @@ def cmd_sim(args) -> int:
                 assert len(version) == 3 and all(0 <= v < 256 for v in version)
             except (ValueError, AssertionError):
                 raise ConfigError(f"--firmware-version {args.firmware_version}: expected X.Y.Z") from None
-        device = VirtualRig(MotorPlant(), faults=faults, firmware_version=version)
+        device = VirtualRig(MotorPlant(load=SteadyTetherLoad()), faults=faults, firmware_version=version)
         what = "virtual rig"
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))

@@ -19,7 +19,11 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Protocol
+
+
+class TetherLoad(Protocol):
+    def torque(self, t: float, angle_rad: float, omega_rad_s: float) -> float: ...
 
 
 
@@ -50,11 +54,12 @@ class TachParams:
 class MotorPlant:
     """Integrates the motor over fixed steps; returns tach edge times within each step.
 
-    `load_torque(t, omega)` adds an external load on the arm (the tether), N m.
+    `load` (optional) is the tether: `load.torque(t, angle, omega)` in N m, opposing
+    positive rotation when positive (sim.tether_load.TwinTetherLoad).
     """
     motor: MotorParams = field(default_factory=MotorParams)
     tach: TachParams = field(default_factory=TachParams)
-    load_torque: Callable[[float, float], float] | None = None
+    load: "TetherLoad | None" = None
     time_s: float = 0.0
     angle_rad: float = 0.0
     omega_rad_s: float = 0.0
@@ -88,8 +93,8 @@ class MotorPlant:
         i_mean = i_inf + (self.current_a - i_inf) * (1 - decay) * tau_e / dt
         self.current_a = i_inf + (self.current_a - i_inf) * decay
         torque = m.k_nm_per_a * i_mean - m.viscous_nms * self.omega_rad_s
-        if self.load_torque is not None:
-            torque -= self.load_torque(self.time_s, self.omega_rad_s)
+        if self.load is not None:
+            torque -= self.load.torque(self.time_s, self.angle_rad, self.omega_rad_s)
         w0 = self.omega_rad_s
         w1 = w0 + torque / m.inertia_kg_m2 * dt
         coulomb_dw = m.coulomb_nm / m.inertia_kg_m2 * dt
@@ -130,11 +135,10 @@ class MotorPlant:
             if not lo < mark <= hi:
                 continue
             target = mark - th0
-            if abs(a) < 1e-12:
-                s = target / w0
-            else:
-                disc = max(w0 * w0 + 4 * a * target, 0.0)
-                s = (-w0 + math.copysign(math.sqrt(disc), w0 if w0 else 1.0)) / (2 * a)
+            # theta(s) = target: the root written without cancellation (a is often ~0)
+            disc = math.sqrt(max(w0 * w0 + 4 * a * target, 0.0))
+            denom = w0 + math.copysign(disc, w0 if w0 else 1.0)
+            s = 2 * target / denom if denom else math.sqrt(max(target / a, 0.0)) if a else dt
             out.append(self.time_s + min(max(s, 0.0), dt))
         return sorted(out)
 

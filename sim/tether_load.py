@@ -1,0 +1,51 @@
+"""The tether's drag load on the arm: the rig's "true" tether, whose parameters may differ
+from the twin rigd runs (that is the point of fitting).
+
+Two forms:
+- SteadyTetherLoad: the twin's steady-whirl load torque against speed, tabulated and
+  interpolated (cheap, and robust to any spin-up). The default table is the
+  spiderwire-58in preset's, computed by `steady_table()` (tests/test_plant.py re-derives it).
+- TwinTetherLoad: a MuJoCo tether advanced in lockstep with the plant's arm angle (the
+  transient load too). Measured here: the benchmark preset survives the motor's 0.3 s
+  spin-up; the 29-link hinge2 preset diverges within 0.5 s of it (see README).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from rigd.twin.engine import Twin
+from rigd.twin.presets import load_twin_config
+
+# spiderwire-58in, default settings: (omega rad/s, steady load torque N m)
+SPIDERWIRE_TABLE = ((6.0, 2.196e-05), (12.0, 2.055e-04), (18.0, 5.072e-04), (25.0, 9.879e-04))
+
+
+def steady_table(preset: str, omegas, overrides: list[str] = ()) -> tuple[tuple[float, float], ...]:
+    from rigd.twin.steady import SteadySettings, steady_points
+    cfg = load_twin_config(preset, overrides=list(overrides))
+    pts = steady_points(cfg, list(omegas), SteadySettings(max_time_s=60))
+    return tuple((p.omega_rad_s, p.load_torque_Nm) for p in pts)
+
+
+class SteadyTetherLoad:
+    """tau(omega) = omega^2 * c(|omega|), c interpolated from the table (drag ~ omega^2)."""
+
+    def __init__(self, table=SPIDERWIRE_TABLE):
+        w = np.array([p[0] for p in table], float)
+        self._w = w
+        self._c = np.array([p[1] for p in table], float) / w ** 2
+
+    def torque(self, t: float, angle_rad: float, omega_rad_s: float) -> float:
+        w = abs(omega_rad_s)
+        return float(np.sign(omega_rad_s) * w * w * np.interp(w, self._w, self._c))
+
+
+class TwinTetherLoad:
+    def __init__(self, preset: str = "russell-anderson-1977", overrides: list[str] = ()):
+        self.twin = Twin(load_twin_config(preset, overrides=list(overrides)))
+        self._torque = 0.0
+
+    def torque(self, t: float, angle_rad: float, omega_rad_s: float) -> float:
+        if self.twin.advance_to(t, angle_rad, omega_rad_s):
+            self._torque = self.twin.observe().load_torque_Nm
+        return self._torque
