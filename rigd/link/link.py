@@ -55,7 +55,10 @@ class LinkStats:
 
 
 class RigLink:
-    def __init__(self, cfg: LinkConfig, on_telemetry: Callable | None = None):
+    def __init__(self, cfg: LinkConfig, on_telemetry: Callable | None = None,
+                 writer: Callable[[bytes], None] | None = None):
+        """`writer` given: lockstep mode, no port and no thread; the owner of the clock
+        passes the device's bytes to feed() and the link writes through `writer`."""
         self.cfg = cfg
         self.on_telemetry = on_telemetry
         self.stats = LinkStats()
@@ -74,6 +77,8 @@ class RigLink:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._write_lock = threading.Lock()
+        self._writer = writer
+        self.acks: dict[int, int] = {}      # lockstep: seq -> result, as they arrive
 
     # ---------------------------------------------------------------- lifecycle
     def open(self) -> "RigLink":
@@ -154,6 +159,17 @@ class RigLink:
             if data:
                 self._feed(data)
 
+    def feed(self, data: bytes) -> None:
+        """Bytes from the device (lockstep mode; the reader thread does this otherwise)."""
+        self._feed(data)
+
+    def send_command(self, command: int, duty: int = 0, direction: int = 0) -> int:
+        """Send without waiting (the control loop's path); the ack lands in `acks`."""
+        self._seq = (self._seq + 1) & 0xFFFF
+        self.stats.commands += 1
+        self._send(self._mav.rig_command_encode(duty, self._seq, command, direction))
+        return self._seq
+
     def _feed(self, data: bytes) -> None:
         for m in self._mav.parse_buffer(data) or []:
             kind = m.get_type()
@@ -185,6 +201,9 @@ class RigLink:
         elif kind == "RIG_ACK":
             with self._lock:
                 self._acks[m.seq] = m
+                self.acks[m.seq] = m.result
+                if len(self.acks) > 1000:
+                    self.acks.pop(next(iter(self.acks)))
                 self._lock.notify_all()
         elif kind == "RIG_PARAM_VALUE":
             with self._lock:
@@ -198,6 +217,9 @@ class RigLink:
             self._mav.seq = (self._mav.seq + 1) % 256   # pack() does not advance it
         if self._tlog:
             self._tlog.write(frame)
+        if self._writer is not None:
+            self._writer(frame)
+            return
         with self._write_lock:
             port = self._port
             if port is None:

@@ -1,0 +1,115 @@
+"""Speed from tach edges, with a model-based observer between them.
+
+With one marker a revolution the measurement is a revolution's average, up to a period
+old (0.5 s at 12 rad/s). The observer integrates the motor model with the duty actually
+applied and, at each new edge, compares the model's mean speed over that edge interval
+with the measured one (marker pitch / period): the difference corrects the speed and,
+more slowly, a load-disturbance estimate. Per-marker pitches are learnt when there are
+several markers (tape placement error); periods far from the prediction are rejected; and
+when edges stop, the speed is bounded by what the time since the last edge allows.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from rigd.control.model import MotorModel
+
+TICKS_PER_S = 2e6
+
+
+@dataclass
+class EstimatorSettings:
+    markers: int = 1
+    observer_gain: float = 0.6        # share of the speed error corrected at each edge
+    disturbance_gain: float = 0.25    # share of it moved into the load estimate
+    outlier_frac: float = 0.3         # reject a period this far from the prediction
+    pitch_learning: float = 0.05      # per-marker pitch update rate
+
+
+class SpeedEstimator:
+    def __init__(self, model: MotorModel, settings: EstimatorSettings = EstimatorSettings()):
+        self.m = model
+        self.s = settings
+        self.omega = 0.0                  # observer speed, rad/s
+        self.disturbance = 0.0            # load, in duty units
+        self.angle = 0.0                  # observer angle, rad
+        self.measured = 0.0               # last accepted revolution-average, rad/s
+        self.edges_seen = 0
+        self.rejected = 0
+        self._history: deque = deque(maxlen=400)   # (t, observer angle)
+        self._last_edge_count: int | None = None
+        self._last_edge_t: float | None = None
+        self._pitch = [2 * math.pi / settings.markers] * settings.markers
+        self._marker = 0
+        self.t = 0.0
+
+    def predict(self, t: float, duty: float) -> None:
+        """Integrate the model from the last call to t with the duty applied since."""
+        dt = t - self.t
+        if dt <= 0:
+            return
+        n = max(1, int(math.ceil(dt / 0.002)))
+        h = dt / n
+        for _ in range(n):
+            w0 = self.omega
+            self.omega = max(w0 + h * self.m.accel(w0, duty, self.disturbance), 0.0)
+            self.angle += 0.5 * (w0 + self.omega) * h
+        self.t = t
+        self._history.append((t, self.angle))
+        self._bound(t)
+
+    def _angle_at(self, t: float) -> float | None:
+        h = self._history
+        if not h or t < h[0][0]:
+            return None
+        for (t0, a0), (t1, a1) in zip(reversed(list(h)[:-1]), reversed(list(h))):
+            if t0 <= t <= t1:
+                return a0 + (a1 - a0) * (t - t0) / (t1 - t0) if t1 > t0 else a1
+        return h[-1][1]
+
+    def _bound(self, t: float) -> None:
+        # no edge for a while: the speed cannot exceed a pitch over the time since the last
+        if self._last_edge_t is not None and t > self._last_edge_t:
+            bound = max(self._pitch) / (t - self._last_edge_t)
+            if self.omega > bound * 1.05 and t - self._last_edge_t > 2 * max(self._pitch) / max(self.measured, 1e-3):
+                self.omega = bound
+
+    def update(self, edge_count: int, last_edge_ticks: int, period_ticks: int) -> bool:
+        """Take a telemetry frame's tach facts; returns True if a new edge was used."""
+        if self._last_edge_count is None:
+            self._last_edge_count = edge_count
+            self._last_edge_t = last_edge_ticks / TICKS_PER_S if edge_count else None
+            return False
+        new = edge_count - self._last_edge_count
+        if new <= 0:
+            return False
+        self._last_edge_count = edge_count
+        t_edge = last_edge_ticks / TICKS_PER_S
+        prev_t = self._last_edge_t
+        self._last_edge_t = t_edge
+        if new > 1 or prev_t is None or not period_ticks:
+            self._marker = (self._marker + new) % self.s.markers
+            return False                  # missed telemetry of an edge: only resync
+        period = period_ticks / TICKS_PER_S
+        pitch = self._pitch[self._marker]
+        meas = pitch / period
+        a0, a1 = self._angle_at(t_edge - period), self._angle_at(t_edge)
+        model_mean = (a1 - a0) / period if a0 is not None and a1 is not None else self.omega
+        if self.measured > 0 and abs(meas - model_mean) > self.s.outlier_frac * max(model_mean, 1e-6):
+            self.rejected += 1
+            self._marker = (self._marker + 1) % self.s.markers
+            return False
+        if self.s.markers > 1 and model_mean > 0:
+            # learn this marker's share of the revolution, keeping the sum at 2 pi
+            self._pitch[self._marker] += self.s.pitch_learning * (model_mean * period - pitch)
+            total = sum(self._pitch)
+            self._pitch = [p * 2 * math.pi / total for p in self._pitch]
+        self._marker = (self._marker + 1) % self.s.markers
+        err = meas - model_mean
+        self.omega = max(self.omega + self.s.observer_gain * err, 0.0)
+        self.disturbance -= self.s.disturbance_gain * err * self.m.a_duty_per_rad_s
+        self.measured = meas
+        self.edges_seen += 1
+        return True

@@ -1,0 +1,51 @@
+"""Speed regulator: feedforward from the identified model on a slew-limited reference,
+plus PI on the observer's speed, with anti-windup, an output clamp and a bumpless start."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rigd.control.model import MotorModel
+
+
+@dataclass
+class RegulatorSettings:
+    kp: float = 0.04                  # duty per rad/s
+    ki: float = 0.2                   # duty per rad
+    slew_rad_s2: float = 25.0         # reference acceleration limit
+    max_duty: float = 0.98
+    integral_limit: float = 0.2       # |integral term| in duty
+
+
+class Regulator:
+    def __init__(self, model: MotorModel, settings: RegulatorSettings = RegulatorSettings()):
+        self.m = model
+        self.s = settings
+        self.reference = 0.0          # slew-limited setpoint
+        self.alpha_ref = 0.0
+        self.integral = 0.0
+        self.duty = 0.0
+
+    def start(self, omega_now: float, duty_now: float) -> None:
+        """Bumpless: the reference starts at the present speed, the integral absorbs the
+        difference between the present duty and the feedforward."""
+        self.reference = omega_now
+        self.alpha_ref = 0.0
+        self.integral = max(-self.s.integral_limit,
+                            min(self.s.integral_limit, duty_now - self.m.steady_duty(omega_now)))
+        self.duty = duty_now
+
+    def step(self, setpoint: float, omega: float, disturbance: float, dt: float) -> float:
+        s = self.s
+        gap = setpoint - self.reference
+        move = max(-s.slew_rad_s2 * dt, min(s.slew_rad_s2 * dt, gap))
+        self.reference += move
+        self.alpha_ref = move / dt if dt > 0 else 0.0
+        error = self.reference - omega
+        ff = self.m.duty_for(self.reference, self.alpha_ref) + disturbance if self.reference > 0 else 0.0
+        raw = ff + s.kp * error + self.integral
+        saturated = raw > s.max_duty or raw < 0.0
+        # integrate only on a still reference and an unsaturated output (anti-windup)
+        if abs(self.alpha_ref) < 1e-9 and not saturated:
+            self.integral = max(-s.integral_limit, min(s.integral_limit, self.integral + s.ki * error * dt))
+        self.duty = max(0.0, min(s.max_duty, raw)) if setpoint > 0 or self.reference > 0 else 0.0
+        return self.duty
