@@ -25,35 +25,39 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_sim)
 
 
-def cmd_sim(args) -> int:
+def make_device(fil: bool, faults=(), elf=None, firmware_version=None, seed: int = 1):
+    """A simulated rig with the default plant (thesis motor, spiderwire tether load)."""
     from sim.faults import Faults
     from sim.plant import MotorPlant
-    from sim.pty_server import serve_pty
     from sim.tether_load import SteadyTetherLoad
     try:
-        faults = Faults.parse(args.fault, seed=args.seed)
+        parsed = Faults.parse(list(faults), seed=seed)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    if args.fil:
+    plant = MotorPlant(load=SteadyTetherLoad())
+    if fil:
         from sim.fil.harness import DEFAULT_ELF, FilError, FirmwareInTheLoop
-        if args.firmware_version:
+        if firmware_version:
             raise ConfigError("--firmware-version: only the virtual rig can pretend; the ELF says its own")
         try:
-            device = FirmwareInTheLoop(MotorPlant(load=SteadyTetherLoad()), args.elf or DEFAULT_ELF, faults=faults)
+            return FirmwareInTheLoop(plant, elf or DEFAULT_ELF, faults=parsed), parsed
         except FilError as exc:
             raise ConfigError(str(exc)) from None
-        what = "firmware in the loop"
-    else:
-        from sim.virtual_rig import FIRMWARE_VERSION, VirtualRig
-        version = FIRMWARE_VERSION
-        if args.firmware_version:
-            try:
-                version = tuple(int(x) for x in args.firmware_version.split("."))
-                assert len(version) == 3 and all(0 <= v < 256 for v in version)
-            except (ValueError, AssertionError):
-                raise ConfigError(f"--firmware-version {args.firmware_version}: expected X.Y.Z") from None
-        device = VirtualRig(MotorPlant(load=SteadyTetherLoad()), faults=faults, firmware_version=version)
-        what = "virtual rig"
+    from sim.virtual_rig import FIRMWARE_VERSION, VirtualRig
+    version = FIRMWARE_VERSION
+    if firmware_version:
+        try:
+            version = tuple(int(x) for x in firmware_version.split("."))
+            assert len(version) == 3 and all(0 <= v < 256 for v in version)
+        except (ValueError, AssertionError):
+            raise ConfigError(f"--firmware-version {firmware_version}: expected X.Y.Z") from None
+    return VirtualRig(plant, faults=parsed, firmware_version=version), parsed
+
+
+def cmd_sim(args) -> int:
+    from sim.pty_server import serve_pty
+    device, faults = make_device(args.fil, args.fault, args.elf, args.firmware_version, args.seed)
+    what = "firmware in the loop" if args.fil else "virtual rig"
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     signal.signal(signal.SIGINT, lambda *_: stopping.append(1))
@@ -62,7 +66,5 @@ def cmd_sim(args) -> int:
         serve_pty(device, args.link, realtime=args.realtime, stop=lambda: bool(stopping),
                   duration_s=args.duration, faults=faults)
     finally:
-        close = getattr(device, "close", None)
-        if close:
-            close()
+        getattr(device, "close", lambda: None)()
     return 0

@@ -1,0 +1,122 @@
+"""`rigd run` and `rigd identify` (contracts in README)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from rigd.config import ConfigError
+
+
+def _speedup(text: str):
+    if text == "max":
+        return None
+    try:
+        v = float(text)
+        assert v > 0
+        return v
+    except (ValueError, AssertionError):
+        raise ConfigError(f"--speedup {text}: expected a positive number or max") from None
+
+
+def _add_target(p) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--sim", action="store_true", help="an in-process simulated rig, in virtual time")
+    g.add_argument("--port", help="the rig's serial port (or a `rigd sim` pty), in real time")
+    p.add_argument("--fil", action="store_true", help="with --sim: the real firmware in simavr")
+    p.add_argument("--speedup", default="max", help="with --sim: N times real time, or max (default)")
+    p.add_argument("--fault", action="append", default=[], help="with --sim: as `rigd sim --fault`")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="run a speed schedule")
+    p.add_argument("schedule", help="schedule TOML")
+    _add_target(p)
+    p.add_argument("--model", help="identified motor model (rigd identify); default: the sim motor's")
+    p.add_argument("--dry-run", action="store_true", help="print the setpoint profile; move nothing")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("identify", help="staircase test: identify the duty-to-speed model")
+    _add_target(p)
+    p.add_argument("-o", "--output", required=True, help="motor.toml to write")
+    p.set_defaults(func=cmd_identify)
+
+
+def _session(args):
+    from rigd.service.runner import PortSession, SimSession
+    if args.port:
+        from rigd.link.link import LinkError
+        try:
+            return PortSession(args.port)
+        except LinkError as exc:
+            raise ConfigError(str(exc)) from None
+    from rigd.sim_command import make_device
+    device, _ = make_device(args.fil, args.fault)
+    return SimSession(device, _speedup(args.speedup))
+
+
+def _model(args):
+    from rigd.control.model import MotorModel
+    if args.model:
+        try:
+            return MotorModel.load(args.model)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"--model {args.model}: {exc}") from None
+    from sim.plant import MotorParams
+    if args.port:
+        raise ConfigError("--model FILE is needed with --port: run `rigd identify --port PATH -o motor.toml`")
+    return MotorModel.from_plant_params(MotorParams())
+
+
+def cmd_run(args) -> int:
+    from rigd.schedule.model import ScheduleError, load_schedule
+    from rigd.schedule.profile import dry_run
+    try:
+        schedule = load_schedule(args.schedule)         # validated before anything moves
+    except ScheduleError as exc:
+        raise ConfigError(str(exc)) from None
+    if args.dry_run:
+        plan = dry_run(schedule)
+        if args.json:
+            print(json.dumps(plan, indent=2))
+        else:
+            for r in plan["segments"]:
+                print(f"{r['index']:3d} {r['segment']:>8} {r['kind']:<10} t={r['start_s']:>9.2f} s  "
+                      f"{r['from_rad_s']:7.3f} -> {r['to_rad_s']:7.3f} rad/s  {r['duration_s']} s")
+            print(f"total {plan['total_s']} s")
+        return 0
+    if not args.sim and not args.port:
+        raise ConfigError("give --sim or --port PATH (or --dry-run)")
+    from rigd.control.loop import LoopSettings
+    from rigd.service.runner import RunAborted, run_schedule
+    model = _model(args)
+    session = _session(args)
+    try:
+        result = run_schedule(schedule, session, LoopSettings(model=model))
+    except RunAborted as exc:
+        print(f"rigd: run aborted: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        session.close()
+    result.pop("loop")
+    if args.json:
+        print(json.dumps(result["segments"], indent=2))
+    else:
+        for s in result["segments"]:
+            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
+    return 0
+
+
+def cmd_identify(args) -> int:
+    from rigd.service.identify import identify
+    if not args.sim and not args.port:
+        raise ConfigError("give --sim or --port PATH")
+    session = _session(args)
+    try:
+        model, report = identify(session)
+    finally:
+        session.close()
+    Path(args.output).write_text(model.to_toml(model.suggested_gains()))
+    print(json.dumps({"model": model.model_dump(), **report}, indent=2))
+    return 0
