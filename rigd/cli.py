@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim_command.add_parser(sub)
     link_cli.add_parser(sub)
     service_cli.add_parser(sub)
+    service_cli.add_daemon_parsers(sub)
     return parser
 
 

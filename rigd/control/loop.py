@@ -24,6 +24,10 @@ class RunAborted(RuntimeError):
     """A safety trip or a lost link stopped the run; the motor was commanded to stop."""
 
 
+class Preempted(RuntimeError):
+    """Stop or e-stop asked for while a segment ran."""
+
+
 @dataclass
 class LoopSettings:
     model: MotorModel
@@ -61,6 +65,7 @@ class ControlLoop:
         self.on_event = on_event
         self._stale = 0.0
         self._armed_at_us = 0
+        self.preempt = None               # set (from any thread) to a reason: the segment ends
 
     # ---------------------------------------------------------------- life cycle
     def start(self) -> None:
@@ -184,6 +189,8 @@ class ControlLoop:
                     break
             elif t_in >= longest - 1e-9:
                 break
+            if self.preempt:
+                raise Preempted(self.preempt)
             self.tick(sp)
         stats = segment_stats(index, path, seg, self.samples[n0:], self.edges[e0:], start_sp,
                               self.s.settle_band)

@@ -120,3 +120,78 @@ def cmd_identify(args) -> int:
     Path(args.output).write_text(model.to_toml(model.suggested_gains()))
     print(json.dumps({"model": model.model_dump(), **report}, indent=2))
     return 0
+
+
+def add_daemon_parsers(sub) -> None:
+    p = sub.add_parser("serve", help="the daemon: closed-loop control and the control socket")
+    _add_target(p)
+    p.add_argument("--model", help="identified motor model (rigd identify)")
+    p.add_argument("--socket", help=f"Unix control socket (default {_default_socket()})")
+    p.add_argument("--tcp", type=int, help="also listen on 127.0.0.1:PORT (needs --token or prints one)")
+    p.add_argument("--token", help="token required on the TCP listener")
+    p.set_defaults(func=cmd_serve)
+    for name, help_ in (("status", "print the daemon's status"), ("stop", "stop the motor (preempts)"),
+                        ("estop", "latched e-stop (preempts)")):
+        q = sub.add_parser(name, help=help_)
+        q.add_argument("--socket", help="control socket")
+        q.add_argument("--json", action="store_true")
+        q.set_defaults(func=cmd_client, client_cmd=name)
+
+
+def _default_socket():
+    from rigd.service.daemon import DEFAULT_SOCKET
+    return DEFAULT_SOCKET
+
+
+def cmd_serve(args) -> int:
+    import signal
+    import threading
+
+    from rigd.control.loop import LoopSettings
+    from rigd.service.daemon import RigService, TcpControlServer, UnixControlServer
+    if not args.sim and not args.port:
+        raise ConfigError("give --sim or --port PATH")
+    if args.sim and args.speedup == "max":
+        args.speedup = "1"           # a daemon waits for people: real time unless told otherwise
+    model = _model(args)
+    session = _session(args)
+    service = RigService(session, LoopSettings(model=model))
+    try:
+        unix = UnixControlServer(Path(args.socket) if args.socket else _default_socket(), service)
+    except RuntimeError as exc:
+        session.close()
+        raise ConfigError(str(exc)) from None
+    servers = [unix]
+    if args.tcp:
+        tcp = TcpControlServer(args.tcp, service, args.token)
+        servers.append(tcp)
+        print(f"rigd serve: tcp 127.0.0.1:{args.tcp} token {tcp.token}", file=sys.stderr, flush=True)
+    for s in servers:
+        threading.Thread(target=s.serve_forever, daemon=True).start()
+    signal.signal(signal.SIGTERM, lambda *_: service.shutdown())
+    signal.signal(signal.SIGINT, lambda *_: service.shutdown())
+    print(f"rigd serve: control socket {unix.path}", file=sys.stderr, flush=True)
+    try:
+        service.run()
+    finally:
+        for s in servers:
+            s.shutdown()
+            s.server_close()
+        session.close()
+    return 0
+
+
+def cmd_client(args) -> int:
+    from rigd.service.daemon import Client
+    path = Path(args.socket) if args.socket else _default_socket()
+    try:
+        client = Client(path)
+    except OSError as exc:
+        raise ConfigError(f"{path}: no rigd daemon there ({exc.strerror}); start `rigd serve`") from None
+    try:
+        reply = client.call(args.client_cmd)
+    finally:
+        client.close()
+    if args.json or args.client_cmd == "status":
+        print(json.dumps(reply, indent=2))
+    return 0 if reply.get("ok") else 1

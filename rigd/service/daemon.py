@@ -1,0 +1,278 @@
+"""`rigd serve`: the daemon. One control loop at a fixed rate, one job at a time, stop
+and e-stop preempting anything, and a local control socket.
+
+Protocol: JSON lines over a Unix socket (mode 0600: owner only) or a loopback TCP port that
+requires a token. Requests {"cmd": ..., ...}; replies {"ok": true, ...} or
+{"ok": false, "error": "..."}. Commands: status, stop, estop, clear_estop, arm, set_speed
+(rad_s), ramp (to_rad_s, duration_s), settle (speed_rad_s, tolerance_frac, min_s,
+timeout_s), hold (speed_rad_s, duration_s), mark (text), run (schedule: TOML text).
+Segment commands block until done and return the segment's statistics.
+"""
+from __future__ import annotations
+
+import json
+import os
+import queue
+import secrets
+import socket
+import socketserver
+import threading
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pydantic import TypeAdapter, ValidationError
+
+from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
+from rigd.link import rigd_mavlink as mav
+from rigd.schedule.model import Schedule, Segment
+
+DEFAULT_SOCKET = Path(os.environ.get("XDG_RUNTIME_DIR", "/tmp")) / "rigd.sock"
+_SEGMENT = TypeAdapter(Segment)
+
+
+@dataclass
+class Job:
+    name: str
+    segments: list                      # (path, segment)
+    done: threading.Event = field(default_factory=threading.Event)
+    result: dict | None = None
+    error: str | None = None
+
+
+class RigService:
+    def __init__(self, session, settings: LoopSettings):
+        self.session = session
+        self.loop = ControlLoop(session, settings)
+        self.jobs: queue.Queue[Job] = queue.Queue()
+        self.current: Job | None = None
+        self.hold_speed = 0.0           # what the loop holds between jobs while armed
+        self.last_trip: str | None = None
+        self.estopped = False
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._requests: queue.Queue = queue.Queue()   # arm / clear_estop, run on the loop thread
+
+    # ---------------------------------------------------------------- loop thread
+    def run(self) -> None:
+        loop, dt = self.loop, self.loop.s.tick_s
+        while not self._stop.is_set():
+            self._serve_requests()
+            if self.current is None and not self.jobs.empty() and loop.armed:
+                self.current = self.jobs.get()
+                self._run_job(self.current)
+                self.current = None
+                continue
+            try:
+                if loop.armed:
+                    loop.tick(self.hold_speed)
+                else:
+                    self.session.advance(dt)
+            except RunAborted as exc:
+                self._trip(str(exc))
+        if loop.armed:
+            loop.stop("service stopped")
+
+    def _run_job(self, job: Job) -> None:
+        stats = []
+        try:
+            for index, (path, seg) in enumerate(job.segments):
+                stats.append(self.loop.run_segment(index, path, seg))
+                if hasattr(seg, "speed_rad_s"):
+                    self.hold_speed = seg.speed_rad_s
+                elif hasattr(seg, "to_rad_s"):
+                    self.hold_speed = seg.to_rad_s
+            job.result = {"segments": stats}
+        except Preempted as exc:
+            job.error = f"preempted: {exc}"
+        except RunAborted as exc:
+            self._trip(str(exc))
+            job.error = str(exc)
+        finally:
+            self.loop.preempt = None
+            job.done.set()
+
+    def _trip(self, cause: str) -> None:
+        self.last_trip = cause
+        self.hold_speed = 0.0
+        self.loop.event(f"trip: {cause}")
+        self._fail_queued(cause)
+
+    def _fail_queued(self, why: str) -> None:
+        while not self.jobs.empty():
+            j = self.jobs.get()
+            j.error = why
+            j.done.set()
+
+    def _serve_requests(self) -> None:
+        while not self._requests.empty():
+            what, reply = self._requests.get()
+            try:
+                if what == "stop":
+                    self.hold_speed = 0.0
+                    if self.loop.armed:
+                        self.loop.stop("stop requested")
+                elif what == "estop":
+                    self.hold_speed = 0.0
+                    self.loop.estop()
+                    self.estopped = True
+                elif what == "clear_estop":
+                    self.loop.link.send_command(mav.RIG_CMD_CLEAR_ESTOP)
+                    self.session.advance(self.loop.s.tick_s)
+                    self.estopped = False
+                elif what == "arm":
+                    if self.estopped:
+                        raise RunAborted("e-stop latched: clear_estop first")
+                    if not self.loop.armed:
+                        self.loop.start()
+                        self.last_trip = None
+                reply.put({"ok": True})
+            except RunAborted as exc:
+                reply.put({"ok": False, "error": str(exc)})
+
+    # ---------------------------------------------------------------- any thread
+    def request(self, what: str, timeout: float = 5.0) -> dict:
+        if what in ("stop", "estop"):
+            self.loop.preempt = what        # ends a running segment at its next tick
+            self._fail_queued(f"preempted: {what}")
+        reply: queue.Queue = queue.Queue()
+        self._requests.put((what, reply))
+        try:
+            return reply.get(timeout=timeout)
+        except queue.Empty:
+            return {"ok": False, "error": f"{what}: the control loop did not answer"}
+
+    def submit(self, job: Job, timeout: float | None = None) -> dict:
+        if not self.loop.armed:
+            r = self.request("arm")
+            if not r["ok"]:
+                return r
+        self.jobs.put(job)
+        job.done.wait(timeout)
+        if job.error:
+            return {"ok": False, "error": job.error}
+        return {"ok": True, **(job.result or {})}
+
+    def status(self) -> dict:
+        tel = self.loop.link.telemetry
+        return {"ok": True, "armed": self.loop.armed, "estop": self.estopped,
+                "setpoint_rad_s": self.loop.setpoint, "speed_rad_s": self.loop.est.omega,
+                "measured_rad_s": self.loop.est.measured, "duty": self.loop.reg.duty,
+                "time_s": self.loop.time_s, "job": self.current.name if self.current else None,
+                "queued": self.jobs.qsize(), "last_trip": self.last_trip,
+                "rig_state": tel.state if tel else None, "faults": tel.faults if tel else None,
+                "link": self.loop.link.summary()}
+
+    def shutdown(self) -> None:
+        self._stop.set()
+
+    # ---------------------------------------------------------------- requests from clients
+    def handle(self, req: dict) -> dict:
+        cmd = req.get("cmd")
+        try:
+            if cmd == "status":
+                return self.status()
+            if cmd in ("stop", "estop", "clear_estop", "arm"):
+                return self.request(cmd)
+            if cmd == "set_speed":
+                if not self.loop.armed:
+                    r = self.request("arm")
+                    if not r["ok"]:
+                        return r
+                self.hold_speed = float(req["rad_s"])
+                return {"ok": True}
+            if cmd == "mark":
+                self.loop.event(f"mark: {req['text']}")
+                return {"ok": True}
+            if cmd in ("ramp", "settle", "hold"):
+                seg = _SEGMENT.validate_python({"kind": cmd, **{k: v for k, v in req.items() if k != "cmd"}})
+                return self.submit(Job(cmd, [("1", seg)]))
+            if cmd == "run":
+                schedule = Schedule.model_validate(tomllib.loads(req["schedule"]))
+                return self.submit(Job(schedule.name, schedule.primitives()))
+            return {"ok": False, "error": f"unknown command {cmd!r} (status, stop, estop, clear_estop, "
+                                          "arm, set_speed, ramp, settle, hold, mark, run)"}
+        except ValidationError as exc:
+            return {"ok": False, "error": f"{cmd}: " + "; ".join(
+                f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())}
+        except (KeyError, ValueError, tomllib.TOMLDecodeError) as exc:
+            return {"ok": False, "error": f"{cmd}: bad request: {exc}"}
+
+
+class _Handler(socketserver.StreamRequestHandler):
+    def handle(self):
+        server = self.server
+        for line in self.rfile:
+            try:
+                req = json.loads(line)
+            except json.JSONDecodeError:
+                self._reply({"ok": False, "error": "not JSON"})
+                continue
+            if server.token is not None and req.get("token") != server.token:
+                self._reply({"ok": False, "error": "bad or missing token"})
+                continue
+            self._reply(server.service.handle(req))
+
+    def _reply(self, obj):
+        self.wfile.write((json.dumps(obj) + "\n").encode())
+
+
+class UnixControlServer(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
+    daemon_threads = True
+
+    def __init__(self, path: Path, service: RigService):
+        path = Path(path)
+        if path.exists():
+            try:                                    # a live daemon answers; a stale file does not
+                with socket.socket(socket.AF_UNIX) as s:
+                    s.connect(str(path))
+                raise RuntimeError(f"{path}: a rigd daemon is already serving there")
+            except ConnectionRefusedError:
+                path.unlink()
+        old = os.umask(0o177)                       # the socket is created 0600: owner only
+        try:
+            super().__init__(str(path), _Handler)
+        finally:
+            os.umask(old)
+        self.service, self.token, self.path = service, None, path
+
+    def server_close(self):
+        super().server_close()
+        self.path.unlink(missing_ok=True)
+
+
+class TcpControlServer(socketserver.ThreadingMixIn, socketserver.TCPServer):
+    daemon_threads = True
+    allow_reuse_address = True
+
+    def __init__(self, port: int, service: RigService, token: str | None = None):
+        super().__init__(("127.0.0.1", port), _Handler)   # loopback only
+        self.service, self.token = service, token or secrets.token_hex(16)
+
+
+class Client:
+    """A connection to a running daemon (JSON lines)."""
+
+    def __init__(self, path: str | Path = DEFAULT_SOCKET, tcp: int | None = None, token: str | None = None):
+        self.token = token
+        if tcp is not None:
+            self.sock = socket.create_connection(("127.0.0.1", tcp))
+        else:
+            self.sock = socket.socket(socket.AF_UNIX)
+            self.sock.connect(str(path))
+        self.file = self.sock.makefile("rwb")
+
+    def call(self, cmd: str, **args) -> dict:
+        req = {"cmd": cmd, **args}
+        if self.token:
+            req["token"] = self.token
+        self.file.write((json.dumps(req) + "\n").encode())
+        self.file.flush()
+        line = self.file.readline()
+        if not line:
+            raise ConnectionError("the rigd daemon closed the connection")
+        return json.loads(line)
+
+    def close(self):
+        self.file.close()
+        self.sock.close()
