@@ -18,6 +18,7 @@ import socket
 import socketserver
 import threading
 import tomllib
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,19 +58,27 @@ class RigService:
     def run(self) -> None:
         loop, dt = self.loop, self.loop.s.tick_s
         while not self._stop.is_set():
-            self._serve_requests()
-            if self.current is None and not self.jobs.empty() and loop.armed:
-                self.current = self.jobs.get()
-                self._run_job(self.current)
-                self.current = None
-                continue
             try:
+                self._serve_requests()
+                if not self.jobs.empty():
+                    if not loop.armed:
+                        self._fail_queued("the rig is not armed (stopped, tripped or e-stopped)")
+                        continue
+                    self.current = self.jobs.get()
+                    self._run_job(self.current)
+                    self.current = None
+                    continue
                 if loop.armed:
                     loop.tick(self.hold_speed)
                 else:
                     self.session.advance(dt)
             except RunAborted as exc:
                 self._trip(str(exc))
+            except Exception as exc:        # never die silently with the motor running
+                traceback.print_exc()
+                self._trip(f"internal error: {exc!r}")
+                if loop.armed:
+                    loop.stop("internal error")
         if loop.armed:
             loop.stop("service stopped")
 
@@ -84,6 +93,7 @@ class RigService:
                     self.hold_speed = seg.to_rad_s
             job.result = {"segments": stats}
         except Preempted as exc:
+            self._serve_requests()          # the stop or e-stop itself, before the reply
             job.error = f"preempted: {exc}"
         except RunAborted as exc:
             self._trip(str(exc))
@@ -143,6 +153,8 @@ class RigService:
             return {"ok": False, "error": f"{what}: the control loop did not answer"}
 
     def submit(self, job: Job, timeout: float | None = None) -> dict:
+        if self.estopped:
+            return {"ok": False, "error": "e-stop latched: clear_estop first"}
         if not self.loop.armed:
             r = self.request("arm")
             if not r["ok"]:
@@ -211,7 +223,11 @@ class _Handler(socketserver.StreamRequestHandler):
             if server.token is not None and req.get("token") != server.token:
                 self._reply({"ok": False, "error": "bad or missing token"})
                 continue
-            self._reply(server.service.handle(req))
+            try:
+                reply = server.service.handle(req)
+            except Exception as exc:        # a bad request must not drop the connection
+                reply = {"ok": False, "error": f"internal error: {exc!r}"}
+            self._reply(reply)
 
     def _reply(self, obj):
         self.wfile.write((json.dumps(obj) + "\n").encode())
