@@ -157,7 +157,9 @@ class ControlLoop:
             cause = "the rig disarmed itself (command watchdog?)"
         elif self.reg.duty > 0.15 and self.est._last_edge_t is not None:
             quiet = self.est.t - self.est._last_edge_t
-            if quiet > max(self.s.tach_loss_s, 3 * 2 * math.pi / max(self.est.omega, 0.5)):
+            # overdue against the last measured speed (the observer's own speed falls
+            # when edges stop, so it cannot be the yardstick)
+            if quiet > max(self.s.tach_loss_s, 3 * 2 * math.pi / max(self.est.measured, 0.5)):
                 cause = f"tach lost while driven: no edge for {quiet:.1f} s at duty {self.reg.duty:.2f}"
         if cause:
             self.stop(cause)
