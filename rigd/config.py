@@ -152,6 +152,44 @@ class LinkConfig(Strict):
     tlog: str | None = Field(None, description="write all traffic to this .tlog")
 
 
+class ControlConfig(Strict):
+    """The speed control loop: rate, regulator gains and limits, estimator, safety trips."""
+    tick_s: float = Field(0.01, ge=0.002, le=0.1, description="control period (100 Hz)")
+    kp: float = Field(0.04, ge=0, description="duty per rad/s")
+    ki: float = Field(0.2, ge=0, description="duty per rad")
+    slew_rad_s2: float = Field(20.0, gt=0, description="setpoint acceleration limit")
+    max_duty: float = Field(0.98, gt=0, le=1)
+    integral_limit: float = Field(0.2, ge=0, le=1, description="|integral term|, duty")
+    markers: int = Field(1, ge=1, le=64, description="tach markers per revolution")
+    observer_gain: float = Field(0.6, gt=0, le=1)
+    disturbance_gain: float = Field(0.25, ge=0, le=1)
+    outlier_frac: float = Field(0.3, gt=0)
+    pitch_learning: float = Field(0.05, ge=0, le=1)
+    settle_band: float = Field(0.02, gt=0, lt=1, description="settle_s band, fraction of setpoint")
+    max_speed_rad_s: float = Field(60.0, gt=0)
+    tach_loss_s: float = Field(2.0, gt=0)
+    link_loss_s: float = Field(0.5, gt=0)
+
+
+class RigdConfig(Strict):
+    """Settings of the live rig: the link and the control loop (the twin has TwinConfig)."""
+    link: LinkConfig = LinkConfig()
+    control: ControlConfig = ControlConfig()
+
+
+def load_rigd_config(config_file: str | Path | None = None, overrides: list[str] = ()) -> RigdConfig:
+    data: dict = {}
+    source = "defaults"
+    if config_file is not None:
+        data = read_toml(Path(config_file))
+        source = str(config_file)
+        validate(data, source, RigdConfig)
+    for assignment in overrides:
+        data = apply_override(data, assignment, RigdConfig)
+        validate(data, f"--set {assignment}", RigdConfig)
+    return validate(data, source, RigdConfig)
+
+
 # ---------------------------------------------------------------- loading and overrides
 
 def _convert_units(raw: dict, model: type[BaseModel], factors: dict[str, str], where: str) -> dict:

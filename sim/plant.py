@@ -44,7 +44,7 @@ class TachParams:
     markers_per_rev: int = 1
     pulse_s: float = 20e-6            # width of each pulse (rising edge is the event)
     marker_error_rad: float = 0.0     # std. dev. of each marker's fixed placement error
-    jitter_s: float = 0.0             # std. dev. of each edge's timing noise
+    jitter_s: float = 5e-6            # std. dev. of each edge's timing noise (sensor + ISR)
     miss_prob: float = 0.0            # chance an edge is not seen
     spurious_hz: float = 0.0          # rate of edges from nothing (reflections)
     seed: int = 7

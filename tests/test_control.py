@@ -260,3 +260,14 @@ def test_python_client_in_virtual_time():
         assert rig.status()["armed"] is True
     # leaving the block stopped the motor
     assert rig._b.loop.armed is False
+
+
+def test_control_settings_are_validated_before_anything_moves(tmp_path):
+    f = schedule_file(tmp_path, STEP)
+    r = subprocess.run([sys.executable, "-m", "rigd.cli", "run", str(f), "--sim", "--set", "control.kp=-1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "control.kp" in r.stderr
+    cfg = schedule_file(tmp_path, "[control]\nslew_rad_s2 = 10\ngain = 3\n", "rig.toml")
+    r = subprocess.run([sys.executable, "-m", "rigd.cli", "run", str(f), "--sim", "--config", str(cfg)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "rig.toml: control.gain: unknown key" in r.stderr

@@ -14,18 +14,23 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+from rigd.config import ControlConfig
 from rigd.control.model import MotorModel
 
 TICKS_PER_S = 2e6
 
 
+def _default(name: str):
+    return ControlConfig.model_fields[name].default   # one source of defaults: the config
+
+
 @dataclass
 class EstimatorSettings:
-    markers: int = 1
-    observer_gain: float = 0.6        # share of the speed error corrected at each edge
-    disturbance_gain: float = 0.25    # share of it moved into the load estimate
-    outlier_frac: float = 0.3         # reject a period this far from the prediction
-    pitch_learning: float = 0.05      # per-marker pitch update rate
+    markers: int = _default("markers")
+    observer_gain: float = _default("observer_gain")        # share of the error corrected per edge
+    disturbance_gain: float = _default("disturbance_gain")  # share of it moved into the load estimate
+    outlier_frac: float = _default("outlier_frac")          # reject a period this far from prediction
+    pitch_learning: float = _default("pitch_learning")      # per-marker pitch update rate
 
 
 class SpeedEstimator:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rigd.config import ControlConfig
 from rigd.control.estimator import EstimatorSettings, SpeedEstimator
 from rigd.control.model import MotorModel
 from rigd.control.regulator import Regulator, RegulatorSettings
@@ -28,16 +29,32 @@ class Preempted(RuntimeError):
     """Stop or e-stop asked for while a segment ran."""
 
 
+def _default(name: str):
+    return ControlConfig.model_fields[name].default   # one source of defaults: the config
+
+
 @dataclass
 class LoopSettings:
     model: MotorModel
-    tick_s: float = 0.01                  # 100 Hz
-    settle_band: float = 0.02             # settle_s: within 2 % for the rest of the segment
-    max_speed_rad_s: float = 60.0
+    tick_s: float = _default("tick_s")                # 100 Hz
+    settle_band: float = _default("settle_band")      # settle_s: within 2 % for the rest
+    max_speed_rad_s: float = _default("max_speed_rad_s")
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     regulator: RegulatorSettings = field(default_factory=RegulatorSettings)
-    tach_loss_s: float = 2.0              # driven, and no edge for this long (or 3 periods)
-    link_loss_s: float = 0.5              # no new telemetry for this long
+    tach_loss_s: float = _default("tach_loss_s")      # driven, no edge this long (or 3 periods)
+    link_loss_s: float = _default("link_loss_s")      # no new telemetry for this long
+
+    @classmethod
+    def from_config(cls, cfg, model: MotorModel) -> "LoopSettings":
+        """From the validated rigd.config.ControlConfig."""
+        return cls(model=model, tick_s=cfg.tick_s, settle_band=cfg.settle_band,
+                   max_speed_rad_s=cfg.max_speed_rad_s, tach_loss_s=cfg.tach_loss_s,
+                   link_loss_s=cfg.link_loss_s,
+                   estimator=EstimatorSettings(markers=cfg.markers, observer_gain=cfg.observer_gain,
+                                               disturbance_gain=cfg.disturbance_gain,
+                                               outlier_frac=cfg.outlier_frac, pitch_learning=cfg.pitch_learning),
+                   regulator=RegulatorSettings(kp=cfg.kp, ki=cfg.ki, slew_rad_s2=cfg.slew_rad_s2,
+                                               max_duty=cfg.max_duty, integral_limit=cfg.integral_limit))
 
 
 @dataclass

@@ -4,16 +4,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rigd.config import ControlConfig
 from rigd.control.model import MotorModel
+
+
+def _default(name: str):
+    return ControlConfig.model_fields[name].default   # one source of defaults: the config
 
 
 @dataclass
 class RegulatorSettings:
-    kp: float = 0.04                  # duty per rad/s
-    ki: float = 0.2                   # duty per rad
-    slew_rad_s2: float = 25.0         # reference acceleration limit
-    max_duty: float = 0.98
-    integral_limit: float = 0.2       # |integral term| in duty
+    kp: float = _default("kp")                        # duty per rad/s
+    ki: float = _default("ki")                        # duty per rad
+    slew_rad_s2: float = _default("slew_rad_s2")      # 25 overshot 2.3 % with an identified model
+    max_duty: float = _default("max_duty")
+    integral_limit: float = _default("integral_limit")
 
 
 class Regulator:

@@ -26,6 +26,9 @@ def _add_target(p) -> None:
     p.add_argument("--fil", action="store_true", help="with --sim: the real firmware in simavr")
     p.add_argument("--speedup", default="max", help="with --sim: N times real time, or max (default)")
     p.add_argument("--fault", action="append", default=[], help="with --sim: as `rigd sim --fault`")
+    p.add_argument("--config", help="rigd settings TOML ([link], [control]); unknown keys rejected")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one setting, e.g. control.kp=0.05 (repeatable)")
 
 
 def add_parser(sub) -> None:
@@ -43,12 +46,23 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_identify)
 
 
+def _settings(args):
+    from rigd.config import load_rigd_config
+    return load_rigd_config(args.config, args.overrides)
+
+
+def _loop_settings(args, model):
+    from rigd.control.loop import LoopSettings
+    return LoopSettings.from_config(_settings(args).control, model)
+
+
 def _session(args):
     from rigd.service.runner import PortSession, SimSession
     if args.port:
         from rigd.link.link import LinkError
+        link_cfg = _settings(args).link.model_copy(update={"port": args.port})
         try:
-            return PortSession(args.port)
+            return PortSession(args.port, link_cfg)
         except LinkError as exc:
             raise ConfigError(str(exc)) from None
     from rigd.sim_command import make_device
@@ -88,12 +102,12 @@ def cmd_run(args) -> int:
         return 0
     if not args.sim and not args.port:
         raise ConfigError("give --sim or --port PATH (or --dry-run)")
-    from rigd.control.loop import LoopSettings
     from rigd.service.runner import RunAborted, run_schedule
     model = _model(args)
+    settings = _loop_settings(args, model)        # validated before anything moves
     session = _session(args)
     try:
-        result = run_schedule(schedule, session, LoopSettings(model=model))
+        result = run_schedule(schedule, session, settings)
     except RunAborted as exc:
         print(f"rigd: run aborted: {exc}", file=sys.stderr)
         return 3
@@ -147,15 +161,15 @@ def cmd_serve(args) -> int:
     import signal
     import threading
 
-    from rigd.control.loop import LoopSettings
     from rigd.service.daemon import RigService, TcpControlServer, UnixControlServer
     if not args.sim and not args.port:
         raise ConfigError("give --sim or --port PATH")
     if args.sim and args.speedup == "max":
         args.speedup = "1"           # a daemon waits for people: real time unless told otherwise
     model = _model(args)
+    settings = _loop_settings(args, model)
     session = _session(args)
-    service = RigService(session, LoopSettings(model=model))
+    service = RigService(session, settings)
     try:
         unix = UnixControlServer(Path(args.socket) if args.socket else _default_socket(), service)
     except RuntimeError as exc:
