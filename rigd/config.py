@@ -171,6 +171,11 @@ class ControlConfig(Strict):
     link_loss_s: float = Field(0.5, gt=0)
 
 
+def control_default(name: str):
+    """A ControlConfig field's default (the dataclasses of rigd.control take theirs here)."""
+    return ControlConfig.model_fields[name].default
+
+
 class RigdConfig(Strict):
     """Settings of the live rig: the link and the control loop (the twin has TwinConfig)."""
     link: LinkConfig = LinkConfig()

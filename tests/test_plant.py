@@ -48,7 +48,7 @@ def test_one_marker_gives_one_edge_per_revolution():
 
 
 def test_tach_imperfections():
-    clean = MotorPlant(tach=TachParams(markers_per_rev=4))
+    clean = MotorPlant(tach=TachParams(markers_per_rev=4, jitter_s=0.0))
     noisy = MotorPlant(tach=TachParams(markers_per_rev=4, marker_error_rad=0.02, jitter_s=20e-6,
                                        miss_prob=0.05, spurious_hz=5.0, seed=3))
     run(clean, 4.0, 0.8), run(noisy, 4.0, 0.8)
@@ -56,7 +56,7 @@ def test_tach_imperfections():
     assert len(e_noisy) == pytest.approx(len(e_clean) * 0.95 + 50, rel=0.05)
     d = np.diff(e_clean)
     assert np.ptp(d) < 1e-6 * d.mean()                               # ideal tape: equal pitches
-    placed = MotorPlant(tach=TachParams(markers_per_rev=4, marker_error_rad=0.02, seed=3))
+    placed = MotorPlant(tach=TachParams(markers_per_rev=4, marker_error_rad=0.02, jitter_s=0.0, seed=3))
     run(placed, 4.0, 0.8)
     d = np.diff(run(placed, 2.0, 0.8))
     w = placed.omega_rad_s

@@ -14,14 +14,10 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from rigd.config import ControlConfig
+from rigd.config import control_default as _default  # one source of defaults
 from rigd.control.model import MotorModel
 
 TICKS_PER_S = 2e6
-
-
-def _default(name: str):
-    return ControlConfig.model_fields[name].default   # one source of defaults: the config
 
 
 @dataclass

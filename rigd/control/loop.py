@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rigd.config import ControlConfig
+from rigd.config import control_default as _default  # one source of defaults
 from rigd.control.estimator import EstimatorSettings, SpeedEstimator
 from rigd.control.model import MotorModel
 from rigd.control.regulator import Regulator, RegulatorSettings
@@ -27,10 +27,6 @@ class RunAborted(RuntimeError):
 
 class Preempted(RuntimeError):
     """Stop or e-stop asked for while a segment ran."""
-
-
-def _default(name: str):
-    return ControlConfig.model_fields[name].default   # one source of defaults: the config
 
 
 @dataclass

@@ -4,12 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rigd.config import ControlConfig
+from rigd.config import control_default as _default  # one source of defaults
 from rigd.control.model import MotorModel
-
-
-def _default(name: str):
-    return ControlConfig.model_fields[name].default   # one source of defaults: the config
 
 
 @dataclass
