@@ -16,8 +16,8 @@ def test_ci_runs_the_readme_test_command_verbatim():
     assert test_cmd[0] in [line.strip() for line in ci]
 
 
-def test_readme_main_command_names_real_presets():
-    from rigd.twin.presets import preset_names
+def test_readme_main_command_runs_a_shipped_schedule_on_the_sim():
     main = [c for c in _commands() if "pytest" not in c]
-    assert len(main) == 1
-    assert any(f"--preset {p}" in main[0] for p in preset_names())
+    assert len(main) == 1 and "--sim" in main[0]
+    schedule = [w for w in main[0].split() if w.endswith(".toml")]
+    assert schedule and (ROOT / schedule[0]).exists()

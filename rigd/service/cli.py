@@ -101,7 +101,7 @@ def cmd_run(args) -> int:
             print(f"total {plan['total_s']} s")
         return 0
     if not args.sim and not args.port:
-        raise ConfigError("give --sim or --port PATH (or --dry-run)")
+        return _run_on_daemon(args)
     from rigd.service.runner import RunAborted, run_schedule
     model = _model(args)
     settings = _loop_settings(args, model)        # validated before anything moves
@@ -119,6 +119,25 @@ def cmd_run(args) -> int:
     else:
         for s in result["segments"]:
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
+    return 0
+
+
+def _run_on_daemon(args) -> int:
+    """No --sim or --port: hand the schedule to the running daemon."""
+    from rigd.service.daemon import DEFAULT_SOCKET, Client
+    try:
+        client = Client(DEFAULT_SOCKET)
+    except OSError:
+        raise ConfigError(f"no rigd daemon at {DEFAULT_SOCKET}: start `rigd serve`, or give --sim "
+                          "or --port PATH to run in this process") from None
+    try:
+        reply = client.call("run", schedule=Path(args.schedule).read_text())
+    finally:
+        client.close()
+    if not reply.get("ok"):
+        print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
+        return 3
+    print(json.dumps(reply["segments"], indent=2))
     return 0
 
 
