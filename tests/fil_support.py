@@ -40,17 +40,17 @@ class ScriptedPlant:
         return out
 
 
-class ServedFirmware:
-    """The harness serving a pty in a background thread, in real time."""
+class ServedDevice:
+    """A simulated device served on a pty from a background thread, in real time."""
 
-    def __init__(self, plant, link: Path):
-        from sim.fil.harness import FirmwareInTheLoop
-        self.fil = FirmwareInTheLoop(plant)
+    def __init__(self, device, link: Path, faults=None):
+        from sim.pty_server import serve_pty
+        self.device = device
         self.link = link
         self._stop = False
-        from sim.pty_server import serve_pty
-        self.thread = threading.Thread(target=serve_pty, args=(self.fil, link),
-                                       kwargs=dict(realtime=True, stop=lambda: self._stop), daemon=True)
+        self.thread = threading.Thread(target=serve_pty, args=(device, link),
+                                       kwargs=dict(realtime=True, stop=lambda: self._stop, faults=faults),
+                                       daemon=True)
         self.thread.start()
         deadline = time.monotonic() + 5
         while not link.exists() and time.monotonic() < deadline:
@@ -59,7 +59,7 @@ class ServedFirmware:
     def close(self):
         self._stop = True
         self.thread.join(5)
-        self.fil.close()
+        getattr(self.device, "close", lambda: None)()
 
 
 class RigPort:

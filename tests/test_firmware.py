@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from fil_support import ROOT, RigPort, ScriptedPlant, ServedFirmware, build_firmware_and_harness
+from fil_support import ROOT, RigPort, ScriptedPlant, ServedDevice, build_firmware_and_harness
 from rigd.link import rigd_mavlink as mav
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
@@ -21,8 +21,10 @@ def build_output():
 
 @pytest.fixture
 def rig(build_output, tmp_path, request):
+    from sim.fil.harness import FirmwareInTheLoop
     plant = getattr(request, "param", None) or ScriptedPlant()
-    served = ServedFirmware(plant, tmp_path / "rig.pty")
+    served = ServedDevice(FirmwareInTheLoop(plant), tmp_path / "rig.pty")
+    served.fil = served.device
     port = RigPort(served.link)
     port.plant, port.served = plant, served
     yield port

@@ -3,12 +3,11 @@ firmware in simavr: where they differ, one of them is wrong. Through the pty, wi
 PC-side link rigd uses (rigd.link.RigLink), in real time."""
 import runpy
 import sys
-import threading
 import time
 
 import pytest
 
-from fil_support import build_firmware_and_harness
+from fil_support import ServedDevice, build_firmware_and_harness
 from rigd.config import LinkConfig
 from rigd.link import rigd_mavlink as mav
 from rigd.link.link import FirmwareMismatch, RigLink
@@ -25,28 +24,15 @@ def built():
     build_firmware_and_harness()
 
 
-class Served:
-    def __init__(self, backend, link_path, faults=(), **virtual_kw):
-        f = Faults.parse(list(faults))
-        if backend == "fil":
-            from sim.fil.harness import FirmwareInTheLoop
-            self.device = FirmwareInTheLoop(MotorPlant(), faults=f)
-        else:
-            from sim.virtual_rig import VirtualRig
-            self.device = VirtualRig(MotorPlant(), faults=f, **virtual_kw)
-        self._stop = False
-        self.thread = threading.Thread(target=serve_pty, args=(self.device, link_path),
-                                       kwargs=dict(realtime=True, stop=lambda: self._stop, faults=f),
-                                       daemon=True)
-        self.thread.start()
-        deadline = time.monotonic() + 5
-        while not link_path.exists() and time.monotonic() < deadline:
-            time.sleep(0.01)
-
-    def close(self):
-        self._stop = True
-        self.thread.join(5)
-        getattr(self.device, "close", lambda: None)()
+def served(backend, link_path, faults=(), **virtual_kw) -> ServedDevice:
+    f = Faults.parse(list(faults))
+    if backend == "fil":
+        from sim.fil.harness import FirmwareInTheLoop
+        device = FirmwareInTheLoop(MotorPlant(), faults=f)
+    else:
+        from sim.virtual_rig import VirtualRig
+        device = VirtualRig(MotorPlant(), faults=f, **virtual_kw)
+    return ServedDevice(device, link_path, faults=f)
 
 
 @pytest.fixture
@@ -54,7 +40,7 @@ def serve(built, tmp_path):
     made = []
 
     def start(backend, faults=(), **kw):
-        s = Served(backend, tmp_path / f"{backend}.pty", faults, **kw)
+        s = served(backend, tmp_path / f"{backend}.pty", faults, **kw)
         made.append(s)
         return tmp_path / f"{backend}.pty"
     yield start

@@ -94,8 +94,7 @@ class PiecewiseLinearSpeed(Motion):
 
 
 @dataclass
-class AdamsAngleStep(Motion):
-    """The thesis's sweep: theta(t) = STEP(t, x0, h0, x1, h1) * t (speed is not monotonic)."""
+class _AdamsForm(Motion):
     x0: float
     h0: float
     x1: float
@@ -104,6 +103,11 @@ class AdamsAngleStep(Motion):
     @property
     def end_s(self):
         return self.x1
+
+
+@dataclass
+class AdamsAngleStep(_AdamsForm):
+    """The thesis's sweep: theta(t) = STEP(t, x0, h0, x1, h1) * t (speed is not monotonic)."""
 
     def state(self, t):
         t = np.asarray(t, dtype=float)
@@ -112,16 +116,8 @@ class AdamsAngleStep(Motion):
 
 
 @dataclass
-class AdamsSpeedStep(Motion):
+class AdamsSpeedStep(_AdamsForm):
     """The velocity form: omega(t) = STEP(t, x0, h0, x1, h1)."""
-    x0: float
-    h0: float
-    x1: float
-    h1: float
-
-    @property
-    def end_s(self):
-        return self.x1
 
     def state(self, t):
         t = np.asarray(t, dtype=float)
