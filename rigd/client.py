@@ -9,6 +9,7 @@ daemon) and against the simulated one (in process, in virtual time).
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Callable
 
@@ -61,6 +62,14 @@ class Rig:
     def status(self) -> dict:
         return self._b.call("status")
 
+    def arm(self) -> None:
+        """Re-arm after a trip (re-arming is always explicit)."""
+        self._b.call("arm")
+
+    def telemetry(self, count: int):
+        """Yield `count` control-tick samples (dicts: t, setpoint_rad_s, speed_rad_s, duty)."""
+        yield from self._b.subscribe(count)
+
     def close(self) -> None:
         self._b.close()
 
@@ -77,13 +86,25 @@ class Rig:
 class _Remote:
     def __init__(self, socket_path):
         from rigd.service.daemon import DEFAULT_SOCKET, Client
-        self.c = Client(socket_path or DEFAULT_SOCKET)
+        self.path = socket_path or DEFAULT_SOCKET
+        self.c = Client(self.path)
 
     def call(self, cmd, **args) -> dict:
         reply = self.c.call(cmd, **args)
         if not reply.get("ok"):
             raise RigError(reply.get("error", "unknown error"))
         return reply
+
+    def subscribe(self, count: int):
+        from rigd.service.daemon import Client
+        c = Client(self.path)
+        try:
+            c.file.write((json.dumps({"cmd": "subscribe", "count": count}) + "\n").encode())
+            c.file.flush()
+            for _ in range(count):
+                yield json.loads(c.file.readline())
+        finally:
+            c.close()
 
     def close(self):
         self.c.close()
@@ -124,6 +145,10 @@ class _Local:
             if cmd == "mark":
                 loop.event(f"mark: {args['text']}")
                 return {"ok": True}
+            if cmd == "arm":
+                if not loop.armed:
+                    loop.start()
+                return {"ok": True}
             if not loop.armed:
                 loop.start()
             if cmd == "set_speed":
@@ -136,6 +161,22 @@ class _Local:
             return {"ok": True, "segments": [stats]}
         except RunAborted as exc:
             raise RigError(str(exc)) from None
+
+    def subscribe(self, count: int):
+        """In virtual time samples only come while a call runs: hold at the setpoint."""
+        from rigd.schedule.model import Hold
+        got = []
+        cb, self.loop.on_sample = self.loop.on_sample, got.append
+        try:
+            while len(got) < count:
+                self.loop.tick(self.hold_speed) if self.loop.armed else self.session.advance(self.loop.s.tick_s)
+                if not self.loop.armed:
+                    got.append(None)
+        finally:
+            self.loop.on_sample = cb
+        for s in got[:count]:
+            yield None if s is None else {"t": s.t, "setpoint_rad_s": s.setpoint, "speed_rad_s": s.estimate,
+                                          "duty": s.duty}
 
     def close(self):
         self.session.close()

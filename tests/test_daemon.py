@@ -16,6 +16,7 @@ from rigd.control.model import MotorModel
 from rigd.service.daemon import Client, RigService, TcpControlServer, UnixControlServer
 from rigd.service.runner import SimSession
 from rigd.sim_command import make_device
+from sim.faults import Window
 from sim.plant import MotorParams
 
 
@@ -115,3 +116,22 @@ def test_cli_status_and_stop(daemon):
     r = subprocess.run([sys.executable, "-m", "rigd.cli", "status", "--socket", str(path) + ".none"],
                        capture_output=True, text=True, timeout=20)
     assert r.returncode == 2 and "no rigd daemon there" in r.stderr
+
+
+def test_after_a_trip_nothing_moves_until_an_explicit_arm(daemon):
+    path, service, device = daemon
+    rig = Rig.connect(socket=path)
+    rig.settle(10.0, tolerance_frac=0.01, min_s=0.5, timeout_s=20)
+    device.faults.tach_dropout.append(Window(device.time_s, 30.0))     # the tach goes dark
+    with pytest.raises(RigError, match="tach lost while driven"):
+        rig.hold(10.0, 60.0)
+    assert device.duty == 0
+    with pytest.raises(RigError, match=r"tripped \(tach lost.*send arm to re-arm"):
+        rig.hold(10.0, 1.0)
+    device.faults.tach_dropout.clear()
+    rig.arm()
+    assert rig.hold(8.0, 1.0)["segments"][0]["setpoint_rad_s"] == 8.0
+    samples = list(rig.telemetry(20))
+    assert len(samples) == 20 and samples[-1]["setpoint_rad_s"] == 8.0
+    rig.stop()
+    rig.close()

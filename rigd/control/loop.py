@@ -99,6 +99,8 @@ class ControlLoop:
             raise RunAborted(f"the rig refused to arm (result {self.link.acks.get(seq)}): "
                              "clear the e-stop first")
         tel = self.link.telemetry
+        # a fresh estimate at every arm: after a trip the old edge history means nothing
+        self.est = SpeedEstimator(self.s.model, self.s.estimator)
         self.est.t = tel.time_us / 1e6
         self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks)
         self.reg.start(0.0, 0.0)

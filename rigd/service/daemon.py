@@ -5,8 +5,10 @@ Protocol: JSON lines over a Unix socket (mode 0600: owner only) or a loopback TC
 requires a token. Requests {"cmd": ..., ...}; replies {"ok": true, ...} or
 {"ok": false, "error": "..."}. Commands: status, stop, estop, clear_estop, arm, set_speed
 (rad_s), ramp (to_rad_s, duration_s), settle (speed_rad_s, tolerance_frac, min_s,
-timeout_s), hold (speed_rad_s, duration_s), mark (text), run (schedule: TOML text).
-Segment commands block until done and return the segment's statistics.
+timeout_s), hold (speed_rad_s, duration_s), mark (text), run (schedule: TOML text),
+subscribe (count: a JSON line per control tick). Segment commands block until done and
+return the segment's statistics. After a trip or an e-stop nothing moves until an
+explicit arm (and clear_estop).
 """
 from __future__ import annotations
 
@@ -44,7 +46,8 @@ class Job:
 class RigService:
     def __init__(self, session, settings: LoopSettings):
         self.session = session
-        self.loop = ControlLoop(session, settings)
+        self.loop = ControlLoop(session, settings, on_sample=self._publish)
+        self._subscribers: list[queue.Queue] = []
         self.jobs: queue.Queue[Job] = queue.Queue()
         self.current: Job | None = None
         self.hold_speed = 0.0           # what the loop holds between jobs while armed
@@ -133,12 +136,26 @@ class RigService:
                 elif what == "arm":
                     if self.estopped:
                         raise RunAborted("e-stop latched: clear_estop first")
+                    self.last_trip = None
                     if not self.loop.armed:
                         self.loop.start()
-                        self.last_trip = None
                 reply.put({"ok": True})
             except RunAborted as exc:
                 reply.put({"ok": False, "error": str(exc)})
+
+    def _publish(self, sample) -> None:
+        for q in list(self._subscribers):
+            if q.qsize() < 1000:                 # a slow subscriber loses samples, never the loop
+                q.put(sample)
+
+    def subscribe(self) -> queue.Queue:
+        q: queue.Queue = queue.Queue()
+        self._subscribers.append(q)
+        return q
+
+    def unsubscribe(self, q) -> None:
+        if q in self._subscribers:
+            self._subscribers.remove(q)
 
     # ---------------------------------------------------------------- any thread
     def request(self, what: str, timeout: float = 5.0) -> dict:
@@ -152,9 +169,17 @@ class RigService:
         except queue.Empty:
             return {"ok": False, "error": f"{what}: the control loop did not answer"}
 
-    def submit(self, job: Job, timeout: float | None = None) -> dict:
+    def _needs_explicit_arm(self) -> dict | None:
         if self.estopped:
-            return {"ok": False, "error": "e-stop latched: clear_estop first"}
+            return {"ok": False, "error": "e-stop latched: clear_estop, then arm"}
+        if self.last_trip:
+            return {"ok": False, "error": f"tripped ({self.last_trip}): send arm to re-arm"}
+        return None
+
+    def submit(self, job: Job, timeout: float | None = None) -> dict:
+        refused = self._needs_explicit_arm()
+        if refused:
+            return refused
         if not self.loop.armed:
             r = self.request("arm")
             if not r["ok"]:
@@ -187,6 +212,9 @@ class RigService:
             if cmd in ("stop", "estop", "clear_estop", "arm"):
                 return self.request(cmd)
             if cmd == "set_speed":
+                refused = self._needs_explicit_arm()
+                if refused:
+                    return refused
                 if not self.loop.armed:
                     r = self.request("arm")
                     if not r["ok"]:
@@ -223,6 +251,9 @@ class _Handler(socketserver.StreamRequestHandler):
             if server.token is not None and req.get("token") != server.token:
                 self._reply({"ok": False, "error": "bad or missing token"})
                 continue
+            if req.get("cmd") == "subscribe":
+                self._stream(server.service, int(req.get("count", 0)))
+                continue
             try:
                 reply = server.service.handle(req)
             except Exception as exc:        # a bad request must not drop the connection
@@ -231,6 +262,23 @@ class _Handler(socketserver.StreamRequestHandler):
 
     def _reply(self, obj):
         self.wfile.write((json.dumps(obj) + "\n").encode())
+
+    def _stream(self, service, count: int) -> None:
+        """One JSON line per control tick (t, setpoint, speed, duty) until `count` (0: forever)."""
+        q = service.subscribe()
+        sent = 0
+        try:
+            while count == 0 or sent < count:
+                try:
+                    s = q.get(timeout=1.0)
+                except queue.Empty:
+                    continue
+                self._reply({"t": s.t, "setpoint_rad_s": s.setpoint, "speed_rad_s": s.estimate, "duty": s.duty})
+                sent += 1
+        except OSError:
+            pass                                     # the subscriber went away
+        finally:
+            service.unsubscribe(q)
 
 
 class UnixControlServer(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
