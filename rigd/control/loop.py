@@ -55,11 +55,12 @@ class LoopSettings:
 
 @dataclass
 class Sample:
-    t: float
+    t: float                  # MCU clock, s
     setpoint: float
-    estimate: float
+    estimate: float           # observer speed, rad/s
     duty: float
-    true: float | None
+    true: float | None        # the plant's speed when simulated
+    angle: float = 0.0        # observer arm angle, rad
 
 
 class ControlLoop:
@@ -148,7 +149,7 @@ class ControlLoop:
         self.setpoint = sp
         duty = self.reg.step(sp, self.est.omega, self.est.disturbance, dt)
         link.send_command(mav.RIG_CMD_SET_DUTY, int(round(duty * 65535)))
-        sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed())
+        sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle)
         self.samples.append(sample)
         if self.on_sample:
             self.on_sample(sample)

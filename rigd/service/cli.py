@@ -38,7 +38,17 @@ def add_parser(sub) -> None:
     p.add_argument("--model", help="identified motor model (rigd identify); default: the sim motor's")
     p.add_argument("--dry-run", action="store_true", help="print the setpoint profile; move nothing")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--runs-dir", help="root of run folders (default ~/.local/share/rigd/runs)")
+    p.add_argument("--no-record", action="store_true", help="no run folder")
+    p.add_argument("--twin-preset", default="russell-anderson-1977",
+                   help="the lockstep twin (or 'none'); spiderwire-58in diverges under a motor spin-up")
+    p.add_argument("--serve-port", type=int, help="serve the Rerun stream on this port for a viewer")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("export", help="a run folder's scalar channels as one CSV")
+    p.add_argument("run_dir")
+    p.add_argument("--csv", required=True)
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("identify", help="staircase test: identify the duty-to-speed model")
     _add_target(p)
@@ -56,18 +66,51 @@ def _loop_settings(args, model):
     return LoopSettings.from_config(_settings(args).control, model)
 
 
-def _session(args):
+def _twin_config(args):
+    if getattr(args, "no_record", True) or getattr(args, "twin_preset", "none") == "none":
+        return None
+    from rigd.twin.presets import load_twin_config
+    return load_twin_config(args.twin_preset)
+
+
+def _open_record(args, schedule, settings, twin_cfg):
+    """The run folder, recording and lockstep twin (None when --no-record)."""
+    if args.no_record:
+        return None, None
+    from rigd.record.run_folder import DEFAULT_ROOT, RunFolder
+    from rigd.service.recorded import RecordedRun
+    from rigd.twin.lockstep import LockstepTwin
+    meta = {"schedule": schedule.model_dump(), "target": "port " + args.port if args.port else
+            ("sim (firmware in simavr)" if args.fil else "sim (virtual rig)"),
+            "config": _settings(args).model_dump(), "motor_model": settings.model.model_dump(),
+            "twin": twin_cfg.model_dump() if twin_cfg else None}
+    folder = RunFolder(args.runs_dir or DEFAULT_ROOT, schedule.name, meta)
+    twin = LockstepTwin(twin_cfg, threaded=bool(args.port)) if twin_cfg else None
+    return RecordedRun(folder, twin, args.serve_port), folder.tlog
+
+
+def cmd_export(args) -> int:
+    from rigd.record.export import export_csv
+    try:
+        rows = export_csv(Path(args.run_dir), Path(args.csv))
+    except (OSError, ValueError) as exc:
+        raise ConfigError(str(exc)) from None
+    print(f"{rows} rows to {args.csv}", file=sys.stderr)
+    return 0
+
+
+def _session(args, tlog=None):
     from rigd.service.runner import PortSession, SimSession
     if args.port:
         from rigd.link.link import LinkError
-        link_cfg = _settings(args).link.model_copy(update={"port": args.port})
+        link_cfg = _settings(args).link.model_copy(update={"port": args.port, "tlog": str(tlog) if tlog else None})
         try:
             return PortSession(args.port, link_cfg)
         except LinkError as exc:
             raise ConfigError(str(exc)) from None
     from rigd.sim_command import make_device
     device, _ = make_device(args.fil, args.fault)
-    return SimSession(device, _speedup(args.speedup))
+    return SimSession(device, _speedup(args.speedup), tlog=tlog)
 
 
 def _model(args):
@@ -102,16 +145,27 @@ def cmd_run(args) -> int:
         return 0
     if not args.sim and not args.port:
         return _run_on_daemon(args)
+    from rigd.control.loop import ControlLoop
     from rigd.service.runner import RunAborted, run_schedule
     model = _model(args)
     settings = _loop_settings(args, model)        # validated before anything moves
-    session = _session(args)
+    twin_cfg = _twin_config(args)
+    recorded, tlog = _open_record(args, schedule, settings, twin_cfg)
+    session = _session(args, tlog)
+    loop = ControlLoop(session, settings, on_sample=recorded.on_sample if recorded else None,
+                       on_event=recorded.on_event if recorded else None)
+    ended = "completed"
     try:
-        result = run_schedule(schedule, session, settings)
+        result = run_schedule(schedule, session, settings, loop)
     except RunAborted as exc:
+        ended = str(exc)
         print(f"rigd: run aborted: {exc}", file=sys.stderr)
         return 3
     finally:
+        if recorded:
+            recorded.link_stats(loop.time_s, session.link.summary())
+            recorded.close(ended, firmware_version=session.link.firmware_version)
+            print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr)
         session.close()
     result.pop("loop")
     if args.json:

@@ -20,9 +20,9 @@ __all__ = ["SimSession", "PortSession", "run_schedule", "RunAborted"]
 class SimSession:
     """Lockstep: each tick advances the device by exactly one tick of its own time."""
 
-    def __init__(self, device, speedup: float | None = None):
+    def __init__(self, device, speedup: float | None = None, tlog=None):
         self.device = device
-        self.link = RigLink(LinkConfig(port="sim"), writer=device.write)
+        self.link = RigLink(LinkConfig(port="sim", tlog=str(tlog) if tlog else None), writer=device.write)
         self.speedup = speedup
         self._wall0 = time.monotonic()
         self._sim0 = device.time_s

@@ -1,0 +1,55 @@
+"""`rigd export RUN_DIR --csv FILE`: the scalar channels of run.rrd on one time base.
+
+The base is the rig's control ticks (/rig/speed_rad_s); every other scalar is sampled at
+those times by linear interpolation (the twin's come at its own steps; link statistics at
+the end only, so they are left out)."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+from rerun.chunk import RrdReader
+
+BASE = "/rig/speed_rad_s"
+
+
+def read_scalars(rrd: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    series: dict[str, list] = {}
+    for chunk in RrdReader(str(rrd)).store().stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        col = next((n for n in names if n.endswith("Scalars:scalars")), None)
+        if col is None or "time" not in names:
+            continue
+        t = batch.column("time").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
+        v = np.array([x[0] if x is not None and len(x) else np.nan for x in batch.column(col).to_pylist()])
+        series.setdefault(chunk.entity_path, []).append((t, v))
+    out = {}
+    for path, parts in series.items():
+        t = np.concatenate([p[0] for p in parts])
+        v = np.concatenate([p[1] for p in parts])
+        order = np.argsort(t, kind="stable")
+        out[path] = (t[order], v[order])
+    return out
+
+
+def export_csv(run_dir: Path, csv_path: Path) -> int:
+    rrd = run_dir / "run.rrd"
+    if not rrd.exists():
+        raise ValueError(f"{run_dir}: no run.rrd (is it a run folder?)")
+    series = read_scalars(rrd)
+    if BASE not in series:
+        raise ValueError(f"{rrd}: no {BASE} channel")
+    base_t = series[BASE][0]
+    columns = [p for p in sorted(series) if not p.startswith("/rig/link/")]
+    with open(csv_path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s"] + [p.strip("/").replace("/", ".") for p in columns])
+        values = [np.interp(base_t, *series[p], left=np.nan, right=np.nan) if p != BASE else series[p][1]
+                  for p in columns]
+        for i, t in enumerate(base_t):
+            w.writerow([f"{t:.6f}"] + [f"{v[i]:.9g}" for v in values])
+    return len(base_t)
