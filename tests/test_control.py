@@ -271,3 +271,14 @@ def test_control_settings_are_validated_before_anything_moves(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rigd.cli", "run", str(f), "--sim", "--config", str(cfg)],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "rig.toml: control.gain: unknown key" in r.stderr
+
+
+def test_overspeed_trips_and_stops_the_motor():
+    device, _ = make_device(False)
+    loop = ControlLoop(SimSession(device), LoopSettings(model=MODEL, max_speed_rad_s=10.0))
+    loop.start()
+    with pytest.raises(RunAborted, match="overspeed"):
+        for _ in range(1000):
+            loop.tick(12.0)                      # asked past the limit: the loop trips at 11
+    assert device.duty == 0 and device.state == mav.RIG_STATE_DISARMED
+    assert any("overspeed" in text for _, text in loop.events)

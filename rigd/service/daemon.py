@@ -18,6 +18,7 @@ import queue
 import secrets
 import socket
 import socketserver
+import sys
 import threading
 import tomllib
 import traceback
@@ -109,6 +110,7 @@ class RigService:
         self.last_trip = cause
         self.hold_speed = 0.0
         self.loop.event(f"trip: {cause}")
+        print(f"rigd serve: trip at {self.loop.time_s:.3f} s: {cause}", file=sys.stderr, flush=True)
         self._fail_queued(cause)
 
     def _fail_queued(self, why: str) -> None:
@@ -219,7 +221,10 @@ class RigService:
                     r = self.request("arm")
                     if not r["ok"]:
                         return r
-                self.hold_speed = float(req["rad_s"])
+                speed = float(req["rad_s"])
+                if not 0.0 <= speed <= self.loop.s.max_speed_rad_s:
+                    return {"ok": False, "error": f"set_speed: rad_s {speed} outside 0..{self.loop.s.max_speed_rad_s}"}
+                self.hold_speed = speed
                 return {"ok": True}
             if cmd == "mark":
                 self.loop.event(f"mark: {req['text']}")
