@@ -46,7 +46,7 @@ def recorded(tmp_path_factory):
 
 def _entities(rrd):
     seen = {}
-    for chunk in RrdReader(str(rrd)).store().stream():
+    for chunk in RrdReader(str(rrd)).stream():
         if chunk.is_static:
             continue
         batch = chunk.to_record_batch()
@@ -118,3 +118,78 @@ def test_a_diverging_twin_restarts_and_never_stops_the_rig():
         twin.post(plant.time_s, plant.angle_rad, plant.omega_rad_s)
     assert twin.resets >= 1 and "diverged" in twin.last_error
     assert twin.twin.time == pytest.approx(plant.time_s, abs=0.011)     # back in step after each reset
+
+
+def test_sigkill_loses_at_most_the_last_100_ms_and_the_next_run_finalizes(tmp_path):
+    import os
+    import signal
+    import struct
+    import time
+    sched = tmp_path / "long.toml"
+    sched.write_text('name = "long"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 8\nduration_s = 60\n')
+    proc = subprocess.Popen([sys.executable, "-m", "rigd.cli", "run", str(sched), "--sim", "--speedup", "1",
+                             "--runs-dir", str(tmp_path / "runs")], stderr=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL)
+    deadline = time.monotonic() + 30
+    folder = None
+    while time.monotonic() < deadline:
+        folders = list((tmp_path / "runs").glob("*")) if (tmp_path / "runs").exists() else []
+        if folders and (folders[0] / "run.rrd").exists() and (folders[0] / "run.rrd").stat().st_size > 50_000:
+            folder = folders[0]
+            break
+        time.sleep(0.1)
+    assert folder is not None
+    time.sleep(1.0)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    # the tlog is written frame by frame: its last stamp is (about) the moment of the kill
+    raw = (folder / "link.tlog").read_bytes()
+    last_frame_wall = None
+    i = 0
+    from rigd.link import rigd_mavlink as mav
+    m = mav.MAVLink(None)
+    m.robust_parsing = True
+    while i + 8 < len(raw):
+        stamp = struct.unpack(">Q", raw[i:i + 8])[0] / 1e6
+        m.buf, m.buf_index = bytearray(), 0
+        msg = m.parse_char(raw[i + 8:i + 8 + 300])       # one frame after each stamp
+        if msg is None or msg.get_type() == "BAD_DATA":
+            break
+        last_frame_wall = stamp
+        i += 8 + len(msg.get_msgbuf())
+    walls = []
+    for chunk in RrdReader(str(folder / "run.rrd")).stream():     # no footer: still readable
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == "/rig/speed_rad_s" and "wall" in batch.schema.names:
+            walls += (batch.column("wall").to_numpy().astype("datetime64[ns]").astype(np.int64) / 1e9).tolist()
+    assert walls and last_frame_wall is not None
+    assert last_frame_wall - max(walls) <= 0.1 + 0.05      # the 100 ms batch, plus one tick of slack
+    RunFolder(tmp_path / "runs", "next", {})
+    assert json.loads((folder / "run.json").read_text())["status"] == "interrupted"
+
+
+def test_a_full_disk_is_reported_and_the_motor_stopped(tmp_path, monkeypatch):
+    import shutil
+    from collections import namedtuple
+    from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
+    from rigd.control.model import MotorModel
+    from rigd.service.recorded import RecordedRun
+    from rigd.service.runner import SimSession
+    from rigd.sim_command import make_device
+    from sim.plant import MotorParams
+    device, _ = make_device(False)
+    folder = RunFolder(tmp_path, "disk", {})
+    rec = RecordedRun(folder)
+    loop = ControlLoop(SimSession(device), LoopSettings(model=MotorModel.from_plant_params(MotorParams())),
+                       on_sample=rec.on_sample)
+    loop.start()
+    for _ in range(100):
+        loop.tick(10.0)
+    Usage = namedtuple("Usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: Usage(10 ** 9, 10 ** 9 - 10 ** 6, 10 ** 6))
+    rec._disk_checked = -1e9
+    with pytest.raises(RunAborted, match="disk nearly full"):
+        loop.tick(10.0)
+    assert device.duty == 0 and not loop.armed
+    rec.close("disk full")
+    assert json.loads((folder.path / "run.json").read_text())["status"] == "aborted"

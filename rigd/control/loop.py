@@ -152,7 +152,11 @@ class ControlLoop:
         sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle)
         self.samples.append(sample)
         if self.on_sample:
-            self.on_sample(sample)
+            try:
+                self.on_sample(sample)
+            except RunAborted as exc:      # e.g. the recording's disk is full
+                self.stop(str(exc))
+                raise
         last = tel.time_us
         self.session.advance(dt)
         if link.telemetry.time_us == last:

@@ -16,7 +16,7 @@ BASE = "/rig/speed_rad_s"
 
 def read_scalars(rrd: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     series: dict[str, list] = {}
-    for chunk in RrdReader(str(rrd)).store().stream():
+    for chunk in RrdReader(str(rrd)).stream():      # also reads a killed run (no footer)
         if chunk.is_static:
             continue
         batch = chunk.to_record_batch()

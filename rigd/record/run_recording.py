@@ -19,11 +19,17 @@ TWIN_SCALARS = ("tip_radius_m", "verticality_m", "load_torque_Nm")
 class RunRecording:
     def __init__(self, rrd_path: Path, application_id: str = "rigd", serve_port: int | None = None,
                  flush_s: float = 0.1, shape_hz: float = 25.0):
+        from rigd.record.blueprint import run_blueprint
         self.rec = rr.RecordingStream(application_id)
-        self.rec.save(str(rrd_path))
+        sinks = [rr.FileSink(str(rrd_path))]
         self.url = None
         if serve_port is not None:
-            self.url = self.rec.serve_grpc(grpc_port=serve_port, server_memory_limit="256MB")
+            # served from this process on loopback, so a viewer can attach at any time, and an
+            # absent or slow viewer costs the control loop nothing (memory-capped backlog)
+            server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=serve_port, server_memory_limit="256MB")
+            sinks.append(server)
+            self.url = server.uri
+        self.rec.set_sinks(*sinks, default_blueprint=run_blueprint())
         self._q: queue.Queue = queue.Queue()
         self._flush_s = flush_s
         self._shape_period = 1.0 / shape_hz

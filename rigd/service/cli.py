@@ -152,6 +152,8 @@ def cmd_run(args) -> int:
     twin_cfg = _twin_config(args)
     recorded, tlog = _open_record(args, schedule, settings, twin_cfg)
     session = _session(args, tlog)
+    if recorded and recorded.recording.url:
+        print(f"rigd: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
     loop = ControlLoop(session, settings, on_sample=recorded.on_sample if recorded else None,
                        on_event=recorded.on_event if recorded else None)
     ended = "completed"
@@ -216,6 +218,11 @@ def add_daemon_parsers(sub) -> None:
     p.add_argument("--socket", help=f"Unix control socket (default {_default_socket()})")
     p.add_argument("--tcp", type=int, help="also listen on 127.0.0.1:PORT (needs --token or prints one)")
     p.add_argument("--token", help="token required on the TCP listener")
+    p.add_argument("--runs-dir", help="root of run folders (default ~/.local/share/rigd/runs)")
+    p.add_argument("--no-record", action="store_true", help="no run folder")
+    p.add_argument("--twin-preset", default="russell-anderson-1977", help="the lockstep twin (or 'none')")
+    p.add_argument("--serve-port", type=int, default=9876, help="Rerun stream for viewers (loopback)")
+    p.add_argument("--viewer", action="store_true", help="also start a Rerun viewer attached to it")
     p.set_defaults(func=cmd_serve)
     for name, help_ in (("status", "print the daemon's status"), ("stop", "stop the motor (preempts)"),
                         ("estop", "latched e-stop (preempts)")):
@@ -241,8 +248,14 @@ def cmd_serve(args) -> int:
         args.speedup = "1"           # a daemon waits for people: real time unless told otherwise
     model = _model(args)
     settings = _loop_settings(args, model)
-    session = _session(args)
-    service = RigService(session, settings)
+    recorded, tlog = _open_record(args, _SessionSchedule(), settings, _twin_config(args))
+    session = _session(args, tlog)
+    service = RigService(session, settings, recorded)
+    if recorded and recorded.recording.url:
+        print(f"rigd serve: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
+        if args.viewer:
+            import subprocess
+            subprocess.Popen(["rerun", recorded.recording.url])
     try:
         unix = UnixControlServer(Path(args.socket) if args.socket else _default_socket(), service)
     except RuntimeError as exc:
@@ -264,8 +277,20 @@ def cmd_serve(args) -> int:
         for s in servers:
             s.shutdown()
             s.server_close()
+        if recorded:
+            recorded.link_stats(service.loop.time_s, session.link.summary())
+            recorded.close(service.last_trip or "completed", firmware_version=session.link.firmware_version)
         session.close()
     return 0
+
+
+class _SessionSchedule:
+    """What a daemon session's run folder records in place of a schedule."""
+    name = "serve"
+
+    @staticmethod
+    def model_dump():
+        return {"name": "serve", "segment": "jobs sent over the control socket (see /rig/events)"}
 
 
 def cmd_client(args) -> int:

@@ -45,9 +45,11 @@ class Job:
 
 
 class RigService:
-    def __init__(self, session, settings: LoopSettings):
+    def __init__(self, session, settings: LoopSettings, recorded=None):
         self.session = session
-        self.loop = ControlLoop(session, settings, on_sample=self._publish)
+        self.recorded = recorded          # a RecordedRun: run folder, Rerun stream, twin
+        self.loop = ControlLoop(session, settings, on_sample=self._publish,
+                                on_event=recorded.on_event if recorded else None)
         self._subscribers: list[queue.Queue] = []
         self.jobs: queue.Queue[Job] = queue.Queue()
         self.current: Job | None = None
@@ -146,6 +148,8 @@ class RigService:
                 reply.put({"ok": False, "error": str(exc)})
 
     def _publish(self, sample) -> None:
+        if self.recorded is not None:
+            self.recorded.on_sample(sample)
         for q in list(self._subscribers):
             if q.qsize() < 1000:                 # a slow subscriber loses samples, never the loop
                 q.put(sample)

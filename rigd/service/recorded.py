@@ -2,8 +2,14 @@
 twin in lockstep, all hanging off the control loop's sample stream."""
 from __future__ import annotations
 
+import shutil
+import time
+
+from rigd.control.loop import RunAborted
 from rigd.record.run_folder import RunFolder
 from rigd.record.run_recording import RunRecording
+
+MIN_FREE_BYTES = 64 * 2 ** 20        # below this the recording cannot be trusted to land
 
 
 class RecordedRun:
@@ -13,13 +19,26 @@ class RecordedRun:
         self.twin = twin
         self._last_twin_t = None
         self._t0: float | None = None       # timeline "time": seconds since run start, MCU clock
+        self._disk_checked = -1e9
 
     def _rel(self, t: float) -> float:
         if self._t0 is None:
             self._t0 = t
         return t - self._t0
 
+    def check_disk(self) -> None:
+        """A full disk is reported and the motor stopped, not ignored (once a second)."""
+        now = time.monotonic()
+        if now - self._disk_checked < 1.0:
+            return
+        self._disk_checked = now
+        free = shutil.disk_usage(self.folder.path).free
+        if free < MIN_FREE_BYTES:
+            raise RunAborted(f"disk nearly full ({free / 2 ** 20:.0f} MB free at {self.folder.path}): "
+                             "the recording cannot continue; motor stopped")
+
     def on_sample(self, s) -> None:
+        self.check_disk()
         rec, t = self.recording, self._rel(s.t)
         rec.rig(t, s.estimate, s.setpoint, s.duty, s.angle)
         if self.twin is not None:
