@@ -45,6 +45,12 @@ def add_parser(sub) -> None:
     p.add_argument("--serve-port", type=int, help="serve the Rerun stream on this port for a viewer")
     p.set_defaults(func=cmd_run)
 
+    p = sub.add_parser("view", help="open a run folder's recording in the Rerun viewer")
+    p.add_argument("run_dir")
+    p.add_argument("--web", action="store_true", help="serve Rerun's web viewer on loopback; print the URL")
+    p.add_argument("--web-port", type=int, default=9090)
+    p.set_defaults(func=cmd_view)
+
     p = sub.add_parser("export", help="a run folder's scalar channels as one CSV")
     p.add_argument("run_dir")
     p.add_argument("--csv", required=True)
@@ -87,6 +93,25 @@ def _open_record(args, schedule, settings, twin_cfg):
     folder = RunFolder(args.runs_dir or DEFAULT_ROOT, schedule.name, meta)
     twin = LockstepTwin(twin_cfg, threaded=bool(args.port)) if twin_cfg else None
     return RecordedRun(folder, twin, args.serve_port), folder.tlog
+
+
+def cmd_view(args) -> int:
+    import shutil
+    import subprocess
+    rrd = Path(args.run_dir) / "run.rrd"
+    if not rrd.exists():
+        raise ConfigError(f"{args.run_dir}: no run.rrd (is it a run folder?)")
+    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    if args.web:
+        # loopback only: the web viewer binds all interfaces unless told otherwise
+        grpc = args.web_port + 1
+        cmd = [viewer, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.web_port),
+               "--port", str(grpc), str(rrd)]
+        print(f"rigd view: http://127.0.0.1:{args.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}"
+              f"%2Fproxy&renderer=webgl", file=sys.stderr, flush=True)
+    else:
+        cmd = [viewer, str(rrd)]                  # the run's blueprint is in the file
+    return subprocess.call(cmd)
 
 
 def cmd_export(args) -> int:
