@@ -47,15 +47,21 @@ class PortSession:
 
     def __init__(self, port: str, cfg: LinkConfig | None = None):
         self.link = RigLink(cfg or LinkConfig(port=port)).open()
-        self._next = time.monotonic()
+        self._next = time.perf_counter()
+
+    SPIN_S = 0.0008                        # sleep to this short of the tick, then spin
 
     def advance(self, dt: float) -> None:
         self._next += dt
-        delay = self._next - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        else:
-            self._next = time.monotonic()   # late: do not try to catch up in a burst
+        delay = self._next - time.perf_counter()
+        if delay <= 0:
+            self._next = time.perf_counter()   # late: do not try to catch up in a burst
+            return
+        # the OS wakes a sleeper up to ~1 ms late under load; the last fraction is spun
+        if delay > self.SPIN_S:
+            time.sleep(delay - self.SPIN_S)
+        while time.perf_counter() < self._next:
+            pass
 
     def true_speed(self) -> float | None:
         return None
