@@ -169,6 +169,8 @@ class ControlConfig(Strict):
     max_speed_rad_s: float = Field(60.0, gt=0)
     tach_loss_s: float = Field(2.0, gt=0)
     link_loss_s: float = Field(0.5, gt=0)
+    twin_feedforward: bool = Field(False, description="add the lockstep twin's predicted load "
+                                   "torque to the feedforward (needs the model's duty_per_nm)")
 
 
 def control_default(name: str):

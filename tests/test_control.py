@@ -282,3 +282,18 @@ def test_overspeed_trips_and_stops_the_motor():
             loop.tick(12.0)                      # asked past the limit: the loop trips at 11
     assert device.duty == 0 and device.state == mav.RIG_STATE_DISARMED
     assert any("overspeed" in text for _, text in loop.events)
+
+
+def test_twin_feedforward_adds_the_predicted_load():
+    duties = {}
+    for ff in (False, True):
+        device, _ = make_device(False)
+        loop = ControlLoop(SimSession(device), LoopSettings(model=MODEL, twin_feedforward=ff))
+        loop.load_torque = lambda: 0.01                    # N m, as the lockstep twin predicts
+        loop.start()
+        loop.tick(10.0)
+        duties[ff] = loop.reg.duty
+    assert duties[True] - duties[False] == pytest.approx(0.01 * MODEL.duty_per_nm, rel=1e-6)
+    with pytest.raises(ValueError, match="duty_per_nm"):
+        ControlLoop(SimSession(make_device(False)[0]),
+                    LoopSettings(model=MODEL.model_copy(update={"duty_per_nm": None}), twin_feedforward=True))

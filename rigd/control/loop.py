@@ -39,13 +39,14 @@ class LoopSettings:
     regulator: RegulatorSettings = field(default_factory=RegulatorSettings)
     tach_loss_s: float = _default("tach_loss_s")      # driven, no edge this long (or 3 periods)
     link_loss_s: float = _default("link_loss_s")      # no new telemetry for this long
+    twin_feedforward: bool = _default("twin_feedforward")
 
     @classmethod
     def from_config(cls, cfg, model: MotorModel) -> "LoopSettings":
         """From the validated rigd.config.ControlConfig."""
         return cls(model=model, tick_s=cfg.tick_s, settle_band=cfg.settle_band,
                    max_speed_rad_s=cfg.max_speed_rad_s, tach_loss_s=cfg.tach_loss_s,
-                   link_loss_s=cfg.link_loss_s,
+                   link_loss_s=cfg.link_loss_s, twin_feedforward=cfg.twin_feedforward,
                    estimator=EstimatorSettings(markers=cfg.markers, observer_gain=cfg.observer_gain,
                                                disturbance_gain=cfg.disturbance_gain,
                                                outlier_frac=cfg.outlier_frac, pitch_learning=cfg.pitch_learning),
@@ -80,6 +81,9 @@ class ControlLoop:
         self._stale = 0.0
         self._armed_at_us = 0
         self.preempt = None               # set (from any thread) to a reason: the segment ends
+        self.load_torque = None           # callable -> predicted load, N m (the lockstep twin)
+        if settings.twin_feedforward and settings.model.duty_per_nm is None:
+            raise ValueError("control.twin_feedforward needs the motor model's duty_per_nm")
 
     # ---------------------------------------------------------------- life cycle
     def start(self) -> None:
@@ -147,7 +151,11 @@ class ControlLoop:
             self.edges.append((self.est.t, self.est.measured))
         self._check_safety(tel)
         self.setpoint = sp
-        duty = self.reg.step(sp, self.est.omega, self.est.disturbance, dt)
+        load_ff = 0.0
+        if self.s.twin_feedforward and self.load_torque is not None:
+            torque = self.load_torque()
+            load_ff = (torque or 0.0) * self.s.model.duty_per_nm
+        duty = self.reg.step(sp, self.est.omega, self.est.disturbance + load_ff, dt)
         link.send_command(mav.RIG_CMD_SET_DUTY, int(round(duty * 65535)))
         sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle)
         self.samples.append(sample)

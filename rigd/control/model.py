@@ -18,6 +18,8 @@ class MotorModel(BaseModel):
     a_duty_per_rad_s: float = Field(gt=0)
     b_duty: float = Field(ge=0, lt=1)
     tau_s: float = Field(gt=0)
+    duty_per_nm: float | None = Field(None, gt=0, description="duty per N m of load (R / (k V)); "
+                                      "not identifiable from speed alone: from the motor's data")
 
     def steady_duty(self, omega: float) -> float:
         return self.a_duty_per_rad_s * abs(omega) + self.b_duty if omega else 0.0
@@ -38,7 +40,7 @@ class MotorModel(BaseModel):
         g = k * k / r + motor.viscous_nms               # N m per rad/s
         scale = r / (k * v)                              # duty per N m
         return cls(a_duty_per_rad_s=g * scale, b_duty=motor.coulomb_nm * scale,
-                   tau_s=motor.inertia_kg_m2 / g)
+                   tau_s=motor.inertia_kg_m2 / g, duty_per_nm=scale)
 
     @classmethod
     def load(cls, path: str | Path) -> "MotorModel":
@@ -48,7 +50,7 @@ class MotorModel(BaseModel):
 
     def to_toml(self, gains: dict | None = None) -> str:
         lines = ["# identified by `rigd identify`", "[model]"]
-        lines += [f"{k} = {v!r}" for k, v in self.model_dump().items()]
+        lines += [f"{k} = {v!r}" for k, v in self.model_dump().items() if v is not None]
         if gains:
             lines += ["", "[suggested_gains]"] + [f"{k} = {v!r}" for k, v in gains.items()]
         return "\n".join(lines) + "\n"

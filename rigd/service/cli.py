@@ -69,7 +69,11 @@ def _settings(args):
 
 def _loop_settings(args, model):
     from rigd.control.loop import LoopSettings
-    return LoopSettings.from_config(_settings(args).control, model)
+    control = _settings(args).control
+    if control.twin_feedforward and model.duty_per_nm is None:
+        raise ConfigError("control.twin_feedforward: the motor model has no duty_per_nm (add it to "
+                          "motor.toml from the motor's data: R / (k V))")
+    return LoopSettings.from_config(control, model)
 
 
 def _twin_config(args):
@@ -181,6 +185,8 @@ def cmd_run(args) -> int:
         print(f"rigd: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
     loop = ControlLoop(session, settings, on_sample=recorded.on_sample if recorded else None,
                        on_event=recorded.on_event if recorded else None)
+    if recorded and recorded.twin:
+        loop.load_torque = recorded.twin.load_torque
     ended = "completed"
     try:
         result = run_schedule(schedule, session, settings, loop)

@@ -72,6 +72,11 @@ class LockstepTwin:
                 item, self._post = self._post, None
             self._advance(*item)
 
+    def load_torque(self) -> float | None:
+        """The latest predicted load on the arm (for feedforward), N m."""
+        obs = self.latest
+        return obs.load_torque_Nm if obs is not None else None
+
     def close(self) -> None:
         if self.threaded:
             with self._cv:
