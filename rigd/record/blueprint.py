@@ -20,5 +20,6 @@ def run_blueprint() -> rrb.Blueprint:
                                    contents=["/twin/tip_radius_m", "/twin/verticality_m"]),
             ),
         ),
+        rrb.TimePanel(timeline="time"),       # seconds since run start (MCU clock)
         collapse_panels=True,
     )
