@@ -120,6 +120,7 @@ def test_a_diverging_twin_restarts_and_never_stops_the_rig():
     assert twin.twin.time == pytest.approx(plant.time_s, abs=0.011)     # back in step after each reset
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")   # expected of a killed writer
 def test_sigkill_loses_at_most_the_last_100_ms_and_the_next_run_finalizes(tmp_path):
     import os
     import signal

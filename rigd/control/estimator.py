@@ -46,6 +46,11 @@ class SpeedEstimator:
         self._marker = 0
         self.t = 0.0
 
+    @property
+    def last_edge_t(self) -> float | None:
+        """MCU time of the last accepted edge, s (None before the first)."""
+        return self._last_edge_t
+
     def predict(self, t: float, duty: float) -> None:
         """Integrate the model from the last call to t with the duty applied since."""
         dt = t - self.t

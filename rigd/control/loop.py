@@ -183,8 +183,8 @@ class ControlLoop:
             cause = f"overspeed ({self.est.measured:.2f} rad/s)"
         elif self.armed and tel.state != mav.RIG_STATE_ARMED and tel.time_us > self._armed_at_us + 30_000:
             cause = "the rig disarmed itself (command watchdog?)"
-        elif self.reg.duty > 0.15 and self.est._last_edge_t is not None:
-            quiet = self.est.t - self.est._last_edge_t
+        elif self.reg.duty > 0.15 and self.est.last_edge_t is not None:
+            quiet = self.est.t - self.est.last_edge_t
             # overdue against the last measured speed (the observer's own speed falls
             # when edges stop, so it cannot be the yardstick)
             if quiet > max(self.s.tach_loss_s, 3 * 2 * math.pi / max(self.est.measured, 0.5)):

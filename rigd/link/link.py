@@ -202,8 +202,9 @@ class RigLink:
             with self._lock:
                 self._acks[m.seq] = m
                 self.acks[m.seq] = m.result
-                if len(self.acks) > 1000:
-                    self.acks.pop(next(iter(self.acks)))
+                for table in (self._acks, self.acks):   # bounded: the loop acks 100 a second
+                    while len(table) > 1000:
+                        table.pop(next(iter(table)))
                 self._lock.notify_all()
         elif kind == "RIG_PARAM_VALUE":
             with self._lock:

@@ -30,27 +30,35 @@ class RunRecording:
             sinks.append(server)
             self.url = server.uri
         self.rec.set_sinks(*sinks, default_blueprint=run_blueprint())
-        self._q: queue.Queue = queue.Queue()
+        # bounded: if the disk stalls, samples are dropped and counted rather than the
+        # control thread ever waiting (about 15 minutes of backlog at 100 Hz)
+        self._q: queue.Queue = queue.Queue(maxsize=100_000)
         self._flush_s = flush_s
         self._shape_period = 1.0 / shape_hz
         self._last_shape = -1e9
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rigd-record", daemon=True)
-        self._thread.start()
         self.dropped = 0
+        self._thread.start()
 
     # ---- called from the control thread: cheap, never blocks
+    def _put(self, item) -> None:
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
     def rig(self, t: float, speed: float, setpoint: float, duty: float, angle: float) -> None:
-        self._q.put(("rig", t, time.time(), (speed, setpoint, duty, angle)))
+        self._put(("rig", t, time.time(), (speed, setpoint, duty, angle)))
 
     def twin(self, t: float, obs) -> None:
-        self._q.put(("twin", t, time.time(), obs))
+        self._put(("twin", t, time.time(), obs))
 
     def event(self, t: float, text: str) -> None:
-        self._q.put(("event", t, time.time(), text))
+        self._put(("event", t, time.time(), text))
 
     def link(self, t: float, stats: dict) -> None:
-        self._q.put(("link", t, time.time(), stats))
+        self._put(("link", t, time.time(), stats))
 
     # ---- the recording thread
     def _run(self) -> None:

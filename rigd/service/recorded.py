@@ -61,4 +61,4 @@ class RecordedRun:
                      "twin_resets": self.twin.resets, "twin_last_error": self.twin.last_error}
             self.twin.close()
         self.recording.close()
-        self.folder.close(ended, **extra, **fields)
+        self.folder.close(ended, recording_dropped=self.recording.dropped, **extra, **fields)
