@@ -135,3 +135,51 @@ def test_after_a_trip_nothing_moves_until_an_explicit_arm(daemon):
     assert len(samples) == 20 and samples[-1]["setpoint_rad_s"] == 8.0
     rig.stop()
     rig.close()
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")   # expected of a killed daemon
+def test_kill_9_mid_run_leaves_a_readable_recording_and_the_next_start_finalizes(tmp_path):
+    import signal
+    from rerun.chunk import RrdReader
+    sock, runs = tmp_path / "d.sock", tmp_path / "runs"
+    cmd = [sys.executable, "-m", "rigd.cli", "serve", "--sim", "--speedup", "1", "--socket", str(sock),
+           "--runs-dir", str(runs), "--serve-port", "9561"]
+    first = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20
+    while not sock.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    def long_job():
+        try:
+            Client(sock).call("hold", speed_rad_s=9.0, duration_s=60.0)
+        except ConnectionError:
+            pass                                   # the daemon dies under it: expected
+
+    job = threading.Thread(target=long_job, daemon=True)
+    job.start()
+    time.sleep(3.0)
+    os.kill(first.pid, signal.SIGKILL)
+    first.wait()
+    folder = next(runs.iterdir())
+    assert json.loads((folder / "run.json").read_text())["status"] == "running"
+    speeds = []
+    for chunk in RrdReader(str(folder / "run.rrd")).stream():
+        if chunk.entity_path == "/rig/speed_rad_s":
+            speeds += chunk.to_record_batch().column("Scalars:scalars").to_pylist()
+    assert len(speeds) > 150 and max(s[0] for s in speeds) > 8.0        # it was spinning, and we have it
+    second = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)         # the stale socket is replaced
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            if json.loads((folder / "run.json").read_text())["status"] == "interrupted":
+                break
+            time.sleep(0.1)
+        assert json.loads((folder / "run.json").read_text())["status"] == "interrupted"
+        while time.monotonic() < deadline:
+            try:
+                assert Client(sock).call("status")["ok"]
+                break
+            except OSError:
+                time.sleep(0.1)
+    finally:
+        second.terminate()
+        second.wait(10)

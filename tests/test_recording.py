@@ -1,5 +1,6 @@
 """Run folders: the Rerun recording of rig and twin, the tlog, run.json, and the CSV export."""
 import csv
+from pathlib import Path
 import json
 import subprocess
 import sys
@@ -194,3 +195,63 @@ def test_a_full_disk_is_reported_and_the_motor_stopped(tmp_path, monkeypatch):
     assert device.duty == 0 and not loop.armed
     rec.close("disk full")
     assert json.loads((folder.path / "run.json").read_text())["status"] == "aborted"
+
+
+def test_recorded_values_are_what_the_loop_produced(tmp_path):
+    from rigd.control.loop import ControlLoop, LoopSettings
+    from rigd.control.model import MotorModel
+    from rigd.record.export import read_scalars
+    from rigd.schedule.model import load_schedule
+    from rigd.service.recorded import RecordedRun
+    from rigd.service.runner import SimSession, run_schedule
+    from rigd.sim_command import make_device
+    from sim.plant import MotorParams
+    sched = tmp_path / "s.toml"
+    sched.write_text(SCHEDULE)
+    device, _ = make_device(False)
+    session = SimSession(device)
+    twin = LockstepTwin(load_twin_config("russell-anderson-1977"), threaded=False)
+    rec = RecordedRun(RunFolder(tmp_path / "runs", "values", {}), twin, link_summary=session.link.summary)
+    settings = LoopSettings(model=MotorModel.from_plant_params(MotorParams()))
+    loop = ControlLoop(session, settings, on_sample=rec.on_sample, on_event=rec.on_event)
+    run_schedule(load_schedule(sched), session, settings, loop)
+    rec.close("completed")
+    series = read_scalars(rec.folder.rrd)
+    t0 = loop.samples[0].t
+    for entity, attr in (("/rig/speed_rad_s", "estimate"), ("/rig/setpoint_rad_s", "setpoint"),
+                         ("/rig/duty", "duty"), ("/rig/arm_angle_rad", "angle")):
+        t, v = series[entity]
+        np.testing.assert_allclose(t, [s.t - t0 for s in loop.samples], atol=1e-9)
+        np.testing.assert_allclose(v, [getattr(s, attr) for s in loop.samples], rtol=0, atol=0)
+    t, r = series["/twin/tip_radius_m"]
+    assert r[-1] == pytest.approx(twin.latest.tip_radius_m)
+    assert len(series["/rig/link/frames"][0]) >= 5                      # once a second
+
+
+def test_a_viewer_that_connects_late_gets_the_whole_run(tmp_path):
+    import time
+    sched = tmp_path / "s.toml"
+    sched.write_text('name = "late"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 8\nduration_s = 6\n')
+    proc = subprocess.Popen([sys.executable, "-m", "rigd.cli", "run", str(sched), "--sim", "--speedup", "1",
+                             "--runs-dir", str(tmp_path / "runs"), "--serve-port", "9471"],
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    try:
+        url = None
+        for line in proc.stderr:
+            if "live view: rerun " in line:
+                url = line.split("live view: rerun ", 1)[1].strip()
+                break
+        assert url == "rerun+http://127.0.0.1:9471/proxy"
+        time.sleep(3.0)                                # the viewer comes half-way through
+        late = tmp_path / "late.rrd"
+        viewer = subprocess.Popen([str(Path(sys.executable).parent / "rerun"), url, "--save", str(late)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc.wait(30)
+        time.sleep(1.0)
+        viewer.terminate()
+        viewer.wait(10)
+    finally:
+        proc.kill()
+    seen = _entities(late)
+    t = seen["/rig/speed_rad_s"]["t"]
+    assert min(t) == 0.0 and max(t) > 5.5              # from the start, though it joined at ~3 s

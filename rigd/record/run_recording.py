@@ -5,6 +5,7 @@ runs on the control thread. Entity paths and timelines are a contract (README).
 from __future__ import annotations
 
 import queue
+from collections import deque
 import threading
 import time
 from pathlib import Path
@@ -36,6 +37,7 @@ class RunRecording:
         self._flush_s = flush_s
         self._shape_period = 1.0 / shape_hz
         self._last_shape = -1e9
+        self._tip_path: deque = deque(maxlen=150)      # the recent tip path (about 6 s at 25 Hz)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rigd-record", daemon=True)
         self.dropped = 0
@@ -83,7 +85,8 @@ class RunRecording:
                         self._last_shape = t
                         self._set_time(t, wall)
                         self.rec.log("/twin/tether", rr.LineStrips3D([payload.polyline_m], radii=0.002))
-                        self.rec.log("/twin/tip", rr.Points3D([payload.tip_position_m], radii=0.004))
+                        self._tip_path.append(payload.tip_position_m)
+                        self.rec.log("/twin/tip", rr.Points3D(np.asarray(self._tip_path), radii=0.004))
                 elif kind == "event":
                     self._set_time(t, wall)
                     self.rec.log("/rig/events", rr.TextLog(payload))
@@ -116,3 +119,4 @@ class RunRecording:
         self._stop.set()
         self._thread.join(10)
         self.rec.flush()
+        self.rec.disconnect()        # closes the file sink: the .rrd gets its footer

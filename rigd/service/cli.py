@@ -181,6 +181,8 @@ def cmd_run(args) -> int:
     twin_cfg = _twin_config(args)
     recorded, tlog = _open_record(args, schedule, settings, twin_cfg)
     session = _session(args, tlog)
+    if recorded:
+        recorded.link_summary = session.link.summary
     if recorded and recorded.recording.url:
         print(f"rigd: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
     loop = ControlLoop(session, settings, on_sample=recorded.on_sample if recorded else None,
@@ -281,6 +283,8 @@ def cmd_serve(args) -> int:
     settings = _loop_settings(args, model)
     recorded, tlog = _open_record(args, _SessionSchedule(), settings, _twin_config(args))
     session = _session(args, tlog)
+    if recorded:
+        recorded.link_summary = session.link.summary
     service = RigService(session, settings, recorded)
     if recorded and recorded.recording.url:
         print(f"rigd serve: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)

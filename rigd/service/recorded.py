@@ -13,13 +13,16 @@ MIN_FREE_BYTES = 64 * 2 ** 20        # below this the recording cannot be truste
 
 
 class RecordedRun:
-    def __init__(self, folder: RunFolder, twin=None, serve_port: int | None = None):
+    def __init__(self, folder: RunFolder, twin=None, serve_port: int | None = None, link_summary=None):
+        """`link_summary()` (the link's statistics) is logged once a second if given."""
         self.folder = folder
         self.recording = RunRecording(folder.rrd, serve_port=serve_port)
         self.twin = twin
         self._last_twin_t = None
         self._t0: float | None = None       # timeline "time": seconds since run start, MCU clock
         self._disk_checked = -1e9
+        self.link_summary = link_summary
+        self._link_logged = -1e9
 
     def _rel(self, t: float) -> float:
         if self._t0 is None:
@@ -41,6 +44,9 @@ class RecordedRun:
         self.check_disk()
         rec, t = self.recording, self._rel(s.t)
         rec.rig(t, s.estimate, s.setpoint, s.duty, s.angle)
+        if self.link_summary is not None and t - self._link_logged >= 1.0:
+            self._link_logged = t
+            rec.link(t, self.link_summary())
         if self.twin is not None:
             self.twin.post(s.t, s.angle, s.estimate)
             obs = self.twin.latest
