@@ -175,21 +175,23 @@ class RigService:
         except queue.Empty:
             return {"ok": False, "error": f"{what}: the control loop did not answer"}
 
-    def _needs_explicit_arm(self) -> dict | None:
+    def _ready_to_move(self) -> dict | None:
+        """None if motion may start (arming a fresh service on the way), else the refusal.
+        After an e-stop or a trip nothing moves until an explicit arm."""
         if self.estopped:
             return {"ok": False, "error": "e-stop latched: clear_estop, then arm"}
         if self.last_trip:
             return {"ok": False, "error": f"tripped ({self.last_trip}): send arm to re-arm"}
-        return None
-
-    def submit(self, job: Job, timeout: float | None = None) -> dict:
-        refused = self._needs_explicit_arm()
-        if refused:
-            return refused
         if not self.loop.armed:
             r = self.request("arm")
             if not r["ok"]:
                 return r
+        return None
+
+    def submit(self, job: Job, timeout: float | None = None) -> dict:
+        refused = self._ready_to_move()
+        if refused:
+            return refused
         self.jobs.put(job)
         job.done.wait(timeout)
         if job.error:
@@ -218,16 +220,12 @@ class RigService:
             if cmd in ("stop", "estop", "clear_estop", "arm"):
                 return self.request(cmd)
             if cmd == "set_speed":
-                refused = self._needs_explicit_arm()
-                if refused:
-                    return refused
-                if not self.loop.armed:
-                    r = self.request("arm")
-                    if not r["ok"]:
-                        return r
                 speed = float(req["rad_s"])
                 if not 0.0 <= speed <= self.loop.s.max_speed_rad_s:
                     return {"ok": False, "error": f"set_speed: rad_s {speed} outside 0..{self.loop.s.max_speed_rad_s}"}
+                refused = self._ready_to_move()
+                if refused:
+                    return refused
                 self.hold_speed = speed
                 return {"ok": True}
             if cmd == "mark":
