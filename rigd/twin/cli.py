@@ -65,6 +65,20 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_steady)
 
+    p = tsub.add_parser("branch", help="steady whirl solved directly, traced through the folds")
+    _add_config_args(p)
+    p.add_argument("--omega", type=_range, required=True, metavar="START:STOP", help="rad/s")
+    p.add_argument("--ds", type=float, default=0.12, help="largest continuation step")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_branch)
+
+    p = tsub.add_parser("fit", help="fit parameters to measured steady verticality/tip radius")
+    _add_config_args(p)
+    p.add_argument("--data", required=True, help="CSV: omega_rad_s, verticality_m and/or tip_radius_m")
+    p.add_argument("--param", action="append", required=True, metavar="KEY", help="e.g. drag.cd (repeatable)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_fit)
+
     p = tsub.add_parser("run", help="integrate the twin along an arm motion")
     _add_config_args(p)
     motion = p.add_mutually_exclusive_group(required=True)
@@ -77,6 +91,45 @@ def add_parser(sub) -> None:
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_run)
+
+
+def _range(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP, got {text!r}") from None
+    if not 0 <= a < b:
+        raise argparse.ArgumentTypeError(f"need 0 <= START < STOP, got {text!r}")
+    return a, b
+
+
+def cmd_branch(args) -> int:
+    from rigd.twin.branch import trace_branch
+    cfg = _load(args)
+    points, folds = trace_branch(cfg, *args.omega, ds=args.ds)
+    out = {"points": [{k: getattr(p, k) for k in ("omega_rad_s", "tip_radius_m", "verticality_m", "stable")}
+                      for p in points], "folds": folds}
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for f in folds:
+            print(f"fold at {f['omega_rad_s']:.4f} rad/s, tip radius {f['tip_radius_m']:.4f} m")
+        print(f"{len(points)} points from {points[0].omega_rad_s:.3f} to {points[-1].omega_rad_s:.3f} rad/s")
+    return 0
+
+
+def cmd_fit(args) -> int:
+    from rigd.twin.fit import fit, read_data
+    cfg = _load(args)
+    data = read_data(Path(args.data))
+    result = fit(cfg, data, args.param)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for k, v in result["params"].items():
+            print(f"{k} = {v['estimate']:.6g}  (95 % CI {v['ci95'][0]:.6g} .. {v['ci95'][1]:.6g})")
+        print(f"rms residual {result['rms_residual_m']:.4g} m over {result['points']} points")
+    return 0
 
 
 def cmd_export(args) -> int:

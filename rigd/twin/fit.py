@@ -1,0 +1,103 @@
+"""Fitting twin parameters (drag coefficient, bushing stiffness, ...) to measured steady
+verticality and/or tip radius against speed, by least squares on the steady solver.
+
+Each evaluation traces the steady branch from rest and takes, at each measured speed, the
+first equilibrium met sweeping up (as the experiment held each speed in turn going up).
+Confidence intervals: from the Jacobian at the optimum, s^2 (J^T J)^-1, Student t at 95 %.
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize, stats
+
+from rigd.config import ConfigError, TwinConfig, apply_override, validate
+from rigd.twin.branch import SteadySolver, refine_at, trace_branch
+
+COLUMNS = ("verticality_m", "tip_radius_m")
+
+
+def read_data(path: Path) -> dict[str, np.ndarray]:
+    """CSV with omega_rad_s and verticality_m and/or tip_radius_m; or a run folder's
+    export (rigd export) is turned into these by the caller."""
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    if not rows or "omega_rad_s" not in rows[0]:
+        raise ConfigError(f"{path}: needs a column omega_rad_s and verticality_m and/or tip_radius_m")
+    have = [c for c in COLUMNS if c in rows[0]]
+    if not have:
+        raise ConfigError(f"{path}: no verticality_m or tip_radius_m column")
+    out = {"omega_rad_s": np.array([float(r["omega_rad_s"]) for r in rows])}
+    for c in have:
+        out[c] = np.array([float(r[c]) if r[c] not in ("", None) else np.nan for r in rows])
+    return out
+
+
+def model_curves(cfg: TwinConfig, omegas: np.ndarray) -> dict[str, np.ndarray]:
+    solver = SteadySolver(cfg)
+    ys: list = []
+    trace_branch(cfg, 0.0, float(np.max(omegas)) + 0.05, solver=solver, raw=ys, stability=False)
+    vert, tip = [], []
+    for w in omegas:
+        y = refine_at(solver, ys, float(w))
+        if not y:
+            raise RuntimeError(f"no equilibrium at {w} rad/s on the branch from rest")
+        obs = solver.observe(y[0][:-1], float(w))
+        vert.append(obs.verticality_m)
+        tip.append(obs.tip_radius_m)
+    return {"verticality_m": np.array(vert), "tip_radius_m": np.array(tip)}
+
+
+def _with(base: dict, keys: list[str], values) -> TwinConfig:
+    data = base
+    for k, v in zip(keys, values):
+        data = apply_override(data, f"{k}={float(v)!r}")
+    return validate(data, "fit", TwinConfig)
+
+
+def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
+    base = cfg.model_dump()
+    x0 = []
+    for k in keys:
+        node = base
+        for part in k.split("."):
+            if not isinstance(node, dict) or part not in node:
+                raise ConfigError(f"--param {k}: unknown key")
+            node = node[part]
+        if not isinstance(node, (int, float)) or isinstance(node, bool):
+            raise ConfigError(f"--param {k}: not a number ({node!r})")
+        x0.append(float(node))
+    x0 = np.array(x0)
+    scale = np.where(np.abs(x0) > 0, np.abs(x0), 1.0)
+    columns = [c for c in COLUMNS if c in data]
+    w = data["omega_rad_s"]
+
+    def residuals(z):
+        try:
+            curves = model_curves(_with(base, keys, z * scale), w)
+        except (RuntimeError, ValueError, ConfigError):
+            return np.full(sum(np.isfinite(data[c]).sum() for c in columns), 1e3)
+        return np.concatenate([(curves[c] - data[c])[np.isfinite(data[c])] for c in columns])
+
+    lower = np.where(x0 >= 0, 0.0, -np.inf)
+    sol = optimize.least_squares(residuals, np.ones_like(x0), x_scale=1.0, bounds=(lower, np.inf),
+                                 diff_step=1e-3)
+    est = sol.x * scale
+    res = sol.fun
+    dof = max(len(res) - len(keys), 1)
+    s2 = float(res @ res) / dof
+    jac = sol.jac / scale[None, :]
+    try:
+        cov = s2 * np.linalg.inv(jac.T @ jac)
+        half = stats.t.ppf(0.975, dof) * np.sqrt(np.diag(cov))
+    except np.linalg.LinAlgError:
+        half = np.full(len(keys), np.inf)
+    return {"params": {k: {"estimate": float(e), "ci95": [float(e - h), float(e + h)], "start": float(s)}
+                       for k, e, h, s in zip(keys, est, half, x0)},
+            "rms_residual_m": float(np.sqrt(np.mean(res ** 2))), "points": int(len(res)),
+            "residuals_m": [float(r) for r in res], "evaluations": int(sol.nfev), "success": bool(sol.success)}
