@@ -72,6 +72,18 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_branch)
 
+    p = tsub.add_parser("sweep", help="the steady branch for each value of a config key")
+    _add_config_args(p)
+    p.add_argument("--param", required=True, metavar="KEY=V1,V2,...", help="e.g. tow_radius=0.18,0.23,0.28")
+    p.add_argument("--omega", type=_range, required=True, metavar="START:STOP")
+    p.add_argument("--workers", type=int, help="processes or Dask workers (default: all cores)")
+    p.add_argument("--dask", metavar="ADDRESS|local", help="run on a Dask cluster (local: start one here)")
+    p.add_argument("--csv", help="table: value, omega, tip radius, verticality, stable")
+    p.add_argument("--png", help="plot of the curves (dashed: unstable)")
+    p.add_argument("--record", metavar="FILE.rrd", help="the curves in Rerun")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_sweep)
+
     p = tsub.add_parser("fit", help="fit parameters to measured steady verticality/tip radius")
     _add_config_args(p)
     p.add_argument("--data", required=True, help="CSV: omega_rad_s, verticality_m and/or tip_radius_m")
@@ -115,6 +127,32 @@ def cmd_branch(args) -> int:
         for f in folds:
             print(f"fold at {f['omega_rad_s']:.4f} rad/s, tip radius {f['tip_radius_m']:.4f} m")
         print(f"{len(points)} points from {points[0].omega_rad_s:.3f} to {points[-1].omega_rad_s:.3f} rad/s")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from rigd.twin.sweep import sweep, write_png, write_rerun
+    cfg = _load(args)
+    key, _, vals = args.param.partition("=")
+    try:
+        values = [float(v) for v in vals.split(",") if v.strip()]
+        assert key and values
+    except (ValueError, AssertionError):
+        raise ConfigError(f"--param {args.param}: expected KEY=V1,V2,...") from None
+    results = sweep(cfg, key, values, *args.omega, workers=args.workers, dask=args.dask)
+    if args.csv:
+        with open(args.csv, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow([key, "omega_rad_s", "tip_radius_m", "verticality_m", "stable"])
+            for r in results:
+                for p in r["points"]:
+                    w.writerow([r["value"], p["omega_rad_s"], p["tip_radius_m"], p["verticality_m"], p["stable"]])
+    if args.png:
+        write_png(results, key, args.png)
+    if args.record:
+        write_rerun(results, key, args.record)
+    summary = [{"value": r["value"], "folds": r["folds"], "points": len(r["points"])} for r in results]
+    print(json.dumps(results if args.json else summary, indent=None if args.json else 2))
     return 0
 
 

@@ -1,0 +1,96 @@
+"""Parameter sweeps: the steady branch (with stability and folds) for each value of any
+config key, in parallel.
+
+Local cores by default (a process pool). For sweeps larger than one machine, Dask's
+distributed scheduler: `--dask tcp://host:8786` sends the branches to an existing cluster,
+`--dask local` starts a LocalCluster here (what the tests use). Dask over Ray: it is a
+plain Python dependency with a scheduler one starts with `dask scheduler` / `dask worker`,
+its futures map one-to-one onto "one branch per parameter value", and nothing here needs
+Ray's actors or object store.
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from multiprocessing import get_all_start_methods, get_context
+
+from rigd.config import TwinConfig, apply_override, validate
+
+
+def _branch_job(args) -> dict:
+    cfg_dict, key, value, omega_start, omega_stop = args
+    from rigd.twin.branch import trace_branch
+    data = apply_override(cfg_dict, f"{key}={value!r}")
+    cfg = validate(data, f"--param {key}={value}", TwinConfig)
+    points, folds = trace_branch(cfg, omega_start, omega_stop)
+    return {"value": value, "points": [asdict(p) for p in points], "folds": folds}
+
+
+def sweep(cfg: TwinConfig, key: str, values: list[float], omega_start: float, omega_stop: float,
+          workers: int | None = None, dask: str | None = None) -> list[dict]:
+    base = cfg.model_dump()
+    for v in values:                                   # every value validated before any work
+        validate(apply_override(base, f"{key}={v!r}"), f"--param {key}={v}", TwinConfig)
+    jobs = [(base, key, float(v), omega_start, omega_stop) for v in values]
+    if dask:
+        from distributed import Client, LocalCluster
+        if dask == "local":
+            with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                              processes=True, dashboard_address=None) as cluster, Client(cluster) as client:
+                return client.gather(client.map(_branch_job, jobs, pure=False))
+        with Client(dask) as client:
+            return client.gather(client.map(_branch_job, jobs, pure=False))
+    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    if workers <= 1:
+        return [_branch_job(j) for j in jobs]
+    method = "fork" if "fork" in get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(method)) as pool:
+        return list(pool.map(_branch_job, jobs))
+
+
+def write_png(results: list[dict], key: str, path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    for r in results:
+        pts = r["points"]
+        line = None
+        for ax, field in ((ax1, "tip_radius_m"), (ax2, "verticality_m")):
+            # stable solid, unstable dashed, in one colour per value
+            segs, cur, cur_stable = [], [], None
+            for p in pts:
+                if cur_stable is not None and p["stable"] != cur_stable:
+                    segs.append((cur_stable, cur + [p]))
+                    cur = []
+                cur.append(p)
+                cur_stable = p["stable"]
+            segs.append((cur_stable, cur))
+            for stable, seg in segs:
+                kw = {"color": line.get_color()} if line is not None else {}
+                (l,) = ax.plot([p["omega_rad_s"] for p in seg], [p[field] for p in seg],
+                               "-" if stable else "--", **kw)
+                if line is None:
+                    line = l
+                    l.set_label(f"{key} = {r['value']:g}")
+    ax1.set_xlabel("arm speed (rad/s)"), ax1.set_ylabel("tip radius (m)")
+    ax2.set_xlabel("arm speed (rad/s)"), ax2.set_ylabel("verticality (m)")
+    ax1.legend(fontsize=8)
+    fig.suptitle(f"steady whirl against {key} (dashed: unstable)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_rerun(results: list[dict], key: str, path) -> None:
+    import numpy as np
+    import rerun as rr
+    rec = rr.RecordingStream("rigd-sweep")
+    rec.save(str(path))
+    for r in results:
+        for field in ("tip_radius_m", "verticality_m"):
+            pts = np.array([[p["omega_rad_s"], p[field]] for p in r["points"]])
+            rec.log(f"/sweep/{field}/{key}={r['value']:g}", rr.LineStrips2D([pts]), static=True)
+    rec.flush()
+    rec.disconnect()
