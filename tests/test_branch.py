@@ -107,3 +107,37 @@ def test_fit_data_errors_are_named(tmp_path):
     good.write_text("omega_rad_s,verticality_m\n12,0.7\n13,0.6\n")
     with pytest.raises(ConfigError, match="--param drag.cdd: unknown key"):
         fit(load_twin_config("spiderwire-58in"), read_data(good), ["drag.cdd"])
+
+
+def test_fit_data_from_a_run_folder_of_the_live_service(tmp_path):
+    """A script marks the verticality it read off the scale at each held speed; the fit takes
+    (mean measured speed, marked value) pairs from the run folder."""
+    from rigd.control.loop import ControlLoop, LoopSettings
+    from rigd.control.model import MotorModel
+    from rigd.record.run_folder import RunFolder
+    from rigd.schedule.model import Hold, Settle
+    from rigd.service.recorded import RecordedRun
+    from rigd.service.runner import SimSession
+    from rigd.sim_command import make_device
+    from sim.plant import MotorParams
+    truth = load_twin_config("spiderwire-58in", overrides=["drag.cd=0.35"])
+    speeds = [12.0, 14.0, 20.0, 24.0]
+    vert = model_curves(truth, np.array(speeds))["verticality_m"]
+    device, _ = make_device(False)
+    session = SimSession(device)
+    rec = RecordedRun(RunFolder(tmp_path, "marked", {}))
+    loop = ControlLoop(session, LoopSettings(model=MotorModel.from_plant_params(MotorParams())),
+                       on_sample=rec.on_sample, on_event=rec.on_event)
+    loop.start()
+    for i, (w, v) in enumerate(zip(speeds, vert)):
+        loop.run_segment(2 * i, str(i), Settle(kind="settle", speed_rad_s=w, tolerance_frac=0.005, min_s=1,
+                                               timeout_s=30))
+        loop.run_segment(2 * i + 1, str(i), Hold(kind="hold", speed_rad_s=w, duration_s=3))
+        loop.event(f"mark: verticality_m={v:.5f}")
+    loop.stop()
+    rec.close("completed")
+    data = read_data(rec.folder.path)
+    np.testing.assert_allclose(data["omega_rad_s"], speeds, rtol=1e-3)
+    np.testing.assert_allclose(data["verticality_m"], vert, atol=1e-5)
+    res = fit(load_twin_config("spiderwire-58in"), data, ["drag.cd"])
+    assert res["params"]["drag.cd"]["estimate"] == pytest.approx(0.35, rel=0.02)

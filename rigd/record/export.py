@@ -53,3 +53,19 @@ def export_csv(run_dir: Path, csv_path: Path) -> int:
         for i, t in enumerate(base_t):
             w.writerow([f"{t:.6f}"] + [f"{v[i]:.9g}" for v in values])
     return len(base_t)
+
+
+def read_events(rrd: Path) -> list[tuple[float, str]]:
+    """(time, text) of /rig/events, in time order."""
+    out = []
+    for chunk in RrdReader(str(rrd)).stream():
+        if chunk.entity_path != "/rig/events" or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        col = next((n for n in batch.schema.names if n.endswith("TextLog:text")), None)
+        if col is None or "time" not in batch.schema.names:
+            continue
+        t = batch.column("time").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
+        for ti, txt in zip(t, batch.column(col).to_pylist()):
+            out.append((float(ti), txt[0] if isinstance(txt, list) else txt))
+    return sorted(out)

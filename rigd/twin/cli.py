@@ -86,7 +86,8 @@ def add_parser(sub) -> None:
 
     p = tsub.add_parser("fit", help="fit parameters to measured steady verticality/tip radius")
     _add_config_args(p)
-    p.add_argument("--data", required=True, help="CSV: omega_rad_s, verticality_m and/or tip_radius_m")
+    p.add_argument("--data", required=True, help="CSV (omega_rad_s, verticality_m and/or tip_radius_m), "
+                                                 "or a run folder whose marks carry verticality_m=...")
     p.add_argument("--param", action="append", required=True, metavar="KEY", help="e.g. drag.cd (repeatable)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fit)

@@ -19,9 +19,44 @@ from rigd.twin.branch import SteadySolver, refine_at, trace_branch
 COLUMNS = ("verticality_m", "tip_radius_m")
 
 
+def read_run_folder(run_dir: Path, window_s: float = 2.0) -> dict[str, np.ndarray]:
+    """Measurements marked during a live run: each `mark` whose text holds
+    `verticality_m=...` and/or `tip_radius_m=...` (e.g. rig.mark("verticality_m=0.52") once
+    the value is read off the scale) gives one point, at the rig's mean measured speed over
+    the `window_s` before the mark."""
+    from rigd.record.export import read_events, read_scalars
+    rrd = run_dir / "run.rrd"
+    if not rrd.exists():
+        raise ConfigError(f"{run_dir}: no run.rrd (is it a run folder?)")
+    t_speed, speed = read_scalars(rrd)["/rig/speed_rad_s"]
+    rows: list[dict] = []
+    for t, text in read_events(rrd):
+        if not text.startswith("mark: "):
+            continue
+        fields = {}
+        for part in text[6:].replace(",", " ").split():
+            k, _, v = part.partition("=")
+            if k in COLUMNS:
+                try:
+                    fields[k] = float(v)
+                except ValueError:
+                    raise ConfigError(f"{run_dir}: mark {text!r}: {k} is not a number") from None
+        if fields:
+            sel = (t_speed >= t - window_s) & (t_speed <= t)
+            rows.append({"omega_rad_s": float(np.mean(speed[sel])), **fields})
+    if not rows:
+        raise ConfigError(f"{run_dir}: no marks with verticality_m=... or tip_radius_m=...")
+    out = {"omega_rad_s": np.array([r["omega_rad_s"] for r in rows])}
+    for c in COLUMNS:
+        if any(c in r for r in rows):
+            out[c] = np.array([r.get(c, np.nan) for r in rows])
+    return out
+
+
 def read_data(path: Path) -> dict[str, np.ndarray]:
-    """CSV with omega_rad_s and verticality_m and/or tip_radius_m; or a run folder's
-    export (rigd export) is turned into these by the caller."""
+    """CSV with omega_rad_s and verticality_m and/or tip_radius_m, or a run folder."""
+    if Path(path).is_dir():
+        return read_run_folder(Path(path))
     try:
         with open(path, newline="") as fh:
             rows = list(csv.DictReader(fh))
