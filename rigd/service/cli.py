@@ -100,8 +100,8 @@ def _open_record(args, schedule, settings, twin_cfg):
 
 
 def cmd_view(args) -> int:
+    import os
     import shutil
-    import subprocess
     rrd = Path(args.run_dir) / "run.rrd"
     if not rrd.exists():
         raise ConfigError(f"{args.run_dir}: no run.rrd (is it a run folder?)")
@@ -115,7 +115,8 @@ def cmd_view(args) -> int:
               f"%2Fproxy&renderer=webgl", file=sys.stderr, flush=True)
     else:
         cmd = [viewer, str(rrd)]                  # the run's blueprint is in the file
-    return subprocess.call(cmd)
+    sys.stderr.flush()
+    os.execv(cmd[0], cmd)                         # become the viewer: stopping us stops it
 
 
 def cmd_export(args) -> int:
