@@ -105,7 +105,11 @@ def cmd_view(args) -> int:
     rrd = Path(args.run_dir) / "run.rrd"
     if not rrd.exists():
         raise ConfigError(f"{args.run_dir}: no run.rrd (is it a run folder?)")
-    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    try:                                          # the viewer binary itself, not the Python
+        import rerun_cli                          # wrapper (which would outlive a stop)
+        viewer = str(Path(rerun_cli.__file__).parent / "rerun")
+    except ImportError:
+        viewer = shutil.which("rerun") or "rerun"
     if args.web:
         # loopback only: the web viewer binds all interfaces unless told otherwise
         grpc = args.web_port + 1
