@@ -164,7 +164,6 @@ class _Local:
 
     def subscribe(self, count: int):
         """In virtual time samples only come while a call runs: hold at the setpoint."""
-        from rigd.schedule.model import Hold
         got = []
         cb, self.loop.on_sample = self.loop.on_sample, got.append
         try:

@@ -1,7 +1,6 @@
 """The daemon: one job at a time, stop and e-stop preempt, a local control socket."""
 import json
 import os
-import socket
 import stat
 import subprocess
 import sys

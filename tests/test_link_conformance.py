@@ -14,7 +14,6 @@ from rigd.link.link import FirmwareMismatch, RigLink
 from rigd.link.tlog import register_with_pymavlink
 from sim.faults import Faults
 from sim.plant import MotorPlant, steady_speed
-from sim.pty_server import serve_pty
 
 BACKENDS = ["virtual", "fil"]
 

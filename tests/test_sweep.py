@@ -8,7 +8,6 @@ import sys
 import pytest
 from PIL import Image
 
-from rigd.twin.presets import load_twin_config
 from rigd.twin.sweep import sweep
 
 INCH = 0.0254

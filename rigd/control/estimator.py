@@ -30,9 +30,9 @@ class EstimatorSettings:
 
 
 class SpeedEstimator:
-    def __init__(self, model: MotorModel, settings: EstimatorSettings = EstimatorSettings()):
+    def __init__(self, model: MotorModel, settings: EstimatorSettings | None = None):
         self.m = model
-        self.s = settings
+        self.s = settings = settings or EstimatorSettings()
         self.omega = 0.0                  # observer speed, rad/s
         self.disturbance = 0.0            # load, in duty units
         self.angle = 0.0                  # observer angle, rad
@@ -70,7 +70,8 @@ class SpeedEstimator:
         h = self._history
         if not h or t < h[0][0]:
             return None
-        for (t0, a0), (t1, a1) in zip(reversed(list(h)[:-1]), reversed(list(h))):
+        for i in range(len(h) - 1, 0, -1):          # edges are recent: search from the end
+            (t0, a0), (t1, a1) = h[i - 1], h[i]
             if t0 <= t <= t1:
                 return a0 + (a1 - a0) * (t - t0) / (t1 - t0) if t1 > t0 else a1
         return h[-1][1]

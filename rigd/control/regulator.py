@@ -18,9 +18,9 @@ class RegulatorSettings:
 
 
 class Regulator:
-    def __init__(self, model: MotorModel, settings: RegulatorSettings = RegulatorSettings()):
+    def __init__(self, model: MotorModel, settings: RegulatorSettings | None = None):
         self.m = model
-        self.s = settings
+        self.s = settings or RegulatorSettings()
         self.reference = 0.0          # slew-limited setpoint
         self.alpha_ref = 0.0
         self.integral = 0.0

@@ -158,7 +158,7 @@ def load_schedule(path: str | Path) -> Schedule:
         for err in exc.errors():
             msg = "unknown field" if err["type"] == "extra_forbidden" else err["msg"]
             if err["type"] == "union_tag_invalid":
-                msg = f"unknown kind (hold, ramp, step, settle, adams-step, mark, repeat)"
+                msg = "unknown kind (hold, ramp, step, settle, adams-step, mark, repeat)"
             elif err["type"] == "union_tag_not_found":
                 msg = "missing kind"
             lines.append(f"{path}: {_describe(tuple(err['loc']), data)}: {msg}")

@@ -83,18 +83,18 @@ def _twin_config(args):
     return load_twin_config(args.twin_preset)
 
 
-def _open_record(args, schedule, settings, twin_cfg):
+def _open_record(args, name: str, schedule: dict, settings, twin_cfg):
     """The run folder, recording and lockstep twin (None when --no-record)."""
     if args.no_record:
         return None, None
     from rigd.record.run_folder import DEFAULT_ROOT, RunFolder
     from rigd.service.recorded import RecordedRun
     from rigd.twin.lockstep import LockstepTwin
-    meta = {"schedule": schedule.model_dump(), "target": "port " + args.port if args.port else
+    meta = {"schedule": schedule, "target": "port " + args.port if args.port else
             ("sim (firmware in simavr)" if args.fil else "sim (virtual rig)"),
             "config": _settings(args).model_dump(), "motor_model": settings.model.model_dump(),
             "twin": twin_cfg.model_dump() if twin_cfg else None}
-    folder = RunFolder(args.runs_dir or DEFAULT_ROOT, schedule.name, meta)
+    folder = RunFolder(args.runs_dir or DEFAULT_ROOT, name, meta)
     twin = LockstepTwin(twin_cfg, threaded=bool(args.port)) if twin_cfg else None
     return RecordedRun(folder, twin, args.serve_port), folder.tlog
 
@@ -184,7 +184,7 @@ def cmd_run(args) -> int:
     model = _model(args)
     settings = _loop_settings(args, model)        # validated before anything moves
     twin_cfg = _twin_config(args)
-    recorded, tlog = _open_record(args, schedule, settings, twin_cfg)
+    recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg)
     session = _session(args, tlog)
     if recorded:
         recorded.link_summary = session.link.summary
@@ -286,7 +286,8 @@ def cmd_serve(args) -> int:
         args.speedup = "1"           # a daemon waits for people: real time unless told otherwise
     model = _model(args)
     settings = _loop_settings(args, model)
-    recorded, tlog = _open_record(args, _SessionSchedule(), settings, _twin_config(args))
+    recorded, tlog = _open_record(args, "serve", {"name": "serve", "segment": "jobs sent over the control "
+                                  "socket (see /rig/events)"}, settings, _twin_config(args))
     session = _session(args, tlog)
     if recorded:
         recorded.link_summary = session.link.summary
@@ -323,14 +324,6 @@ def cmd_serve(args) -> int:
         session.close()
     return 0
 
-
-class _SessionSchedule:
-    """What a daemon session's run folder records in place of a schedule."""
-    name = "serve"
-
-    @staticmethod
-    def model_dump():
-        return {"name": "serve", "segment": "jobs sent over the control socket (see /rig/events)"}
 
 
 def cmd_client(args) -> int:

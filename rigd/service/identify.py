@@ -7,7 +7,6 @@ period is a whole revolution, far too coarse to read a 63 % point off).
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

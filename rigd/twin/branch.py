@@ -116,17 +116,14 @@ class SteadySolver:
             size = np.max(np.abs(r))
             if size < tol:
                 return y, it
-            if size > 0.25 * last:            # slow: refresh the Jacobian next time
-                jac_next_refresh = True
-            else:
-                jac_next_refresh = False
+            refresh = size > 0.25 * last      # converging slowly: a fresh Jacobian next time
             last = size
             f = np.concatenate([r, [tangent @ (y - y_pred)]])
             try:
                 y = y - np.linalg.solve(jac, f)
             except np.linalg.LinAlgError:
                 return None, it
-            if jac_next_refresh:
+            if refresh:
                 jac = None
         return None, max_iter
 
@@ -151,7 +148,7 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
     y = np.concatenate([x, [omega]])
     tangent = np.zeros(n + 1)
     tangent[-1] = 1.0
-    points, ys, tangents = [], [y], [tangent]
+    ys, tangents = [y], [tangent]
     step = ds
     while len(ys) < max_points and y[-1] < omega_stop:
         for _ in range(20):

@@ -115,9 +115,12 @@ class Twin:
         self._chunk(th0, w0, omega_rad_s, steps)
         return steps
 
-    def reset_to_rest(self) -> None:
+    def reset_to_rest(self, t_s: float = 0.0, arm_angle_rad: float = 0.0, omega_rad_s: float = 0.0) -> None:
+        """Hang the tether at rest again, with the clock at t_s and the arm's fed state given
+        (the lockstep twin restarts this way after a divergence)."""
         mujoco.mj_resetData(self.model, self.data)
-        self._fed = (0.0, 0.0)
+        self.data.time = t_s
+        self._fed = (arm_angle_rad, omega_rad_s)
 
     # ------------------------------------------------------------------ observables
     def observe(self) -> Observation:

@@ -56,9 +56,7 @@ class LockstepTwin:
             # on the rig's clock, and count it
             self.resets += 1
             self.last_error = str(exc)
-            self.twin.reset_to_rest()
-            self.twin.data.time = t
-            self.twin._fed = (angle, omega)
+            self.twin.reset_to_rest(t, angle, omega)
             self.latest = None
         self.busy_s += time.perf_counter() - w0
 

@@ -5,7 +5,6 @@ it feeds measured angles to Twin.advance_to one tick at a time.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

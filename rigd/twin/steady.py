@@ -101,11 +101,16 @@ def _worker(args) -> dict:
 def steady_points(cfg: TwinConfig, omegas: list[float], settings: SteadySettings = SteadySettings(),
                   workers: int | None = None) -> list[SteadyPoint]:
     """Each speed independently from rest, in parallel across cores (in the given order)."""
-    workers = min(len(omegas), workers or os.cpu_count() or 1)
-    if workers <= 1:
-        return [steady_point(cfg, w, settings) for w in omegas]
     jobs = [(cfg.model_dump(), w, settings) for w in omegas]
+    return [SteadyPoint(**r) for r in parallel_map(_worker, jobs, workers)]
+
+
+def parallel_map(fn, jobs: list, workers: int | None = None) -> list:
+    """fn over jobs on local cores, in order (one process: no pool at all)."""
+    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    if workers <= 1:
+        return [fn(j) for j in jobs]
     # fork: workers start at once and need no importable __main__ (MuJoCo holds no threads)
     method = "fork" if "fork" in get_all_start_methods() else "spawn"
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(method)) as pool:
-        return [SteadyPoint(**r) for r in pool.map(_worker, jobs)]
+        return list(pool.map(fn, jobs))

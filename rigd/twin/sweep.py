@@ -11,11 +11,10 @@ Ray's actors or object store.
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
-from multiprocessing import get_all_start_methods, get_context
 
 from rigd.config import TwinConfig, apply_override, validate
+from rigd.twin.steady import parallel_map
 
 
 def _branch_job(args) -> dict:
@@ -41,12 +40,7 @@ def sweep(cfg: TwinConfig, key: str, values: list[float], omega_start: float, om
                 return client.gather(client.map(_branch_job, jobs, pure=False))
         with Client(dask) as client:
             return client.gather(client.map(_branch_job, jobs, pure=False))
-    workers = min(len(jobs), workers or os.cpu_count() or 1)
-    if workers <= 1:
-        return [_branch_job(j) for j in jobs]
-    method = "fork" if "fork" in get_all_start_methods() else "spawn"
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(method)) as pool:
-        return list(pool.map(_branch_job, jobs))
+    return parallel_map(_branch_job, jobs, workers)
 
 
 def write_png(results: list[dict], key: str, path) -> None:
