@@ -10,15 +10,15 @@
   <enums>
     <enum name="RIG_DIALECT_VERSION">
       <description>Carried in HEARTBEAT.custom_mode bits 24-31; the host refuses others.</description>
-      <entry value="1" name="RIG_DIALECT_VERSION_CURRENT"/>
+      <entry value="2" name="RIG_DIALECT_VERSION_CURRENT"/>
     </enum>
     <enum name="RIG_CMD">
       <entry value="0" name="RIG_CMD_KEEPALIVE"><description>Feeds the command watchdog only.</description></entry>
       <entry value="1" name="RIG_CMD_SET_DUTY"><description>duty (0..65535 of full scale) and direction; needs ARMED.</description></entry>
-      <entry value="2" name="RIG_CMD_ARM"><description>Allow the motor to be driven; clears FAILSAFE and OVERSPEED.</description></entry>
-      <entry value="3" name="RIG_CMD_DISARM"><description>Duty to zero at once, disarmed.</description></entry>
+      <entry value="2" name="RIG_CMD_ARM"><description>Allow the motor to be driven (duty 0); the only way out of FAILSAFE; clears FAILSAFE and OVERSPEED. Refused in ESTOP.</description></entry>
+      <entry value="3" name="RIG_CMD_DISARM"><description>Duty to zero at once; disarmed (FAILSAFE and ESTOP stay as they are).</description></entry>
       <entry value="4" name="RIG_CMD_ESTOP"><description>Latched stop; only CLEAR_ESTOP releases it.</description></entry>
-      <entry value="5" name="RIG_CMD_CLEAR_ESTOP"><description>Release the e-stop latch (stays disarmed).</description></entry>
+      <entry value="5" name="RIG_CMD_CLEAR_ESTOP"><description>Release the e-stop latch (to disarmed); refused while the e-stop input is open.</description></entry>
     </enum>
     <enum name="RIG_RESULT">
       <entry value="0" name="RIG_RESULT_OK"/>
@@ -26,11 +26,14 @@
       <entry value="2" name="RIG_RESULT_DENIED_DISARMED"><description>Refused: not armed.</description></entry>
       <entry value="3" name="RIG_RESULT_BAD_ARGUMENT"/>
       <entry value="4" name="RIG_RESULT_UNKNOWN"/>
+      <entry value="5" name="RIG_RESULT_DENIED_FAILSAFE"><description>Refused: the command watchdog expired (FAILSAFE); only ARM leaves it.</description></entry>
+      <entry value="6" name="RIG_RESULT_DENIED_DIRECTION"><description>Refused: a direction change needs zero duty first.</description></entry>
     </enum>
     <enum name="RIG_STATE">
       <entry value="0" name="RIG_STATE_DISARMED"/>
       <entry value="1" name="RIG_STATE_ARMED"/>
-      <entry value="2" name="RIG_STATE_ESTOP"/>
+      <entry value="2" name="RIG_STATE_ESTOP"><description>Latched stop (command or input); only CLEAR_ESTOP leaves it.</description></entry>
+      <entry value="3" name="RIG_STATE_FAILSAFE"><description>Command watchdog expired: duty ramping to zero, then held at zero, output disabled; only ARM leaves it.</description></entry>
     </enum>
     <enum name="RIG_FAULT" bitmask="true">
       <entry value="1" name="RIG_FAULT_FAILSAFE"><description>Command watchdog expired: duty ramped to zero.</description></entry>
@@ -38,6 +41,7 @@
       <entry value="4" name="RIG_FAULT_OVERSPEED"><description>Edge period fell below the overspeed limit while armed.</description></entry>
       <entry value="8" name="RIG_FAULT_WDT_RESET"><description>The last reset was by the hardware watchdog.</description></entry>
       <entry value="16" name="RIG_FAULT_TX_OVERFLOW"><description>A telemetry frame was dropped for lack of UART buffer.</description></entry>
+      <entry value="32" name="RIG_FAULT_ESTOP_INPUT"><description>The e-stop input is open now (switch pressed or wire broken), debounced.</description></entry>
     </enum>
     <enum name="RIG_PARAM">
       <entry value="0" name="RIG_PARAM_WATCHDOG_MS"><description>Command watchdog timeout, ms (default 250; 20..5000).</description></entry>
@@ -64,6 +68,7 @@
       <field type="uint8_t" name="state" enum="RIG_STATE">Arm state.</field>
       <field type="uint8_t" name="faults" enum="RIG_FAULT" display="bitmask">Fault bits.</field>
       <field type="uint8_t" name="direction">0 forward, 1 reverse.</field>
+      <field type="uint8_t" name="reset_cause">MCUSR at boot: 1 power-on, 2 external (reset pin / USB DTR), 4 brown-out, 8 watchdog.</field>
     </message>
     <message id="42001" name="RIG_COMMAND">
       <description>A command from the host; every one feeds the command watchdog.</description>
