@@ -11,6 +11,7 @@ def build_parser() -> argparse.ArgumentParser:
     from rigd import sim_command
     from rigd.link import cli as link_cli
     from rigd.service import cli as service_cli
+    from rigd.service import serve_cli
     from rigd.twin import cli as twin_cli
     parser = argparse.ArgumentParser(prog="rigd", description="Bench-rig controller and tether twin")
     parser.add_argument("--version", action="version", version=f"rigd {_version()}")
@@ -19,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim_command.add_parser(sub)
     link_cli.add_parser(sub)
     service_cli.add_parser(sub)
-    service_cli.add_daemon_parsers(sub)
+    serve_cli.add_daemon_parsers(sub)
     return parser
 
 
