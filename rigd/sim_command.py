@@ -15,7 +15,12 @@ def add_parser(sub) -> None:
     p.add_argument("--elf", help="firmware ELF for --fil (default: firmware/build/rig.elf)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="garbage=RATE, drop=RATE, unplug=AT_S:FOR_S, tach-dropout=AT_S:FOR_S, "
-                        "stall=AT_S:FOR_S, sag=AT_S:FOR_S:VOLTS (device time; repeatable)")
+                        "stall=AT_S:FOR_S, sag=AT_S:FOR_S:VOLTS, estop=AT_S:FOR_S (e-stop input "
+                        "open), reset=AT_S (MCU reset, as by USB DTR), misreport=PARAM (virtual "
+                        "rig only: RIG_PARAM_VALUE for PARAM says value+1; PARAM is watchdog_ms, "
+                        "telemetry_hz, min_edge_us, max_duty, pwm_hz, markers_per_rev or "
+                        "overspeed_us). Times are simulated seconds since start (an MCU reset "
+                        "does not set them back); repeatable")
     p.add_argument("--realtime", action="store_true",
                    help="throttle simulated time to the wall clock (default: as fast as the reader reads)")
     p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
@@ -39,10 +44,18 @@ def make_device(fil: bool, faults=(), elf=None, firmware_version=None, seed: int
         from sim.fil.harness import DEFAULT_ELF, FilError, FirmwareInTheLoop
         if firmware_version:
             raise ConfigError("--firmware-version: only the virtual rig can pretend; the ELF says its own")
+        if parsed.misreport:
+            raise ConfigError("--fault misreport: only the virtual rig can misreport; the ELF reports "
+                              "what it holds (drop --fil, or the fault)")
         try:
-            return FirmwareInTheLoop(plant, elf or DEFAULT_ELF, faults=parsed), parsed
+            device = FirmwareInTheLoop(plant, elf or DEFAULT_ELF, faults=parsed)
         except FilError as exc:
             raise ConfigError(str(exc)) from None
+        for fault, method in (("estop", "set_estop_input"), ("reset", "reset")):
+            if getattr(parsed, fault) and not hasattr(device, method):
+                device.close()
+                raise ConfigError(f"--fault {fault}: this firmware-in-the-loop harness has no {method}()")
+        return device, parsed
     from sim.virtual_rig import FIRMWARE_VERSION, VirtualRig
     version = FIRMWARE_VERSION
     if firmware_version:

@@ -6,12 +6,29 @@
   tach-dropout=AT_S:FOR_S no tach edges
   stall=AT_S:FOR_S        locked rotor
   sag=AT_S:FOR_S:VOLTS    supply at VOLTS
-Times are seconds of device (simulated) time.
+  estop=AT_S:FOR_S        the e-stop input is open (switch pressed, wire broken) meanwhile
+  reset=AT_S              the MCU resets (as by USB DTR) once, at AT_S
+  misreport=PARAM         virtual rig only: every RIG_PARAM_VALUE for PARAM reports the value
+                          in force + 1 (PARAM: watchdog_ms, telemetry_hz, min_edge_us,
+                          max_duty, pwm_hz, markers_per_rev, overspeed_us)
+Times are seconds of simulated time since the simulation started (the plant's clock, 1 ms
+a slice); an MCU reset sets the MCU's own clock back to 0 but not this one. Every fault
+may be given more than once.
+The device-level faults (estop, reset) are applied by whatever drives the device
+(sim.pty_server) through the device's set_estop_input() and reset(): `apply_to_device`.
 """
 from __future__ import annotations
 
 import random
 from dataclasses import dataclass, field
+
+from rigd.link import rigd_mavlink as mav
+
+# misreport names: the RIG_PARAM names, lower case, without the prefix
+PARAM_NAMES = {name: getattr(mav, "RIG_PARAM_" + name.upper())
+               for name in ("watchdog_ms", "telemetry_hz", "min_edge_us", "max_duty", "pwm_hz",
+                            "markers_per_rev", "overspeed_us")}
+KINDS = ("garbage", "drop", "unplug", "tach-dropout", "stall", "sag", "estop", "reset", "misreport")
 
 
 @dataclass(frozen=True)
@@ -32,10 +49,15 @@ class Faults:
     tach_dropout: list[Window] = field(default_factory=list)
     stall: list[Window] = field(default_factory=list)
     sag: list[Window] = field(default_factory=list)
+    estop: list[Window] = field(default_factory=list)
+    reset: list[float] = field(default_factory=list)
+    misreport: set[int] = field(default_factory=set)     # RIG_PARAM ids
     seed: int = 1
 
     def __post_init__(self):
         self._rng = random.Random(self.seed)
+        self._estop_applied = False
+        self._resets_done = 0
 
     @classmethod
     def parse(cls, specs: list[str], seed: int = 1) -> "Faults":
@@ -48,18 +70,35 @@ class Faults:
                     if not 0 <= rate <= 1:
                         raise ValueError("RATE must be within 0..1")
                     setattr(f, name, rate)
-                elif name in ("unplug", "tach-dropout", "stall", "sag"):
-                    parts = [float(x) for x in arg.split(":")]
+                elif name in ("unplug", "tach-dropout", "stall", "sag", "estop"):
                     want = 3 if name == "sag" else 2
+                    form = "AT_S:FOR_S" + (":VOLTS" if name == "sag" else "")
+                    try:
+                        parts = [float(x) for x in arg.split(":")]
+                    except ValueError:
+                        raise ValueError(f"expected {form} (numbers)") from None
                     if len(parts) != want:
-                        raise ValueError("expected AT_S:FOR_S" + (":VOLTS" if name == "sag" else ""))
-                    if parts[0] < 0 or parts[1] <= 0:
+                        raise ValueError(f"expected {form}")
+                    if not (parts[0] >= 0 and parts[1] > 0):
                         raise ValueError("AT_S must be >= 0 and FOR_S > 0")
                     getattr(f, name.replace("-", "_")).append(Window(*parts))
+                elif name == "reset":
+                    try:
+                        at = float(arg)
+                    except ValueError:
+                        raise ValueError("expected AT_S (seconds, a number)") from None
+                    if not at >= 0 or at == float("inf"):
+                        raise ValueError("AT_S must be a finite number >= 0")
+                    f.reset.append(at)
+                elif name == "misreport":
+                    if arg not in PARAM_NAMES:
+                        raise ValueError(f"unknown parameter {arg!r} (one of {', '.join(PARAM_NAMES)})")
+                    f.misreport.add(PARAM_NAMES[arg])
                 else:
-                    raise ValueError("unknown fault (garbage, drop, unplug, tach-dropout, stall, sag)")
+                    raise ValueError(f"unknown fault ({', '.join(KINDS)})")
             except ValueError as exc:
                 raise ValueError(f"--fault {spec}: {exc}") from None
+        f.reset.sort()
         f._rng = random.Random(seed)
         return f
 
@@ -86,8 +125,23 @@ class Faults:
     def stalled(self, t: float) -> bool:
         return any(w.active(t) for w in self.stall)
 
+    def estop_open(self, t: float) -> bool:
+        return any(w.active(t) for w in self.estop)
+
     def supply(self, t: float, nominal: float) -> float:
         for w in self.sag:
             if w.active(t):
                 return w.value
         return nominal
+
+    def apply_to_device(self, device, t: float) -> None:
+        """Drive the device-level faults at simulated time t (call before each slice):
+        the e-stop input follows its windows, each reset happens once when its time comes."""
+        if self.estop or self._estop_applied:
+            open_ = self.estop_open(t)
+            if open_ != self._estop_applied:
+                device.set_estop_input(open_)
+                self._estop_applied = open_
+        while self._resets_done < len(self.reset) and self.reset[self._resets_done] <= t:
+            self._resets_done += 1
+            device.reset()

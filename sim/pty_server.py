@@ -5,6 +5,11 @@ and `read() -> bytes` (device -> PC). Time is the device's: free-running it adva
 as the pty's reader takes the bytes (back-pressure: while more than MAX_BACKLOG bytes wait,
 time stands still, so nothing is dropped), or throttled to the wall clock. An unplug fault
 closes the pty and removes the link, then makes a new pty behind the same link.
+
+Fault times (sim.faults) are simulated time since serving began, counted in slices, so an
+MCU reset (which sets the device's own clock back) does not replay them; the device-level
+faults (e-stop input, MCU reset) are applied here, through the device's set_estop_input()
+and reset(), so they work for every device.
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from pathlib import Path
 from sim.faults import Faults
 
 MAX_BACKLOG = 4096
+SLICE_S = 1e-3
 
 
 class _Pty:
@@ -41,11 +47,12 @@ def serve_pty(device, link: str | Path, realtime: bool = False, stop=None,
     faults = faults or Faults()
     pty: _Pty | None = _Pty(link)
     pending = bytearray()
-    t_wall0, t_sim0 = time.monotonic(), device.time_s
-    start = device.time_s
+    slices = 0                                    # the simulated clock: t = slices * SLICE_S
+    t_wall0, slices0 = time.monotonic(), 0
     try:
-        while not (stop and stop()) and (duration_s is None or device.time_s - start < duration_s):
-            if faults.unplugged(device.time_s):
+        while not (stop and stop()) and (duration_s is None or slices * SLICE_S < duration_s):
+            t = slices * SLICE_S
+            if faults.unplugged(t):
                 if pty is not None:               # the cable is pulled: bytes in flight are lost
                     pty.close()
                     pty, pending = None, bytearray()
@@ -68,18 +75,20 @@ def serve_pty(device, link: str | Path, realtime: bool = False, stop=None,
                         pass
                 if len(pending) > MAX_BACKLOG:
                     time.sleep(0.001)             # the reader is behind: device time waits
-                    t_wall0, t_sim0 = time.monotonic(), device.time_s
+                    t_wall0, slices0 = time.monotonic(), slices
                     continue
+            faults.apply_to_device(device, t)
             device.slice()
+            slices += 1
             out = device.read()
             if pty is not None:
                 pending += faults.corrupt(out)
             if realtime:
-                ahead = (device.time_s - t_sim0) - (time.monotonic() - t_wall0)
+                ahead = (slices - slices0) * SLICE_S - (time.monotonic() - t_wall0)
                 if ahead > 0.002:
                     time.sleep(ahead)
                 elif ahead < -0.1:                # fell behind (slow machine): re-anchor
-                    t_wall0, t_sim0 = time.monotonic(), device.time_s
+                    t_wall0, slices0 = time.monotonic(), slices
     finally:
         if pty is not None:
             pty.close()

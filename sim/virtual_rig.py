@@ -5,6 +5,27 @@ against both finds where either is wrong. Same plant as firmware-in-the-loop.
 Timing follows the real part: 1 ms slices, a 250 kbaud UART (25 bytes per ms each way),
 a 128-byte transmit buffer (a telemetry frame that does not fit is dropped and flagged),
 0.5 us tach ticks, the same watchdog ramp.
+
+The state machine (the same spec as the firmware, issue 10):
+  states DISARMED, ARMED, ESTOP, FAILSAFE; boot DISARMED. Every well-formed RIG_COMMAND
+  feeds the command watchdog, sets last_cmd_seq and is acked.
+  KEEPALIVE   OK in every state.
+  SET_DUTY    ESTOP: DENIED_ESTOP; FAILSAFE: DENIED_FAILSAFE; DISARMED: DENIED_DISARMED;
+              direction > 1: BAD_ARGUMENT; another direction while the duty is not 0:
+              DENIED_DIRECTION (nothing changes); else duty = min(duty, max_duty), OK.
+  ARM         ESTOP: DENIED_ESTOP; else ARMED at duty 0, FAILSAFE and OVERSPEED bits cleared
+              (the only way out of FAILSAFE).
+  DISARM      duty 0 at once; ARMED -> DISARMED; FAILSAFE and ESTOP stay; OK.
+  ESTOP       -> ESTOP, duty 0, ESTOP bit; OK.
+  CLEAR_ESTOP e-stop input open: DENIED_ESTOP; else ESTOP -> DISARMED, ESTOP bit cleared; OK.
+  watchdog    ARMED and no command for watchdog_ms: FAILSAFE (bit set), the duty falls from
+              its value at expiry by 65535 per 100 ms of elapsed time (computed from the
+              elapsed time, never by catching up step by step), then stays 0 until ARM.
+  overspeed   an accepted edge period below overspeed_us (0 = off) while ARMED, or in
+              FAILSAFE with duty > 0: FAILSAFE, OVERSPEED bit, duty 0 at once.
+  e-stop in   `set_estop_input(open)`: open (debounced: effective from the next 1 ms slice)
+              latches ESTOP as the command does; the ESTOP_INPUT bit follows the input.
+  reset()     the MCU restarts as after a USB DTR reset (reset_cause 2); the plant goes on.
 """
 from __future__ import annotations
 
@@ -13,13 +34,15 @@ from dataclasses import dataclass
 from rigd.link import rigd_mavlink as mav
 from sim.faults import Faults
 
-FIRMWARE_VERSION = (0, 1, 0)          # the firmware this stands in for (rig_config.h)
+FIRMWARE_VERSION = (0, 2, 0)          # the firmware this stands in for (rig_config.h)
 SLICE_S = 1e-3
 TICKS_PER_S = 2_000_000
 UART_BYTES_PER_SLICE = 25             # 250 kbaud, 10 bits a byte
 TX_BUFFER = 127                       # the firmware's 128-byte ring holds 127
 FAILSAFE_RAMP_MS = 100
 PWM_HZ = (62500, 7812, 1953, 976, 488)
+TICKS_PER_MS = TICKS_PER_S // 1000
+RESET_POWER_ON, RESET_EXTERNAL = 1, 2    # MCUSR bits as the firmware reports them
 
 
 @dataclass
@@ -40,15 +63,26 @@ class VirtualRig:
         self.faults = faults or Faults()
         self.version = (dialect_version << 24) | (firmware_version[0] << 16) | \
                        (firmware_version[1] << 8) | firmware_version[2]
+        self.estop_input_open = False         # the wire: survives an MCU reset
+        self._rx_queue = bytearray()          # bytes on their way in (the wire)
+        self._out = bytearray()               # bytes already sent out
+        self._boot(RESET_POWER_ON)
+
+    def _boot(self, reset_cause: int) -> None:
+        """Everything the MCU holds, as at power-up (or after a reset)."""
+        self.reset_cause = reset_cause
         self.p = Params()
         self.ticks = 0
+        self._epoch = int(round(self.plant.time_s * TICKS_PER_S))   # plant time at boot, ticks
         self.state = mav.RIG_STATE_DISARMED
         self.faults_bits = 0
         self.direction = 0
         self.duty = 0
         self.last_cmd_seq = 0
         self.last_cmd_ticks = 0
-        self.ramp_ticks = 0
+        self.expiry_ticks = 0                 # when the watchdog expired
+        self.duty_at_expiry = 0
+        self.estop_input = False              # debounced
         self.have_edge = False
         self.last_edge_ticks = 0
         self.edge_count = 0
@@ -60,9 +94,7 @@ class VirtualRig:
         self._tx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self._rx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self._rx.robust_parsing = True
-        self._rx_queue = bytearray()
         self._tx_buffer = bytearray()
-        self._out = bytearray()
 
     # ---------------------------------------------------------------- device interface
     @property
@@ -76,19 +108,30 @@ class VirtualRig:
         out, self._out = bytes(self._out), bytearray()
         return out
 
+    def set_estop_input(self, open_: bool) -> None:
+        """The e-stop input (D4, pull-up, open circuit = stop): effective from the next slice."""
+        self.estop_input_open = bool(open_)
+
+    def reset(self) -> None:
+        """The MCU restarts (as after a USB DTR reset): its clock, parameters, state and
+        counters start again; the plant keeps turning and bytes on the wire still arrive."""
+        self._boot(RESET_EXTERNAL)
+
     def step(self, dt: float) -> None:
         for _ in range(max(1, int(round(dt / SLICE_S)))):
             self.slice()
 
     def slice(self) -> None:
-        t0 = self.time_s
+        self._estop_in()
+        t0 = self.plant.time_s                # fault windows: simulated time, not the MCU's
         f = self.faults
-        duty = self.duty / 65535 if self.state == mav.RIG_STATE_ARMED else 0.0
+        driven = self.state in (mav.RIG_STATE_ARMED, mav.RIG_STATE_FAILSAFE)
+        duty = self.duty / 65535 if driven else 0.0
         edges = self.plant.step(SLICE_S, duty, self.direction, supply_v=f.supply(t0, 12.0),
                                 stalled=f.stalled(t0))
         for t in edges:
             if not f.tach_lost(t):
-                self._edge(int(t * TICKS_PER_S))
+                self._edge(int(t * TICKS_PER_S) - self._epoch)
         self.ticks += int(SLICE_S * TICKS_PER_S)
         now = self.ticks
         rx, self._rx_queue = self._rx_queue[:UART_BYTES_PER_SLICE], self._rx_queue[UART_BYTES_PER_SLICE:]
@@ -107,10 +150,11 @@ class VirtualRig:
                 self.rejected = (self.rejected + 1) & 0xFFFF
                 return
             self.period_ticks = min(dt, 0xFFFFFFFF)
-            if (self.state == mav.RIG_STATE_ARMED and self.p.overspeed_us and
-                    self.period_ticks < self.p.overspeed_us * 2):
+            driven = self.state == mav.RIG_STATE_ARMED or \
+                (self.state == mav.RIG_STATE_FAILSAFE and self.duty > 0)
+            if driven and self.p.overspeed_us and self.period_ticks < self.p.overspeed_us * 2:
                 self.faults_bits |= mav.RIG_FAULT_OVERSPEED
-                self._stop(mav.RIG_STATE_DISARMED)
+                self._stop(mav.RIG_STATE_FAILSAFE)
         self.have_edge = True
         self.last_edge_ticks = ticks
         self.edge_count += 1
@@ -118,6 +162,14 @@ class VirtualRig:
     def _stop(self, state: int) -> None:
         self.duty = 0
         self.state = state
+
+    def _estop_in(self) -> None:
+        self.estop_input = self.estop_input_open
+        if self.estop_input:
+            self.faults_bits |= mav.RIG_FAULT_ESTOP_INPUT | mav.RIG_FAULT_ESTOP
+            self._stop(mav.RIG_STATE_ESTOP)
+        else:
+            self.faults_bits &= ~mav.RIG_FAULT_ESTOP_INPUT
 
     def _send(self, msg) -> bool:
         frame = msg.pack(self._tx)
@@ -134,10 +186,14 @@ class VirtualRig:
         if c.command == R.RIG_CMD_SET_DUTY:
             if S == R.RIG_STATE_ESTOP:
                 return R.RIG_RESULT_DENIED_ESTOP
+            if S == R.RIG_STATE_FAILSAFE:
+                return R.RIG_RESULT_DENIED_FAILSAFE
             if S != R.RIG_STATE_ARMED:
                 return R.RIG_RESULT_DENIED_DISARMED
             if c.direction > 1:
                 return R.RIG_RESULT_BAD_ARGUMENT
+            if c.direction != self.direction and self.duty != 0:
+                return R.RIG_RESULT_DENIED_DIRECTION
             self.direction = c.direction
             self.duty = min(c.duty, self.p.max_duty)
             return R.RIG_RESULT_OK
@@ -145,18 +201,18 @@ class VirtualRig:
             if S == R.RIG_STATE_ESTOP:
                 return R.RIG_RESULT_DENIED_ESTOP
             self.faults_bits &= ~(R.RIG_FAULT_FAILSAFE | R.RIG_FAULT_OVERSPEED)
-            self.duty = 0
-            self.state = R.RIG_STATE_ARMED
+            self._stop(R.RIG_STATE_ARMED)
             return R.RIG_RESULT_OK
         if c.command == R.RIG_CMD_DISARM:
-            if S != R.RIG_STATE_ESTOP:
-                self._stop(R.RIG_STATE_DISARMED)
+            self._stop(R.RIG_STATE_DISARMED if S == R.RIG_STATE_ARMED else S)
             return R.RIG_RESULT_OK
         if c.command == R.RIG_CMD_ESTOP:
             self.faults_bits |= R.RIG_FAULT_ESTOP
             self._stop(R.RIG_STATE_ESTOP)
             return R.RIG_RESULT_OK
         if c.command == R.RIG_CMD_CLEAR_ESTOP:
+            if self.estop_input:
+                return R.RIG_RESULT_DENIED_ESTOP
             if S == R.RIG_STATE_ESTOP:
                 self.faults_bits &= ~R.RIG_FAULT_ESTOP
                 self._stop(R.RIG_STATE_DISARMED)
@@ -169,6 +225,12 @@ class VirtualRig:
                mav.RIG_PARAM_MAX_DUTY: ("max_duty", 0, 65535),
                mav.RIG_PARAM_MARKERS_PER_REV: ("markers", 1, 64),
                mav.RIG_PARAM_OVERSPEED_US: ("overspeed_us", 0, 60000)}
+
+    def _param_reply(self, p: int, result: int):
+        v = self._param_value(p)
+        if p in self.faults.misreport:        # fault: the read-back disagrees
+            v += 1
+        return self._tx.rig_param_value_encode(v, p, result)
 
     def _param_value(self, p: int) -> int:
         if p == mav.RIG_PARAM_PWM_HZ:
@@ -210,29 +272,29 @@ class VirtualRig:
             self._send(self._tx.rig_ack_encode(m.seq, m.command, result))
         elif kind == "RIG_PARAM_SET":
             result = self._param_set(m.param, m.value)
-            self._send(self._tx.rig_param_value_encode(self._param_value(m.param), m.param, result))
+            self._send(self._param_reply(m.param, result))
         elif kind == "RIG_PARAM_GET":
             v = self._param_value(m.param)
-            self._send(self._tx.rig_param_value_encode(
-                v, m.param, mav.RIG_RESULT_UNKNOWN if v < 0 else mav.RIG_RESULT_OK))
+            self._send(self._param_reply(m.param, mav.RIG_RESULT_UNKNOWN if v < 0 else mav.RIG_RESULT_OK))
 
     def _poll(self, now: int) -> None:
-        wd = self.p.watchdog_ms * 2000
+        wd = self.p.watchdog_ms * TICKS_PER_MS
         if self.state == mav.RIG_STATE_ARMED and now - self.last_cmd_ticks > wd:
-            if not self.faults_bits & mav.RIG_FAULT_FAILSAFE:
-                self.faults_bits |= mav.RIG_FAULT_FAILSAFE
-                self.ramp_ticks = self.last_cmd_ticks + wd
-            while now - self.ramp_ticks >= 2000:
-                self.ramp_ticks += 2000
-                self.duty = max(self.duty - 65535 // FAILSAFE_RAMP_MS, 0)
-            if self.duty == 0:
-                self.state = mav.RIG_STATE_DISARMED
+            self.state = mav.RIG_STATE_FAILSAFE
+            self.faults_bits |= mav.RIG_FAULT_FAILSAFE
+            self.duty_at_expiry = self.duty
+            self.expiry_ticks = self.last_cmd_ticks + wd
+        if self.state == mav.RIG_STATE_FAILSAFE and self.duty:
+            # the ramp as a function of elapsed time: bounded work however late the poll
+            elapsed_ms = (now - self.expiry_ticks) // TICKS_PER_MS
+            ramp = max(0, self.duty_at_expiry - 65535 * elapsed_ms // FAILSAFE_RAMP_MS)
+            self.duty = min(self.duty, ramp)    # never back up (DISARM, overspeed, max_duty)
         period = (1_000_000 // self.p.telemetry_hz) * 2
         if now >= self.next_telemetry:
             ok = self._send(self._tx.rig_telemetry_encode(
                 now // 2, self.last_edge_ticks, self.edge_count & 0xFFFFFFFF, self.period_ticks,
                 self.duty, self.last_cmd_seq, self.rejected, self.bad_frames, self.state,
-                self.faults_bits, self.direction))
+                self.faults_bits, self.direction, self.reset_cause))
             self.faults_bits = (self.faults_bits & ~mav.RIG_FAULT_TX_OVERFLOW) if ok else \
                 (self.faults_bits | mav.RIG_FAULT_TX_OVERFLOW)
             self.next_telemetry += period
