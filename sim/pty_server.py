@@ -42,7 +42,10 @@ class _Pty:
 
 
 def serve_pty(device, link: str | Path, realtime: bool = False, stop=None,
-              duration_s: float | None = None, faults: Faults | None = None) -> None:
+              duration_s: float | None = None, faults: Faults | None = None,
+              speed: float = 1.0) -> None:
+    """Serve until stop() or duration_s of simulated time; `realtime` throttles simulated
+    time to `speed` times the wall clock."""
     link = Path(link)
     faults = faults or Faults()
     pty: _Pty | None = _Pty(link)
@@ -84,7 +87,7 @@ def serve_pty(device, link: str | Path, realtime: bool = False, stop=None,
             if pty is not None:
                 pending += faults.corrupt(out)
             if realtime:
-                ahead = (slices - slices0) * SLICE_S - (time.monotonic() - t_wall0)
+                ahead = (slices - slices0) * SLICE_S / speed - (time.monotonic() - t_wall0)
                 if ahead > 0.002:
                     time.sleep(ahead)
                 elif ahead < -0.1:                # fell behind (slow machine): re-anchor

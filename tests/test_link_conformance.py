@@ -1,13 +1,15 @@
 """One conformance suite, run unchanged against the virtual rig and against the real
 firmware in simavr: where they differ, one of them is wrong. Through the pty, with the
 PC-side link rigd uses (rigd.link.RigLink), in real time."""
+import re
 import runpy
 import sys
+import threading
 import time
 
 import pytest
 
-from fil_support import ServedDevice, build_firmware_and_harness
+from fil_support import ROOT, ServedDevice, build_firmware_and_harness
 from rigd.config import LinkConfig
 from rigd.link import rigd_mavlink as mav
 from rigd.link.link import FirmwareMismatch, RigLink
@@ -16,6 +18,26 @@ from sim.faults import Faults
 from sim.plant import MotorPlant, steady_speed
 
 BACKENDS = ["virtual", "fil"]
+R = mav
+
+
+def _fil_has_issue10() -> str | None:
+    """Why the FIL cannot run the issue-10 state machine yet (None: it can)."""
+    from sim.fil.harness import FirmwareInTheLoop
+    cfg = (ROOT / "firmware" / "src" / "rig_config.h").read_text()
+    minor = re.search(r"#define RIG_FW_MINOR (\d+)", cfg)
+    missing = [m for m in ("set_estop_input", "reset") if not hasattr(FirmwareInTheLoop, m)]
+    if minor is None or int(minor.group(1)) < 2:
+        return "fil: firmware 0.2 (issue-10 state machine) not in firmware/ yet"
+    if missing:
+        return f"fil: FirmwareInTheLoop lacks {', '.join(missing)}() (issue 10) yet"
+    return None
+
+
+def needs_issue10(backend):
+    """The new semantics: run on the FIL only once the firmware and harness have them."""
+    if backend == "fil" and (why := _fil_has_issue10()):
+        pytest.skip(why)
 
 
 @pytest.fixture(scope="module")
@@ -23,32 +45,67 @@ def built():
     build_firmware_and_harness()
 
 
-def served(backend, link_path, faults=(), **virtual_kw) -> ServedDevice:
-    f = Faults.parse(list(faults))
+def make_device(backend, faults: Faults, **virtual_kw):
     if backend == "fil":
         from sim.fil.harness import FirmwareInTheLoop
-        device = FirmwareInTheLoop(MotorPlant(), faults=f)
-    else:
-        from sim.virtual_rig import VirtualRig
-        device = VirtualRig(MotorPlant(), faults=f, **virtual_kw)
-    return ServedDevice(device, link_path, faults=f)
+        return FirmwareInTheLoop(MotorPlant(), faults=faults)
+    from sim.virtual_rig import VirtualRig
+    return VirtualRig(MotorPlant(), faults=faults, **virtual_kw)
+
+
+class FastServed:
+    """Served on a pty at `speed` times real time (ServedDevice is 1x)."""
+
+    def __init__(self, device, link, faults, speed):
+        from sim.pty_server import serve_pty
+        self.device, self._stop = device, False
+        self.thread = threading.Thread(target=serve_pty, args=(device, link), daemon=True,
+                                       kwargs=dict(realtime=True, speed=speed, faults=faults,
+                                                   stop=lambda: self._stop))
+        self.thread.start()
+        deadline = time.monotonic() + 5
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    def close(self):
+        self._stop = True
+        self.thread.join(5)
+        getattr(self.device, "close", lambda: None)()
 
 
 @pytest.fixture
 def serve(built, tmp_path):
     made = []
 
-    def start(backend, faults=(), **kw):
-        s = served(backend, tmp_path / f"{backend}.pty", faults, **kw)
-        made.append(s)
-        return tmp_path / f"{backend}.pty"
+    def start(backend, faults=(), speed=1.0, **kw):
+        f = Faults.parse(list(faults))
+        link = tmp_path / f"{backend}.pty"
+        device = make_device(backend, f, **kw)
+        made.append(ServedDevice(device, link, faults=f) if speed == 1.0 else
+                    FastServed(device, link, f, speed))
+        return link
     yield start
     for s in made:
         s.close()
 
 
-def open_link(port, tmp_path, **kw):
-    return RigLink(LinkConfig(port=str(port), tlog=str(tmp_path / "link.tlog"), **kw)).open()
+def wait_until(pred, timeout_s, what):
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        assert time.monotonic() < deadline, f"not within {timeout_s} s: {what}"
+        time.sleep(0.001)
+
+
+def open_link(port, tmp_path, on_telemetry=None, **kw):
+    """Open, and wait for the first telemetry (a HEARTBEAT may come before it)."""
+    link = RigLink(LinkConfig(port=str(port), tlog=str(tmp_path / "link.tlog"), **kw),
+                   on_telemetry=on_telemetry).open()
+    try:
+        wait_until(lambda: link.telemetry is not None, 1.0, "first telemetry")
+    except AssertionError:
+        link.close()
+        raise
+    return link
 
 
 def wait_mcu(link, seconds):
@@ -61,6 +118,7 @@ def wait_mcu(link, seconds):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_telemetry_rate_within_2_percent(serve, tmp_path, backend):
+    needs_issue10(backend)
     link = open_link(serve(backend), tmp_path)
     try:
         time.sleep(2.0)
@@ -70,7 +128,8 @@ def test_telemetry_rate_within_2_percent(serve, tmp_path, backend):
         link.stats.telemetry_times_us.clear()
         time.sleep(1.5)
         assert link.stats.telemetry_hz() == pytest.approx(50.0, rel=0.02)
-        assert link.firmware_version == "0.1.0"
+        assert link.firmware_version == "0.2.0"
+        assert link.telemetry.reset_cause == 1                   # power-on
     finally:
         link.close()
 
@@ -95,14 +154,168 @@ def test_commands_are_acknowledged_and_drive_the_motor(serve, tmp_path, backend)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_watchdog_disarms_a_silent_pc(serve, tmp_path, backend):
+def test_watchdog_stops_a_silent_pc_and_latches(serve, tmp_path, backend):
+    needs_issue10(backend)
     link = open_link(serve(backend), tmp_path)
     try:
         link.command(mav.RIG_CMD_ARM)
         link.command(mav.RIG_CMD_SET_DUTY, 40000)
         time.sleep(0.6)
         tel = link.telemetry
-        assert tel.state == mav.RIG_STATE_DISARMED and tel.faults & mav.RIG_FAULT_FAILSAFE and tel.duty == 0
+        assert tel.state == mav.RIG_STATE_FAILSAFE and tel.faults & mav.RIG_FAULT_FAILSAFE and tel.duty == 0
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_set_duty_is_refused_during_and_after_the_failsafe_ramp_until_arm(serve, tmp_path, backend):
+    needs_issue10(backend)
+    tel = []
+    link = open_link(serve(backend), tmp_path, on_telemetry=tel.append)
+    try:
+        assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
+        assert link.command(R.RIG_CMD_SET_DUTY, 65535) == R.RIG_RESULT_OK    # a 100 ms ramp from full
+        wait_until(lambda: link.telemetry.state == R.RIG_STATE_FAILSAFE, 1.0, "FAILSAFE after silence")
+        assert link.command(R.RIG_CMD_SET_DUTY, 65535) == R.RIG_RESULT_DENIED_FAILSAFE
+        seq = link.stats.commands & 0xFFFF
+        n = len(tel)
+        wait_until(lambda: any(m.last_cmd_seq == seq for m in tel[n:]), 1.0, "telemetry after the refusal")
+        during = next(m for m in tel[n:] if m.last_cmd_seq == seq)
+        assert during.state == R.RIG_STATE_FAILSAFE and during.duty > 0, "the refusal came after the ramp"
+        time.sleep(0.2)                                                      # the ramp is over
+        for _ in range(5):
+            assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_DENIED_FAILSAFE
+        assert link.command(R.RIG_CMD_DISARM) == R.RIG_RESULT_OK           # FAILSAFE stays
+        time.sleep(0.05)
+        after = tel[n:]
+        ramp = [m.duty for m in after]
+        assert all(b <= a for a, b in zip(ramp, ramp[1:])), "the duty came back up in FAILSAFE"
+        assert all(m.state == R.RIG_STATE_FAILSAFE and m.faults & R.RIG_FAULT_FAILSAFE for m in after)
+        assert after[-1].duty == 0
+        ramp_start = next(m for m in tel if m.state == R.RIG_STATE_FAILSAFE)
+        assert ramp_start.duty > 0                                         # a ramp, not a step
+        assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
+        assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_OK
+        n = len(tel)
+        wait_until(lambda: len(tel) > n + 1, 1.0, "telemetry after ARM")
+        assert tel[-1].state == R.RIG_STATE_ARMED and tel[-1].duty == 30000
+        assert not tel[-1].faults & R.RIG_FAULT_FAILSAFE
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_direction_flip_at_speed_is_refused(serve, tmp_path, backend):
+    needs_issue10(backend)
+    tel = []
+    link = open_link(serve(backend), tmp_path, on_telemetry=tel.append)
+    try:
+        assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
+        assert link.command(R.RIG_CMD_SET_DUTY, 30000, 0) == R.RIG_RESULT_OK
+        assert link.command(R.RIG_CMD_SET_DUTY, 30000, 1) == R.RIG_RESULT_DENIED_DIRECTION
+        assert link.command(R.RIG_CMD_SET_DUTY, 10000, 1) == R.RIG_RESULT_DENIED_DIRECTION
+        assert link.command(R.RIG_CMD_SET_DUTY, 1000, 2) == R.RIG_RESULT_BAD_ARGUMENT
+        n = len(tel)
+        wait_until(lambda: len(tel) > n + 1, 1.0, "telemetry")
+        assert (tel[-1].state, tel[-1].duty, tel[-1].direction) == (R.RIG_STATE_ARMED, 30000, 0)
+        assert link.command(R.RIG_CMD_SET_DUTY, 0, 0) == R.RIG_RESULT_OK          # stop first
+        assert link.command(R.RIG_CMD_SET_DUTY, 20000, 1) == R.RIG_RESULT_OK      # then reverse
+        n = len(tel)
+        wait_until(lambda: len(tel) > n + 1, 1.0, "telemetry")
+        assert (tel[-1].duty, tel[-1].direction) == (20000, 1)
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_estop_input_latches_and_clear_is_refused_while_open(serve, tmp_path, backend):
+    needs_issue10(backend)
+    tel = []
+    link = open_link(serve(backend, ["estop=2.0:0.5"]), tmp_path, on_telemetry=tel.append)
+    try:
+        assert link.telemetry.time_us < 1_800_000, "the link opened too late for the test"
+        assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
+        assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_OK
+        wait_until(lambda: link.command(R.RIG_CMD_KEEPALIVE) == 0 and
+                   link.telemetry.time_us >= 2_100_000, 3.0, "e-stop input open")
+        assert link.command(R.RIG_CMD_CLEAR_ESTOP) == R.RIG_RESULT_DENIED_ESTOP
+        assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_DENIED_ESTOP
+        assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_DENIED_ESTOP
+        before = [m for m in tel if m.time_us < 2_000_000]
+        assert before[-1].state == R.RIG_STATE_ARMED and before[-1].duty == 30000
+        opened = [m for m in tel if 2_002_000 <= m.time_us < 2_500_000]      # within 1 ms + a slice
+        assert opened and all(m.state == R.RIG_STATE_ESTOP and m.duty == 0 and
+                              m.faults & R.RIG_FAULT_ESTOP_INPUT and m.faults & R.RIG_FAULT_ESTOP
+                              for m in opened)
+        wait_until(lambda: link.command(R.RIG_CMD_KEEPALIVE) == 0 and
+                   link.telemetry.time_us >= 2_600_000, 3.0, "e-stop input closed again")
+        closed = [m for m in tel if m.time_us >= 2_502_000]
+        assert closed and all(m.state == R.RIG_STATE_ESTOP and not m.faults & R.RIG_FAULT_ESTOP_INPUT
+                              and m.faults & R.RIG_FAULT_ESTOP for m in closed)      # still latched
+        assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_DENIED_ESTOP
+        assert link.command(R.RIG_CMD_CLEAR_ESTOP) == R.RIG_RESULT_OK
+        assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
+        n = len(tel)
+        wait_until(lambda: len(tel) > n + 1, 1.0, "telemetry")
+        assert tel[-1].state == R.RIG_STATE_ARMED and not tel[-1].faults & R.RIG_FAULT_ESTOP
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_mcu_reset_sets_time_back_and_reports_an_external_reset(serve, tmp_path, backend):
+    needs_issue10(backend)
+    tel = []
+    link = open_link(serve(backend, ["reset=2.0"]), tmp_path, on_telemetry=tel.append)
+    try:
+        assert link.telemetry.time_us < 1_800_000, "the link opened too late for the test"
+        assert link.param_set(R.RIG_PARAM_TELEMETRY_HZ, 50) == (50, R.RIG_RESULT_OK)
+        assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
+        assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_OK
+        wait_until(lambda: link.command(R.RIG_CMD_KEEPALIVE) == 0 and
+                   any(b.time_us < a.time_us for a, b in zip(tel, tel[1:])), 3.0, "time going back")
+        k = next(i for i, (a, b) in enumerate(zip(tel, tel[1:])) if b.time_us < a.time_us)
+        last, first = tel[k], tel[k + 1]
+        assert last.time_us >= 1_970_000 and last.reset_cause == 1 and last.state == R.RIG_STATE_ARMED
+        assert last.edge_count > 0
+        assert first.time_us < 20_000 and first.reset_cause == 2
+        assert first.state == R.RIG_STATE_DISARMED and first.duty == 0 and first.edge_count <= 1
+        assert link.param_get(R.RIG_PARAM_TELEMETRY_HZ) == (100, R.RIG_RESULT_OK)    # defaults again
+        assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_DENIED_DISARMED
+        time.sleep(0.3)
+        assert all(b.time_us > a.time_us for a, b in zip(tel[k + 1:], tel[k + 2:]))   # only one reset
+        assert all(m.reset_cause == 2 for m in tel[k + 1:])
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_30_s_of_commands_with_repeated_watchdog_expiries_never_reset_the_mcu(serve, tmp_path, backend):
+    """The issue-10 failure: a SET_DUTY in the ramp restarted the motor, the ramp went stale
+    and the next expiry's catch-up loop tripped the hardware watchdog. 30 s of MCU time at
+    5x real time: expiries, commands during and after the ramp, long FAILSAFE holds, re-arms."""
+    needs_issue10(backend)
+    tel = []
+    link = open_link(serve(backend, speed=5.0), tmp_path, on_telemetry=tel.append, ack_timeout_s=0.2)
+    try:
+        expiries = 0
+        hold_s = (0.05, 0.3, 1.5)
+        while link.telemetry.time_us < 30_000_000:
+            assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
+            assert link.command(R.RIG_CMD_SET_DUTY, 65535) in (R.RIG_RESULT_OK, R.RIG_RESULT_DENIED_FAILSAFE)
+            seq = link.stats.commands & 0xFFFF
+            wait_until(lambda: link.telemetry.last_cmd_seq == seq and
+                       link.telemetry.state == R.RIG_STATE_FAILSAFE, 2.0, "FAILSAFE")
+            expiries += 1
+            t_end = link.telemetry.time_us + hold_s[expiries % 3] * 1e6
+            while link.telemetry.time_us < t_end:                     # commands keep coming
+                assert link.command(R.RIG_CMD_SET_DUTY, 65535) == R.RIG_RESULT_DENIED_FAILSAFE
+                time.sleep(0.01)
+        times = [m.time_us for m in tel]
+        assert all(b > a for a, b in zip(times, times[1:])), "MCU time went back: it reset"
+        assert max(b - a for a, b in zip(times, times[1:])) < 100_000
+        assert all(m.reset_cause == 1 and not m.faults & R.RIG_FAULT_WDT_RESET for m in tel)
+        assert expiries >= 20
     finally:
         link.close()
 
@@ -161,8 +374,8 @@ def test_wrong_firmware_version_is_refused(serve, tmp_path):
 
 
 def test_wrong_dialect_is_refused(serve, tmp_path):
-    with pytest.raises(FirmwareMismatch, match=r"dialect version 2"):
-        open_link(serve("virtual", dialect_version=2), tmp_path)
+    with pytest.raises(FirmwareMismatch, match=r"dialect version 1"):
+        open_link(serve("virtual", dialect_version=1), tmp_path)
 
 
 def test_tlog_reads_with_mavlogdump(serve, tmp_path, capsys):
@@ -193,4 +406,4 @@ def test_monitor_contract(serve, tmp_path):
     out = json.loads(r.stdout)
     assert set(out) >= {"firmware_version", "telemetry_hz", "frames", "bad_crc", "seq_gaps", "edges",
                         "reconnects"}
-    assert out["firmware_version"] == "0.1.0" and out["frames"] > 100 and out["seq_gaps"] == 0
+    assert out["firmware_version"] == "0.2.0" and out["frames"] > 100 and out["seq_gaps"] == 0
