@@ -30,12 +30,12 @@ $(BUILD)/rig.elf: $(SRC) src/core.h src/rig_config.h $(MAVHDR)
 $(BUILD)/rig.hex: $(BUILD)/rig.elf
 	avr-objcopy -O ihex -R .eeprom $< $@
 
-# flash = .text + .data; static RAM = .data + .bss
+# flash = .text + .data; static RAM = .data + .bss + .noinit
 size: $(BUILD)/rig.elf
 	@avr-size -A $< | awk -v fb=$(FLASH_BUDGET) -v rb=$(RAM_BUDGET) \
-	  '$$1==".text"{t=$$2} $$1==".data"{d=$$2} $$1==".bss"{b=$$2} \
-	   END{printf "flash %d B of %d, static RAM %d B of %d (stack high-water: PARAM STACK_FREE)\n", t+d, fb, d+b, rb; \
-	       if (t+d>fb || d+b>rb) {print "over budget"; exit 1}}'
+	  '$$1==".text"{t=$$2} $$1==".data"{d=$$2} $$1==".bss"{b=$$2} $$1==".noinit"{n=$$2} \
+	   END{printf "flash %d B of %d, static RAM %d B of %d (stack high-water: PARAM STACK_FREE)\n", t+d, fb, d+b+n, rb; \
+	       if (t+d>fb || d+b+n>rb) {print "over budget"; exit 1}}'
 
 HOST_CFLAGS := -O1 -g -std=gnu99 -Wall -Wextra -Wno-address-of-packed-member -Isrc -I$(BUILD)/mavlink \
                -fsanitize=address,undefined

@@ -5,6 +5,8 @@
  *                           D6  / PD6         driver enable (high while armed)
  *                           D8  / PB0 / ICP1  tach pulse in (rising edge)
  *                           D13 / PB5         LED: on while armed
+ *                           D4  / PD4         e-stop input: normally-closed switch to GND,
+ *                                             internal pull-up; high (open) = stop
  * Timer1 (F_CPU/8, 0.5 us) is the clock and the tach capture; Timer2 makes the PWM.
  * PD2/PD3 are left unused (simavr polls external interrupts on them when low).
  */
@@ -26,6 +28,11 @@ static volatile uint8_t tx_buf[TX_SIZE];
 static volatile uint8_t tx_head, tx_tail;
 static volatile uint8_t pwm_hi, pwm_frac_hi;
 static volatile uint16_t pwm_frac, pwm_acc;
+/* Optiboot clears MCUSR and passes the reset flags in r2: saved here before anything
+ * touches r2 (.init0 runs first; .noinit is not zeroed) */
+uint8_t boot_r2 __attribute__((section(".noinit")));
+void save_r2(void) __attribute__((naked, used, section(".init0")));
+void save_r2(void) { __asm__ __volatile__("sts %0, r2\n" : "=m"(boot_r2) :); }
 
 /* ------------------------------------------------------------------ clock and tach */
 ISR(TIMER1_OVF_vect) { t1_overflows++; }
@@ -108,7 +115,12 @@ static void outputs_init(void) {
   OCR2A = 0;
   DDRB |= _BV(PB3) | _BV(PB5);
   DDRD |= _BV(PD6) | _BV(PD7);
+  DDRD &= (uint8_t)~_BV(PD4);                      /* e-stop: input with pull-up */
+  PORTD |= _BV(PD4);
 }
+
+/* D4 high: the normally-closed e-stop is open (pressed, or a wire broken) */
+static uint8_t estop_open(void) { return (PIND & _BV(PD4)) != 0; }
 
 /* ------------------------------------------------------------------ UART, 250 kbaud */
 ISR(USART_RX_vect) {
@@ -158,13 +170,16 @@ uint16_t hal_stack_free(void) {
 
 /* ------------------------------------------------------------------ main */
 int main(void) {
-  uint8_t by_wdt = (MCUSR & _BV(WDRF)) != 0;
+  /* MCUSR if it still holds the flags (no bootloader, or one that leaves them, e.g.
+   * Optiboot 8 keeps EXTRF after its own watchdog exit), else what Optiboot passed in r2 */
+  uint8_t cause = MCUSR;
+  if (!cause) cause = boot_r2;
   MCUSR = 0;
   wdt_disable();
   outputs_init();
   timer1_init();
   uart_init();
-  core_init(&core, by_wdt);
+  core_init(&core, cause);
   wdt_enable(WDTO_120MS);                           /* against hangs: the loop runs in us */
   sei();
   for (;;) {
@@ -175,6 +190,6 @@ int main(void) {
       rx_tail = (uint8_t)((rx_tail + 1u) & (RX_SIZE - 1u));
       core_on_byte(&core, b, now);
     }
-    core_poll(&core, now);
+    core_poll(&core, now, estop_open());
   }
 }

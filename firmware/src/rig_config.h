@@ -3,9 +3,9 @@
 #define RIG_CONFIG_H
 
 #define RIG_FW_MAJOR 0
-#define RIG_FW_MINOR 1
+#define RIG_FW_MINOR 2
 #define RIG_FW_PATCH 0
-#define RIG_DIALECT 1               /* must match RIG_DIALECT_VERSION_CURRENT in rigd.xml */
+#define RIG_DIALECT 2               /* must match RIG_DIALECT_VERSION_CURRENT in rigd.xml */
 
 #define RIG_SYSID 1
 #define RIG_COMPID 1
@@ -20,7 +20,14 @@
 #define DEF_MARKERS 1
 #define DEF_OVERSPEED_US 10000      /* one marker: 628 rad/s; set it for your arm */
 
+/* reset_cause bits (MCUSR): telemetry reports them as found at boot */
+#define RIG_RESET_POWER_ON 1
+#define RIG_RESET_EXTERNAL 2
+#define RIG_RESET_BROWN_OUT 4
+#define RIG_RESET_WATCHDOG 8
+
 #define FAILSAFE_RAMP_MS 100        /* full scale to zero when the PC goes silent */
+#define ESTOP_DEBOUNCE_US 200       /* the e-stop input must hold a new level this long */
 
 /* MAVLink on a 2 KB part: one channel, short frames, no signing (see design notes). */
 #define MAVLINK_COMM_NUM_BUFFERS 1
