@@ -160,7 +160,9 @@ class VirtualRig:
         self.edge_count += 1
 
     def _stop(self, state: int) -> None:
+        """Duty 0 at once (no ramp: a FAILSAFE ramp does not bring it back), in `state`."""
         self.duty = 0
+        self.duty_at_expiry = 0
         self.state = state
 
     def _estop_in(self) -> None:
@@ -257,6 +259,7 @@ class VirtualRig:
         setattr(self.p, name, v)
         if p == mav.RIG_PARAM_MAX_DUTY:
             self.duty = min(self.duty, v)
+            self.duty_at_expiry = min(self.duty_at_expiry, v)
         return mav.RIG_RESULT_OK
 
     def _handle(self, m, now: int) -> None:
@@ -266,6 +269,7 @@ class VirtualRig:
                 self.bad_frames = (self.bad_frames + 1) & 0xFFFF
             return
         if kind == "RIG_COMMAND":
+            self._check_watchdog(now)
             self.last_cmd_ticks = now
             self.last_cmd_seq = m.seq
             result = self._command(m)
@@ -277,7 +281,9 @@ class VirtualRig:
             v = self._param_value(m.param)
             self._send(self._param_reply(m.param, mav.RIG_RESULT_UNKNOWN if v < 0 else mav.RIG_RESULT_OK))
 
-    def _poll(self, now: int) -> None:
+    def _check_watchdog(self, now: int) -> None:
+        """Before every command and every poll (a command that comes after the expiry finds
+        FAILSAFE, however late the poll would be)."""
         wd = self.p.watchdog_ms * TICKS_PER_MS
         if self.state == mav.RIG_STATE_ARMED and now - self.last_cmd_ticks > wd:
             self.state = mav.RIG_STATE_FAILSAFE
@@ -286,9 +292,11 @@ class VirtualRig:
             self.expiry_ticks = self.last_cmd_ticks + wd
         if self.state == mav.RIG_STATE_FAILSAFE and self.duty:
             # the ramp as a function of elapsed time: bounded work however late the poll
-            elapsed_ms = (now - self.expiry_ticks) // TICKS_PER_MS
-            ramp = max(0, self.duty_at_expiry - 65535 * elapsed_ms // FAILSAFE_RAMP_MS)
-            self.duty = min(self.duty, ramp)    # never back up (DISARM, overspeed, max_duty)
+            elapsed_ms = max(0, now - self.expiry_ticks) // TICKS_PER_MS
+            self.duty = max(0, self.duty_at_expiry - 65535 * elapsed_ms // FAILSAFE_RAMP_MS)
+
+    def _poll(self, now: int) -> None:
+        self._check_watchdog(now)
         period = (1_000_000 // self.p.telemetry_hz) * 2
         if now >= self.next_telemetry:
             ok = self._send(self._tx.rig_telemetry_encode(
@@ -302,6 +310,7 @@ class VirtualRig:
                 self.next_telemetry = now + period
         if now >= self.next_heartbeat:
             status = {mav.RIG_STATE_ESTOP: mav.MAV_STATE_EMERGENCY,
+                      mav.RIG_STATE_FAILSAFE: mav.MAV_STATE_CRITICAL,
                       mav.RIG_STATE_ARMED: mav.MAV_STATE_ACTIVE}.get(self.state, mav.MAV_STATE_STANDBY)
             self._send(self._tx.heartbeat_encode(mav.MAV_TYPE_GENERIC, mav.MAV_AUTOPILOT_INVALID, 0,
                                                  self.version, status))

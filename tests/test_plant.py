@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from rigd.link import rigd_mavlink as mav
 from sim.faults import Faults
 from sim.plant import MotorParams, MotorPlant, TachParams, steady_speed
 from sim.tether_load import SPIDERWIRE_TABLE, SteadyTetherLoad, TwinTetherLoad, steady_table
@@ -90,7 +91,6 @@ def test_live_twin_load_follows_the_motor_spin_up():
     ("tach-dropout=1.0:1.0", lambda e: not any(1.0 <= t < 2.0 for t in e) and any(t >= 2.0 for t in e)),
 ])
 def test_plant_faults_through_the_virtual_rig(fault, check):
-    from rigd.link import rigd_mavlink as mav
     rig = VirtualRig(MotorPlant(), faults=Faults.parse([fault]))
     pc = mav.MAVLink(None, srcSystem=255)
     got = mav.MAVLink(None)
@@ -124,3 +124,99 @@ def test_fault_specs_are_validated():
         Faults.parse(["garbage=2"])
     with pytest.raises(ValueError, match="unknown fault"):
         Faults.parse(["lightning=1"])
+
+
+def test_new_fault_specs_are_validated_with_one_line_messages():
+    cases = {"estop=3": "--fault estop=3: expected AT_S:FOR_S",
+             "estop=a:1": "--fault estop=a:1: expected AT_S:FOR_S (numbers)",
+             "estop=1:0": "--fault estop=1:0: AT_S must be >= 0 and FOR_S > 0",
+             "reset=soon": "--fault reset=soon: expected AT_S (seconds, a number)",
+             "reset=-1": "--fault reset=-1: AT_S must be a finite number >= 0",
+             "misreport=overspeed": "--fault misreport=overspeed: unknown parameter 'overspeed' (one of "
+                                    "watchdog_ms, telemetry_hz, min_edge_us, max_duty, pwm_hz, "
+                                    "markers_per_rev, overspeed_us)"}
+    for spec, message in cases.items():
+        with pytest.raises(ValueError) as exc:
+            Faults.parse([spec])
+        assert str(exc.value) == message and "\n" not in str(exc.value)
+    f = Faults.parse(["estop=1:0.5", "reset=2", "reset=0.5", "misreport=max_duty"])
+    assert f.reset == [0.5, 2.0] and f.misreport == {mav.RIG_PARAM_MAX_DUTY}
+    assert not f.estop_open(0.99) and f.estop_open(1.0) and not f.estop_open(1.5)
+
+
+def test_device_faults_are_applied_once_each_on_the_simulated_clock():
+    class Device:
+        def __init__(self):
+            self.calls = []
+
+        def set_estop_input(self, open_):
+            self.calls.append(("estop", open_))
+
+        def reset(self):
+            self.calls.append(("reset",))
+    f, d = Faults.parse(["estop=0.010:0.005", "reset=0.012"]), Device()
+    for k in range(30):                           # what sim.pty_server does before each slice
+        f.apply_to_device(d, k * 1e-3)
+    assert d.calls == [("estop", True), ("reset",), ("estop", False)]
+    Faults().apply_to_device(object(), 1.0)       # no device faults: nothing is asked of it
+
+
+def _exchange(rig, *msgs, seconds=0.005):
+    pc = mav_pc()
+    for m in msgs:
+        rig.write(m(pc).pack(pc))
+    rig.step(seconds)
+    got = mav_rx().parse_buffer(rig.read()) or []
+    return [m for m in got if m.get_type() != "BAD_DATA"]
+
+
+def mav_pc():
+    return mav.MAVLink(None, srcSystem=255)
+
+
+def mav_rx():
+    m = mav.MAVLink(None)
+    m.robust_parsing = True
+    return m
+
+
+def test_misreport_fault_adds_one_to_the_read_back_of_that_param_only():
+    rig = VirtualRig(MotorPlant(), faults=Faults.parse(["misreport=overspeed_us"]))
+    got = _exchange(rig, lambda pc: pc.rig_param_get_encode(mav.RIG_PARAM_OVERSPEED_US),
+                    lambda pc: pc.rig_param_set_encode(5000, mav.RIG_PARAM_OVERSPEED_US),
+                    lambda pc: pc.rig_param_set_encode(3, mav.RIG_PARAM_MARKERS_PER_REV))
+    values = [(m.param, m.value, m.result) for m in got if m.get_type() == "RIG_PARAM_VALUE"]
+    assert values == [(mav.RIG_PARAM_OVERSPEED_US, 10001, mav.RIG_RESULT_OK),
+                      (mav.RIG_PARAM_OVERSPEED_US, 5001, mav.RIG_RESULT_OK),
+                      (mav.RIG_PARAM_MARKERS_PER_REV, 3, mav.RIG_RESULT_OK)]
+    assert rig.p.overspeed_us == 5000                 # it holds the value; only the report lies
+
+
+def test_misreport_is_refused_for_the_firmware_in_the_loop():
+    from rigd.config import ConfigError
+    from rigd.sim_command import make_device
+    with pytest.raises(ConfigError, match=r"^--fault misreport: only the virtual rig can misreport"):
+        make_device(True, ["misreport=max_duty"])
+
+
+def test_estop_input_and_reset_of_the_virtual_rig():
+    rig = VirtualRig(MotorPlant())
+    _exchange(rig, lambda pc: pc.rig_command_encode(0, 1, mav.RIG_CMD_ARM, 0),
+              lambda pc: pc.rig_command_encode(50000, 2, mav.RIG_CMD_SET_DUTY, 0))
+    for k in range(10):                               # spin up, watchdog fed
+        _exchange(rig, lambda pc: pc.rig_command_encode(0, 3 + k, mav.RIG_CMD_KEEPALIVE, 0), seconds=0.1)
+    assert rig.state == mav.RIG_STATE_ARMED and rig.plant.omega_rad_s > 10
+    rig.set_estop_input(True)
+    current = rig.plant.current_a
+    rig.slice()                                       # the next slice: stopped, latched, flagged
+    assert rig.state == mav.RIG_STATE_ESTOP and rig.duty == 0 and rig.plant.current_a < current
+    assert rig.faults_bits & mav.RIG_FAULT_ESTOP_INPUT and rig.faults_bits & mav.RIG_FAULT_ESTOP
+    rig.set_estop_input(False)
+    rig.slice()
+    assert rig.state == mav.RIG_STATE_ESTOP and not rig.faults_bits & mav.RIG_FAULT_ESTOP_INPUT
+    t_plant, omega, t_mcu = rig.plant.time_s, rig.plant.omega_rad_s, rig.time_s
+    rig.reset()
+    tel = [m for m in _exchange(rig, seconds=0.002) if m.get_type() == "RIG_TELEMETRY"]
+    assert tel and tel[0].time_us < 2000 < t_mcu * 1e6 and tel[0].reset_cause == 2
+    assert tel[0].state == mav.RIG_STATE_DISARMED and tel[0].faults == 0 and tel[0].edge_count == 0
+    assert rig.plant.time_s > t_plant and 0 < rig.plant.omega_rad_s < omega   # coasting on
