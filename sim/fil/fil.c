@@ -5,6 +5,11 @@
  * firmware applies. Nothing here blocks or drops: UART input waits in our queue while the
  * simulated UART says XOFF, output accumulates until Python drains it (Python freezes
  * simulated time while the pty's reader is not reading: that is the back-pressure).
+ *
+ * Besides the tach (PB0/ICP1) it drives the e-stop input (PD4: low = switch closed, the
+ * default; high = open = stop) and can reset the MCU as the reset pin / USB DTR would
+ * (MCUSR then holds EXTRF). It records the cycle of the last change of the PWM pin (PB3)
+ * and of the driver enable (PD6), for latency measurements.
  */
 #include <stdint.h>
 #include <stdlib.h>
@@ -29,7 +34,10 @@ typedef struct fil {
   avr_t *avr;
   queue_t rx, tx;               /* rx: to the firmware; tx: from it */
   int xoff;
-  avr_irq_t *uart_in, *icp_pin;
+  avr_irq_t *uart_in, *icp_pin, *estop_pin;
+  uint8_t icp_level, estop_level;   /* what we drive on PB0 and PD4 */
+  avr_cycle_count_t pwm_pin_changed, enable_changed;
+  uint8_t enable_level;
   pin_event_t events[MAX_EVENTS];
   uint32_t n_events;
   /* PWM: time-weighted OCR2A and OC2A pin level since the last read */
@@ -70,7 +78,26 @@ static void on_pwm_pin(avr_irq_t *irq, uint32_t v, void *p) {
   (void)irq; fil_t *f = p;
   avr_cycle_count_t now = f->avr->cycle;
   if (f->pin_level) f->pin_high += (double)(now - f->pin_since);
+  if (f->pin_level != (v ? 1 : 0)) f->pwm_pin_changed = now;
   f->pin_level = v ? 1 : 0; f->pin_since = now;
+}
+static void on_enable_pin(avr_irq_t *irq, uint32_t v, void *p) {
+  (void)irq; fil_t *f = p;
+  if (f->enable_level != (v ? 1 : 0)) f->enable_changed = f->avr->cycle;
+  f->enable_level = v ? 1 : 0;
+}
+/* The e-stop wire's level on PD4, as an "external" level of the port: simavr then gives an
+ * input pin that level whatever the firmware writes to its PORT bit (its pull-up, which
+ * would otherwise read back as an open e-stop). */
+static void put_estop_level(fil_t *f) {
+  avr_ioport_external_t ext = { .name = 'D', .mask = 1u << 4, .value = (unsigned)f->estop_level << 4 };
+  avr_ioctl(f->avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('D'), &ext);
+  avr_raise_irq(f->estop_pin, f->estop_level);
+}
+
+static void drive_inputs(fil_t *f) {
+  avr_raise_irq(f->icp_pin, f->icp_level);
+  put_estop_level(f);
 }
 
 fil_t *fil_new(const char *elf_path, uint32_t frequency) {
@@ -96,7 +123,11 @@ fil_t *fil_new(const char *elf_path, uint32_t frequency) {
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), on_xon, f);
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), on_xoff, f);
   f->icp_pin = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), IOPORT_IRQ_PIN0);
-  avr_raise_irq(f->icp_pin, 0);     /* the tach output idles low and pulses high */
+  f->estop_pin = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), IOPORT_IRQ_PIN4);
+  f->icp_level = 0;                 /* the tach output idles low and pulses high */
+  f->estop_level = 0;               /* the e-stop switch is closed: D4 pulled to GND */
+  drive_inputs(f);
+  avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), IOPORT_IRQ_PIN6), on_enable_pin, f);
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_TIMER_GETIRQ('2'), TIMER_IRQ_OUT_PWM0), on_ocr, f);
   avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), IOPORT_IRQ_PIN3), on_pwm_pin, f);
   return f;
@@ -119,7 +150,8 @@ int fil_run_until(fil_t *f, uint64_t cycle) {
   uint32_t done = 0;
   while (f->avr->cycle < cycle) {
     while (done < f->n_events && f->events[done].when <= f->avr->cycle) {
-      avr_raise_irq(f->icp_pin, f->events[done].level);
+      f->icp_level = f->events[done].level;
+      avr_raise_irq(f->icp_pin, f->icp_level);
       done++;
     }
     /* simavr runs bursts of instructions between timer checks; bound the burst so we
@@ -131,7 +163,8 @@ int fil_run_until(fil_t *f, uint64_t cycle) {
     if (state == cpu_Done || state == cpu_Crashed) break;
   }
   while (done < f->n_events && f->events[done].when <= f->avr->cycle) {
-    avr_raise_irq(f->icp_pin, f->events[done].level);
+    f->icp_level = f->events[done].level;
+    avr_raise_irq(f->icp_pin, f->icp_level);
     done++;
   }
   memmove(f->events, f->events + done, (f->n_events - done) * sizeof(pin_event_t));
@@ -174,3 +207,28 @@ void fil_pwm_mean(fil_t *f, double *ocr_mean, double *pin_mean) {
 }
 
 uint8_t fil_read_data(fil_t *f, uint16_t addr) { return f->avr->data[addr]; }
+
+/* The e-stop input from now on: 1 = open (pin high), 0 = closed (pin low). */
+void fil_set_estop(fil_t *f, int open) {
+  f->estop_level = open ? 1 : 0;
+  put_estop_level(f);
+}
+
+/* Cycle of the last change of the PWM pin (which=0) or the driver enable (which=1). */
+uint64_t fil_last_change(fil_t *f, int which) { return which ? f->enable_changed : f->pwm_pin_changed; }
+
+/* An external reset (reset pin, USB DTR): the core and its peripherals restart, RAM is
+ * cleared, MCUSR reads EXTRF; the cycle counter (simulated time) goes on, and so do the
+ * levels we drive on the inputs. */
+void fil_reset(fil_t *f) {
+  double ocr, pin;
+  fil_pwm_mean(f, &ocr, &pin);      /* close the PWM accounting at the old levels */
+  avr_reset(f->avr);
+  avr_t *avr = f->avr;
+  avr->data[avr->reset_flags.extrf.reg] |= (uint8_t)(1u << avr->reset_flags.extrf.bit);
+  f->ocr = 0; f->pin_level = 0; f->enable_level = 0;
+  f->pwm_pin_changed = f->enable_changed = avr->cycle;
+  f->xoff = 0;
+  drive_inputs(f);
+  pump_rx(f);
+}

@@ -3,10 +3,18 @@ tach input fed from the shared plant model driven by the PWM it produces.
 
 Time is simulated and owned here: `step(dt)` advances the MCU and the plant together in
 1 ms slices (lockstep with any outside clock); sim.pty_server serves it on a pty.
+
+Device-level inputs, as the VirtualRig has them: `set_estop_input(open)` drives the e-stop
+pin D4 (PD4; the switch is closed, pin low, unless told otherwise; the level survives a
+reset) and `reset()` resets the MCU as USB DTR / the reset pin would (the firmware then
+reports reset_cause 2, external, and its clock starts again from 0; the plant goes on).
+Every call into the simulator holds one lock, so a test thread may use these while
+sim.pty_server drives the slices from its own thread.
 """
 from __future__ import annotations
 
 import ctypes
+import threading
 from pathlib import Path
 from typing import Protocol
 
@@ -20,8 +28,9 @@ CYCLES_PER_TICK = 8                     # Timer1 at F_CPU/8
 CYCLES_PER_SLICE = F_CPU // 1000
 SLICE_S = 1e-3
 LEAD_SLICES = 2                         # the plant runs this far ahead (see _slice)
-OCR2A, PORTD = 0xB3, 0x2B
-PD6_ENABLE, PD7_DIRECTION = 0x40, 0x80
+OCR2A, PORTD, PIND, TCCR2A = 0xB3, 0x2B, 0x29, 0xB0
+PD4_ESTOP, PD6_ENABLE, PD7_DIRECTION = 0x10, 0x40, 0x80
+COM2A1 = 0x80
 
 
 class FilError(RuntimeError):
@@ -51,6 +60,9 @@ def _load_lib() -> ctypes.CDLL:
     dptr = ctypes.POINTER(ctypes.c_double)
     lib.fil_pwm_mean.argtypes = [p, dptr, dptr]
     lib.fil_read_data.restype, lib.fil_read_data.argtypes = ctypes.c_uint8, [p, ctypes.c_uint16]
+    lib.fil_set_estop.argtypes = [p, c_int]
+    lib.fil_last_change.restype, lib.fil_last_change.argtypes = u64, [p, c_int]
+    lib.fil_reset.argtypes = [p]
     return lib
 
 
@@ -73,13 +85,45 @@ class FirmwareInTheLoop:
         self.duty = 0.0                  # mean OC2A pin level over the last slice
         self.direction = 0
         self.edges_fed = 0
+        self.estop_open = False          # what the harness drives on D4
+        self.estop_changed_cycle = 0     # MCU cycle of the last set_estop_input change
+        self.resets = 0
+        self._lock = threading.RLock()
         for _ in range(LEAD_SLICES):
             self._plant_slice()
 
     def close(self) -> None:
-        if self._fil:
-            self._lib.fil_free(self._fil)
-            self._fil = None
+        with self._lock:
+            if self._fil:
+                self._lib.fil_free(self._fil)
+                self._fil = None
+
+    # ------------------------------------------------------------------ device-level inputs
+    def set_estop_input(self, open: bool) -> None:  # noqa: A002 (the VirtualRig's name)
+        """The e-stop input D4 from now on (this MCU cycle): open=True drives the pin high
+        (switch pressed or wire broken: stop), False low (switch closed: the default)."""
+        with self._lock:
+            open = bool(open)
+            if open != self.estop_open:
+                self._lib.fil_set_estop(self._fil, int(open))
+                self.estop_open = open
+                self.estop_changed_cycle = self._lib.fil_cycle(self._fil)
+
+    def reset(self) -> None:
+        """Reset the MCU now, as the reset pin / USB DTR would: the firmware boots again
+        (reset_cause 2, external; its clock from 0); the plant and the inputs go on."""
+        with self._lock:
+            self._lib.fil_reset(self._fil)
+            self.resets += 1
+
+    def cycle(self) -> int:
+        """The MCU's cycle counter (16 MHz; it does not go back at a reset)."""
+        return self._lib.fil_cycle(self._fil)
+
+    def last_change_cycle(self, what: str) -> int:
+        """Cycle of the last level change of the PWM pin ("pwm", D11) or of the driver
+        enable ("enable", D6)."""
+        return self._lib.fil_last_change(self._fil, {"pwm": 0, "enable": 1}[what])
 
     # ------------------------------------------------------------------ time
     @property
@@ -92,6 +136,10 @@ class FirmwareInTheLoop:
             self._slice()
 
     def _slice(self) -> None:
+        with self._lock:
+            self._slice_locked()
+
+    def _slice_locked(self) -> None:
         lib, f = self._lib, self._fil
         end = (int(round(lib.fil_cycle(f) / CYCLES_PER_SLICE)) + 1) * CYCLES_PER_SLICE
         lib.fil_run_until(f, end)
@@ -132,14 +180,16 @@ class FirmwareInTheLoop:
         """Bytes from the PC to the MCU's UART (queued; none are dropped)."""
         view = memoryview(data)
         while view:
-            n = self._lib.fil_uart_put(self._fil, bytes(view), len(view))
+            with self._lock:
+                n = self._lib.fil_uart_put(self._fil, bytes(view), len(view))
             view = view[n:]
             if view:
                 self._slice()            # the 64 KB queue is full: let the MCU drain it
 
     def read(self) -> bytes:
         """Bytes the MCU sent since the last read."""
-        out, self._out = bytes(self._out), bytearray()
+        with self._lock:
+            out, self._out = bytes(self._out), bytearray()
         return out
 
     def register(self, addr: int) -> int:
