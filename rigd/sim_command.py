@@ -31,7 +31,17 @@ def add_parser(sub) -> None:
 
 
 def make_device(fil: bool, faults=(), elf=None, firmware_version=None, seed: int = 1):
-    """A simulated rig with the default plant (thesis motor, spiderwire tether load)."""
+    """A simulated rig with the default plant (thesis motor, spiderwire tether load), and the
+    parsed faults. With an estop or reset fault the device comes wrapped so that stepping it
+    applies them (in-process lockstep); serving it on a pty does too."""
+    device, parsed = _make_device(fil, faults, elf, firmware_version, seed)
+    if parsed.estop or parsed.reset:
+        from sim.faults import FaultDriven
+        device = FaultDriven(device, parsed)
+    return device, parsed
+
+
+def _make_device(fil: bool, faults, elf, firmware_version, seed: int):
     from sim.faults import Faults
     from sim.plant import MotorPlant
     from sim.tether_load import SteadyTetherLoad

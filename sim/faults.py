@@ -145,3 +145,28 @@ class Faults:
         while self._resets_done < len(self.reset) and self.reset[self._resets_done] <= t:
             self._resets_done += 1
             device.reset()
+
+
+class FaultDriven:
+    """A device with its device-level faults (estop, reset) applied before each of its 1 ms
+    slices, on the simulated clock: for whoever steps a device itself (rigd's in-process
+    lockstep sessions). sim.pty_server applies them for a plain device it serves."""
+
+    SLICE_S = 1e-3
+
+    def __init__(self, device, faults: Faults):
+        self.device = device
+        self.faults = faults
+        self.slices = 0
+
+    def __getattr__(self, name):                  # time_s, write, read, plant, close, ...
+        return getattr(self.device, name)
+
+    def slice(self) -> None:
+        self.faults.apply_to_device(self.device, self.slices * self.SLICE_S)
+        self.device.slice()
+        self.slices += 1
+
+    def step(self, dt: float) -> None:
+        for _ in range(max(1, int(round(dt / self.SLICE_S)))):
+            self.slice()

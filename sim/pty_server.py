@@ -19,7 +19,7 @@ import time
 import tty
 from pathlib import Path
 
-from sim.faults import Faults
+from sim.faults import FaultDriven, Faults
 
 MAX_BACKLOG = 4096
 SLICE_S = 1e-3
@@ -80,7 +80,8 @@ def serve_pty(device, link: str | Path, realtime: bool = False, stop=None,
                     time.sleep(0.001)             # the reader is behind: device time waits
                     t_wall0, slices0 = time.monotonic(), slices
                     continue
-            faults.apply_to_device(device, t)
+            if not isinstance(device, FaultDriven):   # that one applies them itself
+                faults.apply_to_device(device, t)
             device.slice()
             slices += 1
             out = device.read()

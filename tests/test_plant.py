@@ -220,3 +220,17 @@ def test_estop_input_and_reset_of_the_virtual_rig():
     assert tel and tel[0].time_us < 2000 < t_mcu * 1e6 and tel[0].reset_cause == 2
     assert tel[0].state == mav.RIG_STATE_DISARMED and tel[0].faults == 0 and tel[0].edge_count == 0
     assert rig.plant.time_s > t_plant and 0 < rig.plant.omega_rad_s < omega   # coasting on
+
+
+def test_estop_and_reset_faults_apply_when_rigd_steps_the_device_itself():
+    from rigd.sim_command import make_device
+    rig, _ = make_device(False, ["estop=0.1:0.1", "reset=0.5"])
+    states = []
+    for _ in range(70):
+        rig.step(0.01)                              # as rigd's lockstep session does
+        states.append((rig.time_s, rig.state, rig.faults_bits & mav.RIG_FAULT_ESTOP_INPUT, rig.reset_cause))
+    assert states[5][1:] == (mav.RIG_STATE_DISARMED, 0, 1)
+    assert states[12][1:] == (mav.RIG_STATE_ESTOP, mav.RIG_FAULT_ESTOP_INPUT, 1)
+    assert states[30][1:] == (mav.RIG_STATE_ESTOP, 0, 1)               # latched after it closed
+    assert states[-1][1:] == (mav.RIG_STATE_DISARMED, 0, 2)            # the reset cleared it
+    assert states[-1][0] == pytest.approx(0.2) and rig.plant.time_s == pytest.approx(0.7)
