@@ -6,18 +6,17 @@ daemon) and against the simulated one (in process, in virtual time).
         rig.hold(12.0, 25)
         rig.mark("12 rad/s measured")
         rig.stop()
+
+Both backends take the same requests (rigd.service.protocol) through the same dispatch
+(rigd.service.scheduler.RigService.handle): over the socket the daemon runs it, in process
+the client does. A refused or failed call raises RigError with the daemon's one-line error;
+stop(), estop(), arm() and clear_estop() return the reply, whose "text" says whether the rig
+confirmed it ("e-stop confirmed by the rig in 12 ms"), and raise RigError when it did not.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Callable
-
-from pydantic import TypeAdapter
-
-from rigd.schedule.model import Segment
-
-_SEGMENT = TypeAdapter(Segment)
 
 
 class RigError(RuntimeError):
@@ -30,45 +29,63 @@ class Rig:
 
     @classmethod
     def connect(cls, socket: str | Path | None = None, sim: bool = False, fil: bool = False,
-                model: str | None = None, on_sample: Callable | None = None) -> "Rig":
+                model: str | None = None, on_sample: Callable | None = None,
+                tcp: int | None = None, token: str | None = None) -> "Rig":
         """sim=True: an in-process simulated rig in virtual time (no daemon needed);
-        otherwise the daemon's control socket."""
-        return cls(_Local(fil, model, on_sample) if sim else _Remote(socket))
+        otherwise the daemon's control socket (default: rigd.service.servers.default_socket()),
+        or its TCP listener on 127.0.0.1:tcp with `token` (default: $RIGD_TOKEN)."""
+        return cls(_Local(fil, model, on_sample) if sim else _Remote(socket, tcp, token))
 
-    def set_speed(self, rad_s: float) -> None:
-        self._b.call("set_speed", rad_s=rad_s)
+    def call(self, cmd: str, **fields) -> dict:
+        """Any protocol command; the reply, or RigError."""
+        reply = self._b.call({"cmd": cmd, **fields})
+        if not reply.get("ok"):
+            raise RigError(reply.get("error", "unknown error"))
+        return reply
+
+    def set_speed(self, rad_s: float) -> dict:
+        return self.call("set_speed", rad_s=rad_s)
 
     def ramp(self, to_rad_s: float, duration_s: float) -> dict:
-        return self._b.call("ramp", to_rad_s=to_rad_s, duration_s=duration_s)
+        return self.call("ramp", to_rad_s=to_rad_s, duration_s=duration_s)
 
     def settle(self, speed_rad_s: float, tolerance_frac: float = 0.01, min_s: float = 5.0,
                timeout_s: float = 60.0) -> dict:
         """Go to the speed and return once it stayed within tolerance for min_s."""
-        return self._b.call("settle", speed_rad_s=speed_rad_s, tolerance_frac=tolerance_frac,
-                            min_s=min_s, timeout_s=timeout_s)
+        return self.call("settle", speed_rad_s=speed_rad_s, tolerance_frac=tolerance_frac,
+                         min_s=min_s, timeout_s=timeout_s)
 
     def hold(self, speed_rad_s: float, duration_s: float) -> dict:
-        return self._b.call("hold", speed_rad_s=speed_rad_s, duration_s=duration_s)
+        return self.call("hold", speed_rad_s=speed_rad_s, duration_s=duration_s)
 
-    def mark(self, text: str) -> None:
-        self._b.call("mark", text=text)
+    def run(self, schedule: str | Path) -> dict:
+        """A schedule: a TOML file's path, or its text."""
+        text = Path(schedule).read_text() if isinstance(schedule, Path) or (
+            isinstance(schedule, str) and "\n" not in schedule and Path(schedule).is_file()) else schedule
+        return self.call("run", schedule=text)
 
-    def stop(self) -> None:
-        self._b.call("stop")
+    def mark(self, text: str) -> dict:
+        return self.call("mark", text=text)
 
-    def estop(self) -> None:
-        self._b.call("estop")
+    def stop(self) -> dict:
+        return self.call("stop")
+
+    def estop(self) -> dict:
+        return self.call("estop")
+
+    def clear_estop(self) -> dict:
+        return self.call("clear_estop")
 
     def status(self) -> dict:
-        return self._b.call("status")
+        return self.call("status")
 
-    def arm(self) -> None:
+    def arm(self) -> dict:
         """Re-arm after a trip (re-arming is always explicit)."""
-        self._b.call("arm")
+        return self.call("arm")
 
     def telemetry(self, count: int):
-        """Yield `count` control-tick samples (dicts: t, setpoint_rad_s, speed_rad_s, duty)."""
-        yield from self._b.subscribe(count)
+        """Yield `count` control-tick samples (dicts: t, setpoint_rad_s, speed_rad_s, duty, armed)."""
+        yield from self._b.telemetry(count)
 
     def close(self) -> None:
         self._b.close()
@@ -79,30 +96,32 @@ class Rig:
     def __exit__(self, *exc):
         try:
             self.stop()
+        except (RigError, OSError):
+            if exc[0] is None:
+                raise
         finally:
             self.close()
 
 
 class _Remote:
-    def __init__(self, socket_path):
-        from rigd.service.daemon import DEFAULT_SOCKET, Client
-        self.path = socket_path or DEFAULT_SOCKET
-        self.c = Client(self.path)
+    def __init__(self, socket_path, tcp=None, token=None):
+        from rigd.service.servers import Client
+        self._args = dict(path=socket_path, tcp=tcp, token=token)
+        self.c = Client(**self._args)
 
-    def call(self, cmd, **args) -> dict:
-        reply = self.c.call(cmd, **args)
-        if not reply.get("ok"):
-            raise RigError(reply.get("error", "unknown error"))
-        return reply
+    def call(self, req: dict) -> dict:
+        return self.c._roundtrip(req)
 
-    def subscribe(self, count: int):
-        from rigd.service.daemon import Client
-        c = Client(self.path)
+    def telemetry(self, count: int):
+        from rigd.service.servers import Client
+        c = Client(**self._args)
         try:
-            c.file.write((json.dumps({"cmd": "subscribe", "count": count}) + "\n").encode())
-            c.file.flush()
+            c.send({"cmd": "telemetry", "count": count})
             for _ in range(count):
-                yield json.loads(c.file.readline())
+                row = c.readline()
+                if row.get("ok") is False:
+                    raise RigError(row.get("error"))
+                yield row
         finally:
             c.close()
 
@@ -115,67 +134,33 @@ class _Local:
     the simulated clock, so a script is deterministic and fast."""
 
     def __init__(self, fil: bool, model: str | None, on_sample):
-        from rigd.control.loop import ControlLoop, LoopSettings
+        from rigd.control.loop import LoopSettings
         from rigd.control.model import MotorModel
         from rigd.service.runner import SimSession
+        from rigd.service.scheduler import RigService
         from rigd.sim_command import make_device
         from sim.plant import MotorParams
         device, _ = make_device(fil)
         self.session = SimSession(device)
         m = MotorModel.load(model) if model else MotorModel.from_plant_params(MotorParams())
-        self.loop = ControlLoop(self.session, LoopSettings(model=m), on_sample=on_sample)
-        self.hold_speed = 0.0
-        self._n = 0
+        self.service = RigService(self.session, LoopSettings(model=m), threaded=False, on_sample=on_sample)
 
-    def call(self, cmd, **args) -> dict:
-        from rigd.control.loop import RunAborted
-        loop = self.loop
+    @property
+    def loop(self):
+        return self.service.loop
+
+    def call(self, req: dict) -> dict:
+        if req.get("cmd") == "telemetry":
+            return {"ok": False, "error": "telemetry: use Rig.telemetry(count)"}
+        return self.service.handle(req)
+
+    def telemetry(self, count: int):
+        from rigd.service import protocol as P
         try:
-            if cmd == "status":
-                return {"ok": True, "armed": loop.armed, "setpoint_rad_s": loop.setpoint,
-                        "speed_rad_s": loop.est.omega, "measured_rad_s": loop.est.measured,
-                        "time_s": loop.time_s, "true_speed_rad_s": self.session.true_speed()}
-            if cmd == "stop":
-                if loop.armed:
-                    loop.stop("stop requested")
-                return {"ok": True}
-            if cmd == "estop":
-                loop.estop()
-                return {"ok": True}
-            if cmd == "mark":
-                loop.event(f"mark: {args['text']}")
-                return {"ok": True}
-            if cmd == "arm":
-                if not loop.armed:
-                    loop.start()
-                return {"ok": True}
-            if not loop.armed:
-                loop.start()
-            if cmd == "set_speed":
-                self.hold_speed = args["rad_s"]
-                return {"ok": True}
-            seg = _SEGMENT.validate_python({"kind": cmd, **args})
-            self._n += 1
-            stats = loop.run_segment(self._n - 1, str(self._n), seg)
-            self.hold_speed = getattr(seg, "speed_rad_s", getattr(seg, "to_rad_s", self.hold_speed))
-            return {"ok": True, "segments": [stats]}
-        except RunAborted as exc:
+            req = P.parse({"cmd": "telemetry", "count": count})
+        except P.BadRequest as exc:
             raise RigError(str(exc)) from None
-
-    def subscribe(self, count: int):
-        """In virtual time samples only come while a call runs: hold at the setpoint."""
-        got = []
-        cb, self.loop.on_sample = self.loop.on_sample, got.append
-        try:
-            while len(got) < count:
-                self.loop.tick(self.hold_speed) if self.loop.armed else self.session.advance(self.loop.s.tick_s)
-                if not self.loop.armed:
-                    got.append(None)
-        finally:
-            self.loop.on_sample = cb
-        for s in got[:count]:
-            yield None if s is None else {"t": s.t, "setpoint_rad_s": s.setpoint, "speed_rad_s": s.estimate,
-                                          "duty": s.duty}
+        yield from self.service.telemetry(req.count)
 
     def close(self):
         self.session.close()

@@ -3,9 +3,16 @@
 run.json is written at the start with "status": "running" and rewritten at the end; a run
 whose process died keeps "running", and the next run in the same root marks it
 "interrupted" (its .rrd stays readable up to the last flushed batch).
+
+A live run holds an exclusive fcntl.flock on `run.lock` in its folder from before run.json
+exists until it is closed; the kernel drops the lock when the process dies (kill -9
+included). `finalize_unfinished` marks a "running" run interrupted only when it can take
+that lock itself, so another process's live run is never touched. (A folder without
+run.lock, from an older rigd, counts as dead.)
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import re
@@ -17,19 +24,57 @@ from rigd import __version__
 DEFAULT_ROOT = Path(os.environ.get("XDG_DATA_HOME", Path.home() / ".local" / "share")) / "rigd" / "runs"
 
 
+LOCK_NAME = "run.lock"
+
+
+def _try_lock(path: Path):
+    """An open file holding an exclusive flock on `path`, or None if another holds it."""
+    fh = open(path, "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        return None
+    return fh
+
+
+def is_live(folder: Path) -> bool:
+    """True while some process holds the run's lock."""
+    lock = Path(folder) / LOCK_NAME
+    if not lock.exists():
+        return False
+    fh = _try_lock(lock)
+    if fh is None:
+        return True
+    fh.close()
+    return False
+
+
 def finalize_unfinished(root: Path) -> list[Path]:
+    """Mark dead "running" runs interrupted (never a live one: see the module's docstring)."""
     fixed = []
     for meta in root.glob("*/run.json"):
         try:
             data = json.loads(meta.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if data.get("status") == "running":
+        if data.get("status") != "running":
+            continue
+        lock = meta.parent / LOCK_NAME
+        held = _try_lock(lock) if lock.exists() else None
+        if lock.exists() and held is None:
+            continue                                  # live: its process holds the lock
+        try:
             data["status"] = "interrupted"
             data["ended"] = "the process stopped without closing the run (killed?)"
             data["finalized_at"] = time.time()
-            meta.write_text(json.dumps(data, indent=2))
+            tmp = meta.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(data, indent=2))
+            tmp.replace(meta)
             fixed.append(meta.parent)
+        finally:
+            if held is not None:
+                held.close()
     return fixed
 
 
@@ -47,6 +92,7 @@ class RunFolder:
             path = self.root / f"{stamp}-{slug}-{k}"
         path.mkdir()
         self.path = path
+        self._lock = _try_lock(path / LOCK_NAME)     # held for the life of the run
         self.meta = {"status": "running", "name": name, "software_version": __version__,
                      "start_wall": time.time(), **meta}
         self._write()
@@ -72,3 +118,10 @@ class RunFolder:
         self.meta.update(status="completed" if ended == "completed" else "aborted", ended=ended,
                          end_wall=time.time(), **fields)
         self._write()
+        self.release()
+
+    def release(self) -> None:
+        """Drop the live-run lock (close() does; a process that dies drops it too)."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None

@@ -1,0 +1,179 @@
+"""The control protocol: one request schema, shared by the daemon's sockets and the client's
+in-process backend (rigd.client), so both accept exactly the same commands and refuse the
+same bad values with the same one-line errors.
+
+Wire form: JSON lines. A request is a JSON object {"cmd": NAME, ...fields}; a reply is
+{"ok": true, ...} or {"ok": false, "error": "one line naming the field"}. A line may be at
+most MAX_LINE bytes. Anything else (an array, a number, a string, bad JSON, an unknown
+command, a wrong type) gets an error reply; the connection stays open (except after an
+over-long line, which cannot be resynchronized).
+
+Commands (fields; defaults):
+  status                               the loop, the rig's state and the link, by name
+  arm                                  explicit re-arm after a trip (e-stop: clear_estop first)
+  clear_estop                          clear a latched e-stop (then arm)
+  stop                                 preempts a running job; confirmed by the rig
+  estop                                preempts; latches; confirmed by the rig
+  set_speed  rad_s                     hold this speed between jobs
+  ramp       to_rad_s, duration_s
+  settle     speed_rad_s, tolerance_frac=0.01, min_s=5, timeout_s=60
+  hold       speed_rad_s, duration_s
+  mark       text                      an event in the recording
+  run        schedule                  a schedule's TOML text (rigd.schedule.model)
+  telemetry  count                     `count` lines, one per control tick, then requests again
+"""
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+MAX_LINE = 64 * 1024            # bytes per request line, every connection
+MAX_DURATION_S = 24 * 3600.0    # one scripted segment; longer runs are schedules of holds
+MAX_TELEMETRY = 360_000         # lines per telemetry request (an hour at 100 Hz)
+
+Speed = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Duration = Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)]
+
+
+class _Req(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False)
+
+
+class Status(_Req):
+    cmd: Literal["status"]
+
+
+class Arm(_Req):
+    cmd: Literal["arm"]
+
+
+class ClearEstop(_Req):
+    cmd: Literal["clear_estop"]
+
+
+class Stop(_Req):
+    cmd: Literal["stop"]
+
+
+class Estop(_Req):
+    cmd: Literal["estop"]
+
+
+class SetSpeed(_Req):
+    cmd: Literal["set_speed"]
+    rad_s: Speed
+
+
+class RampReq(_Req):
+    cmd: Literal["ramp"]
+    to_rad_s: Speed
+    duration_s: Duration
+
+
+class SettleReq(_Req):
+    cmd: Literal["settle"]
+    speed_rad_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    tolerance_frac: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = 0.01
+    min_s: Duration = 5.0
+    timeout_s: Duration = 60.0
+
+
+class HoldReq(_Req):
+    cmd: Literal["hold"]
+    speed_rad_s: Speed
+    duration_s: Duration
+
+
+class MarkReq(_Req):
+    cmd: Literal["mark"]
+    text: Annotated[str, Field(min_length=1, max_length=1000)]
+
+
+class RunReq(_Req):
+    cmd: Literal["run"]
+    schedule: Annotated[str, Field(strict=True, min_length=1)]     # TOML text, not a number
+
+
+class Telemetry(_Req):
+    cmd: Literal["telemetry"]
+    count: Annotated[int, Field(ge=1, le=MAX_TELEMETRY, strict=True)]
+
+
+Request = Annotated[Union[Status, Arm, ClearEstop, Stop, Estop, SetSpeed, RampReq, SettleReq, HoldReq,
+                          MarkReq, RunReq, Telemetry], Field(discriminator="cmd")]
+_REQUEST = TypeAdapter(Request)
+
+COMMANDS = ("status", "arm", "clear_estop", "stop", "estop", "set_speed", "ramp", "settle", "hold",
+            "mark", "run", "telemetry")
+URGENT = ("stop", "estop", "arm", "clear_estop")   # served between ticks, before queued jobs
+PREEMPTING = ("stop", "estop")                      # also end a running job at its next tick
+JOBS = ("set_speed", "ramp", "settle", "hold", "mark", "run")   # one at a time, in order
+
+
+class BadRequest(ValueError):
+    """A request refused before anything moved; str() is the one-line reply."""
+
+
+def error(message: str, **extra) -> dict:
+    return {"ok": False, "error": message, **extra}
+
+
+def parse_line(line: bytes | str):
+    """A request line -> the validated request (raises BadRequest)."""
+    try:
+        obj = json.loads(line)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise BadRequest("not JSON") from None
+    return parse(obj)
+
+
+def parse(obj):
+    """A decoded request (a dict) -> the validated request (raises BadRequest)."""
+    if not isinstance(obj, dict):
+        raise BadRequest(f"a request is a JSON object with a \"cmd\", not a JSON {_json_type(obj)}")
+    cmd = obj.get("cmd")
+    if not isinstance(cmd, str):
+        raise BadRequest("a request needs \"cmd\": one of " + ", ".join(COMMANDS))
+    if cmd not in COMMANDS:
+        raise BadRequest(f"unknown command {cmd!r} (" + ", ".join(COMMANDS) + ")")
+    try:
+        return _REQUEST.validate_python(obj)
+    except ValidationError as exc:
+        raise BadRequest(describe(cmd, exc)) from None
+
+
+def describe(cmd: str, exc: ValidationError) -> str:
+    """pydantic's errors as one line naming each field."""
+    parts = []
+    for e in exc.errors():
+        loc = [str(p) for p in e["loc"] if p != cmd]
+        field = ".".join(loc) or "(request)"
+        msg = "unknown field" if e["type"] == "extra_forbidden" else e["msg"]
+        if e["type"] == "finite_number":
+            msg = f"must be a finite number (got {e.get('input')!r})"
+        parts.append(f"{field}: {msg}")
+    return f"{cmd}: " + "; ".join(parts)
+
+
+def check_speed(cmd: str, field: str, value: float, limit: float) -> None:
+    """A speed above the loop's limit (control.max_speed_rad_s) is refused, naming the field."""
+    if not math.isfinite(value) or value < 0 or value > limit:
+        raise BadRequest(f"{cmd}: {field}: {value} rad/s is outside 0..{limit} "
+                         "(control.max_speed_rad_s)")
+
+
+def _json_type(obj) -> str:
+    if isinstance(obj, list):
+        return "array"
+    if isinstance(obj, str):
+        return "string"
+    if isinstance(obj, bool):
+        return "boolean"
+    if isinstance(obj, (int, float)):
+        return "number"
+    if obj is None:
+        return "null"
+    return type(obj).__name__

@@ -1,0 +1,508 @@
+"""The daemon's scheduler: one thread owns the control loop; every request becomes a work
+item that thread carries out, so nothing races the loop.
+
+- Urgent items (stop, estop, arm, clear_estop) are served between ticks, before any queued
+  job. stop and estop also end a running job at its next tick (the job's reply follows the
+  stop's own, "preempted: stop") and fail the jobs queued behind it. A stop with no job
+  running only disarms: nothing survives it to fail the next job.
+- Jobs (set_speed, ramp, settle, hold, mark, run) run one at a time, in arrival order. Two
+  clients at once are both served, one after the other; a job that has not started within
+  `job_wait_s` (or whose client went away) is cancelled and answers so; it never runs later.
+- Motion starts only through the loop thread's one gate: a fresh or plainly stopped service
+  arms itself; after a trip (link lost included) or an e-stop nothing moves until an
+  explicit arm (and clear_estop).
+- Any exception in an item answers ok: false with its cause; the loop thread survives it
+  (a lost link is a trip: "link lost ...").
+
+`threaded=False` runs each request to completion on the caller's thread instead (the
+client's in-process backend in virtual time): the same table, the same gate.
+"""
+from __future__ import annotations
+
+import queue
+import sys
+import threading
+import time
+import tomllib
+import traceback
+from collections import deque
+from typing import Callable
+
+from pydantic import TypeAdapter, ValidationError
+
+from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
+from rigd.link import rigd_mavlink as mav
+from rigd.schedule.model import Schedule, Segment
+from rigd.service import protocol as P
+
+_SEGMENT = TypeAdapter(Segment)
+
+
+def enum_name(enum: str, value) -> str | None:
+    """RIG_STATE 1 -> "armed" (None -> None)."""
+    if value is None:
+        return None
+    entry = mav.enums.get(enum, {}).get(int(value))
+    if entry is None:
+        return f"unknown ({value})"
+    return entry.name.removeprefix(enum + "_").lower()
+
+
+def fault_names(bits) -> list[str]:
+    if bits is None:
+        return []
+    return [enum_name("RIG_FAULT", b) for b in mav.enums.get("RIG_FAULT", {})
+            if b and b & (b - 1) == 0 and int(bits) & b]
+
+
+def describe_exception(exc: BaseException) -> str:
+    from rigd.link.link import LinkError
+    if isinstance(exc, LinkError):
+        return f"link lost: {exc}"
+    return f"{type(exc).__name__}: {exc}"
+
+
+def confirmation(result, what: str) -> dict:
+    """A loop Confirmation (or None from an older loop) as reply fields."""
+    if result is None:
+        return {"ok": True, "confirmed": None, "text": f"{what} sent (the loop does not confirm)"}
+    confirmed = bool(getattr(result, "confirmed", False))
+    out = {"ok": confirmed, "confirmed": confirmed, "ms": getattr(result, "ms", None),
+           "text": getattr(result, "text", str(result))}
+    if not confirmed:
+        out["error"] = out["text"]
+    return out
+
+
+class Work:
+    """One request on its way through the loop thread."""
+
+    def __init__(self, req):
+        self.req = req
+        self.state = "queued"            # queued -> running -> done | cancelled
+        self.reply: dict | None = None
+        self.done = threading.Event()
+
+    def finish(self, reply: dict) -> None:
+        if self.state != "cancelled":
+            self.reply, self.state = reply, "done"
+        self.done.set()
+
+
+class RigService:
+    job_wait_s = 120.0               # a job not started by then is cancelled (never run later)
+    urgent_wait_s = 10.0             # stop/estop/arm: the loop confirms or gives up well before
+
+    def __init__(self, session, settings: LoopSettings, recorded=None, threaded: bool = True,
+                 on_sample: Callable | None = None):
+        self.session = session
+        self.recorded = recorded          # a RecordedRun: run folder, Rerun stream, twin
+        self.threaded = threaded
+        self._user_on_sample = on_sample
+        self.loop = ControlLoop(session, settings, on_sample=self._on_sample,
+                                on_event=recorded.on_event if recorded else None)
+        if recorded is not None and getattr(recorded, "twin", None) is not None:
+            self.loop.load_torque = recorded.twin.load_torque
+        self._subscribers: list[queue.Queue] = []
+        self._lock = threading.Lock()
+        self._urgent: deque[Work] = deque()
+        self._jobs: deque[Work] = deque()
+        self.current: Work | None = None
+        self.hold_speed = 0.0             # what the loop holds between jobs while armed
+        self.last_trip: str | None = None
+        self.estopped = False
+        self._stop = threading.Event()
+        self._n = 0                       # segments run, for their index in replies
+        self._frames = 0
+        self._last_rx = time.monotonic()
+        self._connected = True
+        self.link_losses = 0
+        self.link_lost_at: float | None = None    # wall clock of the last loss, for status
+        self.link_back_at: float | None = None
+
+    # ---------------------------------------------------------------- any thread
+    def handle(self, obj, alive: Callable[[], bool] | None = None) -> dict:
+        """One decoded request -> its reply. Never raises."""
+        try:
+            req = P.parse(obj)
+            if req.cmd == "status":
+                return self.status()
+            if req.cmd == "telemetry":
+                return P.error("telemetry streams lines: use telemetry() (the socket does)")
+            return self.request(req, alive)
+        except P.BadRequest as exc:
+            return P.error(str(exc))
+        except Exception as exc:                      # a bug must not lose the reply
+            traceback.print_exc()
+            return P.error(f"internal error: {describe_exception(exc)}")
+
+    def request(self, req, alive: Callable[[], bool] | None = None) -> dict:
+        work = Work(req)
+        if not self.threaded:
+            self._execute(work)
+            return work.reply
+        urgent = req.cmd in P.URGENT
+        with self._lock:
+            if urgent:
+                self._urgent.append(work)
+                if req.cmd in P.PREEMPTING:
+                    if self.current is not None:
+                        self.loop.preempt = req.cmd       # the running job ends at its next tick
+                    while self._jobs:
+                        j = self._jobs.popleft()
+                        j.state = "cancelled"
+                        j.reply = P.error(f"preempted: {req.cmd} (cancelled before it started)")
+                        j.done.set()
+            else:
+                self._jobs.append(work)
+        wait_s = self.urgent_wait_s if urgent else self.job_wait_s
+        deadline = time.monotonic() + wait_s
+        while not work.done.wait(0.1):
+            if work.state != "queued":
+                continue                               # running: its reply will come
+            gone = alive is not None and not alive()
+            if gone or time.monotonic() >= deadline:
+                with self._lock:
+                    if work.state == "queued":
+                        work.state = "cancelled"
+                        for q in (self._urgent, self._jobs):
+                            if work in q:
+                                q.remove(work)
+                        busy = self.current.req.cmd if self.current else None
+                        work.reply = P.error(
+                            f"{req.cmd}: {'the client went away' if gone else f'timed out after {wait_s:g} s'} "
+                            f"waiting for the control loop{f' (busy with {busy})' if busy else ''}; "
+                            "cancelled: nothing ran")
+                        work.done.set()
+        return work.reply
+
+    def telemetry(self, count: int):
+        """Yield `count` samples (dicts: t, setpoint_rad_s, speed_rad_s, duty, armed), one per
+        control tick. In-process (virtual time) the loop ticks for them: it holds the
+        current setpoint while armed, or idles."""
+        if not self.threaded:
+            got: list[dict] = []
+            q = self.subscribe()
+            try:
+                while len(got) < count:
+                    self._tick_between_jobs()
+                    while not q.empty() and len(got) < count:
+                        got.append(q.get())
+            finally:
+                self.unsubscribe(q)
+            yield from got
+            return
+        q = self.subscribe()
+        try:
+            sent = 0
+            while sent < count and not self._stop.is_set():
+                try:
+                    yield q.get(timeout=1.0)
+                    sent += 1
+                except queue.Empty:
+                    continue
+        finally:
+            self.unsubscribe(q)
+
+    def subscribe(self) -> queue.Queue:
+        q: queue.Queue = queue.Queue()
+        with self._lock:
+            self._subscribers.append(q)
+        return q
+
+    def unsubscribe(self, q) -> None:
+        with self._lock:
+            if q in self._subscribers:
+                self._subscribers.remove(q)
+
+    def status(self) -> dict:
+        loop = self.loop
+        tel = loop.link.telemetry
+        health = {}
+        if hasattr(loop, "health"):
+            try:
+                health = dict(loop.health() or {})
+            except Exception as exc:
+                health = {"error": describe_exception(exc)}
+        state = health.get("rig_state", enum_name("RIG_STATE", tel.state) if tel else None)
+        if isinstance(state, int):
+            state = enum_name("RIG_STATE", state)
+        faults = health.get("faults", fault_names(tel.faults) if tel else [])
+        if isinstance(faults, int):
+            faults = fault_names(faults)
+        connected = health.get("connected", self._connected)
+        tripped = self.last_trip or health.get("tripped")
+        current = self.current
+        with self._lock:
+            queued = len(self._jobs)
+        return {"ok": True, "armed": loop.armed, "estop": self.estopped, "tripped": tripped,
+                "last_trip": tripped, "ready": not (tripped or self.estopped),
+                "setpoint_rad_s": loop.setpoint, "speed_rad_s": loop.est.omega,
+                "measured_rad_s": loop.est.measured, "duty": loop.reg.duty,
+                "true_speed_rad_s": self.session.true_speed(),
+                "time_s": loop.time_s, "job": current.req.cmd if current else None, "queued": queued,
+                "rig_state": state, "faults": faults, "connected": bool(connected),
+                "link_losses": self.link_losses, "link_lost_at": self.link_lost_at,
+                "link_back_at": self.link_back_at,
+                "link": {**loop.link.summary(), "connected": bool(connected)}}
+
+    def shutdown(self) -> None:
+        self._stop.set()
+
+    # ---------------------------------------------------------------- loop thread
+    def run(self) -> None:
+        """The loop thread: serve work, else hold the setpoint (armed) or idle."""
+        while not self._stop.is_set():
+            work = self._next()
+            if work is not None:
+                self._execute(work)
+            else:
+                self._tick_between_jobs()
+        self._stop_motor("service stopped")
+        with self._lock:
+            pending = list(self._urgent) + list(self._jobs)
+            self._urgent.clear()
+            self._jobs.clear()
+        for w in pending:
+            w.finish(P.error(f"{w.req.cmd}: the daemon is shutting down; nothing ran"))
+
+    def _next(self) -> Work | None:
+        with self._lock:
+            q = self._urgent or self._jobs
+            if not q:
+                return None
+            work = q.popleft()
+            work.state = "running"
+            if work.req.cmd in P.JOBS:
+                self.loop.preempt = None           # only a stop that comes after this counts
+                self.current = work
+            return work
+
+    def _tick_between_jobs(self) -> None:
+        loop = self.loop
+        try:
+            if loop.armed:
+                loop.tick(self.hold_speed)
+            else:
+                if hasattr(loop, "idle"):
+                    loop.idle()
+                else:
+                    self.session.advance(loop.s.tick_s)
+                self._publish_idle()
+        except RunAborted as exc:
+            self._trip(str(exc))
+        except Exception as exc:                    # never die silently with the motor running
+            self._trip(describe_exception(exc))
+        self._watch_link()
+
+    def _watch_link(self) -> None:
+        """Link up/down from frames arriving (wall clock), for status and the record."""
+        frames, now = self.loop.link.stats.frames, time.monotonic()
+        if frames != self._frames:
+            self._frames, self._last_rx = frames, now
+            if not self._connected:
+                self._connected = True
+                self.link_back_at = time.time()
+                self.loop.event("link back")
+        elif self._connected and now - self._last_rx > self.loop.s.link_loss_s and self.threaded:
+            self._connected = False
+            self.link_losses += 1
+            self.link_lost_at = time.time()
+            self.loop.event("link lost")
+
+    def _execute(self, work: Work) -> None:
+        cmd = work.req.cmd
+        try:
+            reply = getattr(self, "_do_" + cmd)(work.req)
+        except Exception as exc:                    # every reply is sent
+            traceback.print_exc()
+            cause = describe_exception(exc)
+            if cmd in P.JOBS or cmd == "arm":
+                self._trip(cause)
+            reply = P.error(f"{cmd}: {cause}")
+        finally:
+            if work is self.current:
+                self.current = None
+                self.loop.preempt = None
+        work.finish(reply)
+
+    # -- urgent
+    def _do_stop(self, req) -> dict:
+        self.hold_speed = 0.0
+        self.loop.preempt = None
+        return confirmation(self.loop.stop("stop requested"), "stop")
+
+    def _do_estop(self, req) -> dict:
+        self.hold_speed = 0.0
+        self.loop.preempt = None
+        self.estopped = True                        # latched on the host side whatever the rig says
+        try:
+            result = self.loop.estop()
+        except Exception as exc:
+            return P.error(f"e-stop NOT confirmed: {describe_exception(exc)}; cut power", confirmed=False,
+                           text=f"e-stop NOT confirmed: {describe_exception(exc)}; cut power")
+        return confirmation(result, "e-stop")
+
+    def _do_clear_estop(self, req) -> dict:
+        loop = self.loop
+        if hasattr(loop, "clear_estop"):
+            out = confirmation(loop.clear_estop(), "clear_estop")
+        else:
+            loop.link.send_command(mav.RIG_CMD_CLEAR_ESTOP)
+            self.session.advance(loop.s.tick_s)
+            out = confirmation(None, "clear_estop")
+        if out["ok"]:
+            self.estopped = False
+            out["text"] = out["text"] + "; now arm"
+        return out
+
+    def _do_arm(self, req) -> dict:
+        if self.estopped:
+            return P.error("arm: e-stop latched: clear_estop first", confirmed=False,
+                           text="arm refused: e-stop latched (clear_estop first)")
+        if self.loop.armed and not self.last_trip:
+            return {"ok": True, "confirmed": True, "text": "already armed"}
+        try:
+            result = self.loop.start()
+        except RunAborted as exc:
+            return P.error(f"arm: {exc}", confirmed=False, text=f"arm refused: {exc}")
+        self.last_trip = None
+        self.hold_speed = 0.0
+        if result is not None and hasattr(result, "confirmed"):
+            return confirmation(result, "arm")
+        return {"ok": True, "confirmed": True, "text": "armed (confirmed by the rig)"}
+
+    # -- jobs
+    def _ready(self, cmd: str) -> dict | None:
+        """The one gate for motion: None when it may start (arming a fresh or plainly stopped
+        service), else the refusal."""
+        if self.estopped:
+            return P.error(f"{cmd}: e-stop latched: clear_estop, then arm")
+        if self.last_trip:
+            return P.error(f"{cmd}: tripped ({self.last_trip}): send arm to re-arm")
+        if not self.loop.armed:
+            try:
+                self.loop.start()
+            except RunAborted as exc:
+                return P.error(f"{cmd}: could not arm: {exc}")
+        return None
+
+    def _do_set_speed(self, req) -> dict:
+        P.check_speed("set_speed", "rad_s", req.rad_s, self.loop.s.max_speed_rad_s)
+        refused = self._ready("set_speed")
+        if refused:
+            return refused
+        self.hold_speed = req.rad_s
+        return {"ok": True, "setpoint_rad_s": req.rad_s}
+
+    def _do_mark(self, req) -> dict:
+        self.loop.event(f"mark: {req.text}")
+        return {"ok": True}
+
+    def _segment_job(self, req) -> dict:
+        fields = req.model_dump(exclude={"cmd"})
+        for f in ("speed_rad_s", "to_rad_s"):
+            if f in fields:
+                P.check_speed(req.cmd, f, fields[f], self.loop.s.max_speed_rad_s)
+        try:
+            seg = _SEGMENT.validate_python({"kind": req.cmd, **fields})
+        except ValidationError as exc:
+            raise P.BadRequest(P.describe(req.cmd, exc)) from None
+        self._n += 1
+        return self._run(req.cmd, [(str(self._n), seg)])
+
+    _do_hold = _do_ramp = _do_settle = _segment_job
+
+    def _do_run(self, req) -> dict:
+        try:
+            schedule = Schedule.model_validate(tomllib.loads(req.schedule))
+        except tomllib.TOMLDecodeError as exc:
+            return P.error(f"run: schedule: not valid TOML: {exc}")
+        except ValidationError as exc:
+            return P.error(P.describe("run", exc).replace("run: ", "run: schedule: ", 1))
+        limit = min(self.loop.s.max_speed_rad_s, schedule.max_speed_rad_s)
+        for path, seg in schedule.primitives():
+            for f in ("speed_rad_s", "to_rad_s", "h0", "h1"):
+                v = getattr(seg, f, None)
+                if v is not None:
+                    P.check_speed("run", f"segment {path} ({seg.kind}): {f}", v, limit)
+        return self._run(schedule.name, schedule.primitives())
+
+    def _run(self, name: str, segments) -> dict:
+        refused = self._ready(name)
+        if refused:
+            return refused
+        stats = []
+        loop = self.loop
+        try:
+            for path, seg in segments:
+                stats.append(loop.run_segment(len(stats), path, seg))
+                for f in ("speed_rad_s", "to_rad_s"):
+                    if hasattr(seg, f):
+                        self.hold_speed = getattr(seg, f)
+        except Preempted as exc:
+            self._serve_urgent()                    # the stop or e-stop itself, before this reply
+            return P.error(f"preempted: {exc}", segments=stats)
+        except RunAborted as exc:
+            self._trip(str(exc))
+            return P.error(str(exc), segments=stats)
+        except Exception as exc:
+            traceback.print_exc()
+            cause = describe_exception(exc)
+            self._trip(cause)
+            return P.error(f"{name}: {cause}", segments=stats)
+        return {"ok": True, "segments": stats}
+
+    def _serve_urgent(self) -> None:
+        while True:
+            with self._lock:
+                if not self._urgent:
+                    return
+                work = self._urgent.popleft()
+                work.state = "running"
+            self._execute(work)
+
+    # -- trips
+    def _trip(self, cause: str) -> None:
+        first = cause != self.last_trip
+        self.last_trip = cause
+        self.hold_speed = 0.0
+        self._stop_motor(f"trip: {cause}")
+        if first:
+            self.loop.event(f"trip: {cause}")
+            print(f"rigd serve: trip at {self.loop.time_s:.3f} s: {cause}", file=sys.stderr, flush=True)
+
+    def _stop_motor(self, cause: str):
+        if not self.loop.armed:
+            return None
+        try:
+            return self.loop.stop(cause)
+        except Exception:                          # the firmware's watchdog covers a dead link
+            self.loop.armed = False
+            return None
+
+    # -- samples
+    def _on_sample(self, sample) -> None:
+        if self.recorded is not None:
+            self.recorded.on_sample(sample)
+        if self._user_on_sample is not None:
+            self._user_on_sample(sample)
+        if self._subscribers:
+            self._fan_out({"t": sample.t, "setpoint_rad_s": sample.setpoint, "speed_rad_s": sample.estimate,
+                           "duty": sample.duty, "armed": True})
+
+    def _publish_idle(self) -> None:
+        if self._subscribers:
+            tel = self.loop.link.telemetry
+            self._fan_out({"t": tel.time_us / 1e6 if tel else None, "setpoint_rad_s": 0.0,
+                           "speed_rad_s": self.loop.est.omega, "duty": 0.0, "armed": False})
+
+    def _fan_out(self, row: dict) -> None:
+        with self._lock:
+            subs = list(self._subscribers)
+        for q in subs:
+            if q.qsize() < 1000:                 # a slow subscriber loses samples, never the loop
+                q.put(row)
+
+
+__all__ = ["RigService", "Work", "confirmation", "enum_name", "fault_names", "describe_exception"]
