@@ -40,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"rigd: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("rigd: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

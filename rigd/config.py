@@ -27,7 +27,8 @@ def _dim(name: str) -> dict:
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # nan and inf are never a setting: a nan setpoint once drove the motor to full duty
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class InertiaConfig(Strict):
@@ -147,8 +148,12 @@ class LinkConfig(Strict):
     reconnect_min_s: float = Field(0.05, gt=0)
     reconnect_max_s: float = Field(0.4, gt=0, description="backoff cap: a returning device is found this fast")
     firmware_major: int = Field(0, ge=0, description="accepted firmware major version")
-    firmware_min_minor: int = Field(1, ge=0, description="oldest accepted minor version")
-    dialect_version: int = Field(1, ge=1, description="HEARTBEAT custom_mode bits 24-31")
+    firmware_min_minor: int = Field(2, ge=0, description="oldest accepted minor version")
+    dialect_version: int = Field(2, ge=1, description="HEARTBEAT custom_mode bits 24-31")
+    watchdog_ms: int = Field(250, ge=50, le=1000, description="the MCU's command watchdog, pushed at "
+                             "every arm: silence this long and the firmware ramps the motor down")
+    confirm_timeout_s: float = Field(0.5, gt=0, le=5, description="stop, e-stop, arm and clear-estop "
+                                     "are resent until the rig confirms them, for at most this long")
     tlog: str | None = Field(None, description="write all traffic to this .tlog")
 
 
@@ -166,9 +171,14 @@ class ControlConfig(Strict):
     outlier_frac: float = Field(0.3, gt=0)
     pitch_learning: float = Field(0.05, ge=0, le=1)
     settle_band: float = Field(0.02, gt=0, lt=1, description="settle_s band, fraction of setpoint")
-    max_speed_rad_s: float = Field(60.0, gt=0)
-    tach_loss_s: float = Field(2.0, gt=0)
-    link_loss_s: float = Field(0.5, gt=0)
+    max_speed_rad_s: float = Field(60.0, gt=0, le=200, description="trip above 1.05x this on a raw "
+                                   "edge period; the MCU's own trip is pushed at 1.10x")
+    tach_loss_pitches: float = Field(2.5, ge=1.2, le=20, description="trip when the motor model says "
+                                     "the arm turned this many marker pitches with no edge (the first "
+                                     "edge after arming is due within 1.5)")
+    max_rejected_edges: int = Field(5, ge=1, le=100, description="trip 'tach disagrees with the motor "
+                                    "model' after this many edges in a row fail the outlier gate")
+    link_loss_s: float = Field(0.5, gt=0, le=5, description="trip after this long without telemetry")
     twin_feedforward: bool = Field(False, description="add the lockstep twin's predicted load "
                                    "torque to the feedforward (needs the model's duty_per_nm)")
 

@@ -226,7 +226,7 @@ class VirtualRig:
                mav.RIG_PARAM_MIN_EDGE_US: ("min_edge_us", 0, 60000),
                mav.RIG_PARAM_MAX_DUTY: ("max_duty", 0, 65535),
                mav.RIG_PARAM_MARKERS_PER_REV: ("markers", 1, 64),
-               mav.RIG_PARAM_OVERSPEED_US: ("overspeed_us", 0, 60000)}
+               mav.RIG_PARAM_OVERSPEED_US: ("overspeed_us", 0, 2_000_000)}
 
     def _param_reply(self, p: int, result: int):
         v = self._param_value(p)

@@ -95,7 +95,7 @@ void core_on_edge(rig_core_t *c, uint64_t ticks) {
       return;
     }
     c->period_ticks = dt > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)dt;
-    if (c->overspeed_us && c->period_ticks < (uint32_t)c->overspeed_us * TICKS_PER_US)
+    if (c->overspeed_us && c->period_ticks < c->overspeed_us * TICKS_PER_US)
       c->edge_flags |= EDGE_OVERSPEED;
   }
   c->edge_flags |= EDGE_SEEN;
@@ -228,8 +228,8 @@ static uint8_t param_set(rig_core_t *c, uint8_t p, int32_t v) {
       if (v < 1 || v > 64) return RIG_RESULT_BAD_ARGUMENT;
       c->markers = (uint16_t)v; return RIG_RESULT_OK;
     case RIG_PARAM_OVERSPEED_US:
-      if (v < 0 || v > 60000) return RIG_RESULT_BAD_ARGUMENT;
-      CRITICAL_BEGIN c->overspeed_us = (uint16_t)v; CRITICAL_END  /* the ISR reads it */
+      if (v < 0 || v > OVERSPEED_US_MAX) return RIG_RESULT_BAD_ARGUMENT;
+      CRITICAL_BEGIN c->overspeed_us = (uint32_t)v; CRITICAL_END  /* the ISR reads it */
       return RIG_RESULT_OK;
     case RIG_PARAM_STACK_FREE:
       return RIG_RESULT_BAD_ARGUMENT;           /* read-only */

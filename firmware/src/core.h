@@ -22,7 +22,8 @@ uint16_t hal_stack_free(void);
 typedef struct {
   /* parameters (min_edge_us and overspeed_us are read by the capture ISR) */
   uint16_t watchdog_ms, telemetry_hz, max_duty, markers;
-  volatile uint16_t min_edge_us, overspeed_us;
+  volatile uint16_t min_edge_us;
+  volatile uint32_t overspeed_us;   /* up to 2 s: one marker at a few rad/s */
   int32_t pwm_hz;
   /* state (main loop only) */
   uint8_t state, faults, direction, reset_cause;

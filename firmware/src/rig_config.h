@@ -18,7 +18,8 @@
 #define DEF_MAX_DUTY 65535u
 #define DEF_PWM_HZ 62500            /* fast PWM, no prescaler: above hearing */
 #define DEF_MARKERS 1
-#define DEF_OVERSPEED_US 10000      /* one marker: 628 rad/s; set it for your arm */
+#define DEF_OVERSPEED_US 10000      /* one marker: 628 rad/s; rigd pushes its own at every arm */
+#define OVERSPEED_US_MAX 2000000L   /* 2 s: one marker at 3.1 rad/s */
 
 /* reset_cause bits (MCUSR): telemetry reports them as found at boot */
 #define RIG_RESET_POWER_ON 1

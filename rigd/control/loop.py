@@ -1,9 +1,11 @@
 """The fixed-rate control loop: each tick, tach facts -> speed estimate -> setpoint ->
-regulator -> duty command, with the safety trips. One instance holds the estimator and
-regulator state across segments, so schedules and scripted calls continue bumplessly.
+regulator -> duty command, with the safety chain (rigd.control.safety) asked every tick.
+One instance holds the estimator and regulator state across segments, so schedules and
+scripted calls continue bumplessly.
 
-It drives a session: an object with `link` (RigLink), `advance(dt)` (one tick of its clock)
-and `true_speed()` (the plant's speed when simulated, else None).
+It drives a session (rigd.service.session.Session): virtual time or a real port, the same
+loop. Commands that change what the motor may do (arm, stop, e-stop, clear e-stop) are
+resent until the rig's own state confirms them or a deadline passes, and say which.
 """
 from __future__ import annotations
 
@@ -12,13 +14,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rigd.config import LinkConfig
 from rigd.config import control_default as _default  # one source of defaults
 from rigd.control.estimator import EstimatorSettings, SpeedEstimator
 from rigd.control.model import MotorModel
 from rigd.control.regulator import Regulator, RegulatorSettings
+from rigd.control.safety import (STATE_NAMES, SafetyChain, TickFacts, fault_names, mcu_limits,
+                                 seq_at_or_after)
 from rigd.link import rigd_mavlink as mav
+from rigd.link.link import LinkError
 from rigd.schedule.model import Mark, Settle
 from rigd.schedule.profile import nominal_duration, setpoint
+
+_LINK = LinkConfig.model_fields
+PARAM_NAMES = {mav.RIG_PARAM_MARKERS_PER_REV: "MARKERS_PER_REV", mav.RIG_PARAM_OVERSPEED_US: "OVERSPEED_US",
+               mav.RIG_PARAM_MAX_DUTY: "MAX_DUTY", mav.RIG_PARAM_WATCHDOG_MS: "WATCHDOG_MS"}
+RESULT_NAMES = {mav.RIG_RESULT_DENIED_ESTOP: "e-stop latched (clear it first)",
+                mav.RIG_RESULT_DENIED_DISARMED: "not armed", mav.RIG_RESULT_BAD_ARGUMENT: "bad argument",
+                mav.RIG_RESULT_UNKNOWN: "unknown to the firmware",
+                mav.RIG_RESULT_DENIED_FAILSAFE: "failsafe latched (arm again)",
+                mav.RIG_RESULT_DENIED_DIRECTION: "direction change needs zero duty"}
 
 
 class RunAborted(RuntimeError):
@@ -30,6 +45,14 @@ class Preempted(RuntimeError):
 
 
 @dataclass
+class Confirmation:
+    """How a confirmed command ended: `text` is what to tell the person."""
+    confirmed: bool
+    ms: float | None
+    text: str
+
+
+@dataclass
 class LoopSettings:
     model: MotorModel
     tick_s: float = _default("tick_s")                # 100 Hz
@@ -37,21 +60,35 @@ class LoopSettings:
     max_speed_rad_s: float = _default("max_speed_rad_s")
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     regulator: RegulatorSettings = field(default_factory=RegulatorSettings)
-    tach_loss_s: float = _default("tach_loss_s")      # driven, no edge this long (or 3 periods)
+    tach_loss_pitches: float = _default("tach_loss_pitches")
+    max_rejected_edges: int = _default("max_rejected_edges")
     link_loss_s: float = _default("link_loss_s")      # no new telemetry for this long
     twin_feedforward: bool = _default("twin_feedforward")
+    watchdog_ms: int = _LINK["watchdog_ms"].default
+    confirm_timeout_s: float = _LINK["confirm_timeout_s"].default
 
     @classmethod
-    def from_config(cls, cfg, model: MotorModel) -> "LoopSettings":
-        """From the validated rigd.config.ControlConfig."""
+    def from_config(cls, cfg, model: MotorModel, link=None) -> "LoopSettings":
+        """From the validated rigd.config.ControlConfig (and LinkConfig)."""
+        link = link or LinkConfig()
         return cls(model=model, tick_s=cfg.tick_s, settle_band=cfg.settle_band,
-                   max_speed_rad_s=cfg.max_speed_rad_s, tach_loss_s=cfg.tach_loss_s,
+                   max_speed_rad_s=cfg.max_speed_rad_s, tach_loss_pitches=cfg.tach_loss_pitches,
+                   max_rejected_edges=cfg.max_rejected_edges,
                    link_loss_s=cfg.link_loss_s, twin_feedforward=cfg.twin_feedforward,
+                   watchdog_ms=link.watchdog_ms, confirm_timeout_s=link.confirm_timeout_s,
                    estimator=EstimatorSettings(markers=cfg.markers, observer_gain=cfg.observer_gain,
                                                disturbance_gain=cfg.disturbance_gain,
                                                outlier_frac=cfg.outlier_frac, pitch_learning=cfg.pitch_learning),
                    regulator=RegulatorSettings(kp=cfg.kp, ki=cfg.ki, slew_rad_s2=cfg.slew_rad_s2,
                                                max_duty=cfg.max_duty, integral_limit=cfg.integral_limit))
+
+    def safety_chain(self) -> SafetyChain:
+        return SafetyChain.standard(self.model, self.max_speed_rad_s, self.estimator.markers,
+                                    self.tach_loss_pitches, self.max_rejected_edges, self.link_loss_s)
+
+    def mcu_limits(self) -> dict[int, int]:
+        return mcu_limits(self.estimator.markers, self.max_speed_rad_s, self.regulator.max_duty,
+                          self.watchdog_ms)
 
 
 @dataclass
@@ -64,6 +101,9 @@ class Sample:
     angle: float = 0.0        # observer arm angle, rad
 
 
+_CONFIRM_STEP_S = 0.005       # confirmed commands are resent this often
+
+
 class ControlLoop:
     def __init__(self, session, settings: LoopSettings, on_sample=None, on_event=None):
         self.session = session
@@ -71,66 +111,138 @@ class ControlLoop:
         self.s = settings
         self.est = SpeedEstimator(settings.model, settings.estimator)
         self.reg = Regulator(settings.model, settings.regulator)
+        self.safety = self._new_chain()
         self.setpoint = 0.0
         self.armed = False
+        self.tripped: str | None = None   # the last trip's cause, until a start() succeeds
         self.samples: list[Sample] = []
         self.edges: list[tuple[float, float]] = []
         self.events: list[tuple[float, str]] = []
         self.on_sample = on_sample
         self.on_event = on_event
-        self._stale = 0.0
-        self._armed_at_us = 0
+        self._last_tel = None
+        self._duty_at_edge = 0.0
+        self._last_duty = 0.0
+        self._frozen_duty: float | None = None
+        self._stop_pending = False        # a stop the rig has not confirmed: retried while idle
+        self._idle_ticks = 0
         self.preempt = None               # set (from any thread) to a reason: the segment ends
         self.load_torque = None           # callable -> predicted load, N m (the lockstep twin)
         if settings.twin_feedforward and settings.model.duty_per_nm is None:
             raise ValueError("control.twin_feedforward needs the motor model's duty_per_nm")
 
     # ---------------------------------------------------------------- life cycle
-    def start(self) -> None:
+    def _wait_telemetry(self) -> None:
         dt = self.s.tick_s
-        for _ in range(300):
-            if self.link.telemetry is not None:
-                break
+        t0 = self.session.clock()
+        while self.link.telemetry is None:
+            if self.session.clock() - t0 > 3.0:
+                raise RunAborted("no telemetry from the rig within 3 s")
             self.session.advance(dt)
-        else:
-            raise RunAborted("no telemetry from the rig within 3 s")
-        seq = self.link.send_command(mav.RIG_CMD_ARM)
-        for _ in range(100):
-            self.session.advance(dt)
-            if seq in self.link.acks:
-                break
-        if self.link.acks.get(seq) != mav.RIG_RESULT_OK:
+
+    def push_limits(self) -> None:
+        """Set the firmware's safety parameters and read each back; RunAborted naming the
+        parameter if one is refused, differs or is not answered."""
+        wanted = self.s.mcu_limits()
+        t0, last_sent = self.session.clock(), {}
+        pending = dict(wanted)
+        while pending:
+            now = self.session.clock()
+            if now - t0 > 1.0:
+                name = PARAM_NAMES[next(iter(pending))]
+                raise RunAborted(f"the rig did not answer setting parameter {name} within 1 s: arm refused")
+            for p, v in pending.items():
+                if now - last_sent.get(p, -1.0) >= 0.05:
+                    try:
+                        self.link.send_param(p, v)
+                    except LinkError:
+                        pass
+                    last_sent[p] = now
+            self.session.advance(_CONFIRM_STEP_S)
+            for p in list(pending):
+                reply = self.link.param_replies.get(p)
+                if reply is None:
+                    continue
+                value, result = reply
+                name = PARAM_NAMES[p]
+                if result != mav.RIG_RESULT_OK:
+                    raise RunAborted(f"the rig refused parameter {name} = {wanted[p]} "
+                                     f"({RESULT_NAMES.get(result, result)}): arm refused")
+                if value != wanted[p]:
+                    raise RunAborted(f"the rig's parameter {name} reads back {value}, rigd set {wanted[p]}: "
+                                     "arm refused (firmware fault or a different build?)")
+                del pending[p]
+
+    def start(self) -> None:
+        """Push and verify the limits, arm (confirmed), and reset the estimate."""
+        self._wait_telemetry()
+        self.push_limits()
+        conf, seq = self._confirmed(mav.RIG_CMD_ARM, "arm", lambda t: t.state == mav.RIG_STATE_ARMED)
+        if not conf.confirmed:
             self.stop("refused to arm")
-            raise RunAborted(f"the rig refused to arm (result {self.link.acks.get(seq)}): "
-                             "clear the e-stop first")
+            raise RunAborted(conf.text)
         tel = self.link.telemetry
         # a fresh estimate at every arm: after a trip the old edge history means nothing
         self.est = SpeedEstimator(self.s.model, self.s.estimator)
         self.est.t = tel.time_us / 1e6
         self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks)
         self.reg.start(0.0, 0.0)
+        self._duty_at_edge, self._last_duty, self._frozen_duty = 0.0, 0.0, None
+        self.safety = self._new_chain()
+        self.safety.arm(tel, seq)
+        self._last_tel = tel
         self.armed = True
-        self._armed_at_us = tel.time_us
+        self.tripped = None
+        self._stop_pending = False
         self.event("armed")
 
-    def stop(self, cause: str = "stopped") -> None:
-        """Command the motor off and disarm (always safe to call)."""
-        try:
-            self.link.send_command(mav.RIG_CMD_DISARM)
-            for _ in range(3):
-                self.session.advance(self.s.tick_s)
-        except Exception:      # the link may be what failed; the firmware watchdog covers it
-            pass
+    def stop(self, cause: str = "stopped") -> Confirmation:
+        """Command the motor off and disarm, confirmed by the rig (always safe to call)."""
+        conf, _ = self._confirmed(mav.RIG_CMD_DISARM, "stop",
+                                  lambda t: t.state != mav.RIG_STATE_ARMED and t.duty == 0)
         self.armed = False
-        self.event(cause)
+        self._stop_pending = not conf.confirmed
+        self.event(cause if conf.confirmed else f"{cause}; {conf.text}")
+        return conf
 
-    def estop(self) -> None:
-        try:
-            self.link.send_command(mav.RIG_CMD_ESTOP)
-            self.session.advance(self.s.tick_s)
-        finally:
-            self.armed = False
-            self.event("e-stop")
+    def estop(self, cause: str = "e-stop requested") -> Confirmation:
+        conf, _ = self._confirmed(mav.RIG_CMD_ESTOP, "e-stop", lambda t: t.state == mav.RIG_STATE_ESTOP)
+        self.armed = False
+        self._stop_pending = not conf.confirmed
+        self.event(f"{cause}: {conf.text}")
+        return conf
+
+    def clear_estop(self) -> Confirmation:
+        conf, _ = self._confirmed(mav.RIG_CMD_CLEAR_ESTOP, "clear e-stop",
+                                  lambda t: t.state != mav.RIG_STATE_ESTOP)
+        self.event(conf.text)
+        return conf
+
+    def _confirmed(self, command: int, what: str, confirms) -> tuple[Confirmation, int | None]:
+        """Send `command` every few ms until its ack says OK, or a frame that followed it
+        shows the state `confirms` wants, or a refusal, or the deadline."""
+        t0 = self.session.clock()
+        seqs: list[int] = []
+        while True:
+            try:
+                seqs.append(self.link.send_command(command))
+            except LinkError:
+                pass
+            self.session.advance(_CONFIRM_STEP_S)
+            ms = (self.session.clock() - t0) * 1e3
+            for seq in seqs:
+                result = self.link.acks.get(seq)
+                if result == mav.RIG_RESULT_OK:
+                    return Confirmation(True, ms, f"{what} confirmed by the rig in {ms:.0f} ms"), seq
+                if result is not None:
+                    return Confirmation(False, ms, f"{what} refused by the rig: "
+                                        f"{RESULT_NAMES.get(result, result)}"), seq
+            tel = self.link.telemetry
+            if seqs and tel is not None and seq_at_or_after(tel.last_cmd_seq, seqs[0]) and confirms(tel):
+                return Confirmation(True, ms, f"{what} confirmed by the rig in {ms:.0f} ms"), tel.last_cmd_seq
+            if ms >= self.s.confirm_timeout_s * 1e3:
+                tail = "; cut power" if command in (mav.RIG_CMD_DISARM, mav.RIG_CMD_ESTOP) else ""
+                return Confirmation(False, None, f"{what} NOT confirmed: the rig does not answer{tail}"), None
 
     def event(self, text: str) -> None:
         self.events.append((self.est.t, text))
@@ -141,22 +253,88 @@ class ControlLoop:
     def time_s(self) -> float:
         return self.est.t
 
+    def idle(self) -> None:
+        """One tick while disarmed: the link keeps being read, and a stop the rig has not
+        confirmed is retried every 100 ms (the rig may be back after an unplug)."""
+        self.session.advance(self.s.tick_s)
+        self._idle_ticks += 1
+        if self._stop_pending and self._idle_ticks % 10 == 0 and self.link.telemetry is not None:
+            try:
+                self.link.send_command(mav.RIG_CMD_DISARM)
+            except LinkError:
+                return
+            tel = self.link.telemetry
+            if tel.state != mav.RIG_STATE_ARMED and tel.duty == 0:
+                self._stop_pending = False
+                self.event("stop confirmed by the rig after reconnecting")
+
+    def health(self) -> dict:
+        """The link's and the rig's state, in words."""
+        tel = self.link.telemetry
+        return {"connected": self.link.connected,
+                "rig_state": STATE_NAMES.get(tel.state, str(tel.state)) if tel is not None else None,
+                "faults": fault_names(tel.faults) if tel is not None else [],
+                "armed": self.armed, "tripped": self.tripped, "stop_unconfirmed": self._stop_pending}
+
+    def _new_chain(self) -> SafetyChain:
+        return self.s.safety_chain()
+
     # ---------------------------------------------------------------- ticking
-    def tick(self, sp: float) -> None:
-        """One control tick towards setpoint `sp`."""
-        link, dt = self.link, self.s.tick_s
-        tel = link.telemetry
+    def _trip(self, cause: str) -> None:
+        conf = self.stop(f"trip: {cause}")
+        self.tripped = cause
+        tail = "motor stopped" if conf.confirmed else conf.text
+        raise RunAborted(f"{cause}; {tail}")
+
+    def _sense(self) -> None:
+        """Take the latest telemetry into the estimate and ask the safety chain."""
+        tel = self.link.telemetry
+        fresh = tel is not self._last_tel
+        self._last_tel = tel
         self.est.predict(tel.time_us / 1e6, tel.duty / 65535)
         if self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks):
             self.edges.append((self.est.t, self.est.measured))
-        self._check_safety(tel)
+            self._duty_at_edge = self.reg.duty
+        cause = self.safety.check(TickFacts(tel, fresh, self.s.tick_s, self.est.rejected_in_row,
+                                            self.est.omega))
+        if cause:
+            self._trip(cause)
+
+    def drive(self, duty: float) -> None:
+        """One open-loop tick at `duty` (identify), under the same safety chain."""
+        self._sense()
+        self.reg.duty = duty = max(0.0, min(self.s.regulator.max_duty, duty))
+        self._send_duty(duty)
+        self.session.advance(self.s.tick_s)
+
+    def _send_duty(self, duty: float) -> None:
+        try:
+            self.link.send_command(mav.RIG_CMD_SET_DUTY, int(round(duty * 65535)))
+        except LinkError:
+            pass                           # the port is gone: the link-loss check trips
+
+    def tick(self, sp: float) -> None:
+        """One control tick towards setpoint `sp`."""
+        link, dt = self.link, self.s.tick_s
+        if not (math.isfinite(sp) and 0.0 <= sp <= self.s.max_speed_rad_s):
+            self._trip(f"setpoint {sp} rad/s outside 0..{self.s.max_speed_rad_s} (control.max_speed_rad_s)")
+        self._sense()
         self.setpoint = sp
         load_ff = 0.0
         if self.s.twin_feedforward and self.load_torque is not None:
             torque = self.load_torque()
             load_ff = (torque or 0.0) * self.s.model.duty_per_nm
         duty = self.reg.step(sp, self.est.omega, self.est.disturbance + load_ff, dt)
-        link.send_command(mav.RIG_CMD_SET_DUTY, int(round(duty * 65535)))
+        if self.safety.tach_overdue:
+            # edges overdue: the estimate is falling for want of them, not the speed; hold the
+            # duty where it was (the tach-loss trip follows unless an edge comes)
+            if self._frozen_duty is None:
+                self._frozen_duty = min(self._last_duty, self._duty_at_edge if self.edges else self._last_duty)
+            duty = self.reg.duty = min(duty, self._frozen_duty)
+        else:
+            self._frozen_duty = None
+        self._last_duty = duty
+        self._send_duty(duty)
         sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle)
         self.samples.append(sample)
         if self.on_sample:
@@ -165,38 +343,14 @@ class ControlLoop:
             except RunAborted as exc:      # e.g. the recording's disk is full
                 self.stop(str(exc))
                 raise
-        last = tel.time_us
         self.session.advance(dt)
-        if link.telemetry.time_us == last:
-            self._stale += dt
-            if self._stale >= self.s.link_loss_s:
-                self.stop("link lost")
-                raise RunAborted(f"link lost: no telemetry for {self.s.link_loss_s} s; motor stopped")
-        else:
-            self._stale = 0.0
-
-    def _check_safety(self, tel) -> None:
-        cause = None
-        if tel.state == mav.RIG_STATE_ESTOP:
-            cause = "e-stop latched on the rig"
-        elif tel.faults & mav.RIG_FAULT_OVERSPEED or self.est.measured > 1.1 * self.s.max_speed_rad_s:
-            cause = f"overspeed ({self.est.measured:.2f} rad/s)"
-        elif self.armed and tel.state != mav.RIG_STATE_ARMED and tel.time_us > self._armed_at_us + 30_000:
-            cause = "the rig disarmed itself (command watchdog?)"
-        elif self.reg.duty > 0.15 and self.est.last_edge_t is not None:
-            quiet = self.est.t - self.est.last_edge_t
-            # overdue against the last measured speed (the observer's own speed falls
-            # when edges stop, so it cannot be the yardstick)
-            if quiet > max(self.s.tach_loss_s, 3 * 2 * math.pi / max(self.est.measured, 0.5)):
-                cause = f"tach lost while driven: no edge for {quiet:.1f} s at duty {self.reg.duty:.2f}"
-        if cause:
-            self.stop(cause)
-            raise RunAborted(f"{cause}; motor stopped")
 
     # ---------------------------------------------------------------- segments
     def run_segment(self, index: int, path: str, seg) -> dict:
         if isinstance(seg, Mark):
             self.event(f"mark: {seg.text}")
+            if self.armed and self.session.due():
+                self.tick(self.setpoint)   # marks take no time, but the watchdog wants commands
             return {"index": index, "segment": path, "kind": "mark", "text": seg.text, "t_s": round(self.est.t, 6)}
         n0, e0 = len(self.samples), len(self.edges)
         start_sp, t0 = self.setpoint, self.est.t
@@ -223,17 +377,19 @@ class ControlLoop:
                 raise Preempted(self.preempt)
             self.tick(sp)
         stats = segment_stats(index, path, seg, self.samples[n0:], self.edges[e0:], start_sp,
-                              self.s.settle_band)
+                              self.s.settle_band, t0, self.est.t)
         if isinstance(seg, Settle):
             stats["settled"] = settled
         return stats
 
 
-def segment_stats(index, path, seg, samples, edges, start_sp, band) -> dict:
+def segment_stats(index, path, seg, samples, edges, start_sp, band, t_start, t_end) -> dict:
+    """Figures over the samples and edges the segment holds, on their own timestamps (MCU
+    clock): duration from the segment's first to its last instant."""
     sp = samples[-1].setpoint if samples else start_sp
-    t0 = samples[0].t if samples else 0.0
+    t0 = t_start
     out = {"index": index, "segment": path, "kind": seg.kind, "setpoint_rad_s": sp,
-           "duration_s": round(len(samples) * (samples[1].t - samples[0].t), 6) if len(samples) > 1 else 0.0}
+           "duration_s": round(max(t_end - t_start, 0.0), 6), "samples": len(samples), "edges": len(edges)}
     out.update(_settling([(t - t0, w) for t, w in edges], sp, start_sp, band, ""))
     if samples and samples[0].true is not None:
         out.update(_settling([(s.t - t0, s.true) for s in samples], sp, start_sp, band, "true_"))
@@ -242,7 +398,7 @@ def segment_stats(index, path, seg, samples, edges, start_sp, band) -> dict:
 
 def _settling(series, sp, start_sp, band, prefix) -> dict:
     """settle_s (within `band` of the setpoint for the rest of the segment), then mean, RMS
-    error and overshoot over the part after settling."""
+    error and overshoot over the part after settling (over all of it when it never settles)."""
     keys = ("mean_rad_s", "rms_error_rad_s", "settle_s", "overshoot_frac")
     if not series or sp <= 0:
         return {prefix + k: None for k in keys}
@@ -255,7 +411,7 @@ def _settling(series, sp, start_sp, band, prefix) -> dict:
         settle = float(t[outside[-1] + 1])
     else:
         settle = None
-    after = w[t >= settle] if settle is not None else w[-1:]
+    after = w[t >= settle] if settle is not None else w
     peak = (w.max() - sp) if sp >= start_sp else (sp - w.min())
     return {prefix + "mean_rad_s": float(after.mean()),
             prefix + "rms_error_rad_s": float(np.sqrt(np.mean((after - sp) ** 2))),

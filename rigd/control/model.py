@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 
 class MotorModel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     a_duty_per_rad_s: float = Field(gt=0)
     b_duty: float = Field(ge=0, lt=1)
     tau_s: float = Field(gt=0)

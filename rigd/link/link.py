@@ -78,7 +78,8 @@ class RigLink:
         self._thread: threading.Thread | None = None
         self._write_lock = threading.Lock()
         self._writer = writer
-        self.acks: dict[int, int] = {}      # lockstep: seq -> result, as they arrive
+        self.acks: dict[int, int] = {}      # seq -> result, as they arrive
+        self.param_replies: dict[int, tuple[int, int]] = {}   # param -> (value, result)
 
     # ---------------------------------------------------------------- lifecycle
     def open(self) -> "RigLink":
@@ -152,7 +153,11 @@ class RigLink:
                     backoff = min(2 * backoff, self.cfg.reconnect_max_s)
                 continue
             try:
-                data = port.read(4096)
+                # wake on the first byte, then take what is waiting: a frame reaches the
+                # loop as soon as it is in, not at the end of a read timeout
+                data = port.read(1)
+                if data and port.in_waiting:
+                    data += port.read(port.in_waiting)
             except (OSError, serial.SerialException, TypeError):
                 self._close_port()                   # unplugged: reopen with backoff
                 continue
@@ -169,6 +174,20 @@ class RigLink:
         self.stats.commands += 1
         self._send(self._mav.rig_command_encode(duty, self._seq, command, direction))
         return self._seq
+
+    def send_param(self, param: int, value: int | None = None) -> None:
+        """Send RIG_PARAM_SET (or GET when value is None) without waiting; the reply lands
+        in `param_replies` as (value, result)."""
+        with self._lock:
+            self.param_replies.pop(param, None)
+        msg = self._mav.rig_param_get_encode(param) if value is None else \
+            self._mav.rig_param_set_encode(int(value), param)
+        self._send(msg)
+
+    @property
+    def connected(self) -> bool:
+        """A port is open (always, in lockstep)."""
+        return self._writer is not None or self._port is not None
 
     def _feed(self, data: bytes) -> None:
         for m in self._mav.parse_buffer(data) or []:
@@ -209,6 +228,7 @@ class RigLink:
         elif kind == "RIG_PARAM_VALUE":
             with self._lock:
                 self._params[m.param] = m
+                self.param_replies[m.param] = (m.value, m.result)
                 self._lock.notify_all()
 
     # ---------------------------------------------------------------- writing

@@ -11,42 +11,45 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Iterator, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 MAX_SPEED = 60.0     # rad/s; a schedule may lower it, never raise it
+MAX_SEGMENT_S = 7 * 86400.0     # one segment: a week at most
+MAX_TOTAL_S = 7 * 86400.0       # a whole schedule, repeats expanded, at its longest
+MAX_PRIMITIVES = 100_000        # segments once repeats are expanded (counted, not expanded)
 
 
 class _Seg(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     note: str | None = None
 
 
 class Hold(_Seg):
     kind: Literal["hold"]
     speed_rad_s: float = Field(ge=0)
-    duration_s: float = Field(gt=0)
+    duration_s: float = Field(gt=0, le=MAX_SEGMENT_S)
 
 
 class Ramp(_Seg):
     kind: Literal["ramp"]
     to_rad_s: float = Field(ge=0)
-    duration_s: float = Field(gt=0)
+    duration_s: float = Field(gt=0, le=MAX_SEGMENT_S)
 
 
 class Step(_Seg):
     kind: Literal["step"]
     to_rad_s: float = Field(ge=0)
-    duration_s: float = Field(gt=0)
+    duration_s: float = Field(gt=0, le=MAX_SEGMENT_S)
 
 
 class Settle(_Seg):
     kind: Literal["settle"]
     speed_rad_s: float = Field(gt=0)
     tolerance_frac: float = Field(gt=0, le=0.5)
-    min_s: float = Field(gt=0)
-    timeout_s: float = Field(gt=0)
+    min_s: float = Field(gt=0, le=MAX_SEGMENT_S)
+    timeout_s: float = Field(gt=0, le=MAX_SEGMENT_S)
 
     @model_validator(mode="after")
     def _timeout_covers_min(self):
@@ -59,7 +62,7 @@ class AdamsStep(_Seg):
     kind: Literal["adams-step"]
     x0: float = Field(ge=0)
     h0: float = Field(ge=0)
-    x1: float = Field(gt=0)
+    x1: float = Field(gt=0, le=MAX_SEGMENT_S)
     h1: float = Field(ge=0)
 
     @model_validator(mode="after")
@@ -71,7 +74,7 @@ class AdamsStep(_Seg):
 
 class Mark(_Seg):
     kind: Literal["mark"]
-    text: str = Field(min_length=1)
+    text: str = Field(min_length=1, max_length=1000)
 
 
 class Repeat(_Seg):
@@ -85,14 +88,20 @@ Repeat.model_rebuild()
 
 
 class Schedule(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field(min_length=1)
     max_speed_rad_s: float = Field(MAX_SPEED, gt=0, le=MAX_SPEED)
     segment: list[Segment] = Field(min_length=1)
 
     @model_validator(mode="after")
     def _speeds_within_limit(self):
-        for path, seg in flatten(self.segment):
+        count, longest = size(self.segment)
+        if count > MAX_PRIMITIVES:
+            raise ValueError(f"{count} segments once repeats are expanded; the limit is {MAX_PRIMITIVES}")
+        if longest > MAX_TOTAL_S:
+            raise ValueError(f"the schedule can take {longest / 86400:.1f} days; the limit is "
+                             f"{MAX_TOTAL_S / 86400:g} days")
+        for path, seg in _unique(self.segment):
             for field in ("speed_rad_s", "to_rad_s", "h0", "h1"):
                 v = getattr(seg, field, None)
                 if v is not None and v > self.max_speed_rad_s:
@@ -101,20 +110,43 @@ class Schedule(BaseModel):
         return self
 
     def primitives(self) -> list[tuple[str, object]]:
-        return flatten(self.segment)
+        return list(flatten(self.segment))      # bounded by MAX_PRIMITIVES
 
 
-def flatten(segments, prefix: str = "") -> list[tuple[str, object]]:
-    """Repeats unrolled; each primitive with its path ("3", "4.2#1" = repeat 4, body 2, pass 1)."""
-    out = []
+def flatten(segments, prefix: str = "") -> Iterator[tuple[str, object]]:
+    """Repeats unrolled, lazily; each primitive with its path ("3", "4.2#1" = repeat 4,
+    body 2, pass 1)."""
     for i, seg in enumerate(segments, 1):
         path = f"{prefix}{i}"
         if isinstance(seg, Repeat):
             for k in range(1, seg.count + 1):
-                out += [(f"{p}#{k}" if "#" not in p else p, s) for p, s in flatten(seg.segment, f"{path}.")]
+                for p, s in flatten(seg.segment, f"{path}."):
+                    yield (f"{p}#{k}" if "#" not in p else p), s
         else:
-            out.append((path, seg))
-    return out
+            yield path, seg
+
+
+def _unique(segments, prefix: str = "") -> Iterator[tuple[str, object]]:
+    """Each primitive once (a repeat's body once), with its path."""
+    for i, seg in enumerate(segments, 1):
+        path = f"{prefix}{i}"
+        if isinstance(seg, Repeat):
+            yield from _unique(seg.segment, f"{path}.")
+        else:
+            yield path, seg
+
+
+def size(segments) -> tuple[int, float]:
+    """(primitives, longest total time) with repeats counted, not expanded."""
+    from rigd.schedule.profile import nominal_duration
+    count, longest = 0, 0.0
+    for seg in segments:
+        if isinstance(seg, Repeat):
+            n, t = size(seg.segment)
+            count, longest = count + seg.count * n, longest + seg.count * t
+        else:
+            count, longest = count + 1, longest + nominal_duration(seg)[1]
+    return count, longest
 
 
 class ScheduleError(ValueError):
@@ -156,7 +188,7 @@ def load_schedule(path: str | Path) -> Schedule:
     except ValidationError as exc:
         lines = []
         for err in exc.errors():
-            msg = "unknown field" if err["type"] == "extra_forbidden" else err["msg"]
+            msg = "unknown field" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
             if err["type"] == "union_tag_invalid":
                 msg = "unknown kind (hold, ramp, step, settle, adams-step, mark, repeat)"
             elif err["type"] == "union_tag_not_found":

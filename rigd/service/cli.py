@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from rigd.config import ConfigError
@@ -69,11 +71,12 @@ def _settings(args):
 
 def _loop_settings(args, model):
     from rigd.control.loop import LoopSettings
-    control = _settings(args).control
+    cfg = _settings(args)
+    control = cfg.control
     if control.twin_feedforward and model.duty_per_nm is None:
         raise ConfigError("control.twin_feedforward: the motor model has no duty_per_nm (add it to "
                           "motor.toml from the motor's data: R / (k V))")
-    return LoopSettings.from_config(control, model)
+    return LoopSettings.from_config(control, model, cfg.link)
 
 
 def _twin_config(args):
@@ -181,12 +184,16 @@ def cmd_run(args) -> int:
         from rigd.service.serve_cli import run_on_daemon
         return run_on_daemon(args)
     from rigd.control.loop import ControlLoop
-    from rigd.service.runner import RunAborted, run_schedule
     model = _model(args)
     settings = _loop_settings(args, model)        # validated before anything moves
     twin_cfg = _twin_config(args)
     recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg)
-    session = _session(args, tlog)
+    try:
+        session = _session(args, tlog)
+    except ConfigError as exc:
+        if recorded:
+            recorded.close(f"not started: {exc}")
+        raise
     if recorded:
         recorded.link_summary = session.link.summary
     if recorded and recorded.recording.url:
@@ -195,37 +202,96 @@ def cmd_run(args) -> int:
                        on_event=recorded.on_event if recorded else None)
     if recorded and recorded.twin:
         loop.load_torque = recorded.twin.load_torque
-    ended = "completed"
+    with StopOnSignals(loop) as signals:
+        outcome = _run(schedule, session, settings, loop, signals)
+        if signals.estop_requested:               # a second Ctrl-C while stopping
+            conf = loop.estop("e-stop by a second SIGINT")
+            print(f"rigd: {conf.text}", file=sys.stderr)
+        if recorded:
+            recorded.link_stats(loop.time_s, session.link.summary())
+            recorded.close(outcome.ended, firmware_version=session.link.firmware_version,
+                           segments=outcome.segments, exit_code=outcome.code)
+            if outcome.status == "interrupted":
+                recorded.folder.update(status="interrupted")
+            print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr)
+        session.close()
+    if outcome.code:
+        print(f"rigd: run {outcome.status}: {outcome.ended}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(outcome.segments, indent=2))
+    else:
+        for s in outcome.segments:
+            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
+    return outcome.code
+
+
+EXIT_COMPLETED, EXIT_ABORTED, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
+
+
+@dataclass
+class Outcome:
+    status: str          # completed, aborted, interrupted
+    ended: str           # the cause, in words
+    code: int            # the process's exit code
+    segments: list
+
+
+def _run(schedule, session, settings, loop, signals) -> Outcome:
+    from rigd.control.loop import Preempted
+    from rigd.service.runner import RunAborted, run_schedule
     try:
         result = run_schedule(schedule, session, settings, loop)
     except RunAborted as exc:
-        ended = str(exc)
-        print(f"rigd: run aborted: {exc}", file=sys.stderr)
-        return 3
-    finally:
-        if recorded:
-            recorded.link_stats(loop.time_s, session.link.summary())
-            recorded.close(ended, firmware_version=session.link.firmware_version)
-            print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr)
-        session.close()
+        return Outcome("aborted", str(exc), EXIT_ABORTED, getattr(exc, "segments", []))
+    except Preempted as exc:
+        code = EXIT_SIGTERM if signals.signal == signal.SIGTERM else EXIT_SIGINT
+        return Outcome("interrupted", f"interrupted by {exc}", code, getattr(exc, "segments", []))
     result.pop("loop")
-    if args.json:
-        print(json.dumps(result["segments"], indent=2))
-    else:
-        for s in result["segments"]:
-            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
-    return 0
+    return Outcome("completed", "completed", EXIT_COMPLETED, result["segments"])
+
+
+class StopOnSignals:
+    """While a run moves the motor: SIGINT or SIGTERM ends the segment and stops the motor
+    (confirmed), exit 130 or 143; a second SIGINT latches the e-stop on the rig. The handler
+    only sets flags: the loop acts on them at its next tick."""
+
+    def __init__(self, loop):
+        self.loop, self.signal, self.estop_requested = loop, None, False
+
+    def _handle(self, signum, frame):
+        if self.signal is not None and signum == signal.SIGINT:
+            self.estop_requested = True
+            self.loop.preempt = self.loop.preempt or "e-stop"
+            return
+        self.signal = signum
+        self.loop.preempt = f"{signal.Signals(signum).name}: motor stopped"
+
+    def __enter__(self):
+        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
 
 
 def cmd_identify(args) -> int:
+    from rigd.control.model import MotorModel
     from rigd.service.identify import identify
+    from rigd.service.runner import RunAborted
+    from sim.plant import MotorParams
     if not args.sim and not args.port:
         raise ConfigError("give --sim or --port PATH")
+    # the loop's life cycle needs a model; identify's own safety checks do not use it
+    settings = _loop_settings(args, MotorModel.from_plant_params(MotorParams()))
     session = _session(args)
     try:
-        model, report = identify(session)
+        model, report = identify(session, settings)
+    except RunAborted as exc:
+        print(f"rigd: identify aborted: {exc}", file=sys.stderr)
+        return EXIT_ABORTED
     finally:
-        session.close()
+        session.close()       # Ctrl-C: identify's own finally has stopped the motor
     Path(args.output).write_text(model.to_toml(model.suggested_gains()))
     print(json.dumps({"model": model.model_dump(), **report}, indent=2))
     return 0

@@ -4,64 +4,107 @@ Steady speeds at each duty give A (duty per rad/s) and B (friction duty) by leas
 tau is fitted to the step response by least squares, each measured speed being compared
 with the first-order response averaged over that edge's own period (with one marker a
 period is a whole revolution, far too coarse to read a 63 % point off).
+
+It runs under the same safety chain as a schedule (limits pushed and verified, confirmed
+arm and stop, trips on the rig's state, MCU resets, raw-period overspeed, link loss), with
+one difference: there is no motor model yet, so tach loss is "no edge for 2 s while driven".
+The staircase stops climbing before a stair the fit so far says would pass 90 % of
+`control.max_speed_rad_s`.
 """
 from __future__ import annotations
 
-
 import numpy as np
 
+from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
 from rigd.control.model import MotorModel, tach_speed
-from rigd.link import rigd_mavlink as mav
+from rigd.control.safety import Check, SafetyChain
 
 STAIRS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85)
+STAIR_S, STEP_S = 4.0, 3.0
+HEADROOM = 0.9                 # climb no stair predicted above this share of the limit
 
 
-def _hold(session, duty: float, seconds: float, dt: float = 0.01) -> list[tuple[float, float]]:
-    link, out, last = session.link, [], None
-    for _ in range(int(round(seconds / dt))):
-        link.send_command(mav.RIG_CMD_SET_DUTY, int(round(duty * 65535)))
-        session.advance(dt)
-        tel = link.telemetry
-        if tel.edge_count != last and tel.edge_period_ticks:
-            out.append((tel.last_edge_ticks / 2e6, tach_speed(tel.edge_period_ticks, 1)))
-        last = tel.edge_count
-    return out
+class NoEdgeWhileDriven(Check):
+    """Identify's tach-loss check: no model to predict with, so a plain time bound."""
+    key = "(identify)"
+
+    def __init__(self, seconds: float = 2.0, duty: float = 0.2):
+        self.seconds, self.duty = seconds, duty
+
+    def arm(self, tel, arm_seq):
+        self.edges, self.quiet = tel.edge_count, 0.0
+
+    def check(self, f):
+        tel = f.tel
+        if tel.edge_count != self.edges:
+            self.edges, self.quiet = tel.edge_count, 0.0
+            return None
+        self.quiet = self.quiet + f.dt if tel.duty / 65535 >= self.duty else 0.0
+        if self.quiet >= self.seconds:
+            return (f"tach lost: no tach edge for {self.quiet:.1f} s at duty {tel.duty / 65535:.2f}; "
+                    "is the tach plugged in?")
+        return None
 
 
-def identify(session, markers: int = 1) -> tuple[MotorModel, dict]:
-    link = session.link
-    for _ in range(300):
-        if link.telemetry is not None:
-            break
-        session.advance(0.01)
-    seq = link.send_command(mav.RIG_CMD_ARM)
-    session.advance(0.05)
-    if link.acks.get(seq) != mav.RIG_RESULT_OK:
-        raise RuntimeError("the rig refused to arm")
+class IdentifyLoop(ControlLoop):
+    """The control loop's life cycle and safety chain, with duties set directly."""
+
+    def _new_chain(self) -> SafetyChain:
+        standard = self.s.safety_chain().checks
+        keep = [c for c in standard if type(c).__name__ not in ("TachLoss", "RejectedEdges")]
+        return SafetyChain(keep + [NoEdgeWhileDriven()])
+
+    def hold_duty(self, duty: float, seconds: float) -> list[tuple[float, float]]:
+        """Drive `duty` open loop for `seconds`; the (t, speed) of each new edge."""
+        out, markers = [], self.s.estimator.markers
+        for _ in range(int(round(seconds / self.s.tick_s))):
+            edges = self.link.telemetry.edge_count
+            self.drive(duty)
+            tel = self.link.telemetry
+            if tel.edge_count != edges and tel.edge_period_ticks:
+                out.append((tel.last_edge_ticks / 2e6, tach_speed(tel.edge_period_ticks, markers)))
+        return out
+
+
+def identify(session, settings: LoopSettings) -> tuple[MotorModel, dict]:
+    loop = IdentifyLoop(session, settings)
+    limit = settings.max_speed_rad_s
+    loop.start()
     try:
-        steady = []
+        steady: list[tuple[float, float]] = []
         for duty in STAIRS:
-            edges = _hold(session, duty, 4.0)
+            if len(steady) >= 2:
+                a, b = np.polyfit([w for _, w in steady], [d for d, _ in steady], 1)
+                if a > 0 and (duty - b) / a > HEADROOM * limit:
+                    break                        # the next stair would come too near the limit
+            edges = loop.hold_duty(duty, STAIR_S)
             late = [w for t, w in edges if t >= edges[-1][0] - 1.5] if edges else []
             if late:
-                steady.append((duty, float(np.mean(late)) / markers))
+                steady.append((duty, float(np.mean(late))))
+        if len(steady) < 3:
+            raise RunAborted(f"only {len(steady)} duty stairs ran below {HEADROOM:.0%} of "
+                             f"control.max_speed_rad_s {limit:g}; 3 are needed for the fit")
         d = np.array([s[0] for s in steady])
         w = np.array([s[1] for s in steady])
         a, b = np.polyfit(w, d, 1)                       # duty = a w + b
-        _hold(session, 0.35, 4.0)
-        w_lo = (0.35 - b) / a
-        t0 = link.telemetry.time_us / 1e6             # the step starts now
-        edges = _hold(session, 0.75, 3.0)
-        w_hi = (0.75 - b) / a
-        tau = _fit_tau(edges, t0, w_lo, w_hi)
+        lo, hi = steady[0][0], steady[-1][0]              # a step within the stairs that ran
+        loop.hold_duty(lo, STAIR_S)
+        w_lo = (lo - b) / a
+        t0 = loop.link.telemetry.time_us / 1e6            # the step starts now
+        edges = loop.hold_duty(hi, STEP_S)
+        w_hi = (hi - b) / a
+        tau = _fit_tau(edges, t0, w_lo, w_hi, settings.estimator.markers)
     finally:
-        link.send_command(mav.RIG_CMD_DISARM)
-        session.advance(0.05)
-    model = MotorModel(a_duty_per_rad_s=float(a), b_duty=float(max(b, 0.0)), tau_s=float(tau))
-    return model, {"stairs": [{"duty": float(x), "omega_rad_s": float(y)} for x, y in steady]}
+        if loop.armed:
+            loop.stop("identify done")
+    if a <= 0:
+        raise RunAborted(f"the staircase gave no rising speed (slope {a:.4g} duty per rad/s)")
+    model = MotorModel(a_duty_per_rad_s=float(a), b_duty=float(min(max(b, 0.0), 0.99)), tau_s=float(tau))
+    return model, {"stairs": [{"duty": float(x), "omega_rad_s": float(y)} for x, y in steady],
+                   "step": {"from_duty": lo, "to_duty": hi}}
 
 
-def _fit_tau(edges, t0: float, w_lo: float, w_hi: float) -> float:
+def _fit_tau(edges, t0: float, w_lo: float, w_hi: float, markers: int = 1) -> float:
     """Least-squares time constant of w(t) = w_hi + (w_lo - w_hi) exp(-(t - t0)/tau),
     each edge's speed matched to the mean of w over its period [t - P, t]."""
     edges = [e for e in edges if e[0] > t0]
@@ -69,7 +112,7 @@ def _fit_tau(edges, t0: float, w_lo: float, w_hi: float) -> float:
         return 0.2
     t = np.array([e[0] for e in edges]) - t0
     w = np.array([e[1] for e in edges])
-    a, b = t - 2 * np.pi / w, t                      # each period, relative to the step
+    a, b = t - 2 * np.pi / markers / w, t            # each period, relative to the step
     best, best_err = 0.2, float("inf")
     for tau in np.geomspace(0.01, 5.0, 600):
         a0 = np.maximum(a, 0.0)                      # the part before the step runs at w_lo

@@ -9,12 +9,38 @@ from __future__ import annotations
 
 import time
 
+from typing import Protocol
+
 from rigd.config import LinkConfig
-from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
+from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
 from rigd.link.link import RigLink
 from rigd.schedule.model import Schedule
 
-__all__ = ["SimSession", "PortSession", "run_schedule", "RunAborted"]
+__all__ = ["Session", "SimSession", "PortSession", "run_schedule", "RunAborted"]
+
+
+class Session(Protocol):
+    """What the control loop drives: a rig on some clock.
+
+    `link`         the RigLink; telemetry, acks and parameter replies land in it.
+    `advance(dt)`  let dt seconds of the session's clock pass. Lockstep: the device runs
+                   exactly dt of its own time, then its bytes are fed to the link. Real
+                   time: returns dt after the previous advance (sleep, then spin), never in
+                   a burst to catch up after being late; the link's reader thread feeds it.
+    `clock()`      the session's clock, s: device time in lockstep, monotonic wall time
+                   otherwise; deadlines (confirmations, parameter replies) use it.
+    `due()`        True when the next tick is already due (real time only): zero-time work
+                   such as a run of marks ticks then, so the MCU's watchdog is fed.
+    `true_speed()` the plant's speed when simulated, else None.
+    `close()`      release the device or port.
+    """
+    link: RigLink
+
+    def advance(self, dt: float) -> None: ...
+    def clock(self) -> float: ...
+    def due(self) -> bool: ...
+    def true_speed(self) -> float | None: ...
+    def close(self) -> None: ...
 
 
 class SimSession:
@@ -35,6 +61,12 @@ class SimSession:
             if ahead > 0:
                 time.sleep(ahead)
 
+    def clock(self) -> float:
+        return self.device.time_s
+
+    def due(self) -> bool:
+        return False                       # its clock only moves when the loop moves it
+
     def true_speed(self) -> float | None:
         return self.device.plant.omega_rad_s
 
@@ -48,10 +80,12 @@ class PortSession:
     def __init__(self, port: str, cfg: LinkConfig | None = None):
         self.link = RigLink(cfg or LinkConfig(port=port)).open()
         self._next = time.perf_counter()
+        self._dt = 0.01
 
     SPIN_S = 0.0008                        # sleep to this short of the tick, then spin
 
     def advance(self, dt: float) -> None:
+        self._dt = dt
         self._next += dt
         delay = self._next - time.perf_counter()
         if delay <= 0:
@@ -63,6 +97,12 @@ class PortSession:
         while time.perf_counter() < self._next:
             pass
 
+    def clock(self) -> float:
+        return time.perf_counter()
+
+    def due(self) -> bool:
+        return time.perf_counter() >= self._next + self._dt
+
     def true_speed(self) -> float | None:
         return None
 
@@ -71,15 +111,18 @@ class PortSession:
 
 
 def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: ControlLoop | None = None) -> dict:
+    """Arm, run every segment, stop. A RunAborted or Preempted carries the segments that
+    finished in `.segments`; the motor is stopped (confirmed) however it ends."""
     settings.max_speed_rad_s = min(settings.max_speed_rad_s, schedule.max_speed_rad_s)
     loop = loop or ControlLoop(session, settings)
-    loop.start()
     segments, ended = [], "completed"
     try:
+        loop.start()
         for index, (path, seg) in enumerate(schedule.primitives()):
             segments.append(loop.run_segment(index, path, seg))
-    except RunAborted as exc:
+    except (RunAborted, Preempted) as exc:
         ended = str(exc)
+        exc.segments = segments
         raise
     finally:
         if loop.armed:

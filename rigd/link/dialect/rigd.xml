@@ -50,7 +50,7 @@
       <entry value="3" name="RIG_PARAM_MAX_DUTY"><description>Duty clamp, 0..65535 (default 65535).</description></entry>
       <entry value="4" name="RIG_PARAM_PWM_HZ"><description>PWM frequency, Hz: 62500, 7812, 1953, 976 or 488 (default 62500).</description></entry>
       <entry value="5" name="RIG_PARAM_MARKERS_PER_REV"><description>Tach markers per revolution, informational for the host (default 1).</description></entry>
-      <entry value="6" name="RIG_PARAM_OVERSPEED_US"><description>Overspeed trip: edge period below this while armed, us (default 10000; 0 = off).</description></entry>
+      <entry value="6" name="RIG_PARAM_OVERSPEED_US"><description>Overspeed trip: edge period below this while armed, us (default 10000; 0 = off; up to 2000000). rigd pushes 1.1 x its max speed at every arm.</description></entry>
       <entry value="7" name="RIG_PARAM_STACK_FREE"><description>Read-only: bytes of stack never touched since reset (high-water mark).</description></entry>
     </enum>
   </enums>
