@@ -1,7 +1,6 @@
 """One conformance suite, run unchanged against the virtual rig and against the real
 firmware in simavr: where they differ, one of them is wrong. Through the pty, with the
 PC-side link rigd uses (rigd.link.RigLink), in real time."""
-import re
 import runpy
 import sys
 import threading
@@ -9,7 +8,7 @@ import time
 
 import pytest
 
-from fil_support import ROOT, ServedDevice, build_firmware_and_harness
+from fil_support import ServedDevice, build_firmware_and_harness
 from rigd.config import LinkConfig
 from rigd.link import rigd_mavlink as mav
 from rigd.link.link import FirmwareMismatch, RigLink
@@ -19,30 +18,6 @@ from sim.plant import MotorPlant, steady_speed
 
 BACKENDS = ["virtual", "fil"]
 R = mav
-
-
-def _fil_has_issue10() -> str | None:
-    """Why the FIL cannot run the issue-10 state machine yet (None: it can)."""
-    from sim.fil.harness import FirmwareInTheLoop
-    cfg = (ROOT / "firmware" / "src" / "rig_config.h").read_text()
-    minor = re.search(r"#define RIG_FW_MINOR (\d+)", cfg)
-    missing = [m for m in ("set_estop_input", "reset") if not hasattr(FirmwareInTheLoop, m)]
-    if minor is None or int(minor.group(1)) < 2:
-        return "fil: firmware 0.2 (issue-10 state machine) not in firmware/ yet"
-    if missing:
-        return f"fil: FirmwareInTheLoop lacks {', '.join(missing)}() (issue 10) yet"
-    return None
-
-
-def needs_issue10(backend):
-    """The new semantics: run on the FIL only once the firmware and harness have them."""
-    if backend == "fil" and (why := _fil_has_issue10()):
-        pytest.skip(why)
-
-
-@pytest.fixture(scope="module")
-def built():
-    build_firmware_and_harness()
 
 
 def make_device(backend, faults: Faults, **virtual_kw):
@@ -118,7 +93,6 @@ def wait_mcu(link, seconds):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_telemetry_rate_within_2_percent(serve, tmp_path, backend):
-    needs_issue10(backend)
     link = open_link(serve(backend), tmp_path)
     try:
         time.sleep(2.0)
@@ -155,7 +129,6 @@ def test_commands_are_acknowledged_and_drive_the_motor(serve, tmp_path, backend)
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_watchdog_stops_a_silent_pc_and_latches(serve, tmp_path, backend):
-    needs_issue10(backend)
     link = open_link(serve(backend), tmp_path)
     try:
         link.command(mav.RIG_CMD_ARM)
@@ -169,7 +142,6 @@ def test_watchdog_stops_a_silent_pc_and_latches(serve, tmp_path, backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_set_duty_is_refused_during_and_after_the_failsafe_ramp_until_arm(serve, tmp_path, backend):
-    needs_issue10(backend)
     tel = []
     link = open_link(serve(backend), tmp_path, on_telemetry=tel.append)
     try:
@@ -206,7 +178,6 @@ def test_set_duty_is_refused_during_and_after_the_failsafe_ramp_until_arm(serve,
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_direction_flip_at_speed_is_refused(serve, tmp_path, backend):
-    needs_issue10(backend)
     tel = []
     link = open_link(serve(backend), tmp_path, on_telemetry=tel.append)
     try:
@@ -229,7 +200,6 @@ def test_direction_flip_at_speed_is_refused(serve, tmp_path, backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_estop_input_latches_and_clear_is_refused_while_open(serve, tmp_path, backend):
-    needs_issue10(backend)
     tel = []
     link = open_link(serve(backend, ["estop=2.0:0.5"]), tmp_path, on_telemetry=tel.append)
     try:
@@ -264,7 +234,6 @@ def test_estop_input_latches_and_clear_is_refused_while_open(serve, tmp_path, ba
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_mcu_reset_sets_time_back_and_reports_an_external_reset(serve, tmp_path, backend):
-    needs_issue10(backend)
     tel = []
     link = open_link(serve(backend, ["reset=2.0"]), tmp_path, on_telemetry=tel.append)
     try:
@@ -294,7 +263,6 @@ def test_30_s_of_commands_with_repeated_watchdog_expiries_never_reset_the_mcu(se
     """The issue-10 failure: a SET_DUTY in the ramp restarted the motor, the ramp went stale
     and the next expiry's catch-up loop tripped the hardware watchdog. 30 s of MCU time at
     5x real time: expiries, commands during and after the ramp, long FAILSAFE holds, re-arms."""
-    needs_issue10(backend)
     tel = []
     link = open_link(serve(backend, speed=5.0), tmp_path, on_telemetry=tel.append, ack_timeout_s=0.2)
     try:
@@ -322,7 +290,8 @@ def test_30_s_of_commands_with_repeated_watchdog_expiries_never_reset_the_mcu(se
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_one_percent_garbage_leaves_telemetry_flowing_and_every_loss_counted(serve, tmp_path, backend):
-    link = open_link(serve(backend, ["garbage=0.01"]), tmp_path, heartbeat_timeout_s=6)
+    # a command and its ack cross ~40 bytes: ~1 in 3 tries is garbled, so allow 8 tries
+    link = open_link(serve(backend, ["garbage=0.01"]), tmp_path, heartbeat_timeout_s=6, retries=8)
     try:
         first = link.telemetry.time_us
         frames0, gaps0 = link.stats.frames, link.stats.seq_gaps
