@@ -20,6 +20,11 @@ BACKENDS = ["virtual", "fil"]
 R = mav
 
 
+@pytest.fixture(scope="module")
+def built():
+    build_firmware_and_harness()
+
+
 def make_device(backend, faults: Faults, **virtual_kw):
     if backend == "fil":
         from sim.fil.harness import FirmwareInTheLoop
