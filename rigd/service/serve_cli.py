@@ -18,12 +18,12 @@ def _connect(args):
     tcp = getattr(args, "tcp", None)
     path = Path(args.socket) if getattr(args, "socket", None) else default_socket()
     try:
-        token = _client_token(args) if tcp else None
+        token = _client_token(args) if tcp is not None else None
         return Client(path, tcp=tcp, token=token)
     except SocketSecurityError as exc:
         raise ConfigError(str(exc)) from None
     except OSError as exc:
-        where = f"127.0.0.1:{tcp}" if tcp else str(path)
+        where = f"127.0.0.1:{tcp}" if tcp is not None else str(path)
         raise ConfigError(f"{where}: no rigd daemon there ({exc.strerror or exc}); start `rigd serve`, "
                           "or give --sim or --port PATH to run in this process") from None
 
@@ -131,7 +131,7 @@ def cmd_serve(args) -> int:
         args.speedup = "1"           # a daemon waits for people: real time unless told otherwise
     try:
         sock_path = prepare_socket_path(Path(args.socket) if args.socket else None)
-        token = _server_token(args, sock_path.parent) if args.tcp else None
+        token = _server_token(args, sock_path.parent) if args.tcp is not None else None
     except SocketSecurityError as exc:
         raise ConfigError(str(exc)) from None
     model = _model(args)
@@ -159,7 +159,7 @@ def cmd_serve(args) -> int:
     servers = []
     try:
         servers.append(UnixControlServer(sock_path, service))
-        if args.tcp:
+        if args.tcp is not None:
             servers.append(TcpControlServer(args.tcp, service, token[0]))
     except (RuntimeError, OSError) as exc:
         for s in servers:
@@ -168,7 +168,7 @@ def cmd_serve(args) -> int:
         if recorded:
             recorded.close(f"could not listen: {exc}")
         raise ConfigError(str(exc)) from None
-    if args.tcp:
+    if args.tcp is not None:
         print(f"rigd serve: tcp 127.0.0.1:{args.tcp}, token from {token[1]}", file=sys.stderr, flush=True)
     for s in servers:
         threading.Thread(target=s.serve_forever, daemon=True).start()
