@@ -109,3 +109,69 @@ class RigPort:
 
     def close(self):
         self.port.close()
+
+
+class DirectRig:
+    """The real ELF driven in lockstep from the test: no pty, no wall clock, simulated time
+    advances only in step() (1 ms slices), as fast as simavr runs. For tests that need MCU
+    time measured exactly (latencies) or a lot of it (30 s soaks)."""
+
+    def __init__(self, plant=None):
+        from sim.fil.harness import FirmwareInTheLoop
+        self.plant = plant or ScriptedPlant()
+        self.fil = FirmwareInTheLoop(self.plant)
+        self.mav = mav.MAVLink(None, srcSystem=255, srcComponent=0)
+        self.mav.robust_parsing = True
+        self.seq = 0
+        self.received: list = []
+        self.telemetry: list = []
+
+    def close(self):
+        self.fil.close()
+
+    def step(self, seconds: float = 1e-3) -> list:
+        got = []
+        for _ in range(max(1, int(round(seconds / 1e-3)))):
+            self.fil.step(1e-3)
+            data = self.fil.read()
+            if data:
+                got += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+        self.received += got
+        self.telemetry += [m for m in got if m.get_type() == "RIG_TELEMETRY"]
+        return got
+
+    @property
+    def tel(self):
+        return self.telemetry[-1]
+
+    def send(self, msg) -> None:
+        self.fil.write(msg.pack(self.mav))
+
+    def command(self, cmd: int, duty: int = 0, direction: int = 0, timeout: float = 0.05) -> int:
+        """Send a RIG_COMMAND and step until its ack: the result."""
+        self.seq = (self.seq + 1) & 0xFFFF
+        seq = self.seq
+        self.send(self.mav.rig_command_encode(duty, seq, cmd, direction))
+        for _ in range(int(timeout / 1e-3)):
+            for m in self.step():
+                if m.get_type() == "RIG_ACK" and m.seq == seq:
+                    return m.result
+        raise AssertionError(f"no ack to command {cmd} within {timeout} s of MCU time")
+
+    def param(self, p: int, value: int | None = None, timeout: float = 0.05):
+        """Set (or with value None, get) a parameter: (value in force, result)."""
+        self.send(self.mav.rig_param_get_encode(p) if value is None else
+                  self.mav.rig_param_set_encode(value, p))
+        for _ in range(int(timeout / 1e-3)):
+            for m in self.step():
+                if m.get_type() == "RIG_PARAM_VALUE" and m.param == p:
+                    return m.value, m.result
+        raise AssertionError(f"no RIG_PARAM_VALUE for {p} within {timeout} s of MCU time")
+
+    def until(self, pred, timeout: float, what: str):
+        """Step until pred(last telemetry); that telemetry."""
+        for _ in range(int(timeout / 1e-3)):
+            self.step()
+            if self.telemetry and pred(self.tel):
+                return self.tel
+        raise AssertionError(f"{what}: not within {timeout} s of MCU time")

@@ -93,6 +93,10 @@ static void put_estop_level(fil_t *f) {
   avr_ioport_external_t ext = { .name = 'D', .mask = 1u << 4, .value = (unsigned)f->estop_level << 4 };
   avr_ioctl(f->avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('D'), &ext);
   avr_raise_irq(f->estop_pin, f->estop_level);
+  /* the raise is filtered when the IRQ already holds that value (e.g. after avr_reset
+   * cleared PIND under it): put the level in PIND (0x29 on the ATmega328P) as well */
+  uint8_t *pind = &f->avr->data[0x29];
+  *pind = (uint8_t)((*pind & ~(1u << 4)) | ((unsigned)f->estop_level << 4));
 }
 
 static void drive_inputs(fil_t *f) {

@@ -116,6 +116,12 @@ class FirmwareInTheLoop:
             self._lib.fil_reset(self._fil)
             self.resets += 1
 
+    def run_cycles(self, n: int) -> None:
+        """Run the MCU alone for n cycles, inside a slice (for input timing finer than the
+        1 ms slices: the plant and the PWM accounting catch up at the next slice)."""
+        with self._lock:
+            self._lib.fil_run_until(self._fil, self._lib.fil_cycle(self._fil) + n)
+
     def cycle(self) -> int:
         """The MCU's cycle counter (16 MHz; it does not go back at a reset)."""
         return self._lib.fil_cycle(self._fil)
