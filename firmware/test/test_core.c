@@ -411,6 +411,15 @@ static void test_overspeed_trips_to_failsafe_at_once(void) {
   core_on_edge(&core, MS(261)); core_on_edge(&core, MS(262));
   poll(MS(262));
   CHECK(out_duty == 0 && !out_en && (core.faults & RIG_FAULT_OVERSPEED) && core.state == RIG_STATE_FAILSAFE);
+  /* a long limit (one marker at a few rad/s): 32-bit, up to 2 s */
+  fresh();
+  param_set(RIG_PARAM_OVERSPEED_US, 2000001, 0);
+  CHECK(core.overspeed_us == DEF_OVERSPEED_US);
+  param_set(RIG_PARAM_OVERSPEED_US, 2000000, 0);
+  command(RIG_CMD_ARM, 0, 0);
+  core_on_edge(&core, MS(10)); core_on_edge(&core, MS(1510));     /* 1.5 s < 2 s */
+  poll(MS(1510));
+  CHECK(core.overspeed_us == 2000000 && (core.faults & RIG_FAULT_OVERSPEED) && core.state == RIG_STATE_FAILSAFE);
   /* overspeed off (0) */
   fresh();
   param_set(RIG_PARAM_OVERSPEED_US, 0, 0);
