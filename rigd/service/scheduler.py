@@ -227,9 +227,12 @@ class RigService:
         state = health.get("rig_state", enum_name("RIG_STATE", tel.state) if tel else None)
         if isinstance(state, int):
             state = enum_name("RIG_STATE", state)
+        elif isinstance(state, str):
+            state = state.lower()
         faults = health.get("faults", fault_names(tel.faults) if tel else [])
         if isinstance(faults, int):
             faults = fault_names(faults)
+        faults = [str(f).lower() for f in faults or []]
         connected = health.get("connected", self._connected)
         tripped = self.last_trip or health.get("tripped")
         current = self.current
@@ -466,6 +469,11 @@ class RigService:
     def _trip(self, cause: str) -> None:
         first = cause != self.last_trip
         self.last_trip = cause
+        if cause.startswith("link lost") and self._connected:
+            self._connected = False                 # "link back" once frames flow again
+            self._frames, self._last_rx = self.loop.link.stats.frames, time.monotonic()
+            self.link_losses += 1
+            self.link_lost_at = time.time()
         self.hold_speed = 0.0
         self._stop_motor(f"trip: {cause}")
         if first:
