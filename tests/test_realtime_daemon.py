@@ -190,6 +190,7 @@ def test_kill_9_mid_job_the_firmware_stops_the_motor_and_the_next_start_recovers
     frames = [f for f in _pty_backlog(bench.pty) if f[0] > t_dead]
     assert frames and frames[0][1] > 0                           # it was driven when the daemon died
     stopped = next(t for t, duty, _ in frames if duty == 0)
+    print(f"duty 0 after {(stopped - t_dead) / 1e3:.0f} ms of MCU time")
     assert (stopped - t_dead) / 1e3 <= 350                        # the firmware's own command watchdog
     assert json.loads((folder / "run.json").read_text())["status"] == "running"
     speeds = []
