@@ -176,6 +176,10 @@ class ControlConfig(Strict):
     tach_loss_pitches: float = Field(2.5, ge=1.2, le=20, description="trip when the motor model says "
                                      "the arm turned this many marker pitches with no edge (the first "
                                      "edge after arming is due within 1.5)")
+    verify_slew_rad_s2: float = Field(5.0, gt=0, description="setpoint acceleration limit until "
+                                      "the tach has confirmed the motor model (verify_edges accepted)")
+    verify_edges: int = Field(3, ge=0, le=100, description="accepted edges after arming before the "
+                              "full slew_rad_s2 is allowed")
     max_rejected_edges: int = Field(5, ge=1, le=100, description="trip 'tach disagrees with the motor "
                                     "model' after this many edges in a row fail the outlier gate")
     link_loss_s: float = Field(0.5, gt=0, le=5, description="trip after this long without telemetry")

@@ -154,8 +154,8 @@ def test_run_json_contract(tmp_path):
                 "overshoot_frac"} <= set(s)
 
 
-@pytest.mark.parametrize("fault,cause", [("tach-dropout=6:5", "tach lost while driven"),
-                                         ("stall=6:5", "tach lost while driven")])
+@pytest.mark.parametrize("fault,cause", [("tach-dropout=6:5", "tach lost: no tach edge for"),
+                                         ("stall=6:5", "tach lost: no tach edge for")])
 def test_tach_loss_while_driven_stops_the_motor(tmp_path, fault, cause):
     with pytest.raises(RunAborted, match=cause):
         run(tmp_path, faults=[fault])
@@ -176,7 +176,7 @@ def test_lost_link_stops_the_run_and_the_firmware_watchdog_stops_the_motor(tmp_p
     with pytest.raises(RunAborted, match="link lost"):
         run_schedule(load_schedule(schedule_file(tmp_path, STEP)), session, LoopSettings(model=MODEL))
     device.step(0.5)                               # the PC is silent: the rig's own watchdog
-    assert device.state == mav.RIG_STATE_DISARMED and device.duty == 0
+    assert device.state == mav.RIG_STATE_FAILSAFE and device.duty == 0
     assert device.faults_bits & mav.RIG_FAULT_FAILSAFE
 
 
@@ -242,11 +242,11 @@ def test_estimator_rejects_outliers_and_bounds_speed_when_edges_stop():
 
 def test_identify_recovers_the_motor(tmp_path):
     device, _ = make_device(False)
-    model, report = identify(SimSession(device))
+    model, report = identify(SimSession(device), LoopSettings(model=MODEL))
     assert model.a_duty_per_rad_s == pytest.approx(MODEL.a_duty_per_rad_s, rel=0.03)
     assert model.b_duty == pytest.approx(MODEL.b_duty, rel=0.10)     # includes the tether's load
     assert model.tau_s == pytest.approx(MODEL.tau_s, rel=0.10)
-    assert len(report["stairs"]) == 7
+    assert len(report["stairs"]) == 7 and report["stairs"][-1]["duty"] == 0.85
 
 
 def test_python_client_in_virtual_time():
@@ -273,15 +273,30 @@ def test_control_settings_are_validated_before_anything_moves(tmp_path):
     assert r.returncode == 2 and "rig.toml: control.gain: unknown key" in r.stderr
 
 
-def test_overspeed_trips_and_stops_the_motor():
+def test_overspeed_trips_on_the_raw_edge_period_and_stops_the_motor():
     device, _ = make_device(False)
     loop = ControlLoop(SimSession(device), LoopSettings(model=MODEL, max_speed_rad_s=10.0))
     loop.start()
-    with pytest.raises(RunAborted, match="overspeed"):
+    with pytest.raises(RunAborted, match="overspeed") as trip:
         for _ in range(1000):
-            loop.tick(12.0)                      # asked past the limit: the loop trips at 11
-    assert device.duty == 0 and device.state == mav.RIG_STATE_DISARMED
+            loop.drive(MODEL.steady_duty(13.0))  # open loop, towards 1.3 x the limit
+    # accelerating, one revolution's average passes 1.05 x (host) and 1.10 x (the MCU's own
+    # trip, pushed at arm) between two edges; the MCU acts first, in its capture ISR
+    assert "raw edge period" in str(trip.value) or "rig's own overspeed" in str(trip.value)
+    assert device.duty == 0 and device.state in (mav.RIG_STATE_DISARMED, mav.RIG_STATE_FAILSAFE)
+    assert device.plant.omega_rad_s < 12.0       # 11.52 measured: one marker averages a revolution
     assert any("overspeed" in text for _, text in loop.events)
+
+
+def test_setpoint_outside_the_limit_trips_before_it_is_commanded():
+    device, _ = make_device(False)
+    loop = ControlLoop(SimSession(device), LoopSettings(model=MODEL, max_speed_rad_s=10.0))
+    loop.start()
+    for bad in (12.0, float("nan")):
+        with pytest.raises(RunAborted, match="outside 0..10"):
+            loop.tick(bad)
+        assert device.duty == 0
+        loop.start()
 
 
 def test_twin_feedforward_adds_the_predicted_load():

@@ -40,6 +40,7 @@ class SpeedEstimator:
         self.edges_seen = 0
         self.rejected = 0
         self.rejected_in_row = 0          # consecutive outliers: the safety chain caps it
+        self.fast_in_row = 0              # of those, consecutive ones faster than the model
         self._history: deque = deque(maxlen=400)   # (t, observer angle)
         self._last_edge_count: int | None = None
         self._last_edge_t: float | None = None
@@ -108,6 +109,7 @@ class SpeedEstimator:
         if self.measured > 0 and abs(meas - model_mean) > self.s.outlier_frac * max(model_mean, 1e-6):
             self.rejected += 1
             self.rejected_in_row += 1
+            self.fast_in_row = self.fast_in_row + 1 if meas > model_mean else 0
             self._marker = (self._marker + 1) % self.s.markers
             return False
         if self.s.markers > 1 and model_mean > 0:
@@ -121,5 +123,5 @@ class SpeedEstimator:
         self.disturbance -= self.s.disturbance_gain * err * self.m.a_duty_per_rad_s
         self.measured = meas
         self.edges_seen += 1
-        self.rejected_in_row = 0
+        self.rejected_in_row = self.fast_in_row = 0
         return True

@@ -64,6 +64,8 @@ class LoopSettings:
     max_rejected_edges: int = _default("max_rejected_edges")
     link_loss_s: float = _default("link_loss_s")      # no new telemetry for this long
     twin_feedforward: bool = _default("twin_feedforward")
+    verify_slew_rad_s2: float = _default("verify_slew_rad_s2")
+    verify_edges: int = _default("verify_edges")
     watchdog_ms: int = _LINK["watchdog_ms"].default
     confirm_timeout_s: float = _LINK["confirm_timeout_s"].default
 
@@ -73,7 +75,8 @@ class LoopSettings:
         link = link or LinkConfig()
         return cls(model=model, tick_s=cfg.tick_s, settle_band=cfg.settle_band,
                    max_speed_rad_s=cfg.max_speed_rad_s, tach_loss_pitches=cfg.tach_loss_pitches,
-                   max_rejected_edges=cfg.max_rejected_edges,
+                   max_rejected_edges=cfg.max_rejected_edges, verify_slew_rad_s2=cfg.verify_slew_rad_s2,
+                   verify_edges=cfg.verify_edges,
                    link_loss_s=cfg.link_loss_s, twin_feedforward=cfg.twin_feedforward,
                    watchdog_ms=link.watchdog_ms, confirm_timeout_s=link.confirm_timeout_s,
                    estimator=EstimatorSettings(markers=cfg.markers, observer_gain=cfg.observer_gain,
@@ -127,6 +130,7 @@ class ControlLoop:
         self._stop_pending = False        # a stop the rig has not confirmed: retried while idle
         self._idle_ticks = 0
         self.preempt = None               # set (from any thread) to a reason: the segment ends
+        self.escalate = False             # set (from a signal handler): a stop becomes an e-stop
         self.load_torque = None           # callable -> predicted load, N m (the lockstep twin)
         if settings.twin_feedforward and settings.model.duty_per_nm is None:
             raise ValueError("control.twin_feedforward needs the motor model's duty_per_nm")
@@ -197,7 +201,8 @@ class ControlLoop:
         self.event("armed")
 
     def stop(self, cause: str = "stopped") -> Confirmation:
-        """Command the motor off and disarm, confirmed by the rig (always safe to call)."""
+        """Command the motor off and disarm, confirmed by the rig (always safe to call).
+        If `escalate` is set meanwhile (a second Ctrl-C), it becomes an e-stop."""
         conf, _ = self._confirmed(mav.RIG_CMD_DISARM, "stop",
                                   lambda t: t.state != mav.RIG_STATE_ARMED and t.duty == 0)
         self.armed = False
@@ -229,6 +234,8 @@ class ControlLoop:
             except LinkError:
                 pass
             self.session.advance(_CONFIRM_STEP_S)
+            if self.escalate and command == mav.RIG_CMD_DISARM:
+                return self._confirmed(mav.RIG_CMD_ESTOP, "e-stop", lambda t: t.state == mav.RIG_STATE_ESTOP)
             ms = (self.session.clock() - t0) * 1e3
             for seq in seqs:
                 result = self.link.acks.get(seq)
@@ -296,7 +303,7 @@ class ControlLoop:
             self.edges.append((self.est.t, self.est.measured))
             self._duty_at_edge = self.reg.duty
         cause = self.safety.check(TickFacts(tel, fresh, self.s.tick_s, self.est.rejected_in_row,
-                                            self.est.omega))
+                                            self.est.fast_in_row, self.est.omega))
         if cause:
             self._trip(cause)
 
@@ -324,10 +331,14 @@ class ControlLoop:
         if self.s.twin_feedforward and self.load_torque is not None:
             torque = self.load_torque()
             load_ff = (torque or 0.0) * self.s.model.duty_per_nm
-        duty = self.reg.step(sp, self.est.omega, self.est.disturbance + load_ff, dt)
-        if self.safety.tach_overdue:
-            # edges overdue: the estimate is falling for want of them, not the speed; hold the
-            # duty where it was (the tach-loss trip follows unless an edge comes)
+        # until the tach has confirmed the model, speed up gently: with one marker a wrong
+        # model shows only at the second edge, and by then a brisk start is far too fast
+        slew = self.s.verify_slew_rad_s2 if self.est.edges_seen < self.s.verify_edges else None
+        duty = self.reg.step(sp, self.est.omega, self.est.disturbance + load_ff, dt, slew)
+        if self.safety.tach_overdue or self.est.rejected_in_row:
+            # edges overdue (the estimate falls for want of them, not the speed) or refused
+            # (tach and model disagree): hold the duty where it was until they agree again;
+            # the tach-loss or rejected-edge trip follows otherwise
             if self._frozen_duty is None:
                 self._frozen_duty = min(self._last_duty, self._duty_at_edge if self.edges else self._last_duty)
             duty = self.reg.duty = min(duty, self._frozen_duty)

@@ -35,10 +35,12 @@ class Regulator:
                             min(self.s.integral_limit, duty_now - self.m.steady_duty(omega_now)))
         self.duty = duty_now
 
-    def step(self, setpoint: float, omega: float, disturbance: float, dt: float) -> float:
+    def step(self, setpoint: float, omega: float, disturbance: float, dt: float,
+             slew_rad_s2: float | None = None) -> float:
         s = self.s
+        slew = s.slew_rad_s2 if slew_rad_s2 is None else slew_rad_s2
         gap = setpoint - self.reference
-        move = max(-s.slew_rad_s2 * dt, min(s.slew_rad_s2 * dt, gap))
+        move = max(-slew * dt, min(slew * dt, gap))
         self.reference += move
         self.alpha_ref = move / dt if dt > 0 else 0.0
         error = self.reference - omega

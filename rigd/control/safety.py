@@ -63,6 +63,7 @@ class TickFacts:
     fresh: bool                 # a frame arrived since the last tick
     dt: float                   # length of the tick just gone, s (host clock in real time)
     rejected_in_row: int        # edges in a row the estimator's outlier gate refused
+    fast_in_row: int            # of those, in a row, faster than the model said
     model_speed: float          # the estimator's observer speed, rad/s (for messages)
 
 
@@ -123,7 +124,9 @@ class McuReset(Check):
 
 
 class Overspeed(Check):
-    """The raw speed of the last edge interval, marker pitch over period, above the limit."""
+    """The raw speed of the last edge interval, marker pitch over period, above the limit.
+    (Not extrapolated to the edge: after a duty step the acceleration decays within the
+    interval and the extrapolation tripped identify's legitimate stairs.)"""
     key = "control.max_speed_rad_s"
 
     def __init__(self, max_speed_rad_s: float, markers: int):
@@ -195,16 +198,19 @@ class TachLoss(Check):
 
 class RejectedEdges(Check):
     """The estimator's outlier gate refused edge after edge: the tach and the motor model
-    disagree, and coasting on the model would be blind."""
+    disagree, and coasting on the model would be blind. Two in a row faster than the model
+    trip at once: that is the direction a wrong model runs away in."""
     key = "control.max_rejected_edges"
+    FAST = 2
 
     def __init__(self, limit: int, markers: int):
         self.limit, self.pitch = limit, 2 * math.pi / markers
 
     def check(self, f):
-        if f.rejected_in_row >= self.limit:
+        if f.rejected_in_row >= self.limit or f.fast_in_row >= self.FAST:
             raw = self.pitch / (f.tel.edge_period_ticks / TICKS_PER_S) if f.tel.edge_period_ticks else 0.0
-            return (f"tach disagrees with the motor model: {f.rejected_in_row} edges in a row rejected "
+            which = "faster than the model" if f.fast_in_row >= self.FAST else "rejected"
+            return (f"tach disagrees with the motor model: {f.rejected_in_row} edges in a row {which} "
                     f"(tach {raw:.2f} rad/s, model {f.model_speed:.2f} rad/s); re-identify the motor "
                     f"(rigd identify) or check control.markers ({self.key} {self.limit})")
         return None

@@ -204,7 +204,7 @@ def cmd_run(args) -> int:
         loop.load_torque = recorded.twin.load_torque
     with StopOnSignals(loop) as signals:
         outcome = _run(schedule, session, settings, loop, signals)
-        if signals.estop_requested:               # a second Ctrl-C while stopping
+        if signals.estop_requested:               # a second Ctrl-C: latch the e-stop
             conf = loop.estop("e-stop by a second SIGINT")
             print(f"rigd: {conf.text}", file=sys.stderr)
         if recorded:
@@ -260,8 +260,7 @@ class StopOnSignals:
 
     def _handle(self, signum, frame):
         if self.signal is not None and signum == signal.SIGINT:
-            self.estop_requested = True
-            self.loop.preempt = self.loop.preempt or "e-stop"
+            self.estop_requested = self.loop.escalate = True
             return
         self.signal = signum
         self.loop.preempt = f"{signal.Signals(signum).name}: motor stopped"

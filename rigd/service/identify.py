@@ -8,10 +8,13 @@ period is a whole revolution, far too coarse to read a 63 % point off).
 It runs under the same safety chain as a schedule (limits pushed and verified, confirmed
 arm and stop, trips on the rig's state, MCU resets, raw-period overspeed, link loss), with
 one difference: there is no motor model yet, so tach loss is "no edge for 2 s while driven".
-The staircase stops climbing before a stair the fit so far says would pass 90 % of
-`control.max_speed_rad_s`.
+The stairs are placed by a slow duty ramp first (the probe), which stops where the raw
+speed reaches 90 % of `control.max_speed_rad_s`: one stair says nothing about friction, so
+nothing about how fast the next stair would turn, but a slow ramp watched edge by edge does.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -19,7 +22,10 @@ from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
 from rigd.control.model import MotorModel, tach_speed
 from rigd.control.safety import Check, SafetyChain
 
-STAIRS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85)
+STAIRS, TOP_DUTY = 7, 0.85
+PROBE_DUTY_PER_S = 0.02        # the probe's duty ramp: slow against the tach's lag at low speed
+PROBE_START_DUTY = 0.05        # below any useful motor's break-away
+PROBE_HEADROOM = 0.8           # the probe stops at this share of the limit (raw speed)
 STAIR_S, STEP_S = 4.0, 3.0
 HEADROOM = 0.9                 # climb no stair predicted above this share of the limit
 
@@ -28,7 +34,7 @@ class NoEdgeWhileDriven(Check):
     """Identify's tach-loss check: no model to predict with, so a plain time bound."""
     key = "(identify)"
 
-    def __init__(self, seconds: float = 2.0, duty: float = 0.2):
+    def __init__(self, seconds: float = 2.0, duty: float = 0.1):
         self.seconds, self.duty = seconds, duty
 
     def arm(self, tel, arm_seq):
@@ -71,18 +77,15 @@ def identify(session, settings: LoopSettings) -> tuple[MotorModel, dict]:
     limit = settings.max_speed_rad_s
     loop.start()
     try:
+        top_duty, low_duty = _probe(loop, limit)
         steady: list[tuple[float, float]] = []
-        for duty in STAIRS:
-            if len(steady) >= 2:
-                a, b = np.polyfit([w for _, w in steady], [d for d, _ in steady], 1)
-                if a > 0 and (duty - b) / a > HEADROOM * limit:
-                    break                        # the next stair would come too near the limit
-            edges = loop.hold_duty(duty, STAIR_S)
+        for duty in np.linspace(low_duty, top_duty, STAIRS):
+            edges = loop.hold_duty(float(duty), STAIR_S)
             late = [w for t, w in edges if t >= edges[-1][0] - 1.5] if edges else []
             if late:
-                steady.append((duty, float(np.mean(late))))
+                steady.append((round(float(duty), 4), float(np.mean(late))))
         if len(steady) < 3:
-            raise RunAborted(f"only {len(steady)} duty stairs ran below {HEADROOM:.0%} of "
+            raise RunAborted(f"only {len(steady)} duty stairs gave a steady speed below {HEADROOM:.0%} of "
                              f"control.max_speed_rad_s {limit:g}; 3 are needed for the fit")
         d = np.array([s[0] for s in steady])
         w = np.array([s[1] for s in steady])
@@ -102,6 +105,28 @@ def identify(session, settings: LoopSettings) -> tuple[MotorModel, dict]:
     model = MotorModel(a_duty_per_rad_s=float(a), b_duty=float(min(max(b, 0.0), 0.99)), tau_s=float(tau))
     return model, {"stairs": [{"duty": float(x), "omega_rad_s": float(y)} for x, y in steady],
                    "step": {"from_duty": lo, "to_duty": hi}}
+
+
+def _probe(loop, limit: float) -> tuple[float, float]:
+    """Ramp the duty up slowly until the raw speed reaches PROBE_HEADROOM x limit (or TOP_DUTY):
+    (the highest duty to use, a low duty that still turns at 30 % of the top speed)."""
+    dt, duty, seen = loop.s.tick_s, PROBE_START_DUTY, []
+    markers = loop.s.estimator.markers
+    while duty < TOP_DUTY:
+        duty = min(duty + PROBE_DUTY_PER_S * dt, TOP_DUTY)
+        for _, w in loop.hold_duty(duty, dt):
+            seen.append((duty, w))
+        if seen and seen[-1][1] >= PROBE_HEADROOM * limit:
+            # that speed is the average over the last interval, and the motor lags the duty:
+            # back off two intervals' worth of ramp
+            period = 2 * math.pi / markers / seen[-1][1]
+            duty = max(duty - 2 * period * PROBE_DUTY_PER_S, seen[0][0])
+            break
+    if not seen:
+        raise RunAborted(f"no tach edge up to duty {duty:.2f}: is the tach plugged in?")
+    top_w = max(w for _, w in seen)
+    low = next(d for d, w in seen if w >= 0.3 * top_w)
+    return duty, low
 
 
 def _fit_tau(edges, t0: float, w_lo: float, w_hi: float, markers: int = 1) -> float:
