@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rigd.link import rigd_mavlink as mav
+from rigd.link.framing import FIRMWARE_MAX_PAYLOAD, split_frames
 from sim.faults import Faults
 
 FIRMWARE_VERSION = (0, 2, 0)          # the firmware this stands in for (rig_config.h)
@@ -94,6 +95,7 @@ class VirtualRig:
         self._tx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self._rx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self._rx.robust_parsing = True
+        self._rx_frame = bytearray()
         self._tx_buffer = bytearray()
 
     # ---------------------------------------------------------------- device interface
@@ -135,8 +137,10 @@ class VirtualRig:
         self.ticks += int(SLICE_S * TICKS_PER_S)
         now = self.ticks
         rx, self._rx_queue = self._rx_queue[:UART_BYTES_PER_SLICE], self._rx_queue[UART_BYTES_PER_SLICE:]
-        for m in self._rx.parse_buffer(bytes(rx)) or []:
-            self._handle(m, now)
+        self._rx_frame += rx
+        for frame in split_frames(self._rx_frame, FIRMWARE_MAX_PAYLOAD):   # as the firmware frames
+            for m in self._rx.parse_buffer(frame) or []:
+                self._handle(m, now)
         self._poll(now)
         sent = self._tx_buffer[:UART_BYTES_PER_SLICE]
         self._tx_buffer = self._tx_buffer[UART_BYTES_PER_SLICE:]

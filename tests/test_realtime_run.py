@@ -45,13 +45,21 @@ class Rig:
         self.fil = fil
         self.link = tmp_path / "rig.pty"
         self.samples: list[tuple[float, float, float, float]] = []   # wall, device t, true w, duty
-        self.frames: list[tuple[float, bytes]] = []                  # device t, bytes it received
-        write = self.device.write
+        self.frames: list[tuple[float, bytes]] = []                  # wall t, bytes it received
+        self.resets: list[float] = []                                # wall t of each MCU reset
+        inner = getattr(self.device, "device", self.device)      # under sim.faults.FaultDriven
+        write, reset = self.device.write, getattr(inner, "reset", None)
 
         def logged(data, write=write):
-            self.frames.append((self.device.time_s, bytes(data)))
+            self.frames.append((time.monotonic(), bytes(data)))
             write(data)
+
+        def logged_reset(reset=reset):
+            self.resets.append(time.monotonic())
+            reset()
         self.device.write = logged
+        if reset is not None:
+            inner.reset = logged_reset
         self.served = ServedDevice(self.device, self.link, faults=parsed)
         self._stop = False
         self._watch = threading.Thread(target=self._watcher, daemon=True)
@@ -65,7 +73,7 @@ class Rig:
             time.sleep(0.001)
 
     def commands(self) -> list[tuple[float, int]]:
-        """(device time, RIG_CMD) of every command the device received intact."""
+        """(wall time, RIG_CMD) of every command the device received intact."""
         parser = mav.MAVLink(None)
         parser.robust_parsing = True
         out = []
@@ -167,11 +175,10 @@ def test_mcu_reset_mid_run_trips_within_100_ms(rig, tmp_path, fil):
     p = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20))
     no_traceback(p)
     assert p.returncode == 3 and "the MCU reset (cause: external reset" in p.stderr, p.stderr
-    # the device clock restarts at 0 on reset: the first DISARM it hears after, at t, came t late
-    cmds = r.commands()
-    back = next(i for i in range(1, len(cmds)) if cmds[i][0] < cmds[i - 1][0] - 0.5)
-    disarm = next(t for t, c in cmds[back:] if c == mav.RIG_CMD_DISARM)
-    assert disarm <= 0.100, disarm
+    # from the reset to the first DISARM the device hears after it (wall clock, 1x real time)
+    assert len(r.resets) == 1
+    disarm = next(t for t, c in r.commands() if c == mav.RIG_CMD_DISARM and t > r.resets[0])
+    assert disarm - r.resets[0] <= 0.100, disarm - r.resets[0]
 
 
 def test_misreported_limit_refuses_to_arm_naming_the_parameter(rig, tmp_path):
@@ -184,34 +191,46 @@ def test_misreported_limit_refuses_to_arm_naming_the_parameter(rig, tmp_path):
 
 # ------------------------------------------------------------------ issue 10: confirmed e-stop
 @pytest.mark.parametrize("fault", ["drop=0.02", "garbage=0.03"])
-def test_estop_is_confirmed_under_a_lossy_link(rig, tmp_path, fault):
-    """100 e-stops while driven, each confirmed by the rig's own state within 100 ms."""
+def test_estop_is_confirmed_under_a_lossy_link(tmp_path, fault):
+    """100 e-stops while driven, each confirmed by the rig's own state within 100 ms. The rig
+    is `rigd sim --realtime` in its own process, as a real MCU would be."""
     from rigd.config import LinkConfig
     from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
     from rigd.service.runner import PortSession
-    r = rig(False, [fault])
-    session = PortSession(str(r.link), LinkConfig(port=str(r.link)))
-    loop = ControlLoop(session, LoopSettings(model=MODEL))
-    confirmed, times = 0, []
+    link = tmp_path / "rig.pty"
+    sim = rigd(tmp_path, "sim", "--realtime", "--link", link, "--fault", fault, wait=False)
     try:
-        for _ in range(100):
-            for attempt in range(3):       # arming is not what is measured: retry it
-                try:
-                    loop.start()
-                    break
-                except RunAborted:
-                    loop.clear_estop()
-            for _ in range(3):
-                loop.tick(5.0)
-            conf = loop.estop()
-            if conf.confirmed and conf.ms <= 100:
-                confirmed += 1
-                times.append(conf.ms)
-            assert r.device.state == mav.RIG_STATE_ESTOP or not conf.confirmed
-            loop.clear_estop()
+        deadline = time.monotonic() + 10
+        while not link.exists():
+            assert time.monotonic() < deadline and sim.poll() is None, "rigd sim did not start"
+            time.sleep(0.05)
+        session = PortSession(str(link), LinkConfig(port=str(link)))
+        loop = ControlLoop(session, LoopSettings(model=MODEL))
+        confirmed, times = 0, []
+        try:
+            for _ in range(100):
+                for attempt in range(3):       # arming is not what is measured: retry it
+                    try:
+                        loop.start()
+                        break
+                    except RunAborted:
+                        loop.clear_estop()
+                for _ in range(3):
+                    loop.tick(5.0)
+                conf = loop.estop()
+                if conf.confirmed:
+                    times.append(conf.ms)
+                    confirmed += conf.ms <= 100
+                loop.clear_estop()
+        finally:
+            session.close()
     finally:
-        session.close()
-    assert confirmed >= 99, (confirmed, sorted(times)[-5:])
+        sim.terminate()
+        sim.wait(10)
+    times.sort()
+    print(f"{fault}: {confirmed}/100 confirmed within 100 ms; median {times[len(times) // 2]:.0f} ms, "
+          f"worst {times[-1]:.0f} ms")
+    assert confirmed >= 99, (confirmed, times[-5:])
 
 
 # ------------------------------------------------------------------ issue 11: how runs end

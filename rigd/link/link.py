@@ -17,6 +17,7 @@ import serial
 
 from rigd.config import LinkConfig
 from rigd.link import rigd_mavlink as mav
+from rigd.link.framing import DIALECT_MAX_PAYLOAD, split_frames
 from rigd.link.tlog import TlogWriter
 
 HOST_SYSID, HOST_COMPID = 255, 190
@@ -67,6 +68,7 @@ class RigLink:
         self.firmware_version: str | None = None
         self._mav = mav.MAVLink(None, srcSystem=HOST_SYSID, srcComponent=HOST_COMPID)
         self._mav.robust_parsing = True
+        self._rx = bytearray()              # bytes not yet framed (rigd.link.framing)
         self._port: serial.SerialBase | None = None
         self._tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
         self._lock = threading.Condition()
@@ -147,6 +149,7 @@ class RigLink:
                     self._port = self._open_port()
                     self.stats.reconnects += 1
                     self._last_rx_seq = None
+                    self._rx = bytearray()
                     backoff = self.cfg.reconnect_min_s
                 except (OSError, serial.SerialException):
                     self._stop.wait(backoff)
@@ -190,7 +193,8 @@ class RigLink:
         return self._writer is not None or self._port is not None
 
     def _feed(self, data: bytes) -> None:
-        for m in self._mav.parse_buffer(data) or []:
+        self._rx += data
+        for m in (m for f in split_frames(self._rx, DIALECT_MAX_PAYLOAD) for m in self._mav.parse_buffer(f) or []):
             kind = m.get_type()
             if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
                 # a bad CRC, or an id this dialect lacks (whose CRC cannot be checked)

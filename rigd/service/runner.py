@@ -95,7 +95,7 @@ class PortSession:
         if delay > self.SPIN_S:
             time.sleep(delay - self.SPIN_S)
         while time.perf_counter() < self._next:
-            pass
+            time.sleep(0)                  # yield the GIL: the link's reader must run meanwhile
 
     def clock(self) -> float:
         return time.perf_counter()
