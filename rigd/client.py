@@ -138,11 +138,10 @@ class _Local:
         from rigd.control.model import MotorModel
         from rigd.service.runner import SimSession
         from rigd.service.scheduler import RigService
-        from rigd.sim_command import make_device
-        from sim.plant import MotorParams
+        from rigd.sim_command import make_device, sim_motor_model
         device, _ = make_device(fil)
         self.session = SimSession(device)
-        m = MotorModel.load(model) if model else MotorModel.from_plant_params(MotorParams())
+        m = MotorModel.load(model) if model else sim_motor_model()
         self.service = RigService(self.session, LoopSettings(model=m), threaded=False, on_sample=on_sample)
 
     @property

@@ -1,4 +1,6 @@
-"""`rigd sim`: serve a simulated rig on a pseudo-terminal (the only place rigd reaches sim/)."""
+"""The seam between rigd and the simulated rigs in sim/: nothing else in rigd imports sim.
+
+`rigd sim`: serve a simulated rig on a pseudo-terminal (the only place rigd reaches sim/)."""
 from __future__ import annotations
 
 import signal
@@ -28,6 +30,13 @@ def add_parser(sub) -> None:
                    help="virtual rig only: the version its HEARTBEAT claims (to test refusal)")
     p.add_argument("--seed", type=int, default=1, help="seed of the fault and noise generators")
     p.set_defaults(func=cmd_sim)
+
+
+def sim_motor_model():
+    """The exact motor model of the simulated rigs' motor (tests and --sim runs)."""
+    from rigd.control.model import MotorModel
+    from sim.plant import MotorParams
+    return MotorModel.from_plant_params(MotorParams())
 
 
 def make_device(fil: bool, faults=(), elf=None, firmware_version=None, seed: int = 1):

@@ -263,7 +263,8 @@ def test_mcu_reset_sets_time_back_and_reports_an_external_reset(serve, tmp_path,
         link.close()
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+# the ELF's own 30 s soak is tests/test_firmware.py::test_30_s_of_commands_after_failsafes_never_reset_the_mcu
+@pytest.mark.parametrize("backend", ["virtual"])
 def test_30_s_of_commands_with_repeated_watchdog_expiries_never_reset_the_mcu(serve, tmp_path, backend):
     """The issue-10 failure: a SET_DUTY in the ramp restarted the motor, the ramp went stale
     and the next expiry's catch-up loop tripped the hardware watchdog. 30 s of MCU time at

@@ -146,6 +146,7 @@ def test_tach_absent_from_the_start_trips_within_1_s(rig, tmp_path, fil):
     # confirmed the model the start is gentle (control.verify_slew_rad_s2, 5 rad/s^2), so 1.5
     # pitches take 1.9 s; the 1 s asked for needs a brisk start, which a wrong model turns
     # into an overspeed before one marker can show it (see the 2x-off test)
+    print(f"tach absent ({'fil' if fil else 'virtual'}): driven {driven_span(r):.2f} s")
     assert driven_span(r) <= 2.0
 
 
@@ -155,6 +156,7 @@ def test_tach_lost_mid_hold_keeps_the_true_speed_within_10_percent(rig, tmp_path
     no_traceback(p)
     assert p.returncode == 3 and "tach lost: no tach edge for" in p.stderr, p.stderr
     top = max(w for _, _, w, _ in r.samples)
+    print(f"tach lost mid-hold at 15 rad/s: true peak {top:.2f} rad/s")
     assert top <= 1.1 * 15, top
 
 
@@ -164,6 +166,7 @@ def test_a_model_2x_off_never_drives_past_the_limit(rig, tmp_path):
     p = run_port(tmp_path, r, 'max_speed_rad_s = 20\n' + SETTLE_HOLD.format(w=18, hold=6), model=wrong)
     no_traceback(p)
     top = max(w for _, _, w, _ in r.samples)
+    print(f"model 2x off, limit 20: true peak {top:.2f} rad/s, rc {p.returncode}: {p.stderr.strip()[:90]}")
     assert top <= 1.1 * 20, (top, p.stderr)
     if p.returncode:                      # tripping is allowed; coasting past the limit is not
         assert p.returncode == 3 and ("tach disagrees" in p.stderr or "overspeed" in p.stderr), p.stderr
@@ -178,6 +181,7 @@ def test_mcu_reset_mid_run_trips_within_100_ms(rig, tmp_path, fil):
     # from the reset to the first DISARM the device hears after it (wall clock, 1x real time)
     assert len(r.resets) == 1
     disarm = next(t for t, c in r.commands() if c == mav.RIG_CMD_DISARM and t > r.resets[0])
+    print(f"MCU reset ({'fil' if fil else 'virtual'}): DISARM heard {1e3 * (disarm - r.resets[0]):.0f} ms after")
     assert disarm - r.resets[0] <= 0.100, disarm - r.resets[0]
 
 
@@ -243,6 +247,7 @@ def test_unplug_mid_run_ends_aborted_link_lost_and_the_firmware_stops_the_motor(
     assert run["status"] == "aborted" and "link lost" in run["ended"]
     # the port vanished at device time 5 s: the MCU's watchdog (250 ms) and ramp stop the motor
     stopped = next(t for _, t, _, d in r.samples if t > 5.0 and d == 0)
+    print(f"unplug: duty 0 after {1e3 * (stopped - 5.0):.0f} ms of device time")
     assert stopped - 5.0 <= 0.350
 
 
@@ -270,6 +275,7 @@ def test_a_signal_stops_the_motor_and_exits_with_its_code(rig, tmp_path, sig, co
     assert proc.returncode == code, err
     assert "Traceback" not in err and "interrupted" in err
     stop = next(w for w, _, _, d in r.samples if w > t_sig and d == 0)
+    print(f"{signal.Signals(sig).name}: duty 0 {1e3 * (stop - t_sig):.0f} ms after the signal")
     assert stop - t_sig <= 0.1
     assert r.device.state == mav.RIG_STATE_DISARMED
     run = json.loads(next((tmp_path / "runs").glob("*/run.json")).read_text())

@@ -9,7 +9,9 @@ resent until the rig's own state confirms them or a deadline passes, and say whi
 """
 from __future__ import annotations
 
+import itertools
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -105,6 +107,7 @@ class Sample:
 
 
 _CONFIRM_STEP_S = 0.005       # confirmed commands are resent this often
+HISTORY_SAMPLES = 360_000     # an hour at 100 Hz: segment figures cover at most that
 
 
 class ControlLoop:
@@ -118,9 +121,11 @@ class ControlLoop:
         self.setpoint = 0.0
         self.armed = False
         self.tripped: str | None = None   # the last trip's cause, until a start() succeeds
-        self.samples: list[Sample] = []
-        self.edges: list[tuple[float, float]] = []
-        self.events: list[tuple[float, str]] = []
+        # bounded for a daemon that runs for days: the recording keeps everything
+        self.samples: deque[Sample] = deque(maxlen=HISTORY_SAMPLES)
+        self.edges: deque[tuple[float, float]] = deque(maxlen=HISTORY_SAMPLES)
+        self.events: deque[tuple[float, str]] = deque(maxlen=10_000)
+        self._n_samples = self._n_edges = 0       # ever appended: segments index by these
         self.on_sample = on_sample
         self.on_event = on_event
         self._last_tel = None
@@ -301,6 +306,7 @@ class ControlLoop:
         self.est.predict(tel.time_us / 1e6, tel.duty / 65535)
         if self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks):
             self.edges.append((self.est.t, self.est.measured))
+            self._n_edges += 1
             self._duty_at_edge = self.reg.duty
         cause = self.safety.check(TickFacts(tel, fresh, self.s.tick_s, self.est.rejected_in_row,
                                             self.est.fast_in_row, self.est.omega))
@@ -348,6 +354,7 @@ class ControlLoop:
         self._send_duty(duty)
         sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle)
         self.samples.append(sample)
+        self._n_samples += 1
         if self.on_sample:
             try:
                 self.on_sample(sample)
@@ -363,7 +370,7 @@ class ControlLoop:
             if self.armed and self.session.due():
                 self.tick(self.setpoint)   # marks take no time, but the watchdog wants commands
             return {"index": index, "segment": path, "kind": "mark", "text": seg.text, "t_s": round(self.est.t, 6)}
-        n0, e0 = len(self.samples), len(self.edges)
+        n0, e0 = self._n_samples, self._n_edges
         start_sp, t0 = self.setpoint, self.est.t
         _, longest = nominal_duration(seg)
         in_band_since = None
@@ -387,11 +394,18 @@ class ControlLoop:
             if self.preempt:
                 raise Preempted(self.preempt)
             self.tick(sp)
-        stats = segment_stats(index, path, seg, self.samples[n0:], self.edges[e0:], start_sp,
+        stats = segment_stats(index, path, seg, _tail(self.samples, self._n_samples - n0),
+                              _tail(self.edges, self._n_edges - e0), start_sp,
                               self.s.settle_band, t0, self.est.t)
         if isinstance(seg, Settle):
             stats["settled"] = settled
         return stats
+
+
+def _tail(history: deque, n: int) -> list:
+    """The last n items (all that is kept, if fewer: a segment longer than the history)."""
+    n = min(n, len(history))
+    return list(itertools.islice(history, len(history) - n, None)) if n else []
 
 
 def segment_stats(index, path, seg, samples, edges, start_sp, band, t_start, t_end) -> dict:
@@ -401,6 +415,8 @@ def segment_stats(index, path, seg, samples, edges, start_sp, band, t_start, t_e
     t0 = t_start
     out = {"index": index, "segment": path, "kind": seg.kind, "setpoint_rad_s": sp,
            "duration_s": round(max(t_end - t_start, 0.0), 6), "samples": len(samples), "edges": len(edges)}
+    if samples and samples[0].t > t_start + 1.0:      # longer than the loop's history
+        out["stats_from_s"] = round(samples[0].t - t_start, 6)
     out.update(_settling([(t - t0, w) for t, w in edges], sp, start_sp, band, ""))
     if samples and samples[0].true is not None:
         out.update(_settling([(s.t - t0, s.true) for s in samples], sp, start_sp, band, "true_"))

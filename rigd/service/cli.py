@@ -157,10 +157,10 @@ def _model(args):
             return MotorModel.load(args.model)
         except (OSError, ValueError) as exc:
             raise ConfigError(f"--model {args.model}: {exc}") from None
-    from sim.plant import MotorParams
+    from rigd.sim_command import sim_motor_model
     if args.port:
         raise ConfigError("--model FILE is needed with --port: run `rigd identify --port PATH -o motor.toml`")
-    return MotorModel.from_plant_params(MotorParams())
+    return sim_motor_model()
 
 
 def cmd_run(args) -> int:
@@ -275,14 +275,13 @@ class StopOnSignals:
 
 
 def cmd_identify(args) -> int:
-    from rigd.control.model import MotorModel
     from rigd.service.identify import identify
     from rigd.service.runner import RunAborted
-    from sim.plant import MotorParams
+    from rigd.sim_command import sim_motor_model
     if not args.sim and not args.port:
         raise ConfigError("give --sim or --port PATH")
     # the loop's life cycle needs a model; identify's own safety checks do not use it
-    settings = _loop_settings(args, MotorModel.from_plant_params(MotorParams()))
+    settings = _loop_settings(args, sim_motor_model())
     session = _session(args)
     try:
         model, report = identify(session, settings)
