@@ -63,7 +63,8 @@ def test_run_folder_has_recording_tlog_and_metadata(recorded):
     assert {p.name for p in recorded.iterdir()} >= {"run.rrd", "link.tlog", "run.json"}
     meta = json.loads((recorded / "run.json").read_text())
     assert meta["status"] == "completed" and meta["ended"] == "completed"
-    assert meta["firmware_version"] == "0.1.0" and meta["software_version"]
+    from sim.virtual_rig import FIRMWARE_VERSION
+    assert meta["firmware_version"] == ".".join(map(str, FIRMWARE_VERSION)) and meta["software_version"]
     assert meta["schedule"]["name"] == "short" and meta["config"]["control"]["tick_s"] == 0.01
     assert meta["end_wall"] >= meta["start_wall"] and meta["twin_resets"] == 0
 
@@ -104,6 +105,7 @@ def test_aborted_run_says_why(tmp_path):
 def test_an_unfinished_run_is_finalized_by_the_next(tmp_path):
     old = RunFolder(tmp_path, "killed", {})
     assert json.loads((old.path / "run.json").read_text())["status"] == "running"
+    old.release()                  # its process died: the kernel dropped the run's lock
     new = RunFolder(tmp_path, "next", {})
     assert new.recovered == [old.path]
     assert json.loads((old.path / "run.json").read_text())["status"] == "interrupted"

@@ -1,5 +1,5 @@
 """The default layout of a run in the Rerun viewer: speed, setpoint and duty plots, the 3D
-tether with the arm, tip radius and verticality, and the event log."""
+tether with the arm, tip radius and verticality, the twin's lag, and the event log."""
 from __future__ import annotations
 
 import rerun.blueprint as rrb
@@ -18,6 +18,7 @@ def run_blueprint() -> rrb.Blueprint:
                 rrb.Spatial3DView(name="tether", origin="/twin", contents=["/twin/tether", "/twin/tip"]),
                 rrb.TimeSeriesView(name="tip radius and verticality (m)", origin="/twin",
                                    contents=["/twin/tip_radius_m", "/twin/verticality_m"]),
+                rrb.TimeSeriesView(name="twin lag behind the rig (s)", origin="/twin", contents=["/twin/lag_s"]),
             ),
         ),
         rrb.TimePanel(timeline="time"),       # seconds since run start (MCU clock)

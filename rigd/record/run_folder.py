@@ -9,6 +9,12 @@ exists until it is closed; the kernel drops the lock when the process dies (kill
 included). `finalize_unfinished` marks a "running" run interrupted only when it can take
 that lock itself, so another process's live run is never touched. (A folder without
 run.lock, from an older rigd, counts as dead.)
+
+Segments (the daemon's recordings, see rigd.service.recorded): the live segment is always
+run.rrd + link.tlog; a rotation renames them to run.NNNN.rrd + link.NNNN.tlog (NNNN counts
+up from 0001) and starts fresh ones. `recording_files()` lists a folder's .rrd in time
+order; `enforce_budget()` removes the oldest archived pairs first until the folder's
+recordings fit the budget (the live segment is never removed).
 """
 from __future__ import annotations
 
@@ -76,6 +82,55 @@ def finalize_unfinished(root: Path) -> list[Path]:
             if held is not None:
                 held.close()
     return fixed
+
+
+_SEGMENT = re.compile(r"^run\.(\d{4,})\.rrd$")
+
+
+def recording_files(folder: Path) -> list[Path]:
+    """The folder's .rrd segments, oldest first, the live run.rrd last."""
+    folder = Path(folder)
+    archived = sorted((int(m.group(1)), p) for p in folder.glob("run.*.rrd") if (m := _SEGMENT.match(p.name)))
+    live = [folder / "run.rrd"] if (folder / "run.rrd").exists() else []
+    return [p for _, p in archived] + live
+
+
+def segment_paths(folder: Path, index: int) -> tuple[Path, Path]:
+    """(rrd, tlog) names of archived segment `index`."""
+    return Path(folder) / f"run.{index:04d}.rrd", Path(folder) / f"link.{index:04d}.tlog"
+
+
+def recordings_bytes(folder: Path) -> int:
+    total = 0
+    for p in list(Path(folder).glob("*.rrd")) + list(Path(folder).glob("*.tlog")):
+        try:
+            total += p.stat().st_size
+        except FileNotFoundError:
+            pass
+    return total
+
+
+def enforce_budget(folder: Path, budget_bytes: int) -> list[int]:
+    """Remove archived segments, oldest first, until the folder's .rrd + .tlog total is
+    within `budget_bytes` (the live segment stays even if it alone exceeds it). Returns
+    the indices removed."""
+    folder = Path(folder)
+    archived = sorted(int(m.group(1)) for p in folder.glob("run.*.rrd") if (m := _SEGMENT.match(p.name)))
+    archived += [i for i in sorted(int(p.name.split(".")[1]) for p in folder.glob("link.*.tlog")
+                                   if p.name.split(".")[1].isdigit()) if i not in archived]
+    archived = sorted(set(archived))
+    total, removed = recordings_bytes(folder), []
+    for index in archived:
+        if total <= budget_bytes:
+            break
+        for p in segment_paths(folder, index):
+            try:
+                total -= p.stat().st_size
+                p.unlink()
+            except FileNotFoundError:
+                pass
+        removed.append(index)
+    return removed
 
 
 class RunFolder:

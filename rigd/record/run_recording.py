@@ -1,13 +1,21 @@
 """Recording of a live run: rig and twin to Rerun (an .rrd file, and a gRPC server a
 viewer can attach to at any time), batched from a background thread so that logging never
 runs on the control thread. Entity paths and timelines are a contract (README).
+
+Two streams share one recording id: the file stream (which `rotate()` closes and reopens
+on a new file, so a long-lived daemon writes segments) and the served stream (one for the
+life of the process, so an attached viewer is never cut off). The served stream's buffer for
+late viewers is bounded by `serve_memory_limit` (Rerun drops the oldest data past it; the
+files keep everything).
 """
 from __future__ import annotations
 
+import os
 import queue
-from collections import deque
 import threading
 import time
+import uuid
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -15,22 +23,28 @@ import rerun as rr
 
 RIG_SCALARS = ("speed_rad_s", "setpoint_rad_s", "duty", "arm_angle_rad")
 TWIN_SCALARS = ("tip_radius_m", "verticality_m", "load_torque_Nm")
+SERVE_MEMORY_LIMIT = "64MB"      # the live view's backlog for late viewers (~20 min with the 5-link twin)
 
 
 class RunRecording:
     def __init__(self, rrd_path: Path, application_id: str = "rigd", serve_port: int | None = None,
-                 flush_s: float = 0.1, shape_hz: float = 25.0):
-        from rigd.record.blueprint import run_blueprint
-        self.rec = rr.RecordingStream(application_id)
-        sinks = [rr.FileSink(str(rrd_path))]
+                 flush_s: float = 0.1, shape_hz: float = 25.0, serve_memory_limit: str = SERVE_MEMORY_LIMIT):
+        self.application_id = application_id
+        self.recording_id = str(uuid.uuid4())
+        self.rrd_path = Path(rrd_path)
+        self.serve_memory_limit = serve_memory_limit
+        self.rec = self._file_stream()
         self.url = None
+        self._served: rr.RecordingStream | None = None
         if serve_port is not None:
+            from rigd.record.blueprint import run_blueprint
             # served from this process on loopback, so a viewer can attach at any time, and an
             # absent or slow viewer costs the control loop nothing (memory-capped backlog)
-            server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=serve_port, server_memory_limit="256MB")
-            sinks.append(server)
+            self._served = rr.RecordingStream(application_id, recording_id=self.recording_id)
+            server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=serve_port, server_memory_limit=serve_memory_limit)
+            self._served.set_sinks(server, default_blueprint=run_blueprint())
             self.url = server.uri
-        self.rec.set_sinks(*sinks, default_blueprint=run_blueprint())
+        self._streams = [s for s in (self.rec, self._served) if s is not None]
         # bounded: if the disk stalls, samples are dropped and counted rather than the
         # control thread ever waiting (about 15 minutes of backlog at 100 Hz)
         self._q: queue.Queue = queue.Queue(maxsize=100_000)
@@ -41,7 +55,14 @@ class RunRecording:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rigd-record", daemon=True)
         self.dropped = 0
+        self.rotations = 0
         self._thread.start()
+
+    def _file_stream(self) -> rr.RecordingStream:
+        from rigd.record.blueprint import run_blueprint
+        rec = rr.RecordingStream(self.application_id, recording_id=self.recording_id)
+        rec.set_sinks(rr.FileSink(str(self.rrd_path)), default_blueprint=run_blueprint())
+        return rec
 
     # ---- called from the control thread: cheap, never blocks
     def _put(self, item) -> None:
@@ -56,16 +77,42 @@ class RunRecording:
     def twin(self, t: float, obs) -> None:
         self._put(("twin", t, time.time(), obs))
 
+    def lag(self, t: float, lag_s: float) -> None:
+        """The twin's lag behind the rig (s) at rig time t: /twin/lag_s."""
+        self._put(("lag", t, time.time(), lag_s))
+
     def event(self, t: float, text: str) -> None:
         self._put(("event", t, time.time(), text))
 
     def link(self, t: float, stats: dict) -> None:
         self._put(("link", t, time.time(), stats))
 
+    def rotate(self, archive: Path, then=None) -> None:
+        """Close the current file (it gets its footer), rename it to `archive`, and go on in
+        a fresh file at the same path; everything queued before this call lands in the old
+        one. `then()` runs on the recording thread afterwards (budget, run.json). Never
+        dropped, even when the queue is full (the control thread may wait for room)."""
+        self._q.put(("rotate", 0.0, 0.0, (Path(archive), then)))
+
     # ---- the recording thread
+    def _log(self, entity: str, value) -> None:
+        for s in self._streams:
+            s.log(entity, value)
+
     def _run(self) -> None:
         rig_t, rig_wall, rig_v = [], [], []
         twin_t, twin_wall, twin_v = [], [], []
+        lag_t, lag_wall, lag_v = [], [], []
+        batches = ((rig_t, rig_wall, rig_v), (twin_t, twin_wall, twin_v), (lag_t, lag_wall, lag_v))
+
+        def send():
+            self._send("/rig", RIG_SCALARS, rig_t, rig_wall, rig_v)
+            self._send("/twin", TWIN_SCALARS, twin_t, twin_wall, twin_v)
+            self._send("/twin", ("lag_s",), lag_t, lag_wall, [[v] for v in lag_v])
+            for batch in batches:
+                for lst in batch:
+                    lst.clear()
+
         while True:
             deadline = time.monotonic() + self._flush_s
             stopping = self._stop.is_set()
@@ -78,34 +125,53 @@ class RunRecording:
                     continue
                 if kind == "rig":
                     rig_t.append(t), rig_wall.append(wall), rig_v.append(payload)
+                elif kind == "lag":
+                    lag_t.append(t), lag_wall.append(wall), lag_v.append(payload)
                 elif kind == "twin":
                     twin_t.append(t), twin_wall.append(wall)
                     twin_v.append([getattr(payload, k) for k in TWIN_SCALARS])
                     if t - self._last_shape >= self._shape_period:
                         self._last_shape = t
                         self._set_time(t, wall)
-                        self.rec.log("/twin/tether", rr.LineStrips3D([payload.polyline_m], radii=0.002))
+                        self._log("/twin/tether", rr.LineStrips3D([payload.polyline_m], radii=0.002))
                         self._tip_path.append(payload.tip_position_m)
-                        self.rec.log("/twin/tip", rr.Points3D(np.asarray(self._tip_path), radii=0.004))
+                        self._log("/twin/tip", rr.Points3D(np.asarray(self._tip_path), radii=0.004))
                 elif kind == "event":
                     self._set_time(t, wall)
-                    self.rec.log("/rig/events", rr.TextLog(payload))
+                    self._log("/rig/events", rr.TextLog(payload))
                 elif kind == "link":
                     self._set_time(t, wall)
                     for k, v in payload.items():
                         if isinstance(v, (int, float)) and not isinstance(v, bool):
-                            self.rec.log(f"/rig/link/{k}", rr.Scalars(float(v)))
-            self._send("/rig", RIG_SCALARS, rig_t, rig_wall, rig_v)
-            self._send("/twin", TWIN_SCALARS, twin_t, twin_wall, twin_v)
-            for lst in (rig_t, rig_wall, rig_v, twin_t, twin_wall, twin_v):
-                lst.clear()
-            self.rec.flush()
+                            self._log(f"/rig/link/{k}", rr.Scalars(float(v)))
+                elif kind == "rotate":
+                    send()
+                    self._rotate(*payload)
+            send()
+            for s in self._streams:
+                s.flush()
             if stopping:
                 return
 
+    def _rotate(self, archive: Path, then) -> None:
+        old = self.rec
+        old.flush()
+        old.disconnect()                     # closes the file sink: the segment gets its footer
+        os.replace(self.rrd_path, archive)
+        self.rec = self._file_stream()
+        self._streams = [s for s in (self.rec, self._served) if s is not None]
+        self.rotations += 1
+        if then is not None:
+            try:
+                then()
+            except Exception as exc:         # housekeeping must never stop the recording
+                self._set_time(0.0, time.time())
+                self.rec.log("/rig/events", rr.TextLog(f"recording housekeeping failed: {exc}"))
+
     def _set_time(self, t: float, wall: float) -> None:
-        self.rec.set_time("time", duration=t)
-        self.rec.set_time("wall", timestamp=wall)
+        for s in self._streams:
+            s.set_time("time", duration=t)
+            s.set_time("wall", timestamp=wall)
 
     def _send(self, root, names, t, wall, values) -> None:
         if not t:
@@ -113,10 +179,13 @@ class RunRecording:
         arr = np.asarray(values, dtype=float)
         index = [rr.TimeColumn("time", duration=np.asarray(t)), rr.TimeColumn("wall", timestamp=np.asarray(wall))]
         for i, name in enumerate(names):
-            self.rec.send_columns(f"{root}/{name}", indexes=index, columns=rr.Scalars.columns(scalars=arr[:, i]))
+            cols = rr.Scalars.columns(scalars=arr[:, i])
+            for s in self._streams:
+                s.send_columns(f"{root}/{name}", indexes=index, columns=cols)
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(10)
-        self.rec.flush()
-        self.rec.disconnect()        # closes the file sink: the .rrd gets its footer
+        for s in self._streams:
+            s.flush()
+            s.disconnect()        # closes the file sink: the .rrd gets its footer

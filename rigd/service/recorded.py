@@ -1,29 +1,157 @@
 """A run with its record and its twin: the run folder, the Rerun stream, and the MuJoCo
-twin in lockstep, all hanging off the control loop's sample stream."""
+twin in lockstep, all hanging off the control loop's sample stream.
+
+Segments and the disk budget (the daemon turns them on with `enable_rotation`; `rigd run`
+writes one run.rrd + link.tlog): a new segment starts at each motion job (when the live one
+is at least `MIN_SEGMENT_S` old), and otherwise whenever the live one is `segment_s` old
+(an hour) or holds more than an eighth of the budget. After each rotation the oldest
+archived segments are removed, whole (.rrd and .tlog together), until the folder's
+recordings fit `budget_mb`; the live segment is never removed. run.json lists the segments
+kept, how many were removed, and the policy.
+"""
 from __future__ import annotations
 
+import os
 import shutil
 import time
+from pathlib import Path
 
 from rigd.control.loop import RunAborted
-from rigd.record.run_folder import RunFolder
-from rigd.record.run_recording import RunRecording
+from rigd.record.run_folder import RunFolder, enforce_budget, recordings_bytes, segment_paths
+from rigd.record.run_recording import SERVE_MEMORY_LIMIT, RunRecording
 
 MIN_FREE_BYTES = 64 * 2 ** 20        # below this the recording cannot be trusted to land
+DEFAULT_BUDGET_MB = 4096             # the daemon's recordings: about a day with the 5-link twin
+SEGMENT_S = 3600.0
+MIN_SEGMENT_S = 60.0                 # a burst of short jobs shares a segment
+
+
+def rotate_tlog(link, archive: Path) -> bool:
+    """Rename the link's live .tlog to `archive` and go on in a fresh file at its path,
+    under the writer's lock (no frame is split or lost). False when it writes none."""
+    rotate = getattr(link, "rotate_tlog", None)
+    if rotate is not None:                      # a link that offers it publicly
+        rotate(archive)
+        return True
+    writer = getattr(link, "_tlog", None)       # rigd.link.tlog.TlogWriter
+    if writer is None:
+        return False
+    with writer._lock:
+        writer._fh.close()
+        os.replace(writer.path, archive)
+        writer._fh = open(writer.path, "ab", buffering=0)
+    return True
 
 
 class RecordedRun:
-    def __init__(self, folder: RunFolder, twin=None, serve_port: int | None = None, link_summary=None):
+    def __init__(self, folder: RunFolder, twin=None, serve_port: int | None = None, link_summary=None,
+                 serve_memory_limit: str = SERVE_MEMORY_LIMIT):
         """`link_summary()` (the link's statistics) is logged once a second if given."""
         self.folder = folder
-        self.recording = RunRecording(folder.rrd, serve_port=serve_port)
+        self.recording = RunRecording(folder.rrd, serve_port=serve_port, serve_memory_limit=serve_memory_limit)
         self.twin = twin
         self._last_twin_t = None
         self._t0: float | None = None       # timeline "time": seconds since run start, MCU clock
         self._disk_checked = -1e9
         self.link_summary = link_summary
         self._link_logged = -1e9
+        # segments (off until enable_rotation)
+        self.rotating = False
+        self.budget_mb = DEFAULT_BUDGET_MB
+        self.segment_s = SEGMENT_S
+        self._link = None
+        self._clock = time.monotonic
+        self._seg_index = 0                 # archived segments so far
+        self._seg_started = 0.0
+        self._seg_label = "start"
+        self._seg_start_wall = time.time()
+        self._seg_checked = -1e9
+        self._kept: list[dict] = []
+        self._removed = 0
 
+    # ---------------------------------------------------------------- segments
+    def enable_rotation(self, link=None, clock=None, budget_mb: float | None = None,
+                        segment_s: float | None = None) -> None:
+        """Segments and a disk budget for a long-lived process (see the module docstring);
+        `link`'s .tlog rotates with the .rrd; `clock()` is the session's, in seconds."""
+        self.rotating = True
+        self._link = link
+        if clock is not None:
+            self._clock = clock
+        if budget_mb is not None:
+            self.budget_mb = budget_mb
+        if segment_s is not None:
+            self.segment_s = segment_s
+        self._seg_started = self._clock()
+        self.folder.update(recording_policy=self.policy())
+
+    def policy(self) -> dict:
+        return {"segments": f"a new segment (run.rrd + link.tlog renamed run.NNNN.rrd + link.NNNN.tlog) at "
+                            f"each motion job if the live one is {MIN_SEGMENT_S:g} s old, else every "
+                            f"{self.segment_s:g} s or {self._segment_bytes() / 2 ** 20:.0f} MB",
+                "budget_mb": self.budget_mb,
+                "removal": "oldest archived segment first (.rrd and .tlog together) until the folder's "
+                           "recordings fit the budget; the live segment is never removed",
+                "live_view_memory_limit": self.recording.serve_memory_limit}
+
+    def _segment_bytes(self) -> int:
+        return max(int(self.budget_mb * 2 ** 20) // 8, 1 << 20)
+
+    def new_segment(self, label: str) -> bool:
+        """At the start of a job: rotate unless the live segment is younger than MIN_SEGMENT_S."""
+        if not self.rotating or self._clock() - self._seg_started < MIN_SEGMENT_S:
+            return False
+        self.rotate(label)
+        return True
+
+    def maybe_rotate(self) -> bool:
+        """Rotate when the live segment is segment_s old or too big (checked once a second)."""
+        if not self.rotating:
+            return False
+        now = self._clock()
+        if now - self._seg_checked < 1.0:
+            return False
+        self._seg_checked = now
+        big = False
+        if now - self._seg_started < self.segment_s:
+            size = 0
+            for p in (self.folder.rrd, self.folder.tlog):
+                try:
+                    size += p.stat().st_size
+                except FileNotFoundError:
+                    pass
+            big = size >= self._segment_bytes()
+            if not big:
+                return False
+        self.rotate("hourly" if not big else "size")
+        return True
+
+    def rotate(self, next_label: str) -> None:
+        self._seg_index += 1
+        index, label, started = self._seg_index, self._seg_label, self._seg_start_wall
+        rrd, tlog = segment_paths(self.folder.path, index)
+        has_tlog = self._link is not None and rotate_tlog(self._link, tlog)
+        ended = time.time()
+        self._seg_started, self._seg_label, self._seg_start_wall = self._clock(), next_label, ended
+
+        def housekeeping():             # on the recording thread, after the .rrd is renamed
+            self._kept.append({"index": index, "rrd": rrd.name, "tlog": tlog.name if has_tlog else None,
+                               "label": label, "start_wall": started, "end_wall": ended})
+            removed = enforce_budget(self.folder.path, int(self.budget_mb * 2 ** 20))
+            if removed:
+                self._removed += len(removed)
+                self._kept = [s for s in self._kept if s["index"] not in removed]
+            self.folder.update(**self._segment_fields())
+
+        self.recording.rotate(rrd, then=housekeeping)
+
+    def _segment_fields(self) -> dict:
+        return {"segments": self._kept + [{"index": None, "rrd": self.folder.rrd.name, "tlog": self.folder.tlog.name,
+                                           "label": self._seg_label, "start_wall": self._seg_start_wall}],
+                "segments_removed": self._removed,
+                "recordings_mb": round(recordings_bytes(self.folder.path) / 2 ** 20, 3)}
+
+    # ---------------------------------------------------------------- samples
     def _rel(self, t: float) -> float:
         if self._t0 is None:
             self._t0 = t
@@ -42,6 +170,8 @@ class RecordedRun:
 
     def on_sample(self, s) -> None:
         self.check_disk()
+        if self.rotating:
+            self.maybe_rotate()
         rec, t = self.recording, self._rel(s.t)
         rec.rig(t, s.estimate, s.setpoint, s.duty, s.angle)
         if self.link_summary is not None and t - self._link_logged >= 1.0:
@@ -49,6 +179,7 @@ class RecordedRun:
             rec.link(t, self.link_summary())
         if self.twin is not None:
             self.twin.post(s.t, s.angle, s.estimate)
+            rec.lag(t, self.twin.lag_s)
             obs = self.twin.latest
             if obs is not None and obs.time_s != self._last_twin_t:
                 self._last_twin_t = obs.time_s
@@ -63,8 +194,11 @@ class RecordedRun:
     def close(self, ended: str, **fields) -> None:
         extra = {}
         if self.twin is not None:
-            extra = {"twin_lag_events": self.twin.lag_events, "twin_busy_s": round(self.twin.busy_s, 3),
+            extra = {"twin_lag": self.twin.lag_summary(), "twin_lag_events": self.twin.lag_events,
+                     "twin_skipped_posts": self.twin.skipped, "twin_busy_s": round(self.twin.busy_s, 3),
                      "twin_resets": self.twin.resets, "twin_last_error": self.twin.last_error}
             self.twin.close()
         self.recording.close()
+        if self.rotating:
+            extra.update(self._segment_fields())
         self.folder.close(ended, recording_dropped=self.recording.dropped, **extra, **fields)

@@ -36,6 +36,7 @@ from rigd.schedule.model import Schedule, Segment
 from rigd.service import protocol as P
 
 _SEGMENT = TypeAdapter(Segment)
+MOTION_JOBS = ("run", "hold", "ramp", "settle")   # each starts a new recording segment
 
 
 def enum_name(enum: str, value) -> str | None:
@@ -103,6 +104,9 @@ class RigService:
                                 on_event=recorded.on_event if recorded else None)
         if recorded is not None and getattr(recorded, "twin", None) is not None:
             self.loop.load_torque = recorded.twin.load_torque
+        if recorded is not None and threaded and hasattr(recorded, "enable_rotation"):
+            # a daemon runs for days: segmented recordings under a disk budget (recorded.py)
+            recorded.enable_rotation(link=session.link, clock=session.clock)
         self._subscribers: list[queue.Queue] = []
         self._lock = threading.Lock()
         self._urgent: deque[Work] = deque()
@@ -279,7 +283,9 @@ class RigService:
             if work.req.cmd in P.JOBS:
                 self.loop.preempt = None           # only a stop that comes after this counts
                 self.current = work
-            return work
+        if work.req.cmd in MOTION_JOBS and self.recorded is not None and hasattr(self.recorded, "new_segment"):
+            self.recorded.new_segment(work.req.cmd)   # a recording segment per job (recorded.py)
+        return work
 
     def _tick_between_jobs(self) -> None:
         loop = self.loop
@@ -296,6 +302,8 @@ class RigService:
             self._trip(str(exc))
         except Exception as exc:                    # never die silently with the motor running
             self._trip(describe_exception(exc))
+        if self.recorded is not None and not loop.armed and hasattr(self.recorded, "maybe_rotate"):
+            self.recorded.maybe_rotate()            # hourly between jobs (armed: on_sample does)
         self._watch_link()
 
     def _watch_link(self) -> None:

@@ -2,48 +2,142 @@
 the arm at the angle integrated from tach edges, substepping its physics.
 
 Threaded (real time): the control loop only posts the latest (t, angle, speed) and never
-waits; a worker advances the twin. If the twin falls behind by more than `max_lag_s` the
-stale posts are skipped and counted as lag, never queued. Synchronous (virtual time): the
-twin advances inside post(), so a run stays deterministic.
+waits; a worker advances the twin to the newest post, skipping stale ones (never queued).
+Synchronous (virtual time): the twin advances inside post(), so a run stays deterministic.
+
+Lag is the twin's time behind the rig's: the rig's MCU time of the latest sample handed to
+the twin minus the twin's simulated time. It is sampled once per post, just before the new
+sample is handed over (the twin cannot have reached a sample that has only now arrived), so
+a twin that keeps up reads 0 (within one physics step), and one that needs more than a tick
+of wall time per tick of rig time reads a growing lag. `lag_s` is the latest value;
+`lag_summary()` gives the maximum, the 99th percentile (from a fixed log-spaced histogram:
+bounded memory for runs of days, ~2 % resolution), and how often and for how long (rig
+time) the lag exceeded `max_lag_s`.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
+
+import numpy as np
 
 from rigd.config import TwinConfig
 from rigd.twin.engine import Observation, Twin, TwinUnstable
 
+# lag histogram: 1 µs .. 10⁴ s, 100 bins a decade (bin edges 2.3 % apart); 0 and below in bin 0
+_LAG_LO, _LAG_DECADES, _LAG_PER_DECADE = 1e-6, 10, 100
+_LAG_BINS = _LAG_DECADES * _LAG_PER_DECADE + 2
+
+
+def _lag_bin(lag: float) -> int:
+    if not lag > _LAG_LO:
+        return 0
+    k = int(math.log10(lag / _LAG_LO) * _LAG_PER_DECADE) + 1
+    return min(k, _LAG_BINS - 1)
+
+
+def _bin_upper(k: int) -> float:
+    return 0.0 if k == 0 else _LAG_LO * 10 ** (k / _LAG_PER_DECADE)
+
+
+class LagStats:
+    """Lag samples folded into bounded state: latest, max, histogram, time over a limit."""
+
+    def __init__(self, limit_s: float):
+        self.limit_s = limit_s
+        self.latest = 0.0
+        self.max = 0.0
+        self.samples = 0
+        self.hist = np.zeros(_LAG_BINS, dtype=np.int64)
+        self.over_episodes = 0        # times the lag rose above the limit
+        self.over_samples = 0
+        self.over_s = 0.0             # rig time spent above the limit
+        self._over = False
+        self._t_prev: float | None = None
+
+    def add(self, t_rig: float, lag: float) -> None:
+        lag = max(lag, 0.0)
+        self.latest = lag
+        self.samples += 1
+        self.max = max(self.max, lag)
+        self.hist[_lag_bin(lag)] += 1
+        over = lag > self.limit_s
+        if over:
+            self.over_samples += 1
+            if not self._over:
+                self.over_episodes += 1
+            elif self._t_prev is not None:
+                self.over_s += max(t_rig - self._t_prev, 0.0)
+        self._over = over
+        self._t_prev = t_rig
+
+    def quantile(self, q: float) -> float:
+        """Upper edge of the bin holding the q-quantile (never under the truth), capped at max."""
+        if not self.samples:
+            return 0.0
+        k = int(np.searchsorted(np.cumsum(self.hist), math.ceil(q * self.samples)))
+        return min(_bin_upper(k), self.max)
+
+    def summary(self) -> dict:
+        return {"max_s": round(self.max, 6), "p99_s": round(self.quantile(0.99), 6),
+                "limit_s": self.limit_s, "over_count": self.over_episodes,
+                "over_samples": self.over_samples, "over_s": round(self.over_s, 6), "samples": self.samples}
+
 
 class LockstepTwin:
-    def __init__(self, cfg: TwinConfig, threaded: bool, max_lag_s: float = 0.05):
-        self.twin = Twin(cfg)
+    def __init__(self, cfg: TwinConfig | None, threaded: bool, max_lag_s: float = 0.05, twin=None):
+        """`twin`: an object with Twin's lockstep interface (time, advance_to, observe,
+        reset_to_rest) to use instead of building one from `cfg` (tests: a slow twin)."""
+        self.twin = twin if twin is not None else Twin(cfg)
         self.threaded = threaded
         self.max_lag_s = max_lag_s
-        self.lag_events = 0           # times the twin could not keep up (posts skipped)
+        self.lag = LagStats(max_lag_s)
         self.latest: Observation | None = None
         self._t0: float | None = None
         self._post: tuple[float, float, float] | None = None
+        self._given_t: float | None = None     # rig time (since t0) of the latest sample handed over
+        self._twin_t = 0.0                     # the twin's simulated time (since t0), as last advanced
         self._cv = threading.Condition()
         self._stop = False
         self.busy_s = 0.0             # wall time spent stepping, for the benchmark
+        self.skipped = 0              # posts the worker never took (it was behind)
         self.resets = 0               # times the physics diverged and the twin restarted
         self.last_error: str | None = None
         if threaded:
             self._thread = threading.Thread(target=self._worker, name="rigd-twin", daemon=True)
             self._thread.start()
 
+    @property
+    def lag_s(self) -> float:
+        """The latest lag sample, s."""
+        return self.lag.latest
+
+    @property
+    def lag_events(self) -> int:
+        """Times the lag rose above max_lag_s."""
+        return self.lag.over_episodes
+
+    def lag_summary(self) -> dict:
+        return self.lag.summary()
+
     def post(self, t_mcu: float, angle: float, omega: float) -> None:
         if self._t0 is None:
             self._t0 = t_mcu
+            self._twin_t = float(self.twin.time)
         item = (t_mcu - self._t0, angle, omega)
         if not self.threaded:
             self._advance(*item)
+            self._given_t = item[0]
+            self.lag.add(item[0], item[0] - self._twin_t)
             return
         with self._cv:
-            if self._post is not None and item[0] - self._post[0] > self.max_lag_s:
-                self.lag_events += 1          # the worker is behind: drop the stale post
+            if self._given_t is not None:
+                self.lag.add(self._given_t, self._given_t - self._twin_t)
+            if self._post is not None:
+                self.skipped += 1              # the worker is behind: the stale post is dropped
             self._post = item
+            self._given_t = item[0]
             self._cv.notify()
 
     def _advance(self, t: float, angle: float, omega: float) -> None:
@@ -58,6 +152,7 @@ class LockstepTwin:
             self.last_error = str(exc)
             self.twin.reset_to_rest(t, angle, omega)
             self.latest = None
+        self._twin_t = float(self.twin.time)
         self.busy_s += time.perf_counter() - w0
 
     def _worker(self) -> None:
