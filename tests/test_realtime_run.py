@@ -130,6 +130,14 @@ def driven_span(r: Rig) -> float:
     return on[-1] - on[0] if on else 0.0
 
 
+def wait_driven(r: Rig, proc, seconds: float = 1.0):
+    """Until the motor has been driven for `seconds` (rigd takes a while to start)."""
+    deadline = time.monotonic() + 30
+    while not (r.samples and r.samples[-1][3] > 0 and driven_span(r) >= seconds):
+        assert time.monotonic() < deadline and proc.poll() is None, "the run never drove the motor"
+        time.sleep(0.01)
+
+
 def no_traceback(proc):
     assert "Traceback" not in proc.stderr, proc.stderr
 
@@ -254,7 +262,7 @@ def test_unplug_mid_run_ends_aborted_link_lost_and_the_firmware_stops_the_motor(
 def test_sigstop_of_rigd_for_300_ms_is_a_failsafe_trip_not_an_mcu_reset(rig, tmp_path):
     r = rig(False)
     proc = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20), wait=False)
-    time.sleep(4.0)
+    wait_driven(r, proc, 2.0)
     os.kill(proc.pid, signal.SIGSTOP)
     time.sleep(0.3)
     os.kill(proc.pid, signal.SIGCONT)
@@ -268,7 +276,7 @@ def test_sigstop_of_rigd_for_300_ms_is_a_failsafe_trip_not_an_mcu_reset(rig, tmp
 def test_a_signal_stops_the_motor_and_exits_with_its_code(rig, tmp_path, sig, code):
     r = rig(False)
     proc = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20), wait=False, record=True)
-    time.sleep(4.0)
+    wait_driven(r, proc)
     t_sig = time.monotonic()
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=30)
@@ -285,7 +293,7 @@ def test_a_signal_stops_the_motor_and_exits_with_its_code(rig, tmp_path, sig, co
 def test_a_second_sigint_latches_the_estop(rig, tmp_path):
     r = rig(False)
     proc = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20), wait=False)
-    time.sleep(4.0)
+    wait_driven(r, proc)
     proc.send_signal(signal.SIGINT)
     time.sleep(0.005)                     # two signals at once are delivered as one
     proc.send_signal(signal.SIGINT)
