@@ -322,3 +322,34 @@ def test_identify_honours_a_low_speed_limit(tmp_path):
         assert max(s["omega_rad_s"] for s in stairs) <= 10.0
     else:
         assert "3 are needed for the fit" in p.stderr
+
+
+# ------------------------------------------------------------------ issue 11: more faults
+def test_a_stalled_rotor_trips_as_tach_lost_or_stalled(rig, tmp_path):
+    r = rig(False, ["stall=5:100"])
+    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20))
+    no_traceback(p)
+    assert p.returncode == 3 and "the arm stalled?" in p.stderr, p.stderr
+    assert r.samples[-1][3] == 0.0
+
+
+def test_a_supply_sag_is_ridden_through_and_reported_true(rig, tmp_path):
+    r = rig(False, ["sag=4:2:9"])
+    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=5), "--json")
+    no_traceback(p)
+    # 9 V of 12 still reaches 12 rad/s: the regulator rides through; the run says how it went
+    assert p.returncode == 0, p.stderr
+    hold = json.loads(p.stdout)[1]
+    assert hold["kind"] == "hold" and abs(hold["mean_rad_s"] - 12) < 0.2
+
+
+@pytest.mark.parametrize("fault", ["drop=0.02", "garbage=0.03"])
+def test_a_lossy_link_still_holds_the_speed(rig, tmp_path, fault):
+    r = rig(False, [fault])
+    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=5), "--json")
+    no_traceback(p)
+    assert p.returncode == 0, p.stderr
+    hold = json.loads(p.stdout)[1]
+    true = [w for _, t, w, d in r.samples if d > 0][-300:]
+    print(f"{fault}: hold mean {hold['mean_rad_s']:.3f} rad/s, true {sum(true) / len(true):.3f}")
+    assert abs(hold["mean_rad_s"] - 15) < 0.1
