@@ -312,3 +312,23 @@ def test_twin_feedforward_adds_the_predicted_load():
     with pytest.raises(ValueError, match="duty_per_nm"):
         ControlLoop(SimSession(make_device(False)[0]),
                     LoopSettings(model=MODEL.model_copy(update={"duty_per_nm": None}), twin_feedforward=True))
+
+
+# ------------------------------------------------------------------ segment figures (issue 11)
+def test_segment_figures_come_from_the_samples_own_timestamps(tmp_path):
+    """A hold from rest reports its mean; duration is the segment's span on the MCU clock,
+    not one sample interval times the count; an unsettled segment's RMS covers all of it."""
+    text = ('name = "x"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 12\nduration_s = 6\n'
+            '[[segment]]\nkind = "settle"\nspeed_rad_s = 20\ntolerance_frac = 0.0001\nmin_s = 5\ntimeout_s = 3\n')
+    # (min_s > timeout_s is refused by the schedule model, so build the unsettled case below)
+    with pytest.raises(ScheduleError):
+        load_schedule(schedule_file(tmp_path, text))
+    text = text.replace("min_s = 5", "min_s = 3")
+    r, _ = run(tmp_path, text)
+    hold, settle = r["segments"]
+    assert hold["mean_rad_s"] == pytest.approx(12, rel=0.01)        # from rest, still a mean
+    assert hold["duration_s"] == pytest.approx(6.0, abs=0.011)
+    assert hold["samples"] == pytest.approx(600, abs=1)
+    assert settle["settled"] is False and settle["duration_s"] == pytest.approx(3.0, abs=0.011)
+    # over every edge of the segment, not the last one
+    assert settle["edges"] > 5 and settle["rms_error_rad_s"] > 0
