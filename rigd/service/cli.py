@@ -203,7 +203,10 @@ def cmd_run(args) -> int:
     if recorded and recorded.twin:
         loop.load_torque = recorded.twin.load_torque
     with StopOnSignals(loop) as signals:
-        outcome = _run(schedule, session, settings, loop, signals)
+        if recorded:
+            print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr, flush=True)
+        live = None if args.json else _print_segment     # progress: each segment as it ends
+        outcome = _run(schedule, session, settings, loop, signals, live)
         if signals.estop_requested:               # a second Ctrl-C: latch the e-stop
             conf = loop.estop("e-stop by a second SIGINT")
             print(f"rigd: {conf.text}", file=sys.stderr)
@@ -213,16 +216,16 @@ def cmd_run(args) -> int:
                            segments=outcome.segments, exit_code=outcome.code)
             if outcome.status == "interrupted":
                 recorded.folder.update(status="interrupted")
-            print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr)
         session.close()
     if outcome.code:
         print(f"rigd: run {outcome.status}: {outcome.ended}", file=sys.stderr)
     if args.json:
         print(json.dumps(outcome.segments, indent=2))
-    else:
-        for s in outcome.segments:
-            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()))
     return outcome.code
+
+
+def _print_segment(stats: dict) -> None:
+    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in stats.items()), flush=True)
 
 
 EXIT_COMPLETED, EXIT_ABORTED, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
@@ -236,11 +239,11 @@ class Outcome:
     segments: list
 
 
-def _run(schedule, session, settings, loop, signals) -> Outcome:
+def _run(schedule, session, settings, loop, signals, on_segment=None) -> Outcome:
     from rigd.control.loop import Preempted
     from rigd.service.runner import RunAborted, run_schedule
     try:
-        result = run_schedule(schedule, session, settings, loop)
+        result = run_schedule(schedule, session, settings, loop, on_segment)
     except RunAborted as exc:
         return Outcome("aborted", str(exc), EXIT_ABORTED, getattr(exc, "segments", []))
     except Preempted as exc:

@@ -110,9 +110,11 @@ class PortSession:
         self.link.close()
 
 
-def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: ControlLoop | None = None) -> dict:
-    """Arm, run every segment, stop. A RunAborted or Preempted carries the segments that
-    finished in `.segments`; the motor is stopped (confirmed) however it ends."""
+def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: ControlLoop | None = None,
+                 on_segment=None) -> dict:
+    """Arm, run every segment, stop; `on_segment(stats)` as each one ends. A RunAborted or
+    Preempted carries the segments that finished in `.segments`; the motor is stopped
+    (confirmed) however it ends."""
     settings.max_speed_rad_s = min(settings.max_speed_rad_s, schedule.max_speed_rad_s)
     loop = loop or ControlLoop(session, settings)
     segments, ended = [], "completed"
@@ -120,6 +122,8 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
         loop.start()
         for index, (path, seg) in enumerate(schedule.primitives()):
             segments.append(loop.run_segment(index, path, seg))
+            if on_segment:
+                on_segment(segments[-1])
     except (RunAborted, Preempted) as exc:
         ended = str(exc)
         exc.segments = segments
