@@ -257,3 +257,47 @@ def test_a_viewer_that_connects_late_gets_the_whole_run(tmp_path):
     seen = _entities(late)
     t = seen["/rig/speed_rad_s"]["t"]
     assert min(t) == 0.0 and max(t) > 5.5              # from the start, though it joined at ~3 s
+
+
+def test_daemon_recordings_rotate_and_the_oldest_go_first_past_the_budget(tmp_path):
+    from rigd.control.loop import ControlLoop, LoopSettings
+    from rigd.control.model import MotorModel
+    from rigd.record.export import read_scalars
+    from rigd.record.run_folder import recording_files, recordings_bytes
+    from rigd.service.recorded import RecordedRun
+    from rigd.service.runner import SimSession
+    from rigd.sim_command import make_device
+    from sim.plant import MotorParams
+    device, _ = make_device(False)
+    folder = RunFolder(tmp_path, "serve", {})
+    session = SimSession(device, tlog=folder.tlog)
+    rec = RecordedRun(folder, link_summary=session.link.summary)
+    rec.enable_rotation(link=session.link, clock=session.clock, budget_mb=0.3, segment_s=5)
+    loop = ControlLoop(session, LoopSettings(model=MotorModel.from_plant_params(MotorParams())),
+                       on_sample=rec.on_sample, on_event=rec.on_event)
+    loop.start()
+    for _ in range(3000):                          # 30 s of virtual time: a segment every 5 s
+        loop.tick(10.0)
+    assert not rec.new_segment("hold")             # a job right after a rotation shares its segment
+    loop.stop("done")
+    rec.close("completed")
+    meta = json.loads((folder.path / "run.json").read_text())
+    assert meta["recording_policy"]["budget_mb"] == 0.3 and "oldest" in meta["recording_policy"]["removal"]
+    kept = [s["index"] for s in meta["segments"][:-1]]
+    assert meta["segments_removed"] >= 1 and kept == list(range(meta["segments_removed"] + 1, rec._seg_index + 1))
+    assert meta["segments"][-1]["rrd"] == "run.rrd" and (folder.path / "blueprint.rbl").exists()
+    files = recording_files(folder.path)
+    assert [f.name for f in files] == [s["rrd"] for s in meta["segments"]]
+    for s in meta["segments"][:-1]:                # whole pairs: an .rrd with its .tlog
+        assert (folder.path / s["tlog"]).stat().st_size > 1000
+    live = (folder.path / "run.rrd").stat().st_size + (folder.path / "link.tlog").stat().st_size
+    assert recordings_bytes(folder.path) <= 0.3 * 2 ** 20 + live
+    # the kept segments are readable and follow each other without a gap or an overlap
+    spans = []
+    for f in files:
+        t, _ = read_scalars(f)["/rig/speed_rad_s"]
+        spans.append((t[0], t[-1], len(t)))
+    for (_, end, _), (start, _, _) in zip(spans, spans[1:]):
+        assert 0 < start - end <= 0.0101
+    assert spans[-1][1] == pytest.approx(29.99, abs=0.02)
+    assert all(400 <= n <= 600 for _, _, n in spans[:-1])   # ~5 s at 100 Hz each

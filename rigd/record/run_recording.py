@@ -2,9 +2,9 @@
 viewer can attach to at any time), batched from a background thread so that logging never
 runs on the control thread. Entity paths and timelines are a contract (README).
 
-Two streams share one recording id: the file stream (which `rotate()` closes and reopens
-on a new file, so a long-lived daemon writes segments) and the served stream (one for the
-life of the process, so an attached viewer is never cut off). The served stream's buffer for
+Two streams share one recording id: the file stream (whose file `rotate()` closes and
+replaces, so a long-lived daemon writes segments) and the served stream (one for the life
+of the process, so an attached viewer is never cut off). The served stream's buffer for
 late viewers is bounded by `serve_memory_limit` (Rerun drops the oldest data past it; the
 files keep everything).
 """
@@ -154,12 +154,13 @@ class RunRecording:
                 return
 
     def _rotate(self, archive: Path, then) -> None:
-        old = self.rec
-        old.flush()
-        old.disconnect()                     # closes the file sink: the segment gets its footer
+        # One stream for life, its file sink replaced: a new RecordingStream per segment, or
+        # a default blueprint per set_sinks, leaks ~0.4-1 MB each in rerun-sdk 0.41 (so
+        # only the first segment carries the blueprint; blueprint.rbl in the folder has it).
+        # The open file is renamed first; the replaced sink closes it with its footer.
+        self.rec.flush()
         os.replace(self.rrd_path, archive)
-        self.rec = self._file_stream()
-        self._streams = [s for s in (self.rec, self._served) if s is not None]
+        self.rec.set_sinks(rr.FileSink(str(self.rrd_path)))
         self.rotations += 1
         if then is not None:
             try:

@@ -83,6 +83,11 @@ class RecordedRun:
         if segment_s is not None:
             self.segment_s = segment_s
         self._seg_started = self._clock()
+        try:                            # later segments carry no blueprint (run_recording.py)
+            from rigd.record.blueprint import run_blueprint
+            run_blueprint().save(self.recording.application_id, str(self.folder.path / "blueprint.rbl"))
+        except Exception:
+            pass
         self.folder.update(recording_policy=self.policy())
 
     def policy(self) -> dict:
