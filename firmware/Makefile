@@ -4,7 +4,9 @@
 #   make flash PORT=/dev/ttyACM0   flash through the Arduino bootloader (avrdude)
 MCU      := atmega328p
 F_CPU    := 16000000UL
-PYTHON   ?= python3
+# mavgen needs pymavlink: use the active virtualenv, else the project's .venv, else python3
+# (`make PYTHON=...` overrides; rigd flash passes the interpreter rigd runs in)
+PYTHON   ?= $(firstword $(wildcard $(VIRTUAL_ENV)/bin/python ../.venv/bin/python) python3)
 BUILD    := build
 DIALECT  := ../rigd/link/dialect/rigd.xml
 MAVGEN   := ../rigd/link/dialect/mavgen_dialect.py
@@ -22,6 +24,7 @@ SRC      := src/main_avr.c src/core.c
 all: $(BUILD)/rig.hex size
 
 $(MAVHDR): $(DIALECT) $(MAVGEN)
+	@$(PYTHON) -c "import pymavlink" 2>/dev/null || { echo "firmware: $(PYTHON) has no pymavlink: make PYTHON=/path/to/venv/bin/python, or pip install pymavlink"; exit 1; }
 	$(PYTHON) $(MAVGEN) --lang C --out $(BUILD)/mavlink
 
 $(BUILD)/rig.elf: $(SRC) src/core.h src/rig_config.h $(MAVHDR)

@@ -115,7 +115,33 @@ class RigLink:
         self.close()
 
     def _open_port(self):
-        return serial.serial_for_url(self.cfg.port, baudrate=self.cfg.baud, timeout=0.01)
+        """Open exclusively, then read (nothing written) until the firmware's first HEARTBEAT:
+        opening resets an Arduino, whose bootloader would take our bytes as its own commands
+        for its first 1-2 s. The bytes read meanwhile are fed as usual. A first open without
+        a HEARTBEAT is a LinkError; a reopen returns the port anyway (the reader goes on)."""
+        from rigd.link.ports import describe_open_error, open_exclusive
+        try:
+            port = open_exclusive(self.cfg.port, self.cfg.baud, timeout=0.01)
+        except serial.SerialException as exc:
+            err = serial.SerialException(describe_open_error(self.cfg.port, exc))
+            err.errno = exc.errno
+            raise err from None
+        before = self.heartbeat
+        deadline = time.monotonic() + self.cfg.heartbeat_timeout_s
+        try:
+            while self.heartbeat is before and time.monotonic() < deadline and not self._stop.is_set():
+                data = port.read(256)
+                if data:
+                    self._feed(data)
+        except (OSError, serial.SerialException, TypeError):
+            port.close()
+            raise
+        if self.heartbeat is before and self._thread is None:
+            port.close()
+            self.close()
+            raise LinkError(f"{self.cfg.port}: no HEARTBEAT within {self.cfg.heartbeat_timeout_s} s "
+                            "(is the rig firmware flashed and the baud rate 250000?)")
+        return port
 
     def _close_port(self) -> None:
         port, self._port = self._port, None

@@ -140,6 +140,9 @@ def _session(args, tlog=None):
     from rigd.service.runner import PortSession, SimSession
     if args.port:
         from rigd.link.link import LinkError
+        if args.port == "auto":
+            from rigd.link.ports import resolve
+            args.port = resolve("auto")
         link_cfg = _settings(args).link.model_copy(update={"port": args.port, "tlog": str(tlog) if tlog else None})
         try:
             return PortSession(args.port, link_cfg)

@@ -113,6 +113,16 @@ def _server_token(args, socket_dir: Path) -> tuple[str, str]:
     return write_token_file(path), str(path)
 
 
+def default_config_file() -> Path | None:
+    """The settings `rigd serve` reads when no --config is given: the XDG config dir's
+    rigd/rigd.toml (~/.config/rigd/rigd.toml), else /etc/rigd/rigd.toml, else none."""
+    xdg = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    for path in (Path(xdg) / "rigd" / "rigd.toml", Path("/etc/rigd/rigd.toml")):
+        if path.is_file():
+            return path
+    return None
+
+
 def cmd_serve(args) -> int:
     import signal
     import threading
@@ -126,7 +136,13 @@ def cmd_serve(args) -> int:
                           "(ps, /proc/PID/cmdline); put it in a file only you can read (--token-file) or in "
                           "RIGD_TOKEN")
     if not args.sim and not args.port:
-        raise ConfigError("give --sim or --port PATH")
+        raise ConfigError("give --sim or --port PATH (or --port auto)")
+    if args.config is None and (found := default_config_file()) is not None:
+        args.config = str(found)
+        print(f"rigd serve: settings from {found}", file=sys.stderr, flush=True)
+    if args.port == "auto":
+        from rigd.link.ports import resolve
+        args.port = resolve("auto")
     if args.sim and args.speedup == "max":
         args.speedup = "1"           # a daemon waits for people: real time unless told otherwise
     try:
