@@ -5,10 +5,10 @@ job (a schedule of ramps and holds, 12..25 rad/s, ~45 min), a stop, then idle un
 hour is up. RSS is sampled every virtual minute; printed at each hour, with the spread
 (max - min) after the first hour. Goal (issue 11 item 8): flat within 50 MB.
 
-The control loop keeps every Sample and edge in `ControlLoop.samples` / `.edges` for the
-life of the process (rigd/control/loop.py); that alone is ~125 MB an hour. Until the loop
-bounds them, `--trim-loop-lists` (the default) empties them between jobs, where no segment
-reads them; `--no-trim` shows the growth.
+The control loop keeps an hour of Samples and edges (`ControlLoop.samples` / `.edges`,
+bounded deques since c5d96fd; unbounded lists before, ~125 MB an hour): that history fills
+in the first hour and is part of the plateau. `--trim` empties them between jobs instead
+(no segment reads them there), to see the rest alone.
 
 Run: python bench/bench_soak.py [--hours 6] [--budget-mb 256] [--twin russell-anderson-1977]
 """
@@ -59,7 +59,7 @@ def main() -> int:
     ap.add_argument("--budget-mb", type=float, default=256.0, help="recording budget (default 256)")
     ap.add_argument("--twin", default=None, help="a lockstep twin preset (default none: ~4x slower)")
     ap.add_argument("--no-serve", action="store_true", help="no gRPC live view")
-    ap.add_argument("--no-trim", action="store_true", help="leave ControlLoop.samples/.edges growing")
+    ap.add_argument("--trim", action="store_true", help="empty ControlLoop.samples/.edges between jobs")
     ap.add_argument("--dir", help="keep the run folder here (default: a temporary directory)")
     args = ap.parse_args()
 
@@ -68,7 +68,7 @@ def main() -> int:
     rss = lambda: proc.memory_info().rss / 2 ** 20          # noqa: E731
     print(f"soak: {args.hours:g} h virtual, job {args.job_minutes:g} min/h, budget {args.budget_mb:g} MB, "
           f"twin {args.twin or 'none'}, live view {'off' if args.no_serve else 'on'}, "
-          f"loop lists {'kept' if args.no_trim else 'trimmed between jobs'}; RSS at start {rss():.1f} MB",
+          f"loop history {'trimmed between jobs' if args.trim else 'kept (bounded by the loop)'}; RSS at start {rss():.1f} MB",
           flush=True)
     folder = RunFolder(root, "soak", {"bench": "soak"})
     device, _ = make_device(False)
@@ -112,7 +112,7 @@ def main() -> int:
         if not stop.get("ok"):
             print(f"hour {hour + 1}: stop failed: {stop}", file=sys.stderr)
             return 1
-        if not args.no_trim:
+        if args.trim:
             service.loop.samples.clear()                          # no segment is running now
             service.loop.edges.clear()
         while session.clock() - t_hour < 3600:                     # idle to the hour
