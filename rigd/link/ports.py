@@ -68,7 +68,7 @@ class Port:
     @property
     def name(self) -> str:
         """The steadiest name: /dev/rigd* (udev rule), else /dev/serial/by-id, else the device."""
-        for prefix in ("/dev/rigd", "/dev/serial/by-id/"):
+        for prefix in (STABLE_GLOB.rstrip("*"), BY_ID_GLOB.rstrip("*")):
             for link in self.links:
                 if link.startswith(prefix):
                     return link
@@ -210,7 +210,8 @@ def probe_all(ports: list[Port], timeout_s: float = 3.0) -> list[Port]:
 def candidates(ports: list[Port]) -> list[Port]:
     """The ports that may be the rig: those with a stable rigd name if any has one, else the
     boards the firmware runs on and the $RIGD_PORTS paths."""
-    stable = [p for p in ports if any(link.startswith("/dev/rigd") for link in p.links)]
+    prefix = STABLE_GLOB.rstrip("*")
+    stable = [p for p in ports if any(link.startswith(prefix) for link in p.links)]
     return stable or [p for p in ports if p.board or p.extra]
 
 
