@@ -90,3 +90,46 @@ def test_checks_that_fail_say_how_to_fix(monkeypatch, tmp_path):
     monkeypatch.setattr(doctor, "MIN_FREE_BYTES", 1 << 62)
     disk = doctor.check_disk(str(tmp_path))
     assert disk.status == doctor.FAIL and "--runs-dir" in disk.fix
+
+
+def test_every_command_takes_v_and_q():
+    import argparse
+
+    from rigd.cli import build_parser
+    parser = build_parser()
+
+    def leaves(p, path=()):
+        subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs:
+            yield path, p
+        for a in subs:
+            for name, child in a.choices.items():
+                yield from leaves(child, path + (name,))
+    count = 0
+    for path, p in leaves(parser):
+        opts = {s for a in p._actions for s in a.option_strings}
+        assert {"-v", "-q"} <= opts, path
+        count += 1
+    assert count > 20
+    assert parser.parse_args(["-v", "doctor"]).verbose == 1
+    assert parser.parse_args(["doctor", "-vv"]).verbose == 2
+    assert parser.parse_args(["install", "udev", "-q"]).quiet == 1
+
+
+def test_logs_carry_journal_levels_under_systemd(tmp_path, monkeypatch):
+    import logging
+
+    from rigd import logs
+    out = open(tmp_path / "journal", "w+")
+    st = os.fstat(out.fileno())
+    monkeypatch.setenv("JOURNAL_STREAM", f"{st.st_dev}:{st.st_ino}")
+    logs.setup(1, stream=out)
+    try:
+        logging.getLogger("rigd.test").info("hello")
+        logging.getLogger("rigd.test").warning("careful")
+        logging.getLogger("rigd.test").debug("hidden at -v")
+    finally:
+        logs.setup(0)
+    out.seek(0)
+    assert out.read().splitlines() == ["<6>rigd.test: hello", "<4>rigd.test: careful"]
+    assert logs.level_for(-1) == logging.ERROR and logs.level_for(2) == logging.DEBUG
