@@ -218,3 +218,18 @@ def test_install_into_a_read_only_root_is_one_line(tmp_path):
         assert r.returncode == 2 and "permission denied" in r.stderr and "Traceback" not in r.stderr
     finally:
         ro.chmod(0o700)
+
+
+def test_serve_reads_the_xdg_config_file_by_default(tmp_path):
+    """The unit passes no --config: `rigd serve` must find ~/.config/rigd/rigd.toml itself
+    (a bad key there is refused naming that file, before anything opens)."""
+    env = isolated_env(tmp_path)
+    cfg = tmp_path / "home" / ".config" / "rigd" / "rigd.toml"
+    cfg.parent.mkdir(parents=True)
+    cfg.write_text("[control]\nno_such_key = 1\n")
+    (tmp_path / "s").mkdir(mode=0o700)
+    r = rigd("serve", "--sim", "--no-record", "--socket", str(tmp_path / "s" / "rigd.sock"), env=env)
+    assert r.returncode == 2 and str(cfg) in r.stderr and "no_such_key" in r.stderr, r.stderr
+    r = rigd("serve", "--sim", "--no-record", "--config", str(tmp_path / "none.toml"),
+             "--socket", str(tmp_path / "s" / "rigd.sock"), env=env)
+    assert r.returncode != 0 and str(cfg) not in r.stderr
