@@ -31,9 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rigd.control.loop import ControlLoop, LoopSettings
+from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
 from rigd.control.model import MotorModel
 from rigd.link import rigd_mavlink as mav
+from rigd.link.link import LinkError
 from rigd.schedule.model import Hold, Settle
 from rigd.service.runner import PortSession, SimSession
 
@@ -214,7 +215,15 @@ def main() -> int:
         w0 = time.perf_counter()
         vt = virtual_time(kind == "fil", hold_s)
         w1 = time.perf_counter()
-        rt = real_time(kind, hold_s, tmp)
+        for attempt in range(1, 4):        # a busy shared machine can starve the loop into a trip
+            try:
+                rt = real_time(kind, hold_s, tmp)
+                break
+            except (RunAborted, LinkError) as exc:
+                print(f"{name}: real-time try {attempt} tripped: {exc}", flush=True)
+        else:
+            print(f"{name}: no real-time figures (tripped 3 times)")
+            continue
         w2 = time.perf_counter()
         lat, per = rt["latency_ms"], rt["periods_ms"]
         print(f"\n== {name}  (virtual time {w1 - w0:.0f} s wall, real time {w2 - w1:.0f} s wall)")

@@ -1,4 +1,5 @@
-"""`rigd export RUN_DIR --csv FILE`: the scalar channels of run.rrd on one time base.
+"""`rigd export RUN_DIR --csv FILE`: the scalar channels of run.rrd (and of a daemon's
+archived segments, run.NNNN.rrd, oldest first) on one time base.
 
 The base is the rig's control ticks (/rig/speed_rad_s); every other scalar is sampled at
 those times by linear interpolation (the twin's come at its own steps; link statistics at
@@ -14,9 +15,16 @@ from rerun.chunk import RrdReader
 BASE = "/rig/speed_rad_s"
 
 
-def read_scalars(rrd: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _chunks(rrd):
+    """Chunks of one .rrd, or of several in order (a daemon's segments)."""
+    for path in ([rrd] if isinstance(rrd, (str, Path)) else rrd):
+        yield from RrdReader(str(path)).stream()    # also reads a killed run (no footer)
+
+
+def read_scalars(rrd) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Scalar series of an .rrd (or a list of segment .rrd files): entity -> (t, values)."""
     series: dict[str, list] = {}
-    for chunk in RrdReader(str(rrd)).stream():      # also reads a killed run (no footer)
+    for chunk in _chunks(rrd):
         if chunk.is_static:
             continue
         batch = chunk.to_record_batch()
@@ -37,10 +45,11 @@ def read_scalars(rrd: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 
 def export_csv(run_dir: Path, csv_path: Path) -> int:
+    from rigd.record.run_folder import recording_files
     rrd = run_dir / "run.rrd"
     if not rrd.exists():
         raise ValueError(f"{run_dir}: no run.rrd (is it a run folder?)")
-    series = read_scalars(rrd)
+    series = read_scalars(recording_files(run_dir))     # every segment kept, oldest first
     if BASE not in series:
         raise ValueError(f"{rrd}: no {BASE} channel")
     base_t = series[BASE][0]
@@ -55,10 +64,10 @@ def export_csv(run_dir: Path, csv_path: Path) -> int:
     return len(base_t)
 
 
-def read_events(rrd: Path) -> list[tuple[float, str]]:
-    """(time, text) of /rig/events, in time order."""
+def read_events(rrd) -> list[tuple[float, str]]:
+    """(time, text) of /rig/events, in time order (an .rrd or a list of segments)."""
     out = []
-    for chunk in RrdReader(str(rrd)).stream():
+    for chunk in _chunks(rrd):
         if chunk.entity_path != "/rig/events" or chunk.is_static:
             continue
         batch = chunk.to_record_batch()
