@@ -171,8 +171,9 @@ class ControlConfig(Strict):
     outlier_frac: float = Field(0.3, gt=0)
     pitch_learning: float = Field(0.05, ge=0, le=1)
     settle_band: float = Field(0.02, gt=0, lt=1, description="settle_s band, fraction of setpoint")
-    max_speed_rad_s: float = Field(60.0, gt=0, le=200, description="trip above 1.05x this on a raw "
-                                   "edge period; the MCU's own trip is pushed at 1.10x")
+    max_speed_rad_s: float = Field(30.0, ge=3.0, le=200, description="trip above 1.05x this on a raw "
+                                   "edge period; the MCU's own trip is pushed at 1.10x (the rig "
+                                   "spins the line at up to 25 rad/s; its motor tops out near 48)")
     tach_loss_pitches: float = Field(2.5, ge=1.2, le=20, description="trip when the motor model says "
                                      "the arm turned this many marker pitches with no edge (the first "
                                      "edge after arming is due within 1.5)")
@@ -183,6 +184,16 @@ class ControlConfig(Strict):
     max_rejected_edges: int = Field(5, ge=1, le=100, description="trip 'tach disagrees with the motor "
                                     "model' after this many edges in a row fail the outlier gate")
     link_loss_s: float = Field(0.5, gt=0, le=5, description="trip after this long without telemetry")
+    @model_validator(mode="after")
+    def _edges_fit_the_telemetry(self):
+        # the estimator needs each edge in its own 100 Hz telemetry frame (with margin)
+        rate = self.markers * self.max_speed_rad_s * 1.1 / (2 * math.pi)
+        if rate > 80:
+            raise ValueError(f"markers {self.markers} at max_speed_rad_s {self.max_speed_rad_s:g} give "
+                             f"{rate:.0f} edges/s; the 100 Hz telemetry reports one edge a frame, so "
+                             f"at most {int(80 * 2 * math.pi / (1.1 * self.max_speed_rad_s))} markers")
+        return self
+
     twin_feedforward: bool = Field(False, description="add the lockstep twin's predicted load "
                                    "torque to the feedforward (needs the model's duty_per_nm)")
 
@@ -320,7 +331,7 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
     lines = []
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"])
-        msg = err["msg"]
+        msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
         lines.append(f"{source}: {loc or '(top level)'}: {msg}")

@@ -6,7 +6,10 @@ from __future__ import annotations
 import signal
 import sys
 
+from rigd import _sim_import
 from rigd.config import ConfigError
+
+_sim_import.ensure()          # `sim` is rigd's simulated rigs, installed or in the checkout
 
 
 def add_parser(sub) -> None:

@@ -242,7 +242,7 @@ def test_estimator_rejects_outliers_and_bounds_speed_when_edges_stop():
 
 def test_identify_recovers_the_motor(tmp_path):
     device, _ = make_device(False)
-    model, report = identify(SimSession(device), LoopSettings(model=MODEL))
+    model, report = identify(SimSession(device), LoopSettings(model=MODEL, max_speed_rad_s=60))
     assert model.a_duty_per_rad_s == pytest.approx(MODEL.a_duty_per_rad_s, rel=0.03)
     assert model.b_duty == pytest.approx(MODEL.b_duty, rel=0.10)     # includes the tether's load
     assert model.tau_s == pytest.approx(MODEL.tau_s, rel=0.10)

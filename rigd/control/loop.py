@@ -133,6 +133,8 @@ class ControlLoop:
         self._last_duty = 0.0
         self._frozen_duty: float | None = None
         self._stop_pending = False        # a stop the rig has not confirmed: retried while idle
+        self._pending_seq: int | None = None
+        self._last_clock: float | None = None
         self._idle_ticks = 0
         self.preempt = None               # set (from any thread) to a reason: the segment ends
         self.escalate = False             # set (from a signal handler): a stop becomes an e-stop
@@ -197,6 +199,7 @@ class ControlLoop:
         self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks)
         self.reg.start(0.0, 0.0)
         self._duty_at_edge, self._last_duty, self._frozen_duty = 0.0, 0.0, None
+        self._last_clock = None
         self.safety = self._new_chain()
         self.safety.arm(tel, seq)
         self._last_tel = tel
@@ -270,15 +273,19 @@ class ControlLoop:
         confirmed is retried every 100 ms (the rig may be back after an unplug)."""
         self.session.advance(self.s.tick_s)
         self._idle_ticks += 1
-        if self._stop_pending and self._idle_ticks % 10 == 0 and self.link.telemetry is not None:
+        if not self._stop_pending:
+            return
+        tel = self.link.telemetry
+        if (self._pending_seq is not None and tel is not None and tel.state != mav.RIG_STATE_ARMED
+                and tel.duty == 0 and (self.link.acks.get(self._pending_seq) == mav.RIG_RESULT_OK
+                                       or tel.last_cmd_seq == self._pending_seq)):
+            self._stop_pending, self._pending_seq = False, None
+            self.event("stop confirmed by the rig after reconnecting")
+        elif self._idle_ticks % 10 == 0:
             try:
-                self.link.send_command(mav.RIG_CMD_DISARM)
+                self._pending_seq = self.link.send_command(mav.RIG_CMD_DISARM)
             except LinkError:
-                return
-            tel = self.link.telemetry
-            if tel.state != mav.RIG_STATE_ARMED and tel.duty == 0:
-                self._stop_pending = False
-                self.event("stop confirmed by the rig after reconnecting")
+                pass
 
     def health(self) -> dict:
         """The link's and the rig's state, in words."""
@@ -307,8 +314,11 @@ class ControlLoop:
         if self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks):
             self.edges.append((self.est.t, self.est.measured))
             self._n_edges += 1
-            self._duty_at_edge = self.reg.duty
-        cause = self.safety.check(TickFacts(tel, fresh, self.s.tick_s, self.est.rejected_in_row,
+            if self._frozen_duty is None:  # a held duty is not what the edge agreed with
+                self._duty_at_edge = self.reg.duty
+        now = self.session.clock()
+        dt, self._last_clock = (now - self._last_clock if self._last_clock is not None else self.s.tick_s), now
+        cause = self.safety.check(TickFacts(tel, fresh, dt, self.est.rejected_in_row,
                                             self.est.fast_in_row, self.est.omega))
         if cause:
             self._trip(cause)
@@ -346,7 +356,7 @@ class ControlLoop:
             # (tach and model disagree): hold the duty where it was until they agree again;
             # the tach-loss or rejected-edge trip follows otherwise
             if self._frozen_duty is None:
-                self._frozen_duty = min(self._last_duty, self._duty_at_edge if self.edges else self._last_duty)
+                self._frozen_duty = min(self._last_duty, self._duty_at_edge if self.est.edges_seen else self._last_duty)
             duty = self.reg.duty = min(duty, self._frozen_duty)
         else:
             self._frozen_duty = None
@@ -367,6 +377,8 @@ class ControlLoop:
     def run_segment(self, index: int, path: str, seg) -> dict:
         if isinstance(seg, Mark):
             self.event(f"mark: {seg.text}")
+            if self.preempt:
+                raise Preempted(self.preempt)
             if self.armed and self.session.due():
                 self.tick(self.setpoint)   # marks take no time, but the watchdog wants commands
             return {"index": index, "segment": path, "kind": "mark", "text": seg.text, "t_s": round(self.est.t, 6)}

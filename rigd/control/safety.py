@@ -85,12 +85,16 @@ class RigReportsTrip(Check):
     key = "(always on)"
 
     def arm(self, tel, arm_seq):
-        self.arm_seq = arm_seq
+        self.arm_seq, self.synced = arm_seq, False
 
     def check(self, f):
         tel = f.tel
-        if not f.fresh or not seq_at_or_after(tel.last_cmd_seq, self.arm_seq):
-            return None                 # a frame from before the rig took the ARM
+        if not f.fresh:
+            return None
+        if not self.synced:             # frames from before the rig took the ARM do not count;
+            if not seq_at_or_after(tel.last_cmd_seq, self.arm_seq):   # after the first that
+                return None             # does, every frame does (16-bit sequences wrap)
+            self.synced = True
         if tel.state == mav.RIG_STATE_ESTOP:
             if tel.faults & mav.RIG_FAULT_ESTOP_INPUT:
                 return "e-stop input open on the rig (switch pressed or its wire broken)"

@@ -3,8 +3,11 @@
 pymavlink's parser trusts a frame's length byte: one garbled length (up to 255) makes it
 swallow the next ~267 bytes, a dozen commands or five telemetry frames, before it finds the
 next frame. The firmware (mavlink_helpers.h with MAVLINK_MAX_PAYLOAD_LEN 40) refuses a
-length it cannot hold, and unknown incompatibility flags, at the header, costing one byte.
-Both ends of rigd's link frame that way: the host and the virtual rig.
+length it cannot hold, and unknown incompatibility flags, at the header, costing one byte;
+a length it can hold but that is wrong costs that frame's bytes (its CRC fails). The virtual
+rig frames exactly so (`split_frames`). The host does better: a frame whose CRC fails is
+scanned again from the byte after its magic (`RigLink._feed` puts it back), so a garbled
+length costs one byte there.
 """
 from __future__ import annotations
 
@@ -17,11 +20,11 @@ FIRMWARE_MAX_PAYLOAD = 40            # rig_config.h MAVLINK_MAX_PAYLOAD_LEN
 DIALECT_MAX_PAYLOAD = max(c.unpacker.size for c in mav.mavlink_map.values())
 
 
-def split_frames(buf: bytearray, max_payload: int) -> list[bytes]:
-    """Remove and return the whole frames at the front of `buf`; bytes that cannot start a
-    frame are skipped, an incomplete frame stays for the next call."""
+def split_frames(buf: bytearray, max_payload: int, limit: int | None = None) -> list[bytes]:
+    """Remove and return the whole frames at the front of `buf` (at most `limit`); bytes
+    that cannot start a frame are skipped, an incomplete frame stays for the next call."""
     frames, i, n = [], 0, len(buf)
-    while True:
+    while limit is None or len(frames) < limit:
         j = buf.find(MAGIC, i)
         if j < 0:
             i = n

@@ -44,6 +44,7 @@ class LinkStats:
     commands: int = 0
     retries: int = 0
     failed_commands: int = 0
+    reader_errors: int = 0
     latency_s: deque = field(default_factory=lambda: deque(maxlen=200))
     telemetry_times_us: deque = field(default_factory=lambda: deque(maxlen=2000))
 
@@ -82,6 +83,8 @@ class RigLink:
         self._writer = writer
         self.acks: dict[int, int] = {}      # seq -> result, as they arrive
         self.param_replies: dict[int, tuple[int, int]] = {}   # param -> (value, result)
+        self.tlog_error: str | None = None  # why the tlog stopped, if it did
+        self.last_reader_error: str | None = None
 
     # ---------------------------------------------------------------- lifecycle
     def open(self) -> "RigLink":
@@ -132,7 +135,7 @@ class RigLink:
             while self.heartbeat is before and time.monotonic() < deadline and not self._stop.is_set():
                 data = port.read(256)
                 if data:
-                    self._feed(data)
+                    self._safe_feed(data)
         except (OSError, serial.SerialException, TypeError):
             port.close()
             raise
@@ -176,6 +179,9 @@ class RigLink:
                     self.stats.reconnects += 1
                     self._last_rx_seq = None
                     self._rx = bytearray()
+                    with self._lock:
+                        self.acks.clear()
+                        self._acks.clear()
                     backoff = self.cfg.reconnect_min_s
                 except (OSError, serial.SerialException):
                     self._stop.wait(backoff)
@@ -191,7 +197,14 @@ class RigLink:
                 self._close_port()                   # unplugged: reopen with backoff
                 continue
             if data:
-                self._feed(data)
+                self._safe_feed(data)
+
+    def _safe_feed(self, data: bytes) -> None:
+        try:
+            self._feed(data)
+        except Exception as exc:             # never let one bad frame or callback end the reader
+            self.stats.reader_errors += 1
+            self.last_reader_error = repr(exc)
 
     def feed(self, data: bytes) -> None:
         """Bytes from the device (lockstep mode; the reader thread does this otherwise)."""
@@ -201,6 +214,9 @@ class RigLink:
         """Send without waiting (the control loop's path); the ack lands in `acks`."""
         self._seq = (self._seq + 1) & 0xFFFF
         self.stats.commands += 1
+        with self._lock:                    # an ack kept from 65536 commands ago is not this one's
+            self.acks.pop(self._seq, None)
+            self._acks.pop(self._seq, None)
         self._send(self._mav.rig_command_encode(duty, self._seq, command, direction))
         return self._seq
 
@@ -220,21 +236,29 @@ class RigLink:
 
     def _feed(self, data: bytes) -> None:
         self._rx += data
-        for m in (m for f in split_frames(self._rx, DIALECT_MAX_PAYLOAD) for m in self._mav.parse_buffer(f) or []):
-            kind = m.get_type()
-            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
-                # a bad CRC, or an id this dialect lacks (whose CRC cannot be checked)
-                if kind != "BAD_DATA" or "CRC" in m.reason or "unknown" in m.reason.lower():
-                    self.stats.bad_crc += 1
-                continue
-            self.stats.frames += 1
-            seq = m.get_seq()
-            if self._last_rx_seq is not None:
-                self.stats.seq_gaps += (seq - self._last_rx_seq - 1) % 256
-            self._last_rx_seq = seq
-            if self._tlog:
-                self._tlog.write(bytes(m.get_msgbuf()))
-            self._dispatch(m, kind)
+        while True:
+            frames = split_frames(self._rx, DIALECT_MAX_PAYLOAD, limit=1)
+            if not frames:
+                return
+            for m in self._mav.parse_buffer(frames[0]) or []:
+                self._take(m, frames[0])
+
+    def _take(self, m, frame: bytes) -> None:
+        kind = m.get_type()
+        if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+            # a bad CRC, or an id this dialect lacks (whose CRC cannot be checked): a
+            # real frame may start inside it, so scan again from after its magic
+            if kind != "BAD_DATA" or "CRC" in m.reason or "unknown" in m.reason.lower():
+                self.stats.bad_crc += 1
+            self._rx[:0] = frame[1:]
+            return
+        self.stats.frames += 1
+        seq = m.get_seq()
+        if self._last_rx_seq is not None:
+            self.stats.seq_gaps += (seq - self._last_rx_seq - 1) % 256
+        self._last_rx_seq = seq
+        self._log(bytes(m.get_msgbuf()))
+        self._dispatch(m, kind)
 
     def _dispatch(self, m, kind: str) -> None:
         if kind == "RIG_TELEMETRY":
@@ -266,19 +290,34 @@ class RigLink:
         with self._write_lock:
             frame = msg.pack(self._mav)
             self._mav.seq = (self._mav.seq + 1) % 256   # pack() does not advance it
-        if self._tlog:
-            self._tlog.write(frame)
-        if self._writer is not None:
-            self._writer(frame)
+        try:
+            if self._writer is not None:
+                self._writer(frame)
+                return
+            with self._write_lock:
+                port = self._port
+                if port is None:
+                    raise LinkError(f"{self.cfg.port}: not connected")
+                try:
+                    port.write(frame)
+                except (OSError, serial.SerialException) as exc:
+                    raise LinkError(f"{self.cfg.port}: write failed: {exc}") from None
+        finally:
+            self._log(frame)                # after the command is out: a full disk must not stop a stop
+
+    def _log(self, frame: bytes) -> None:
+        """The tlog, best effort: a write error closes it and is kept in `tlog_error`."""
+        if self._tlog is None:
             return
-        with self._write_lock:
-            port = self._port
-            if port is None:
-                raise LinkError(f"{self.cfg.port}: not connected")
+        try:
+            self._tlog.write(frame)
+        except (OSError, ValueError) as exc:
+            self.tlog_error = f"{self.cfg.tlog}: {exc}"
             try:
-                port.write(frame)
-            except (OSError, serial.SerialException) as exc:
-                raise LinkError(f"{self.cfg.port}: write failed: {exc}") from None
+                self._tlog.close()
+            except (OSError, ValueError):
+                pass
+            self._tlog = None
 
     def command(self, command: int, duty: int = 0, direction: int = 0) -> int:
         """Send a RIG_COMMAND and wait for its ack (retrying); returns the RIG_RESULT."""
@@ -332,4 +371,6 @@ class RigLink:
             "edges": self.telemetry.edge_count if self.telemetry is not None else 0,
             "reconnects": s.reconnects,
             "latency_ms_mean": round(1e3 * sum(lat) / len(lat), 3) if lat else None,
+            "reader_errors": s.reader_errors,
+            "tlog_error": self.tlog_error,
         }

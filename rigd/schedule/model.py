@@ -19,37 +19,39 @@ MAX_SPEED = 60.0     # rad/s; a schedule may lower it, never raise it
 MAX_SEGMENT_S = 7 * 86400.0     # one segment: a week at most
 MAX_TOTAL_S = 7 * 86400.0       # a whole schedule, repeats expanded, at its longest
 MAX_PRIMITIVES = 100_000        # segments once repeats are expanded (counted, not expanded)
+MIN_SEGMENT_S = 0.01            # one control tick: every timed segment commands the motor
 
 
 class _Seg(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    # strict: `true` is not 1 rad/s, nor "12" a number
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
     note: str | None = None
 
 
 class Hold(_Seg):
     kind: Literal["hold"]
     speed_rad_s: float = Field(ge=0)
-    duration_s: float = Field(gt=0, le=MAX_SEGMENT_S)
+    duration_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
 
 
 class Ramp(_Seg):
     kind: Literal["ramp"]
     to_rad_s: float = Field(ge=0)
-    duration_s: float = Field(gt=0, le=MAX_SEGMENT_S)
+    duration_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
 
 
 class Step(_Seg):
     kind: Literal["step"]
     to_rad_s: float = Field(ge=0)
-    duration_s: float = Field(gt=0, le=MAX_SEGMENT_S)
+    duration_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
 
 
 class Settle(_Seg):
     kind: Literal["settle"]
     speed_rad_s: float = Field(gt=0)
     tolerance_frac: float = Field(gt=0, le=0.5)
-    min_s: float = Field(gt=0, le=MAX_SEGMENT_S)
-    timeout_s: float = Field(gt=0, le=MAX_SEGMENT_S)
+    min_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
+    timeout_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
 
     @model_validator(mode="after")
     def _timeout_covers_min(self):
@@ -62,7 +64,7 @@ class AdamsStep(_Seg):
     kind: Literal["adams-step"]
     x0: float = Field(ge=0)
     h0: float = Field(ge=0)
-    x1: float = Field(gt=0, le=MAX_SEGMENT_S)
+    x1: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
     h1: float = Field(ge=0)
 
     @model_validator(mode="after")
@@ -108,6 +110,15 @@ class Schedule(BaseModel):
                     raise ValueError(f"segment {path} ({seg.kind}): {field}: {v} exceeds "
                                      f"max_speed_rad_s {self.max_speed_rad_s}")
         return self
+
+    def first_speed_above(self, limit: float) -> str | None:
+        """Where the schedule asks for more than `limit` rad/s, in words (None: nowhere)."""
+        for path, seg in _unique(self.segment):
+            for field in ("speed_rad_s", "to_rad_s", "h0", "h1"):
+                v = getattr(seg, field, None)
+                if v is not None and v > limit:
+                    return f"segment {path} ({seg.kind}): {field}: {v}"
+        return None
 
     def primitives(self) -> list[tuple[str, object]]:
         return list(flatten(self.segment))      # bounded by MAX_PRIMITIVES

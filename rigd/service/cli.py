@@ -189,6 +189,10 @@ def cmd_run(args) -> int:
     from rigd.control.loop import ControlLoop
     model = _model(args)
     settings = _loop_settings(args, model)        # validated before anything moves
+    over = schedule.first_speed_above(settings.max_speed_rad_s)
+    if over:
+        raise ConfigError(f"{args.schedule}: {over} exceeds control.max_speed_rad_s "
+                          f"{settings.max_speed_rad_s:g}")
     twin_cfg = _twin_config(args)
     recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg)
     try:
@@ -250,16 +254,16 @@ def _run(schedule, session, settings, loop, signals, on_segment=None) -> Outcome
     except RunAborted as exc:
         return Outcome("aborted", str(exc), EXIT_ABORTED, getattr(exc, "segments", []))
     except Preempted as exc:
-        code = EXIT_SIGTERM if signals.signal == signal.SIGTERM else EXIT_SIGINT
+        code = {signal.SIGTERM: EXIT_SIGTERM, signal.SIGHUP: 129}.get(signals.signal, EXIT_SIGINT)
         return Outcome("interrupted", f"interrupted by {exc}", code, getattr(exc, "segments", []))
     result.pop("loop")
     return Outcome("completed", "completed", EXIT_COMPLETED, result["segments"])
 
 
 class StopOnSignals:
-    """While a run moves the motor: SIGINT or SIGTERM ends the segment and stops the motor
-    (confirmed), exit 130 or 143; a second SIGINT latches the e-stop on the rig. The handler
-    only sets flags: the loop acts on them at its next tick."""
+    """While a run moves the motor: SIGINT, SIGTERM or SIGHUP (the terminal closed) ends the
+    segment and stops the motor (confirmed), exit 130, 143 or 129; a second SIGINT latches the
+    e-stop on the rig. The handler only sets flags: the loop acts on them at its next tick."""
 
     def __init__(self, loop):
         self.loop, self.signal, self.estop_requested = loop, None, False
@@ -272,7 +276,7 @@ class StopOnSignals:
         self.loop.preempt = f"{signal.Signals(signum).name}: motor stopped"
 
     def __enter__(self):
-        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
         return self
 
     def __exit__(self, *exc):
@@ -281,7 +285,8 @@ class StopOnSignals:
 
 
 def cmd_identify(args) -> int:
-    from rigd.service.identify import identify
+    from rigd.control.loop import Preempted
+    from rigd.service.identify import IdentifyLoop, identify
     from rigd.service.runner import RunAborted
     from rigd.sim_command import sim_motor_model
     if not args.sim and not args.port:
@@ -289,13 +294,21 @@ def cmd_identify(args) -> int:
     # the loop's life cycle needs a model; identify's own safety checks do not use it
     settings = _loop_settings(args, sim_motor_model())
     session = _session(args)
+    loop = IdentifyLoop(session, settings)
     try:
-        model, report = identify(session, settings)
-    except RunAborted as exc:
-        print(f"rigd: identify aborted: {exc}", file=sys.stderr)
-        return EXIT_ABORTED
+        with StopOnSignals(loop) as signals:      # as `rigd run`: a signal stops, twice e-stops
+            try:
+                model, report = identify(session, settings, loop)
+            except RunAborted as exc:
+                print(f"rigd: identify aborted: {exc}", file=sys.stderr)
+                return EXIT_ABORTED
+            except Preempted as exc:
+                if signals.estop_requested:
+                    print(f"rigd: {loop.estop('e-stop by a second SIGINT').text}", file=sys.stderr)
+                print(f"rigd: identify interrupted by {exc}", file=sys.stderr)
+                return EXIT_SIGTERM if signals.signal == signal.SIGTERM else EXIT_SIGINT
     finally:
-        session.close()       # Ctrl-C: identify's own finally has stopped the motor
+        session.close()
     Path(args.output).write_text(model.to_toml(model.suggested_gains()))
     print(json.dumps({"model": model.model_dump(), **report}, indent=2))
     return 0

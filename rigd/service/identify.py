@@ -9,7 +9,7 @@ It runs under the same safety chain as a schedule (limits pushed and verified, c
 arm and stop, trips on the rig's state, MCU resets, raw-period overspeed, link loss), with
 one difference: there is no motor model yet, so tach loss is "no edge for 2 s while driven".
 The stairs are placed by a slow duty ramp first (the probe), which stops where the raw
-speed reaches 90 % of `control.max_speed_rad_s`: one stair says nothing about friction, so
+speed reaches 80 % of `control.max_speed_rad_s`: one stair says nothing about friction, so
 nothing about how fast the next stair would turn, but a slow ramp watched edge by edge does.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
+from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
 from rigd.control.model import MotorModel, tach_speed
 from rigd.control.safety import Check, SafetyChain
 
@@ -64,6 +64,8 @@ class IdentifyLoop(ControlLoop):
         """Drive `duty` open loop for `seconds`; the (t, speed) of each new edge."""
         out, markers = [], self.s.estimator.markers
         for _ in range(int(round(seconds / self.s.tick_s))):
+            if self.preempt:
+                raise Preempted(self.preempt)
             edges = self.link.telemetry.edge_count
             self.drive(duty)
             tel = self.link.telemetry
@@ -72,8 +74,10 @@ class IdentifyLoop(ControlLoop):
         return out
 
 
-def identify(session, settings: LoopSettings) -> tuple[MotorModel, dict]:
-    loop = IdentifyLoop(session, settings)
+def identify(session, settings: LoopSettings, loop: "IdentifyLoop | None" = None) -> tuple[MotorModel, dict]:
+    """Probe, staircase and step; the motor is stopped (confirmed) however it ends. Raises
+    RunAborted on a trip, Preempted when `loop.preempt` is set (a signal)."""
+    loop = loop or IdentifyLoop(session, settings)
     limit = settings.max_speed_rad_s
     loop.start()
     try:
