@@ -110,6 +110,15 @@ class _Remote:
         self.c = Client(**self._args)
 
     def call(self, req: dict) -> dict:
+        if req.get("cmd") in ("stop", "estop"):
+            # on a connection of its own: the main one may be blocked on a job's reply (a
+            # Ctrl-C inside `with Rig.connect()`), and its next line would be that reply
+            from rigd.service.servers import Client
+            c = Client(**self._args)
+            try:
+                return c._roundtrip(req)
+            finally:
+                c.close()
         return self.c._roundtrip(req)
 
     def telemetry(self, count: int):

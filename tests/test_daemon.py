@@ -230,10 +230,13 @@ def test_the_same_commands_over_the_socket_and_in_process(daemon, backend):
     seen.add("hold"), rig.hold(7.0, 0.3)
     seen.add("settle"), rig.settle(7.0, tolerance_frac=0.05, min_s=0.2, timeout_s=5)
     seen.add("mark"), rig.mark("here")
-    seen.add("run"), rig.run('name = "r"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 7\nduration_s = 0.2\n')
-    rows = list(rig.telemetry(5))
+    rows = list(rig.telemetry(5))                  # a segment job leaves the motor held
     seen.add("telemetry")
     assert len(rows) == 5 and all(r["setpoint_rad_s"] == 7.0 and r["armed"] for r in rows)
+    seen.add("run")
+    done = rig.run('name = "r"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 7\nduration_s = 0.2\n')
+    assert "stop confirmed" in done["stopped"]     # a whole schedule ends stopped
+    assert rig.status()["armed"] is False
     seen.add("stop"), rig.stop()
     seen.add("estop"), rig.estop()
     seen.add("clear_estop"), rig.clear_estop()
@@ -317,3 +320,24 @@ def test_a_live_run_in_another_process_is_never_marked_interrupted(tmp_path):
     assert json.loads(open(f"{live}/run.json").read())["status"] == "interrupted"
     new.close("completed")
     assert finalize_unfinished(tmp_path) == []
+
+
+def test_a_bad_value_is_refused_without_a_trip():
+    rig = local_rig()
+    with pytest.raises(RigError, match="speed_rad_s"):
+        rig.hold(1e9, 1)
+    assert "tripped" not in str(rig.status().get("tripped") or "")
+    assert rig.hold(7.0, 0.3)["ok"]                  # the next good job runs: no re-arm needed
+    rig.close()
+
+
+def test_after_clear_estop_nothing_moves_until_arm():
+    rig = local_rig()
+    rig.hold(7.0, 0.3)
+    rig.estop()
+    rig.clear_estop()
+    with pytest.raises(RigError, match="arm"):
+        rig.hold(7.0, 0.3)
+    rig.arm()
+    assert rig.hold(7.0, 0.3)["ok"]
+    rig.close()

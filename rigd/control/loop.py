@@ -184,10 +184,21 @@ class ControlLoop:
                                      "arm refused (firmware fault or a different build?)")
                 del pending[p]
 
+    def set_speed_limit(self, max_speed_rad_s: float) -> None:
+        """A new speed limit for the trips, pushed to the MCU at once when armed."""
+        self.s.max_speed_rad_s = max_speed_rad_s
+        for c in self.safety.checks:
+            if hasattr(c, "set_limit"):
+                c.set_limit(max_speed_rad_s)
+        if self.armed:
+            self.push_limits()
+
     def start(self) -> None:
         """Push and verify the limits, arm (confirmed), and reset the estimate."""
         self._wait_telemetry()
         self.push_limits()
+        if self.preempt:                   # a Ctrl-C while connecting: do not arm at all
+            raise Preempted(self.preempt)
         conf, seq = self._confirmed(mav.RIG_CMD_ARM, "arm", lambda t: t.state == mav.RIG_STATE_ARMED)
         if not conf.confirmed:
             self.stop("refused to arm")

@@ -134,8 +134,11 @@ class Overspeed(Check):
     key = "control.max_speed_rad_s"
 
     def __init__(self, max_speed_rad_s: float, markers: int):
-        self.limit = HOST_OVERSPEED * max_speed_rad_s
-        self.max_speed, self.pitch = max_speed_rad_s, 2 * math.pi / markers
+        self.pitch = 2 * math.pi / markers
+        self.set_limit(max_speed_rad_s)
+
+    def set_limit(self, max_speed_rad_s: float) -> None:
+        self.limit, self.max_speed = HOST_OVERSPEED * max_speed_rad_s, max_speed_rad_s
 
     def arm(self, tel, arm_seq):
         self.edges = tel.edge_count

@@ -300,7 +300,8 @@ class RigLink:
                     raise LinkError(f"{self.cfg.port}: not connected")
                 try:
                     port.write(frame)
-                except (OSError, serial.SerialException) as exc:
+                except (OSError, serial.SerialException, TypeError, AttributeError) as exc:
+                    # TypeError/AttributeError: the reader closed the port under us (unplug)
                     raise LinkError(f"{self.cfg.port}: write failed: {exc}") from None
         finally:
             self._log(frame)                # after the command is out: a full disk must not stop a stop

@@ -146,6 +146,10 @@ class RigService:
             self._execute(work)
             return work.reply
         urgent = req.cmd in P.URGENT
+        if req.cmd in P.PREEMPTING:                   # on the host side at once, whatever follows
+            self.hold_speed = 0.0
+            if req.cmd == "estop":
+                self.estopped = True
         with self._lock:
             if urgent:
                 self._urgent.append(work)
@@ -165,6 +169,11 @@ class RigService:
             if work.state != "queued":
                 continue                               # running: its reply will come
             gone = alive is not None and not alive()
+            if (gone or time.monotonic() >= deadline) and req.cmd in P.PREEMPTING:
+                # a stop is never cancelled: it stays queued and runs at the loop's next chance
+                return P.error(f"{req.cmd}: the control loop has not answered in {wait_s:g} s; the "
+                               f"{req.cmd} stays queued and runs as soon as it can. If the motor "
+                               "still turns, cut power", confirmed=False)
             if gone or time.monotonic() >= deadline:
                 with self._lock:
                     if work.state == "queued":
@@ -254,7 +263,14 @@ class RigService:
                 "link": {**loop.link.summary(), "connected": bool(connected)}}
 
     def shutdown(self) -> None:
+        """Stop serving: a running job ends at its next tick and the motor is stopped
+        (confirmed); called again (a second signal), that stop becomes an e-stop."""
+        if self._stop.is_set():
+            self.loop.escalate = True
         self._stop.set()
+        self.hold_speed = 0.0
+        if self.current is not None:
+            self.loop.preempt = "the daemon is shutting down"
 
     # ---------------------------------------------------------------- loop thread
     def run(self) -> None:
@@ -325,6 +341,8 @@ class RigService:
         cmd = work.req.cmd
         try:
             reply = getattr(self, "_do_" + cmd)(work.req)
+        except P.BadRequest as exc:                 # a bad value: refused, nothing moved, no trip
+            reply = P.error(str(exc))
         except Exception as exc:                    # every reply is sent
             traceback.print_exc()
             cause = describe_exception(exc)
@@ -364,6 +382,7 @@ class RigService:
             out = confirmation(None, "clear_estop")
         if out["ok"]:
             self.estopped = False
+            self.last_trip = self.last_trip or "e-stop cleared"   # nothing moves until arm
             out["text"] = out["text"] + "; now arm"
         return out
 
@@ -437,7 +456,20 @@ class RigService:
                 v = getattr(seg, f, None)
                 if v is not None:
                     P.check_speed("run", f"segment {path} ({seg.kind}): {f}", v, limit)
-        return self._run(schedule.name, schedule.primitives())
+        loop, own = self.loop, self.loop.s.max_speed_rad_s
+        primitives = schedule.primitives()
+        try:
+            if limit < own:
+                loop.set_speed_limit(limit)         # its trips and the MCU's, for this schedule
+            reply = self._run(schedule.name, primitives)
+        finally:
+            if loop.s.max_speed_rad_s != own:
+                loop.set_speed_limit(own)
+        if reply.get("ok"):                          # a whole schedule ends stopped, as rigd run does
+            self.hold_speed = 0.0
+            conf = self._stop_motor("schedule completed")
+            reply["stopped"] = conf.text if conf is not None else "not armed"
+        return reply
 
     def _run(self, name: str, segments) -> dict:
         refused = self._ready(name)
@@ -462,7 +494,7 @@ class RigService:
             cause = describe_exception(exc)
             self._trip(cause)
             return P.error(f"{name}: {cause}", segments=stats)
-        return {"ok": True, "segments": stats}
+        return {"ok": True, "segments": stats, "holding_rad_s": self.hold_speed}
 
     def _serve_urgent(self) -> None:
         while True:

@@ -39,10 +39,25 @@ def _client_token(args) -> str:
 
 
 def run_on_daemon(args) -> int:
-    """No --sim or --port: hand the schedule to the running daemon."""
+    """No --sim or --port: hand the schedule to the running daemon. The daemon uses its own
+    settings and model, so options that would change them here are refused; Ctrl-C stops the
+    motor (the daemon's stop, on a fresh connection) rather than leave the job running."""
+    local = [flag for flag, on in (("--set", args.overrides), ("--config", args.config), ("--model", args.model),
+                                   ("--fault", args.fault), ("--fil", args.fil)) if on]
+    if local:
+        raise ConfigError(f"{', '.join(local)}: the daemon runs with its own settings and model; give them "
+                          "to `rigd serve`, or run here with --sim or --port PATH")
     client = _connect(args)
     try:
         reply = client.call("run", schedule=Path(args.schedule).read_text())
+    except KeyboardInterrupt:
+        stopper = _connect(args)
+        try:
+            stop = stopper.call("stop")
+        finally:
+            stopper.close()
+        print(f"rigd: interrupted: {stop.get('text') or stop.get('error')}", file=sys.stderr)
+        return 130
     finally:
         client.close()
     if not reply.get("ok"):
@@ -188,6 +203,7 @@ def cmd_serve(args) -> int:
         print(f"rigd serve: tcp 127.0.0.1:{args.tcp}, token from {token[1]}", file=sys.stderr, flush=True)
     for s in servers:
         threading.Thread(target=s.serve_forever, daemon=True).start()
+    # the first signal ends a running job and stops the motor; a second makes it an e-stop
     signal.signal(signal.SIGTERM, lambda *_: service.shutdown())
     signal.signal(signal.SIGINT, lambda *_: service.shutdown())
     print(f"rigd serve: control socket {sock_path}", file=sys.stderr, flush=True)
