@@ -148,7 +148,8 @@ class LinkConfig(Strict):
     reconnect_min_s: float = Field(0.05, gt=0)
     reconnect_max_s: float = Field(0.4, gt=0, description="backoff cap: a returning device is found this fast")
     firmware_major: int = Field(0, ge=0, description="accepted firmware major version")
-    firmware_min_minor: int = Field(2, ge=0, description="oldest accepted minor version")
+    firmware_min_minor: int = Field(2, ge=2, description="oldest accepted minor version (0.2: the "
+                                    "failsafe that latches)")
     dialect_version: int = Field(2, ge=1, description="HEARTBEAT custom_mode bits 24-31")
     watchdog_ms: int = Field(250, ge=50, le=1000, description="the MCU's command watchdog, pushed at "
                              "every arm: silence this long and the firmware ramps the motor down")
@@ -177,7 +178,7 @@ class ControlConfig(Strict):
     tach_loss_pitches: float = Field(2.5, ge=1.2, le=20, description="trip when the motor model says "
                                      "the arm turned this many marker pitches with no edge (the first "
                                      "edge after arming is due within 1.5)")
-    verify_slew_rad_s2: float = Field(5.0, gt=0, description="setpoint acceleration limit until "
+    verify_slew_rad_s2: float = Field(5.0, gt=0, le=20, description="setpoint acceleration limit until "
                                       "the tach has confirmed the motor model (verify_edges accepted)")
     verify_edges: int = Field(3, ge=0, le=100, description="accepted edges after arming before the "
                               "full slew_rad_s2 is allowed")

@@ -148,16 +148,29 @@ def _session(args, tlog=None):
             return PortSession(args.port, link_cfg)
         except LinkError as exc:
             raise ConfigError(str(exc)) from None
+        except (OSError, ValueError) as exc:     # pyserial's SerialException is an OSError
+            hint = "" if "rigd link list" in str(exc) else " (`rigd link list` shows the ports there are)"
+            raise ConfigError(f"--port {args.port}: cannot open it as a serial port: {exc}{hint}") from None
+    port_only = [f for f in args.fault if f.partition("=")[0] in ("garbage", "drop", "unplug")]
+    if port_only:
+        raise ConfigError(f"--fault {port_only[0]}: a fault of the serial line; --sim has none (run "
+                          "`rigd sim --realtime --link PTY --fault ...` and `--port PTY`)")
     from rigd.sim_command import make_device
     device, _ = make_device(args.fil, args.fault)
     return SimSession(device, _speedup(args.speedup), tlog=tlog)
 
 
 def _model(args):
+    from pydantic import ValidationError
+
     from rigd.control.model import MotorModel
     if args.model:
         try:
             return MotorModel.load(args.model)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+            raise ConfigError(f"--model {args.model}: {where}: {err['msg']}") from None
         except (OSError, ValueError) as exc:
             raise ConfigError(f"--model {args.model}: {exc}") from None
     from rigd.sim_command import sim_motor_model
@@ -197,9 +210,9 @@ def cmd_run(args) -> int:
     recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg)
     try:
         session = _session(args, tlog)
-    except ConfigError as exc:
+    except (ConfigError, KeyboardInterrupt) as exc:
         if recorded:
-            recorded.close(f"not started: {exc}")
+            recorded.close(f"not started: {exc or 'interrupted'}")
         raise
     if recorded:
         recorded.link_summary = session.link.summary
@@ -217,12 +230,16 @@ def cmd_run(args) -> int:
         if signals.estop_requested:               # a second Ctrl-C: latch the e-stop
             conf = loop.estop("e-stop by a second SIGINT")
             print(f"rigd: {conf.text}", file=sys.stderr)
+            outcome.ended += f"; {conf.text} (a second SIGINT)"
         if recorded:
             recorded.link_stats(loop.time_s, session.link.summary())
             recorded.close(outcome.ended, firmware_version=session.link.firmware_version,
                            segments=outcome.segments, exit_code=outcome.code)
             if outcome.status == "interrupted":
                 recorded.folder.update(status="interrupted")
+        if signals.estop_requested and not loop_estopped(loop):   # a second Ctrl-C meanwhile
+            conf = loop.estop("e-stop by a second SIGINT")
+            print(f"rigd: {conf.text}", file=sys.stderr)
         session.close()
     if outcome.code:
         print(f"rigd: run {outcome.status}: {outcome.ended}", file=sys.stderr)
@@ -236,6 +253,16 @@ def _print_segment(stats: dict) -> None:
 
 
 EXIT_COMPLETED, EXIT_ABORTED, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
+
+
+def loop_estopped(loop) -> bool:
+    tel = loop.link.telemetry
+    return tel is not None and tel.state == mav_state_estop()
+
+
+def mav_state_estop() -> int:
+    from rigd.link import rigd_mavlink as mav
+    return mav.RIG_STATE_ESTOP
 
 
 @dataclass

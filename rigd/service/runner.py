@@ -118,9 +118,10 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
     settings.max_speed_rad_s = min(settings.max_speed_rad_s, schedule.max_speed_rad_s)
     loop = loop or ControlLoop(session, settings)
     segments, ended = [], "completed"
+    primitives = schedule.primitives()        # expanded before arming: it takes time
     try:
         loop.start()
-        for index, (path, seg) in enumerate(schedule.primitives()):
+        for index, (path, seg) in enumerate(primitives):
             segments.append(loop.run_segment(index, path, seg))
             if on_segment:
                 on_segment(segments[-1])
