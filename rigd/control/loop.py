@@ -107,7 +107,7 @@ class Sample:
 
 
 _CONFIRM_STEP_S = 0.005       # confirmed commands are resent this often
-HISTORY_SAMPLES = 360_000     # an hour at 100 Hz: segment figures cover at most that
+HISTORY_SAMPLES = 60_000      # ten minutes at 100 Hz (about 18 MB): segment figures cover at most that
 
 
 class ControlLoop:
@@ -121,7 +121,8 @@ class ControlLoop:
         self.setpoint = 0.0
         self.armed = False
         self.tripped: str | None = None   # the last trip's cause, until a start() succeeds
-        # bounded for a daemon that runs for days: the recording keeps everything
+        # bounded for a daemon that runs for days (an hour's history was 106 MB): the
+        # recording keeps everything
         self.samples: deque[Sample] = deque(maxlen=HISTORY_SAMPLES)
         self.edges: deque[tuple[float, float]] = deque(maxlen=HISTORY_SAMPLES)
         self.events: deque[tuple[float, str]] = deque(maxlen=10_000)

@@ -121,7 +121,11 @@ def cmd_view(args) -> int:
         print(f"rigd view: http://127.0.0.1:{args.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}"
               f"%2Fproxy&renderer=webgl", file=sys.stderr, flush=True)
     else:
-        cmd = [viewer, str(rrd)]                  # the run's blueprint is in the file
+        # a daemon's recording comes in segments (run.0001.rrd ... then the live run.rrd), the
+        # blueprint in the first and in blueprint.rbl
+        parts = sorted(str(p) for p in Path(args.run_dir).glob("run.[0-9]*.rrd")) + [str(rrd)]
+        bp = Path(args.run_dir) / "blueprint.rbl"
+        cmd = [viewer, *parts] + ([str(bp)] if bp.exists() and len(parts) > 1 else [])
     sys.stderr.flush()
     os.execv(cmd[0], cmd)                         # become the viewer: stopping us stops it
 

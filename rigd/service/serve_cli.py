@@ -87,6 +87,8 @@ def add_daemon_parsers(sub) -> None:
     p.add_argument("--token", help="refused: a token in argv is visible to every user (use --token-file)")
     p.add_argument("--runs-dir", help="root of run folders (default ~/.local/share/rigd/runs)")
     p.add_argument("--no-record", action="store_true", help="no run folder")
+    p.add_argument("--record-budget-mb", type=float, default=4096.0,
+                   help="disk budget of the daemon's recording segments; the oldest go first (default 4096)")
     p.add_argument("--twin-preset", default="russell-anderson-1977", help="the lockstep twin (or 'none')")
     p.add_argument("--serve-port", type=int, default=9876, help="Rerun stream for viewers (loopback)")
     p.add_argument("--viewer", action="store_true", help="also start a Rerun viewer attached to it")
@@ -180,6 +182,8 @@ def cmd_serve(args) -> int:
         raise
     if recorded:
         recorded.link_summary = session.link.summary
+    if recorded:
+        recorded.budget_mb = args.record_budget_mb
     service = RigService(session, settings, recorded)
     service.job_wait_s = args.job_wait
     if recorded and recorded.recording.url:
