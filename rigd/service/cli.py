@@ -260,13 +260,9 @@ EXIT_COMPLETED, EXIT_ABORTED, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
 
 
 def loop_estopped(loop) -> bool:
-    tel = loop.link.telemetry
-    return tel is not None and tel.state == mav_state_estop()
-
-
-def mav_state_estop() -> int:
     from rigd.link import rigd_mavlink as mav
-    return mav.RIG_STATE_ESTOP
+    tel = loop.link.telemetry
+    return tel is not None and tel.state == mav.RIG_STATE_ESTOP
 
 
 @dataclass

@@ -27,7 +27,6 @@ PROBE_DUTY_PER_S = 0.02        # the probe's duty ramp: slow against the tach's 
 PROBE_START_DUTY = 0.05        # below any useful motor's break-away
 PROBE_HEADROOM = 0.8           # the probe stops at this share of the limit (raw speed)
 STAIR_S, STEP_S = 4.0, 3.0
-HEADROOM = 0.9                 # climb no stair predicted above this share of the limit
 
 
 class NoEdgeWhileDriven(Check):
@@ -89,7 +88,7 @@ def identify(session, settings: LoopSettings, loop: "IdentifyLoop | None" = None
             if late:
                 steady.append((round(float(duty), 4), float(np.mean(late))))
         if len(steady) < 3:
-            raise RunAborted(f"only {len(steady)} duty stairs gave a steady speed below {HEADROOM:.0%} of "
+            raise RunAborted(f"only {len(steady)} duty stairs gave a steady speed below {PROBE_HEADROOM:.0%} of "
                              f"control.max_speed_rad_s {limit:g}; 3 are needed for the fit")
         d = np.array([s[0] for s in steady])
         w = np.array([s[1] for s in steady])
