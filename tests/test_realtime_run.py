@@ -42,6 +42,7 @@ class Rig:
 
     def __init__(self, tmp_path, fil=False, faults=()):
         self.device, parsed = make_device(fil, list(faults))
+        self.faults = parsed                      # live: a test may change them while serving
         self.fil = fil
         self.link = tmp_path / "rig.pty"
         self.samples: list[tuple[float, float, float, float]] = []   # wall, device t, true w, duty
@@ -291,12 +292,19 @@ def test_a_signal_stops_the_motor_and_exits_with_its_code(rig, tmp_path, sig, co
 
 
 def test_a_second_sigint_latches_the_estop(rig, tmp_path):
+    """The second Ctrl-C comes while the stop is still unconfirmed (the rig hears nothing for
+    a moment), as a person's second press would; two signals a few ms apart can be delivered
+    as one on a loaded machine, so the gap is made explicit."""
     r = rig(False)
     proc = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20), wait=False)
     wait_driven(r, proc)
+    r.faults.drop = 1.0                   # every byte lost: the stop cannot be confirmed yet
     proc.send_signal(signal.SIGINT)
-    time.sleep(0.005)                     # two signals at once are delivered as one
+    time.sleep(0.15)
+    assert proc.poll() is None
     proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    r.faults.drop = 0.0
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "e-stop confirmed by the rig" in err, err
     assert r.device.state == mav.RIG_STATE_ESTOP
