@@ -6,6 +6,7 @@ import logging
 import sys
 
 from rigd.config import ConfigError
+from rigd.twin.errors import TwinUnstable
 
 # optional dependencies (pyproject extras) and the extra that brings each
 EXTRAS = {"dask": "dask", "distributed": "dask", "matplotlib": "plots"}
@@ -78,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"rigd: error: {exc}", file=sys.stderr)
         return 2
+    except TwinUnstable as exc:
+        print(f"rigd: error: {exc}", file=sys.stderr)
+        return 1
     except ModuleNotFoundError as exc:
         top = (exc.name or "").split(".")[0]
         if top not in EXTRAS:

@@ -52,6 +52,13 @@ class TetherConfig(Strict):
     linear_mass: float = Field(gt=0, description="kg/m", **_dim("linear_mass"))
     links: int = Field(ge=1, le=400, description="number of rigid links")
     inertia: InertiaConfig = InertiaConfig()
+    # The line as a material, independent of how finely it is cut into links: a bending
+    # moment EI*kappa + c*dkappa/dt over a link of length l is a joint spring EI/l and damper
+    # c/l, added at every joint (the tow point too: the line bends where it leaves the arm)
+    bending_stiffness: float = Field(0.0, ge=0, description="EI, N m^2", **_dim("bending_stiffness"))
+    bending_damping: float = Field(
+        0.0, ge=0, description="N m^2 s: internal (Kelvin-Voigt) damping of bending; no force "
+        "in steady whirl, where the joints do not move relative to each other", **_dim("bending_damping"))
 
 
 PerJoint = float | list[float]
@@ -126,8 +133,16 @@ class TwinConfig(Strict):
         return self
 
     def joint_values(self, name: str) -> list[float]:
+        """Per joint, as configured under [joint] (the thesis's "bushings")."""
         v = getattr(self.joint, name)
         return list(v) if isinstance(v, list) else [float(v)] * self.tether.links
+
+    def joint_totals(self, name: str) -> list[float]:
+        """Per joint, what the model carries: the bushings plus the line's own bending
+        stiffness or damping over one link length (N m/rad, N m s/rad)."""
+        material = {"stiffness": self.tether.bending_stiffness,
+                    "damping": self.tether.bending_damping}[name] / self.link_length
+        return [v + material for v in self.joint_values(name)]
 
     @property
     def link_length(self) -> float:

@@ -29,6 +29,9 @@ DIMENSIONS: dict[str, tuple[int, int, int, int]] = {
     # rotational spring and damper: torque per angle, torque*time per angle
     "rot_stiffness": (2, 1, -2, -1),
     "rot_damping": (2, 1, -1, -1),
+    # a line's bending stiffness EI (N m^2) and internal bending viscosity (N m^2 s)
+    "bending_stiffness": (3, 1, -2, 0),
+    "bending_damping": (3, 1, -1, 0),
 }
 
 

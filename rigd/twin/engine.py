@@ -15,12 +15,23 @@ import numpy as np
 
 from rigd.config import TwinConfig
 from rigd.twin import drag
+from rigd.twin.errors import TwinUnstable  # noqa: F401  (raised here, re-exported)
 from rigd.twin.mjcf import ARM_BODY, ARM_JOINT, build_mjcf, link_name
 from rigd.twin.motion import Motion
 
 
-class TwinUnstable(RuntimeError):
-    """The physics diverged; the message says where and what to change."""
+def stability_advice(cfg: TwinConfig) -> list[str]:
+    """What could make this model integrate stably, for a TwinUnstable message."""
+    advice = [f"physics.timestep={cfg.physics.timestep / 2:g} (now {cfg.physics.timestep:g} s)"]
+    if cfg.tether.links > 1:
+        # the chain's zigzag modes are what diverge first (README, "The rig's line")
+        advice.append(f"tether.bending_damping={max(2 * cfg.tether.bending_damping, 5e-8):g} "
+                      f"(now {cfg.tether.bending_damping:g} N m^2 s; it leaves steady whirl alone)")
+    if cfg.joint.kind == "ball":
+        advice.append("joint.kind=hinge2 (a thin link's spin about itself is stiff and undriven)")
+    if cfg.physics.integrator in ("Euler", "RK4"):
+        advice.append("physics.integrator=implicitfast")
+    return advice
 
 
 @dataclass(frozen=True)
@@ -79,10 +90,8 @@ class Twin:
         t0 = d.time
         mujoco.mj_step(self.model, d, nsteps)
         if d.time < t0:  # MuJoCo resets the data when the integration blows up
-            raise TwinUnstable(
-                f"the twin's integration diverged near t = {t0:.3f} s (timestep "
-                f"{self.dt:g} s, integrator {self.cfg.physics.integrator}); try a smaller "
-                "physics.timestep or joint.kind=hinge2")
+            raise TwinUnstable(f"the twin's integration diverged near t = {t0:.3f} s; "
+                               f"try {' or '.join(stability_advice(self.cfg))}")
 
     def follow(self, motion: Motion, until_s: float,
                on_chunk: Callable[["Twin"], bool | None] | None = None) -> None:

@@ -103,7 +103,7 @@ def build_mjcf(cfg: TwinConfig, body_ids: dict[str, int] | None = None) -> str:
     parent, pos = arm, (R, 0.0, 0.0)
     m = cfg.link_mass
     it, ia = link_inertia(cfg)
-    stiffness, damping = cfg.joint_values("stiffness"), cfg.joint_values("damping")
+    stiffness, damping = cfg.joint_totals("stiffness"), cfg.joint_totals("damping")
     for i in range(n):
         body = ET.SubElement(parent, "body", name=link_name(i), pos=_fmt(*pos))
         jargs = dict(stiffness=repr(stiffness[i]), damping=repr(damping[i]))
