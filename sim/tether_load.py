@@ -6,8 +6,8 @@ Two forms:
   interpolated (cheap, and robust to any spin-up). The default table is the
   spiderwire-58in preset's, computed by `steady_table()` (tests/test_plant.py re-derives it).
 - TwinTetherLoad: a MuJoCo tether advanced in lockstep with the plant's arm angle (the
-  transient load too). Measured here: the benchmark preset survives the motor's 0.3 s
-  spin-up; the 29-link hinge2 preset diverges within 0.5 s of it (see README).
+  transient load too), by default the rig's own line, the same model rigd's live twin
+  runs, so the two agree when their parameters do.
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from rigd.twin.engine import Twin
 from rigd.twin.presets import load_twin_config
 
 # spiderwire-58in, default settings: (omega rad/s, steady load torque N m)
-SPIDERWIRE_TABLE = ((6.0, 2.196e-05), (12.0, 2.055e-04), (18.0, 5.072e-04), (25.0, 9.879e-04))
+SPIDERWIRE_TABLE = ((6.0, 2.1912e-05), (12.0, 2.0489e-04), (18.0, 5.0572e-04), (25.0, 9.8424e-04))
 
 
 def steady_table(preset: str, omegas, overrides: list[str] = ()) -> tuple[tuple[float, float], ...]:
@@ -41,7 +41,7 @@ class SteadyTetherLoad:
 
 
 class TwinTetherLoad:
-    def __init__(self, preset: str = "russell-anderson-1977", overrides: list[str] = ()):
+    def __init__(self, preset: str = "spiderwire-58in", overrides: list[str] = ()):
         self.twin = Twin(load_twin_config(preset, overrides=list(overrides)))
         self._torque = 0.0
 

@@ -70,14 +70,15 @@ def test_steady_tether_table_matches_the_twin():
     fresh = dict(steady_table("spiderwire-58in", [12.0, 25.0]))
     table = dict(SPIDERWIRE_TABLE)
     for w in (12.0, 25.0):
-        assert fresh[w] == pytest.approx(table[w], rel=0.02)
+        assert fresh[w] == pytest.approx(table[w], rel=2e-4)    # the table's 5 digits
     load = SteadyTetherLoad()
     assert load.torque(0, 0, 18.0) == pytest.approx(table[18.0])
     assert load.torque(0, 0, -12.0) == pytest.approx(-table[12.0])
 
 
-def test_live_twin_load_follows_the_motor_spin_up():
-    p = MotorPlant(load=TwinTetherLoad("russell-anderson-1977"))
+@pytest.mark.parametrize("preset", ["russell-anderson-1977", "spiderwire-58in"])
+def test_live_twin_load_follows_the_motor_spin_up(preset):
+    p = MotorPlant(load=TwinTetherLoad(preset))
     run(p, 4.0, 0.6)
     tau = p.load.torque(p.time_s, p.angle_rad, p.omega_rad_s)
     assert tau > 0

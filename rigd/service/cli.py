@@ -42,8 +42,8 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--runs-dir", help="root of run folders (default ~/.local/share/rigd/runs)")
     p.add_argument("--no-record", action="store_true", help="no run folder")
-    p.add_argument("--twin-preset", default="russell-anderson-1977",
-                   help="the lockstep twin (or 'none'); spiderwire-58in diverges under a motor spin-up")
+    p.add_argument("--twin-preset", default="spiderwire-58in",
+                   help="the lockstep twin: a preset, or 'none' (default: %(default)s, the rig's own line)")
     p.add_argument("--serve-port", type=int, help="serve the Rerun stream on this port for a viewer")
     p.set_defaults(func=cmd_run)
 

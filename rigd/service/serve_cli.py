@@ -89,7 +89,8 @@ def add_daemon_parsers(sub) -> None:
     p.add_argument("--no-record", action="store_true", help="no run folder")
     p.add_argument("--record-budget-mb", type=float, default=4096.0,
                    help="disk budget of the daemon's recording segments; the oldest go first (default 4096)")
-    p.add_argument("--twin-preset", default="russell-anderson-1977", help="the lockstep twin (or 'none')")
+    p.add_argument("--twin-preset", default="spiderwire-58in",
+                   help="the lockstep twin: a preset, or 'none' (default: %(default)s, the rig's own line)")
     p.add_argument("--serve-port", type=int, default=9876, help="Rerun stream for viewers (loopback)")
     p.add_argument("--viewer", action="store_true", help="also start a Rerun viewer attached to it")
     p.add_argument("--job-wait", type=float, default=120.0,
