@@ -23,6 +23,9 @@ import rerun as rr
 
 RIG_SCALARS = ("speed_rad_s", "setpoint_rad_s", "duty", "arm_angle_rad")
 TWIN_SCALARS = ("tip_radius_m", "verticality_m", "load_torque_Nm")
+# the twin's node (Observation.find_node): a point with each shape, empty while there is none,
+# and its radius as a scalar for the samples that have one
+_NO_POINTS = np.zeros((0, 3))
 SERVE_MEMORY_LIMIT = "64MB"      # the live view's backlog for late viewers (~20 min with the 5-link twin)
 
 
@@ -103,12 +106,15 @@ class RunRecording:
         rig_t, rig_wall, rig_v = [], [], []
         twin_t, twin_wall, twin_v = [], [], []
         lag_t, lag_wall, lag_v = [], [], []
-        batches = ((rig_t, rig_wall, rig_v), (twin_t, twin_wall, twin_v), (lag_t, lag_wall, lag_v))
+        node_t, node_wall, node_v = [], [], []
+        batches = ((rig_t, rig_wall, rig_v), (twin_t, twin_wall, twin_v), (lag_t, lag_wall, lag_v),
+                   (node_t, node_wall, node_v))
 
         def send():
             self._send("/rig", RIG_SCALARS, rig_t, rig_wall, rig_v)
             self._send("/twin", TWIN_SCALARS, twin_t, twin_wall, twin_v)
             self._send("/twin", ("lag_s",), lag_t, lag_wall, [[v] for v in lag_v])
+            self._send("/twin", ("node_radius_m",), node_t, node_wall, [[v] for v in node_v])
             for batch in batches:
                 for lst in batch:
                     lst.clear()
@@ -130,12 +136,18 @@ class RunRecording:
                 elif kind == "twin":
                     twin_t.append(t), twin_wall.append(wall)
                     twin_v.append([getattr(payload, k) for k in TWIN_SCALARS])
+                    node_r = getattr(payload, "node_radius_m", None)
+                    if node_r is not None:
+                        node_t.append(t), node_wall.append(wall), node_v.append(node_r)
                     if t - self._last_shape >= self._shape_period:
                         self._last_shape = t
                         self._set_time(t, wall)
                         self._log("/twin/tether", rr.LineStrips3D([payload.polyline_m], radii=0.002))
                         self._tip_path.append(payload.tip_position_m)
                         self._log("/twin/tip", rr.Points3D(np.asarray(self._tip_path), radii=0.004))
+                        node = getattr(payload, "node_position_m", None)
+                        self._log("/twin/node", rr.Points3D(_NO_POINTS if node is None else [node],
+                                                            radii=0.005, colors=[[250, 200, 40]]))
                 elif kind == "event":
                     self._set_time(t, wall)
                     self._log("/rig/events", rr.TextLog(payload))

@@ -3,6 +3,8 @@
 Samples are buffered and sent as columns (`send_columns`) in batches, because one `log`
 call costs ~0.1 ms; the 3D tether is logged per sample at a capped rate.
 Entity paths are a contract shared with the live service (README, "Rerun entities").
+The node (Observation.find_node) is `/twin/node`, a point logged with each shape (an empty
+one while there is none), and `/twin/node_radius_m`, a scalar for the samples that have one.
 """
 from __future__ import annotations
 
@@ -22,6 +24,9 @@ SCALARS = {
     "/twin/omega_rad_s": "omega_rad_s",
     "/twin/arm_angle_rad": "arm_angle_rad",
 }
+NODE = "/twin/node"
+NODE_RADIUS = "/twin/node_radius_m"
+_NO_POINTS = np.zeros((0, 3))
 
 
 class TwinStream:
@@ -36,12 +41,18 @@ class TwinStream:
         self._batch = batch
         self._times: list[float] = []
         self._values: dict[str, list[float]] = {k: [] for k in SCALARS}
+        self._node_times: list[float] = []
+        self._node_radii: list[float] = []
 
     def add(self, obs: Observation) -> None:
         self._times.append(obs.time_s)
         for path, attr in SCALARS.items():
             self._values[path].append(getattr(obs, attr))
         self._trail.append(obs.tip_position_m)
+        node_r = getattr(obs, "node_radius_m", None)
+        if node_r is not None:
+            self._node_times.append(obs.time_s)
+            self._node_radii.append(node_r)
         if obs.time_s - self._last_shape_t >= self._shape_period - 1e-9:
             self._last_shape_t = obs.time_s
             self.rec.set_time(TIMELINE, duration=obs.time_s)
@@ -49,6 +60,9 @@ class TwinStream:
                                                          colors=[[60, 110, 230]]))
             self.rec.log("/twin/tip", rr.Points3D(np.asarray(self._trail), radii=0.003,
                                                  colors=[[230, 80, 60]]))
+            node = getattr(obs, "node_position_m", None)
+            self.rec.log(NODE, rr.Points3D(_NO_POINTS if node is None else [node], radii=0.004,
+                                           colors=[[250, 200, 40]]))
         if len(self._times) >= self._batch:
             self.flush()
 
@@ -61,6 +75,12 @@ class TwinStream:
                                   columns=rr.Scalars.columns(scalars=np.asarray(values)))
             values.clear()
         self._times.clear()
+        if self._node_times:
+            self.rec.send_columns(NODE_RADIUS,
+                                  indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(self._node_times))],
+                                  columns=rr.Scalars.columns(scalars=np.asarray(self._node_radii)))
+            self._node_times.clear()
+            self._node_radii.clear()
 
 
 def file_recording(path: str | Path, application_id: str = "rigd") -> rr.RecordingStream:

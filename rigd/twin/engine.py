@@ -44,6 +44,61 @@ class Observation:
     tip_position_m: np.ndarray          # (3,) world frame
     polyline_m: np.ndarray              # (links + 2, 3): axis, tow point, each link's lower end
     load_torque_Nm: float               # torque the tether loads the arm with; + opposes + rotation
+    # the node (see find_node); all three None when the line has none
+    node_s_m: float | None = None       # arc length along the line from the tow point to the node
+    node_radius_m: float | None = None  # the node's distance from the rotation axis (world z)
+    node_position_m: np.ndarray | None = None   # (3,) world frame
+
+    # A node lies below both end radii by at least the larger of these margins (find_node):
+    NODE_DEPTH = 2 / 3                  # ... a fraction of the nearer end's radius
+    NODE_FLOOR = 0.01                   # ... a fraction of the line's length
+
+    @staticmethod
+    def find_node(line, depth: float = NODE_DEPTH, floor: float = NODE_FLOOR):
+        """The node of a line given as points from the tow point to the tip, (n, 3), world
+        frame (`polyline_m[1:]`): (arc length from the tow point, radius, (3,) position),
+        or None when it has none.
+
+        Radius is the distance from the rotation axis (world z). Along each straight link
+        r^2 is quadratic in arc length, so r(s) is minimised exactly on each link, not only
+        at its ends. The node is the deepest interior local minimum of r(s), and it must be
+        pronounced: r_node < r_end - max(depth * r_end, floor * length), r_end the smaller
+        of the tow and tip radii. Such a minimum is below both ends, hence interior; one at
+        the tow point or the tip, or a radius that only rises or only falls, is no node.
+
+        The margin, by default 2/3 of the nearer end's radius (the line passes at least three
+        times closer to the axis than where it is held and where it ends), is scale-free, so
+        it holds at any tow radius and speed. On the benchmark the wide branch is not
+        monotonic: its upper links swing in below the tow point before the line flares out,
+        a waist that deepens towards the jump, 3 % of the tow radius deep at 4.646 rad/s,
+        13 % at 5.808, 33 % at 7.0 and up to 48 % while the line lingers near the fold at
+        7.163; the narrow branch's waist is 88 % deep at 7.0 (approached from above), 90 %
+        at 7.163 and more at higher speeds (the line passes within 0.2 in of the axis at
+        8.711). 2/3 lies mid-gap. The floor (1 % of the length, 6.5 mm on the benchmark)
+        keeps a line lying near the axis everywhere (a tow radius near zero) from showing
+        a node made of jitter.
+        """
+        pts = np.asarray(line, dtype=float).reshape(-1, 3).tolist()   # floats: faster than
+        if len(pts) < 3:                                              # numpy for a few links
+            return None
+        best_r2, best_k, best_u = float("inf"), 0, 0.0
+        for k, ((x0, y0, _), (x1, y1, _)) in enumerate(zip(pts, pts[1:])):
+            dx, dy = x1 - x0, y1 - y0
+            dd = dx * dx + dy * dy
+            # closest approach to the axis on this link (a vertical link: its top)
+            u = min(max(-(x0 * dx + y0 * dy) / dd, 0.0), 1.0) if dd > 0.0 else 0.0
+            cx, cy = x0 + u * dx, y0 + u * dy
+            if cx * cx + cy * cy < best_r2:
+                best_r2, best_k, best_u = cx * cx + cy * cy, k, u
+        r = best_r2 ** 0.5
+        r_end = min(pts[0][0] ** 2 + pts[0][1] ** 2, pts[-1][0] ** 2 + pts[-1][1] ** 2) ** 0.5
+        if not r < (1.0 - depth) * r_end:
+            return None
+        seg = np.linalg.norm(np.diff(np.asarray(pts), axis=0), axis=1)
+        if not r < r_end - floor * float(seg.sum()):
+            return None
+        a, b = np.asarray(pts[best_k]), np.asarray(pts[best_k + 1])
+        return float(seg[:best_k].sum() + best_u * seg[best_k]), r, a + best_u * (b - a)
 
 
 @dataclass
@@ -148,6 +203,8 @@ class Twin:
         c = d.subtree_com[m.body_rootid[b]]
         torque_c, force = d.cfrc_int[b, :3], d.cfrc_int[b, 3:]
         torque_o_z = torque_c[2] + c[0] * force[1] - c[1] * force[0]
+        node = Observation.find_node(polyline[1:])
+        node_s, node_r, node_p = node if node is not None else (None, None, None)
         return Observation(
             time_s=float(d.time),
             arm_angle_rad=float(d.qpos[self._arm_qpos]),
@@ -157,4 +214,7 @@ class Twin:
             tip_position_m=tip,
             polyline_m=polyline,
             load_torque_Nm=float(torque_o_z),
+            node_s_m=node_s,
+            node_radius_m=node_r,
+            node_position_m=node_p,
         )
