@@ -15,9 +15,9 @@ def run_blueprint() -> rrb.Blueprint:
                 rrb.TextLogView(name="events", origin="/rig/events"),
             ),
             rrb.Vertical(
-                rrb.Spatial3DView(name="tether", origin="/twin", contents=["/twin/tether", "/twin/tip"]),
+                rrb.Spatial3DView(name="tether", origin="/twin", contents=["/twin/tether", "/twin/tip", "/twin/node"]),
                 rrb.TimeSeriesView(name="tip radius and verticality (m)", origin="/twin",
-                                   contents=["/twin/tip_radius_m", "/twin/verticality_m"]),
+                                   contents=["/twin/tip_radius_m", "/twin/verticality_m", "/twin/node_radius_m"]),
                 rrb.TimeSeriesView(name="twin lag behind the rig (s)", origin="/twin", contents=["/twin/lag_s"]),
             ),
         ),
