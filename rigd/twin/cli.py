@@ -84,6 +84,21 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sweep)
 
+    p = tsub.add_parser("stiffness-study", help="the jump's folds against joint (bushing) stiffness")
+    _add_config_args(p)
+    p.add_argument("--stiffness", required=True, metavar="K1,K2,...",
+                   help="N m/rad at every joint, e.g. 0,5.73e-9,5.73e-5 (the thesis's 1e-7..1e-3 N mm/deg)")
+    p.add_argument("--omega-stop", type=float, default=15.0,
+                   help="rad/s; traced again to twice this while fewer than two folds show")
+    p.add_argument("--omega-max", type=float, default=500.0, help="rad/s, the furthest a branch is traced")
+    p.add_argument("--ds", type=float, default=0.12, help="largest continuation step at --omega-stop")
+    p.add_argument("--no-stability", action="store_true", help="skip the eigenvalues (faster; no dashes)")
+    p.add_argument("--png", help="plot: fold speeds against stiffness")
+    p.add_argument("--branches", nargs="?", const="all", metavar="K1,K2,...",
+                   help="with --png, overlay the branches too (all, or these stiffness values)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_stiffness_study)
+
     p = tsub.add_parser("fit", help="fit parameters to measured steady verticality/tip radius")
     _add_config_args(p)
     p.add_argument("--data", required=True, help="CSV (omega_rad_s, verticality_m and/or tip_radius_m), "
@@ -154,6 +169,56 @@ def cmd_sweep(args) -> int:
         write_rerun(results, key, args.record)
     summary = [{"value": r["value"], "folds": r["folds"], "points": len(r["points"])} for r in results]
     print(json.dumps(results if args.json else summary, indent=None if args.json else 2))
+    return 0
+
+
+def _value_list(flag: str, text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"{flag} {text}: expected numbers separated by commas") from None
+    if not values:
+        raise ConfigError(f"{flag} {text}: expected at least one number")
+    return values
+
+
+def cmd_stiffness_study(args) -> int:
+    import math
+    from rigd.twin.study import N_MM_PER_DEG, stiffness_study, write_png
+    values = _value_list("--stiffness", args.stiffness)
+    bad = [v for v in values if not math.isfinite(v) or v < 0]
+    if bad:
+        raise ConfigError(f"--stiffness {args.stiffness}: values must be finite and >= 0 (N m/rad)")
+    if not 0 < args.omega_stop <= args.omega_max:
+        raise ConfigError(f"--omega-stop {args.omega_stop:g} / --omega-max {args.omega_max:g}: "
+                          "need 0 < omega-stop <= omega-max")
+    if args.ds <= 0:
+        raise ConfigError(f"--ds {args.ds:g}: must be > 0")
+    overlay = None
+    if args.branches not in (None, "all"):
+        overlay = _value_list("--branches", args.branches)
+    if args.branches is not None and not args.png:
+        raise ConfigError("--branches: only with --png")
+    cfg = _load(args)
+    results = stiffness_study(cfg, values, keep_points=bool(args.png and args.branches),
+                              omega_stop=args.omega_stop, omega_max=args.omega_max, ds=args.ds,
+                              stability=not args.no_stability)
+    if args.png:
+        write_png(results, args.png, f"{args.preset or args.config}: folds against joint stiffness",
+                  overlay=overlay)
+    if args.json:
+        print(json.dumps([r.summary() for r in results], indent=2))
+        return 0
+    print(f"{'k N m/rad':>10} {'N mm/deg':>9} {'upper fold':>18} {'lower fold':>18} {'width':>7} "
+          f"{'traced to':>9}  middle")
+    print(f"{'':>10} {'':>9} {'rad/s':>8} {'tip m':>9} {'rad/s':>8} {'tip m':>9} {'rad/s':>7} {'rad/s':>9}")
+    for r in results:
+        head = f"{r.stiffness:10.3g} {r.stiffness / N_MM_PER_DEG:9.3g}"
+        up = f"{r.upper.omega_rad_s:8.3f} {r.upper.tip_radius_m:9.4f}" if r.upper else f"{'no fold':>18}"
+        low = f"{r.lower.omega_rad_s:8.3f} {r.lower.tip_radius_m:9.4f}" if r.lower else f"{'no fold' if not r.upper else 'beyond':>18}"
+        width = f"{r.upper.omega_rad_s - r.lower.omega_rad_s:7.3f}" if r.upper and r.lower else f"{'-':>7}"
+        middle = {True: "unstable", False: "NOT all unstable", None: "-"}[r.middle_unstable]
+        print(f"{head} {up} {low} {width} {r.omega_stop:9.1f}  {middle}" + (f"  ({r.note})" if r.note else ""))
     return 0
 
 
