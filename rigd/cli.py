@@ -15,6 +15,7 @@ EXTRAS = {"dask": "dask", "distributed": "dask", "matplotlib": "plots"}
 def build_parser() -> argparse.ArgumentParser:
     from rigd import doctor, flash, install, sim_command
     from rigd.link import cli as link_cli
+    from rigd.link import tlog_cli
     from rigd.service import cli as service_cli
     from rigd.service import serve_cli
     from rigd.twin import cli as twin_cli
@@ -24,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     twin_cli.add_parser(sub)
     sim_command.add_parser(sub)
     link_cli.add_parser(sub)
+    tlog_cli.add_parser(sub)
     service_cli.add_parser(sub)
     serve_cli.add_daemon_parsers(sub)
     flash.add_parser(sub)
