@@ -1,54 +1,149 @@
 """Speed schedules: a TOML file with a top-level `name` and an array `[[segment]]`, each
 with a `kind` (contract). Validated before anything moves; errors name the file, the
-segment and the field.
+segment and the field, one line each (a misspelled field: "did you mean ...").
 
-kinds: hold (speed_rad_s, duration_s)         ramp (to_rad_s, duration_s)
-       step (to_rad_s, duration_s)            settle (speed_rad_s, tolerance_frac, min_s, timeout_s)
+kinds: hold (speed, duration_s)               ramp (to, duration_s | rate)
+       step (to, duration_s)                  settle (speed, tolerance_frac, min_s, timeout_s)
        adams-step (x0, h0, x1, h1: speed = STEP(t, x0, h0, x1, h1) over t in [0, x1])
        mark (text)                            repeat (count, [[segment.segment]] body)
+       staircase (from, to, step | speeds, [[segment.segment]] body, run once per speed)
+       pause (text, stop=false: wait for the operator; `rigd resume` or Enter)
+
+Units. SI inside, converted once here. A speed is given either in a field named for its
+unit (`speed_rad_s`, `to_rad_s`, `max_speed_rad_s`, `rate_rad_s2`: always rad/s, as
+before) or in the neutral field (`speed`, `to`, `max_speed`, `rate`; a staircase's `from`,
+`to`, `step`, `speeds`; adams-step's `h0`, `h1`) as a number in the file's `units`
+("rad/s", the default, or "rpm"; a rate then in rad/s^2 or rpm/s) or as a string with its
+unit: "120 rpm", "12.5 rad/s", "30 rpm/s", "3 rad/s^2". Not both forms of one field.
+
+Staircase: `from`, `to`, `step` (to is included when it falls on a step; a step is always
+positive, the stairs go from `from` towards `to`) or a list `speeds`. Its body runs once per
+speed; in the body a hold or settle without a speed, or a ramp or step without a `to`, uses
+the stair's speed, and a mark's text may say {speed} (in the staircase's unit, as written),
+{unit}, {speed_rad_s} or {speed_rpm}. Outside a staircase every speed must be given.
+
+Ramp by rate: `rate` (or `rate_rad_s2`) instead of `duration_s`; the duration is
+|to - start| / rate from the setpoint the ramp starts at (known when it starts).
+
+Pause: holds the motor at the current setpoint (`stop = true`: stops it, disarmed, and
+re-arms on resume; the next segment then starts from 0) until the operator resumes: the
+daemon's `resume` request (`rigd resume`), or Enter on a standalone `rigd run` in a terminal.
+A standalone run whose stdin is not a terminal refuses a schedule with a pause, before
+anything moves (it could never be resumed).
+
+Abort conditions: a top-level `[abort]` table (checked through the whole run) and/or an
+`abort = {...}` on any segment (checked while it runs), with any of
+  speed_error (rad/s, or "N rpm")  |speed - setpoint| of the observer above this ...
+  speed_error_frac                 ... or above this fraction of the setpoint ...
+  tip_radius_m = [lo, hi]          the lockstep twin's tip radius outside the range ...
+  verticality_m = [lo, hi]         the twin's verticality (tow point height - tip height) ...
+  for_s (default 1)                ... continuously for this long (rig time)
+  max_time_s (top level only)      the run's elapsed time passes this
+end the run with status "aborted" and the cause in words (exit 3). Twin conditions need the
+lockstep twin: a run without one is refused at start.
+
+End policy: top-level `end = "stop"` (default: the motor is stopped, confirmed) or
+`end = "hold"` (the motor keeps the last setpoint: the daemon holds it until the next job or
+`stop`; a standalone `rigd run` has no one left to hold it and says so, stopping at exit).
 """
 from __future__ import annotations
 
+import difflib
+import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Iterator, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
 MAX_SPEED = 60.0     # rad/s; a schedule may lower it, never raise it
 MAX_SEGMENT_S = 7 * 86400.0     # one segment: a week at most
 MAX_TOTAL_S = 7 * 86400.0       # a whole schedule, repeats expanded, at its longest
 MAX_PRIMITIVES = 100_000        # segments once repeats are expanded (counted, not expanded)
 MIN_SEGMENT_S = 0.01            # one control tick: every timed segment commands the motor
+RPM = 2 * math.pi / 60          # rad/s per rpm
 
 
-class _Seg(BaseModel):
-    # strict: `true` is not 1 rad/s, nor "12" a number
+class _Strict(BaseModel):
+    # strict: `true` is not 1 rad/s, nor "12" a number (unit strings are converted before)
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+
+
+Range = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class SegmentAbort(_Strict):
+    speed_error_rad_s: float | None = Field(None, gt=0)
+    speed_error_frac: float | None = Field(None, gt=0, le=1)
+    tip_radius_m: Range | None = None
+    verticality_m: Range | None = None
+    for_s: float = Field(1.0, ge=0, le=MAX_SEGMENT_S)
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        for f in ("tip_radius_m", "verticality_m"):
+            r = getattr(self, f)
+            if r is not None and not r[0] < r[1]:
+                raise ValueError(f"{f}: [low, high] with low < high")
+        if not self.conditions():
+            raise ValueError("no condition (speed_error, speed_error_frac, tip_radius_m, verticality_m"
+                             + (", max_time_s" if isinstance(self, ScheduleAbort) else "") + ")")
+        return self
+
+    def conditions(self) -> list[str]:
+        return [f for f in ("speed_error_rad_s", "speed_error_frac", "tip_radius_m", "verticality_m",
+                            "max_time_s") if getattr(self, f, None) is not None]
+
+    @property
+    def needs_twin(self) -> bool:
+        return self.tip_radius_m is not None or self.verticality_m is not None
+
+
+class ScheduleAbort(SegmentAbort):
+    max_time_s: float | None = Field(None, ge=MIN_SEGMENT_S, le=MAX_TOTAL_S)
+
+
+class _Seg(_Strict):
     note: str | None = None
+    abort: SegmentAbort | None = None
 
 
 class Hold(_Seg):
     kind: Literal["hold"]
-    speed_rad_s: float = Field(ge=0)
+    speed_rad_s: float | None = Field(None, ge=0)       # None: the staircase's speed
     duration_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
 
 
 class Ramp(_Seg):
     kind: Literal["ramp"]
-    to_rad_s: float = Field(ge=0)
-    duration_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
+    to_rad_s: float | None = Field(None, ge=0)
+    duration_s: float | None = Field(None, ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
+    rate_rad_s2: float | None = Field(None, gt=0, le=1000)
+
+    @model_validator(mode="after")
+    def _duration_or_rate(self):
+        if (self.duration_s is None) == (self.rate_rad_s2 is None):
+            raise ValueError("give duration_s or rate (rate_rad_s2), one of them")
+        return self
+
+    def resolved(self, start: float) -> "Ramp":
+        """With its duration, from the setpoint it starts at (a ramp given by rate)."""
+        if self.rate_rad_s2 is None:
+            return self
+        d = abs((self.to_rad_s or 0.0) - start) / self.rate_rad_s2
+        return self.model_copy(update={"duration_s": round(max(d, MIN_SEGMENT_S), 9)})
 
 
 class Step(_Seg):
     kind: Literal["step"]
-    to_rad_s: float = Field(ge=0)
+    to_rad_s: float | None = Field(None, ge=0)
     duration_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
 
 
 class Settle(_Seg):
     kind: Literal["settle"]
-    speed_rad_s: float = Field(gt=0)
+    speed_rad_s: float | None = Field(None, gt=0)
     tolerance_frac: float = Field(gt=0, le=0.5)
     min_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
     timeout_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)
@@ -79,20 +174,89 @@ class Mark(_Seg):
     text: str = Field(min_length=1, max_length=1000)
 
 
+class Pause(_Seg):
+    kind: Literal["pause"]
+    text: str | None = Field(None, max_length=1000)   # shown to the operator
+    stop: bool = False                                # True: motor stopped while paused
+
+
 class Repeat(_Seg):
     kind: Literal["repeat"]
     count: int = Field(ge=1, le=10000)
     segment: list["Segment"] = Field(min_length=1)
 
 
-Segment = Annotated[Union[Hold, Ramp, Step, Settle, AdamsStep, Mark, Repeat], Field(discriminator="kind")]
+class Staircase(_Seg):
+    kind: Literal["staircase"]
+    from_rad_s: float | None = Field(None, ge=0)
+    to_rad_s: float | None = Field(None, ge=0)
+    step_rad_s: float | None = Field(None, gt=0)
+    speeds_rad_s: list[Annotated[float, Field(ge=0)]] | None = Field(None, min_length=1, max_length=10000)
+    unit: Literal["rad/s", "rpm"] = "rad/s"           # for {speed} in a mark's text
+    segment: list["Segment"] = Field(min_length=1)
+    _stairs_rad_s: list[float] = PrivateAttr(default_factory=list)
+
+    @model_validator(mode="after")
+    def _stairs(self):
+        ranged = [f for f in ("from_rad_s", "to_rad_s", "step_rad_s") if getattr(self, f) is not None]
+        if self.speeds_rad_s is not None:
+            if ranged:
+                raise ValueError("give from/to/step or speeds, not both")
+            return self
+        if len(ranged) != 3:
+            raise ValueError("give from, to and step (or a list speeds)")
+        span = abs(self.to_rad_s - self.from_rad_s)
+        n = int(math.floor(span / self.step_rad_s + 1e-9))
+        if n + 1 > 10000:
+            raise ValueError(f"{n + 1} stairs; the limit is 10000")
+        sign = 1.0 if self.to_rad_s >= self.from_rad_s else -1.0
+        self._stairs_rad_s = [round(self.from_rad_s + sign * k * self.step_rad_s, 12) for k in range(n + 1)]
+        return self
+
+    @property
+    def stairs(self) -> list[float]:
+        """The speeds, rad/s, in order."""
+        return self.speeds_rad_s if self.speeds_rad_s is not None else self._stairs_rad_s
+
+    @model_validator(mode="after")
+    def _texts(self):
+        sample = self.label(self.stairs[0])
+
+        def check(segs, where):
+            for j, s in enumerate(segs, 1):
+                if isinstance(s, Mark):
+                    try:
+                        s.text.format(**sample)
+                    except (KeyError, IndexError, ValueError) as exc:
+                        raise ValueError(f"body segment {where}{j} (mark): text: {s.text!r}: {exc} (placeholders: "
+                                         "{speed}, {unit}, {speed_rad_s}, {speed_rpm}; {{ }} for braces)") from None
+                elif isinstance(s, Repeat):
+                    check(s.segment, f"{where}{j}.")
+        check(self.segment, "")
+        return self
+
+    def label(self, v: float) -> dict:
+        shown = v / RPM if self.unit == "rpm" else v
+        return {"speed": f"{shown:.10g}", "unit": self.unit, "speed_rad_s": f"{v:.10g}",
+                "speed_rpm": f"{v / RPM:.10g}"}
+
+
+Segment = Annotated[Union[Hold, Ramp, Step, Settle, AdamsStep, Mark, Pause, Repeat, Staircase],
+                    Field(discriminator="kind")]
 Repeat.model_rebuild()
+Staircase.model_rebuild()
+KINDS = {c.model_fields["kind"].annotation.__args__[0]: c
+         for c in (Hold, Ramp, Step, Settle, AdamsStep, Mark, Pause, Repeat, Staircase)}
+SPEED_FIELDS = ("speed_rad_s", "to_rad_s", "h0", "h1")
 
 
 class Schedule(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field(min_length=1)
+    units: Literal["rad/s", "rpm"] = "rad/s"          # of neutral fields, as written (converted)
     max_speed_rad_s: float = Field(MAX_SPEED, gt=0, le=MAX_SPEED)
+    end: Literal["stop", "hold"] = "stop"
+    abort: ScheduleAbort | None = None
     segment: list[Segment] = Field(min_length=1)
 
     @model_validator(mode="after")
@@ -104,47 +268,108 @@ class Schedule(BaseModel):
             raise ValueError(f"the schedule can take {longest / 86400:.1f} days; the limit is "
                              f"{MAX_TOTAL_S / 86400:g} days")
         for path, seg in _unique(self.segment):
-            for field in ("speed_rad_s", "to_rad_s", "h0", "h1"):
+            for field in SPEED_FIELDS:
                 v = getattr(seg, field, None)
                 if v is not None and v > self.max_speed_rad_s:
                     raise ValueError(f"segment {path} ({seg.kind}): {field}: {v} exceeds "
                                      f"max_speed_rad_s {self.max_speed_rad_s}")
+            if isinstance(seg, Settle) and seg.speed_rad_s == 0:
+                raise ValueError(f"segment {path} (settle): speed_rad_s: a settle needs a speed above 0 "
+                                 "(a staircase's speed 0 cannot be settled)")
         return self
 
     def first_speed_above(self, limit: float) -> str | None:
         """Where the schedule asks for more than `limit` rad/s, in words (None: nowhere)."""
         for path, seg in _unique(self.segment):
-            for field in ("speed_rad_s", "to_rad_s", "h0", "h1"):
+            for field in SPEED_FIELDS:
                 v = getattr(seg, field, None)
                 if v is not None and v > limit:
                     return f"segment {path} ({seg.kind}): {field}: {v}"
         return None
 
     def primitives(self) -> list[tuple[str, object]]:
-        return list(flatten(self.segment))      # bounded by MAX_PRIMITIVES
+        """Repeats and staircases expanded, staircase speeds filled in, ramps by rate given
+        their duration from the setpoint chain (from 0 at the start and after a stopping
+        pause). Bounded by MAX_PRIMITIVES."""
+        out, sp = [], 0.0
+        for path, seg in flatten(self.segment):
+            if isinstance(seg, Ramp):
+                seg = seg.resolved(sp)
+            out.append((path, seg))
+            sp = next_setpoint(seg, sp)
+        return out
+
+    def has_pause(self) -> bool:
+        return any(isinstance(s, Pause) for _, s in _unique(self.segment))
+
+    def needs_twin(self) -> str | None:
+        """Where an abort condition needs the lockstep twin, in words (None: nowhere)."""
+        if self.abort is not None and self.abort.needs_twin:
+            return "abort (top level)"
+        for path, seg in _unique(self.segment, containers=True):
+            if seg.abort is not None and seg.abort.needs_twin:
+                return f"segment {path} ({seg.kind}): abort"
+        return None
 
 
-def flatten(segments, prefix: str = "") -> Iterator[tuple[str, object]]:
-    """Repeats unrolled, lazily; each primitive with its path ("3", "4.2#1" = repeat 4,
-    body 2, pass 1)."""
+def next_setpoint(seg, sp: float) -> float:
+    """The setpoint after `seg`, which began at `sp` (a stopping pause: 0)."""
+    if isinstance(seg, Pause):
+        return 0.0 if seg.stop else sp
+    from rigd.schedule.profile import end_setpoint
+    return end_setpoint(seg, sp)
+
+
+def _fill(seg, stair: float | None, label: dict | None, inherited: SegmentAbort | None = None):
+    """A body segment with the stair's speed where it gave none, and its text formatted."""
+    update = {}
+    if stair is not None:
+        for f in ("speed_rad_s", "to_rad_s"):
+            if f in type(seg).model_fields and getattr(seg, f) is None:
+                update[f] = stair
+        if isinstance(seg, Mark) and label is not None:
+            update["text"] = seg.text.format(**label)
+    if inherited is not None and seg.abort is None:
+        update["abort"] = inherited
+    return seg.model_copy(update=update) if update else seg
+
+
+def flatten(segments, prefix: str = "", stair: float | None = None, label: dict | None = None,
+            abort: SegmentAbort | None = None) -> Iterator[tuple[str, object]]:
+    """Repeats and staircases unrolled, lazily; each primitive with its path ("3", "4.2#1" =
+    repeat or staircase 4, body 2, pass 1). A container's `abort` applies to its body."""
     for i, seg in enumerate(segments, 1):
         path = f"{prefix}{i}"
+        inner = seg.abort if seg.abort is not None else abort
         if isinstance(seg, Repeat):
             for k in range(1, seg.count + 1):
-                for p, s in flatten(seg.segment, f"{path}."):
+                for p, s in flatten(seg.segment, f"{path}.", stair, label, inner):
+                    yield (f"{p}#{k}" if "#" not in p else p), s
+        elif isinstance(seg, Staircase):
+            for k, v in enumerate(seg.stairs, 1):
+                for p, s in flatten(seg.segment, f"{path}.", v, seg.label(v), inner):
                     yield (f"{p}#{k}" if "#" not in p else p), s
         else:
-            yield path, seg
+            yield path, _fill(seg, stair, label, abort)
 
 
-def _unique(segments, prefix: str = "") -> Iterator[tuple[str, object]]:
-    """Each primitive once (a repeat's body once), with its path."""
+def _unique(segments, prefix: str = "", stair: float | None = None, label: dict | None = None,
+            containers: bool = False) -> Iterator[tuple[str, object]]:
+    """Each primitive once (a repeat's body once; a staircase's body once per speed, with
+    it), with its path; with `containers`, the repeats and staircases too."""
     for i, seg in enumerate(segments, 1):
         path = f"{prefix}{i}"
         if isinstance(seg, Repeat):
-            yield from _unique(seg.segment, f"{path}.")
+            if containers:
+                yield path, seg
+            yield from _unique(seg.segment, f"{path}.", stair, label, containers)
+        elif isinstance(seg, Staircase):
+            if containers:
+                yield path, seg
+            for v in seg.stairs:
+                yield from _unique(seg.segment, f"{path}.", v, seg.label(v), containers)
         else:
-            yield path, seg
+            yield path, _fill(seg, stair, label)
 
 
 def size(segments) -> tuple[int, float]:
@@ -152,9 +377,12 @@ def size(segments) -> tuple[int, float]:
     from rigd.schedule.profile import nominal_duration
     count, longest = 0, 0.0
     for seg in segments:
-        if isinstance(seg, Repeat):
+        if isinstance(seg, (Repeat, Staircase)):
             n, t = size(seg.segment)
-            count, longest = count + seg.count * n, longest + seg.count * t
+            k = seg.count if isinstance(seg, Repeat) else len(seg.stairs)
+            count, longest = count + k * n, longest + k * t
+        elif isinstance(seg, Ramp) and seg.duration_s is None:
+            count, longest = count + 1, longest + MAX_SPEED / seg.rate_rad_s2
         else:
             count, longest = count + 1, longest + nominal_duration(seg)[1]
     return count, longest
@@ -164,15 +392,133 @@ class ScheduleError(ValueError):
     pass
 
 
-def _describe(loc: tuple, data: dict) -> str:
-    """('segment', 2, 'ramp', 'to_rad_s') -> 'segment 3 (ramp): to_rad_s'."""
+# ---------------------------------------------------------------- units, once, at loading
+_NEUTRAL = {   # kind -> {neutral field: (SI field, quantity)}
+    "hold": {"speed": ("speed_rad_s", "speed")},
+    "settle": {"speed": ("speed_rad_s", "speed")},
+    "ramp": {"to": ("to_rad_s", "speed"), "rate": ("rate_rad_s2", "rate")},
+    "step": {"to": ("to_rad_s", "speed")},
+    "adams-step": {"h0": ("h0", "speed"), "h1": ("h1", "speed")},
+    "staircase": {"from": ("from_rad_s", "speed"), "to": ("to_rad_s", "speed"),
+                  "step": ("step_rad_s", "speed"), "speeds": ("speeds_rad_s", "speeds")},
+}
+_ABORT_NEUTRAL = {"speed_error": ("speed_error_rad_s", "speed")}
+_TOP_NEUTRAL = {"max_speed": ("max_speed_rad_s", "speed")}
+_UNITS = {"speed": {"rad/s": 1.0, "rpm": RPM},
+          "rate": {"rad/s^2": 1.0, "rad/s2": 1.0, "rad/s/s": 1.0, "rad/s²": 1.0, "rpm/s": RPM}}
+_FILE_RATE = {"rad/s": "rad/s^2", "rpm": "rpm/s"}
+_VALUE = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Z/^²0-9]+)\s*$")
+
+
+class _UnitError(ValueError):
+    pass
+
+
+def _si(value, quantity: str, units: str):
+    """A number in the file's units, or a string "120 rpm" -> rad/s (or rad/s^2)."""
+    kind = "rate" if quantity == "rate" else "speed"
+    if isinstance(value, bool):
+        raise _UnitError(f"expected a number or a string with a unit, got {value!r}")
+    if isinstance(value, (int, float)):
+        unit = _FILE_RATE[units] if kind == "rate" else units
+        return value * _UNITS[kind][unit] if _UNITS[kind][unit] != 1.0 else value
+    if isinstance(value, str):
+        m = _VALUE.match(value)
+        known = ", ".join(_UNITS[kind])
+        if not m:
+            raise _UnitError(f"{value!r}: expected a number with a unit ({known}), e.g. "
+                             + ('"30 rpm/s"' if kind == "rate" else '"120 rpm"'))
+        unit = m.group(2)
+        if unit not in _UNITS[kind]:
+            raise _UnitError(f"{value!r}: unknown unit {unit!r} ({known})")
+        return float(m.group(1)) * _UNITS[kind][unit]
+    raise _UnitError(f"expected a number or a string with a unit, got {type(value).__name__}")
+
+
+def _unit_of(value, units: str) -> str:
+    if isinstance(value, str):
+        m = _VALUE.match(value)
+        if m and m.group(2) == "rpm":
+            return "rpm"
+        return "rad/s"
+    return units
+
+
+def _convert_fields(node: dict, table: dict, units: str, where: str, origin: dict) -> dict:
+    out = dict(node)
+    renamed = {}
+    for neutral, (si, quantity) in table.items():
+        if neutral not in node:
+            continue
+        if si != neutral and si in node:
+            raise ScheduleError(f"{where}{neutral}: give {neutral} or {si}, not both")
+        value = node[neutral]
+        try:
+            if quantity == "speeds":
+                if not isinstance(value, list):
+                    raise _UnitError("expected a list of speeds")
+                conv = [_si(v, "speed", units) for v in value]
+            else:
+                conv = _si(value, quantity, units)
+        except _UnitError as exc:
+            raise ScheduleError(f"{where}{neutral}: {exc}") from None
+        del out[neutral]
+        out[si] = conv
+        if si != neutral:
+            renamed[si] = f"{neutral} = {value!r}" if isinstance(value, str) else neutral
+    if renamed:
+        origin[id(out)] = renamed
+    return out
+
+
+def _convert(data: dict, source: str, origin: dict) -> dict:
+    """The neutral and unit-string fields -> SI fields (rad/s, rad/s^2), once."""
+    units = data.get("units", "rad/s")
+    if units not in ("rad/s", "rpm"):
+        raise ScheduleError(f"{source}: units: {units!r}: expected \"rad/s\" or \"rpm\"")
+    out = _convert_fields(data, _TOP_NEUTRAL, units, f"{source}: ", origin)
+    if isinstance(out.get("abort"), dict):
+        out["abort"] = _convert_fields(out["abort"], _ABORT_NEUTRAL, units, f"{source}: abort: ", origin)
+
+    def walk(segs, prefix):
+        if not isinstance(segs, list):
+            return segs
+        res = []
+        for i, seg in enumerate(segs):
+            if not isinstance(seg, dict):
+                res.append(seg)
+                continue
+            kind = seg.get("kind")
+            where = f"{source}: {prefix}segment {i + 1} ({kind if isinstance(kind, str) else '?'}): "
+            new = _convert_fields(seg, _NEUTRAL.get(kind, {}), units, where, origin)
+            if kind == "staircase" and "unit" not in seg:
+                first = seg.get("from", (seg.get("speeds") or [None])[0] if isinstance(seg.get("speeds"), list) else None)
+                new["unit"] = "rad/s" if "from_rad_s" in seg or "speeds_rad_s" in seg else _unit_of(first, units)
+            if isinstance(new.get("abort"), dict):
+                new["abort"] = _convert_fields(new["abort"], _ABORT_NEUTRAL, units, where + "abort: ", origin)
+            if "segment" in new:
+                new["segment"] = walk(new["segment"], "")
+            res.append(new)
+        return res
+
+    if "segment" in out:
+        out["segment"] = walk(out["segment"], "")
+    return out
+
+
+# ---------------------------------------------------------------- errors
+def _describe(loc: tuple, data: dict, origin: dict) -> tuple[str, dict | None, str | None]:
+    """('segment', 2, 'ramp', 'to_rad_s') -> 'segment 3 (ramp): to_rad_s' (the field as the
+    file wrote it), with the node and field it names."""
     parts, node, i = [], data, 0
     loc = list(loc)
+    field = None
     while i < len(loc):
         key = loc[i]
         if key == "segment" and i + 1 < len(loc) and isinstance(loc[i + 1], int):
             idx = loc[i + 1]
-            seg = node.get("segment", [])[idx] if isinstance(node, dict) else {}
+            segs = node.get("segment", []) if isinstance(node, dict) else []
+            seg = segs[idx] if isinstance(segs, list) and idx < len(segs) else {}
             kind = seg.get("kind", "?") if isinstance(seg, dict) else "?"
             parts.append(f"segment {idx + 1} ({kind})")
             node = seg
@@ -180,9 +526,111 @@ def _describe(loc: tuple, data: dict) -> str:
             if i < len(loc) and loc[i] == kind:     # the discriminator's own level
                 i += 1
             continue
+        if key == "abort" and isinstance(node, dict) and isinstance(node.get("abort"), dict):
+            parts.append("abort")
+            node = node["abort"]
+            i += 1
+            continue
+        if isinstance(node, dict) and isinstance(key, str) and i == len(loc) - 1:
+            field = key
+            key = origin.get(id(node), {}).get(key, key)
         parts.append(str(key))
         i += 1
-    return ": ".join(parts) if parts else "(top level)"
+    return (": ".join(parts) if parts else "(top level)"), node, field
+
+
+def _fields_of(node) -> list[str]:
+    """The field names a node may have, SI and neutral."""
+    if not isinstance(node, dict):
+        return []
+    if "kind" in node and node.get("kind") in KINDS:
+        cls = KINDS[node["kind"]]
+        return [f for f in cls.model_fields if f != "unit"] + list(_NEUTRAL.get(node["kind"], {}))
+    if "name" in node and "segment" in node:
+        return list(Schedule.model_fields) + list(_TOP_NEUTRAL)
+    return list(ScheduleAbort.model_fields) + list(_ABORT_NEUTRAL)
+
+
+def validate(data: dict, source: str) -> Schedule:
+    """A decoded schedule (a dict) -> the Schedule; ScheduleError with one line per error,
+    each naming `source`, the segment and the field."""
+    if not isinstance(data, dict):
+        raise ScheduleError(f"{source}: a schedule is a table with name and [[segment]]")
+    origin: dict = {}
+    conv = _convert(data, source, origin)
+    try:
+        return Schedule.model_validate(conv)
+    except ValidationError as exc:
+        errors = exc.errors()
+        described = [(e, *_describe(tuple(e["loc"]), conv, origin)) for e in errors]
+        # a misspelled field gives "unknown field" and "Field required": one line, "did you mean"
+        missing = {}
+        for e, where, node, field in described:
+            if e["type"] == "missing":
+                missing.setdefault(id(node), []).append(field)
+        lines, merged = [], set()
+        for e, where, node, field in described:
+            if e["type"] == "missing" and (id(node), field) in merged:
+                continue
+            if e["type"] == "extra_forbidden":
+                msg = "unknown field"
+                want = missing.get(id(node), [])
+                close = difflib.get_close_matches(field or "", want, 1, 0.6) or \
+                    difflib.get_close_matches(field or "", _fields_of(node), 1, 0.75)
+                if close:
+                    msg += f" (did you mean {close[0]}?)"
+                    if close[0] in want:
+                        merged.add((id(node), close[0]))
+            elif e["type"] == "union_tag_invalid":
+                msg = "unknown kind (" + ", ".join(KINDS) + ")"
+                close = difflib.get_close_matches(str(node.get("kind")) if isinstance(node, dict) else "",
+                                                  list(KINDS), 1, 0.6)
+                if close:
+                    msg += f" (did you mean {close[0]}?)"
+            elif e["type"] == "union_tag_not_found":
+                msg = "missing kind"
+            else:
+                msg = e["msg"].removeprefix("Value error, ")
+            lines.append((where, msg))
+        # pre-checked messages carry their own place ("segment 2 (hold): ..."): keep it once
+        out = []
+        for where, msg in lines:
+            text = f"{source}: {msg}" if where == "(top level)" and msg.startswith("segment ") else \
+                f"{source}: {where}: {msg}"
+            out.append(text)
+        raise ScheduleError("\n".join(dict.fromkeys(out))) from None
+
+
+def _check_speeds_given(schedule: Schedule, source: str) -> None:
+    for i, seg in enumerate(schedule.segment, 1):
+        _speeds_given(seg, f"segment {i}", source)
+
+
+def _speeds_given(seg, path: str, source: str) -> None:
+    if isinstance(seg, Staircase):
+        return                                       # its body takes the stair's speed
+    if isinstance(seg, Repeat):
+        for j, s in enumerate(seg.segment, 1):
+            _speeds_given(s, f"{path}.{j}", source)
+        return
+    for f, neutral in (("speed_rad_s", "speed"), ("to_rad_s", "to")):
+        if f in type(seg).model_fields and getattr(seg, f) is None:
+            raise ScheduleError(f"{source}: {path} ({seg.kind}): {neutral}: missing (e.g. {neutral} = 12, "
+                                f"{neutral} = \"120 rpm\" or {f}; only a staircase's body may leave it out)")
+
+
+def parse(data: dict, source: str) -> Schedule:
+    schedule = validate(data, source)
+    _check_speeds_given(schedule, source)
+    return schedule
+
+
+def load_text(text: str, source: str = "schedule") -> Schedule:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScheduleError(f"{source}: not valid TOML: {exc}") from None
+    return parse(data, source)
 
 
 def load_schedule(path: str | Path) -> Schedule:
@@ -194,15 +642,4 @@ def load_schedule(path: str | Path) -> Schedule:
         raise ScheduleError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScheduleError(f"{path}: not valid TOML: {exc}") from None
-    try:
-        return Schedule.model_validate(data)
-    except ValidationError as exc:
-        lines = []
-        for err in exc.errors():
-            msg = "unknown field" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
-            if err["type"] == "union_tag_invalid":
-                msg = "unknown kind (hold, ramp, step, settle, adams-step, mark, repeat)"
-            elif err["type"] == "union_tag_not_found":
-                msg = "missing kind"
-            lines.append(f"{path}: {_describe(tuple(err['loc']), data)}: {msg}")
-        raise ScheduleError("\n".join(lines)) from None
+    return parse(data, str(path))
