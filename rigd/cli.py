@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import traceback
 
 from rigd.config import ConfigError
 from rigd.twin.errors import TwinUnstable
@@ -19,7 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rigd.service import cli as service_cli
     from rigd.service import serve_cli
     from rigd.twin import cli as twin_cli
-    parser = argparse.ArgumentParser(prog="rigd", description="Bench-rig controller and tether twin")
+    from rigd.service import runs_cli
+    parser = argparse.ArgumentParser(prog="rigd", description="Bench-rig controller and tether twin",
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"rigd {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     twin_cli.add_parser(sub)
@@ -31,8 +34,47 @@ def build_parser() -> argparse.ArgumentParser:
     flash.add_parser(sub)
     install.add_parser(sub)
     doctor.add_parser(sub)
+    runs_cli.add_parser(sub)
     _add_verbosity(parser, 0)
+    _finish_help(parser, ["rigd"])
     return parser
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """--help with each option's default (where it has a real one and the help does not
+    already say it) and descriptions kept as written."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        d = action.default
+        if ("%(default)" in text or "default" in text.lower() or d is None or d is False or d == []
+                or d is argparse.SUPPRESS or isinstance(action, argparse._CountAction)):
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return f"{text} (default: %(default)s)" if text else "default: %(default)s"
+        return text
+
+
+# help for options whose own parser gives none (owners' texts win as soon as they write one)
+_FILL_HELP = {
+    "json": "machine-readable output: one JSON document on stdout",
+    "run_dir": "a run folder (`rigd runs` lists them)",
+    "web_port": "the web viewer's port on 127.0.0.1 (its gRPC stream is the next port)",
+    "csv": "the CSV file to write; - writes to stdout",
+}
+_OWN_HELP = {("rigd", "twin")}        # rigd/twin/cli.py formats its own help
+
+
+def _finish_help(parser: argparse.ArgumentParser, path: list[str]) -> None:
+    """Every parser but the twin's: defaults shown, and no option without help text."""
+    parser.formatter_class = HelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                if (*path, name) not in _OWN_HELP:
+                    _finish_help(child, [*path, name])
+        elif action.help is None and action.dest in _FILL_HELP:
+            action.help = _FILL_HELP[action.dest]
 
 
 def _add_verbosity(parser: argparse.ArgumentParser, default) -> None:
@@ -63,6 +105,30 @@ def _prepare(args) -> None:
     if fil:
         from rigd.build import prepare_fil
         prepare_fil(elf_given=bool(getattr(args, "elf", None)))
+    if getattr(args, "serve_port", None) is not None and not getattr(args, "no_record", False) \
+            and args.command in ("run", "serve") and (args.sim or args.port):
+        check_port_free(args.serve_port, "--serve-port")
+
+
+def check_port_free(port: int, flag: str) -> None:
+    """A TCP port we are about to listen on is free, else one line saying what to do (the
+    Rerun server would otherwise fail deep inside with a traceback)."""
+    import errno
+    import socket
+    if not 0 < port < 65536:
+        raise ConfigError(f"{flag} {port}: not a TCP port (1..65535)")
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("0.0.0.0", port))
+    except OSError as exc:
+        if exc.errno in (errno.EADDRINUSE, errno.EACCES):
+            why = "in use (another `rigd serve`, `rigd run` or viewer?)" if exc.errno == errno.EADDRINUSE \
+                else "not permitted (ports below 1024 need root)"
+            raise ConfigError(f"{flag} {port}: port {why}; give another {flag} PORT, or --no-record") from None
+        raise
+    finally:
+        s.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,16 +153,27 @@ def main(argv: list[str] | None = None) -> int:
     except ModuleNotFoundError as exc:
         top = (exc.name or "").split(".")[0]
         if top not in EXTRAS:
-            raise
+            logging.getLogger("rigd").debug("".join(traceback.format_exception(exc)))
+            print(f"rigd: error: {exc}: this installation is incomplete; reinstall rigd "
+                  "(pip install -e . in the checkout)", file=sys.stderr)
+            return 1
         print(f"rigd: error: this needs the optional dependency {top}: pip install 'rigd[{EXTRAS[top]}]'",
               file=sys.stderr)
         return 2
+    except BrokenPipeError:                       # `rigd status | head`: the reader left
+        sys.stderr.close()
+        return 1
     except OSError as exc:
         print(f"rigd: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("rigd: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:                      # never a traceback: one line, the rest at -vv
+        logging.getLogger("rigd").debug("".join(traceback.format_exception(exc)))
+        print(f"rigd: internal error: {type(exc).__name__}: {exc} (run again with -vv for the traceback; "
+              "please report it)", file=sys.stderr)
+        return 1
     finally:
         logging.shutdown()
 

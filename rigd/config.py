@@ -328,7 +328,10 @@ def apply_override(data: dict, assignment: str, model: type[BaseModel] = TwinCon
         field = cls.model_fields.get(part) if cls is not None else None
         if field is None:
             known = ", ".join(cls.model_fields) if cls is not None else "(none: not a table)"
-            raise ConfigError(f"{source}: unknown key '{'.'.join(parts[:i + 1])}' (known here: {known})")
+            guess = did_you_mean(part, cls.model_fields if cls is not None else ())
+            raise ConfigError(f"{source}: unknown key '{'.'.join(parts[:i + 1])}'"
+                              + (f": did you mean '{'.'.join(parts[:i] + [guess])}'?" if guess else "")
+                              + f" (known here: {known})")
         if i == len(parts) - 1:
             value = _parse_value(text)
             if isinstance(value, str) and value.lower() == "none" and _nested_model(field.annotation):
@@ -343,13 +346,56 @@ def apply_override(data: dict, assignment: str, model: type[BaseModel] = TwinCon
     return out
 
 
-def format_validation_error(exc: ValidationError, source: str) -> str:
-    lines = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"])
+def did_you_mean(word: str, known) -> str | None:
+    """The closest known name to a misspelt one, or None."""
+    import difflib
+    known = [str(k) for k in known]
+    close = difflib.get_close_matches(str(word), known, n=1, cutoff=0.6)
+    if not close:       # a case or separator slip: speed-rad-s, SPEED_RAD_S
+        norm = {k.lower().replace("-", "_"): k for k in known}
+        close = [norm[w]] if (w := str(word).lower().replace("-", "_")) in norm else []
+    return close[0] if close else None
+
+
+def _fields_at(model: type[BaseModel] | None, loc: tuple) -> dict | None:
+    """The fields of the (nested) model that `loc` (without its last part) points into."""
+    cls = model
+    for part in loc:
+        if cls is None or isinstance(part, int):
+            continue                         # a list index: the same model below
+        field = cls.model_fields.get(part) if isinstance(part, str) else None
+        if field is None:
+            return None
+        cls = _nested_model(field.annotation)
+    return dict(cls.model_fields) if cls is not None else None
+
+
+def format_validation_error(exc: ValidationError, source: str, model: type[BaseModel] | None = None) -> str:
+    """One line per problem, naming the source and the dotted key. A misspelt key gets its
+    "did you mean" and only that line: the required field it stands for is then reported
+    missing by pydantic too, which is the same mistake twice."""
+    errors = exc.errors()
+    lines, guessed = [], set()
+    for err in errors:
+        if err["type"] != "extra_forbidden":
+            continue
+        loc = tuple(err["loc"])
+        fields = _fields_at(model, loc[:-1]) if model is not None else None
+        guess = did_you_mean(loc[-1], fields) if fields else None
+        if guess:
+            guessed.add(loc[:-1] + (guess,))
+    for err in errors:
+        loc_t = tuple(err["loc"])
+        loc = ".".join(str(p) for p in loc_t)
         msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "missing" and loc_t in guessed:
+            continue                         # its misspelling is reported, with the fix
         if err["type"] == "extra_forbidden":
-            msg = "unknown key"
+            fields = _fields_at(model, loc_t[:-1]) if model is not None else None
+            guess = did_you_mean(loc_t[-1], fields) if fields else None
+            msg = f"unknown key: did you mean '{guess}'?" if guess else "unknown key"
+            if fields and not guess:
+                msg += f" (known here: {', '.join(fields)})"
         lines.append(f"{source}: {loc or '(top level)'}: {msg}")
     return "\n".join(lines)
 
@@ -358,4 +404,4 @@ def validate(data: dict, source: str, model: type[BaseModel] = TwinConfig):
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, source)) from None
+        raise ConfigError(format_validation_error(exc, source, model)) from None

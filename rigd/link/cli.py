@@ -14,16 +14,16 @@ def add_parser(sub) -> None:
     lsub = link.add_subparsers(dest="link_command", required=True)
     p = lsub.add_parser("monitor", help="connect, watch telemetry, print link statistics")
     p.add_argument("--port", required=True, help="device path, pyserial URL, or auto (the one rig)")
-    p.add_argument("--seconds", type=float, default=5.0)
+    p.add_argument("--seconds", type=float, default=5.0, metavar="S", help="watch this long, s")
     p.add_argument("--tlog", help="also write all traffic to this .tlog")
-    p.add_argument("--json", action="store_true", help="one JSON object at the end")
+    p.add_argument("--json", action="store_true", help="one JSON object at the end (the link statistics)")
     p.set_defaults(func=cmd_monitor)
     p = lsub.add_parser("list", help="serial ports: USB VID:PID, serial number, rig firmware where it answers")
     p.add_argument("--no-probe", action="store_true",
                    help="do not open the ports (opening resets an Arduino) to ask for the firmware")
     p.add_argument("--all", action="store_true", help="probe every port, not only likely boards")
-    p.add_argument("--timeout", type=float, default=3.0, help="wait this long for a HEARTBEAT, s")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--timeout", type=float, default=3.0, metavar="S", help="wait this long for a HEARTBEAT, s")
+    p.add_argument("--json", action="store_true", help="one JSON array, one object per port")
     p.set_defaults(func=cmd_list)
 
 
@@ -74,4 +74,6 @@ def cmd_monitor(args) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print()
+        print(f"watched {args.port} for {args.seconds:g} s: {summary.get('frames', 0)} frames, "
+              f"{summary.get('bad_crc', 0)} bad CRC, firmware {summary.get('firmware_version') or 'unknown'}")
     return 0

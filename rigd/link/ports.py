@@ -134,8 +134,21 @@ def describe_open_error(device: str, exc: BaseException) -> str:
     if code == errno.EACCES or "Permission denied" in text:
         return f"{device}: permission denied: {group_hint(device)}"
     if code == errno.ENOENT or "No such file" in text:
-        return f"{device}: no such port (is the board plugged in? `rigd link list` shows the ports seen)"
+        return f"{device}: no such port (is the board plugged in?); {ports_here()}"
     return f"{device}: cannot open: {text}"
+
+
+def ports_here(limit: int = 8) -> str:
+    """The serial ports that exist, in a few words, for an error about one that does not."""
+    try:
+        ports = list_ports()
+    except Exception as exc:                      # never let the hint hide the error
+        return f"could not list the ports ({exc}); `rigd link list` shows them"
+    if not ports:
+        return "no serial ports here at all (`rigd doctor` checks the setup)"
+    names = [p.name + (f" ({p.board})" if p.board else "") for p in ports[:limit]]
+    more = f" and {len(ports) - limit} more" if len(ports) > limit else ""
+    return f"ports here: {', '.join(names)}{more} (`rigd link list` for details)"
 
 
 def group_hint(device: str) -> str:

@@ -1,4 +1,4 @@
-"""`rigd export RUN_DIR --csv FILE`: the scalar channels of run.rrd (and of a daemon's
+"""`rigd export RUN_DIR --csv FILE` (`--csv -`: to stdout): the scalar channels of run.rrd (and of a daemon's
 archived segments, run.NNNN.rrd, oldest first) on one time base.
 
 The base is the rig's control ticks (/rig/speed_rad_s); every other scalar is sampled at
@@ -7,6 +7,7 @@ the end only, so they are left out)."""
 from __future__ import annotations
 
 import csv
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -54,13 +55,20 @@ def export_csv(run_dir: Path, csv_path: Path) -> int:
         raise ValueError(f"{rrd}: no {BASE} channel")
     base_t = series[BASE][0]
     columns = [p for p in sorted(series) if not p.startswith("/rig/link/")]
-    with open(csv_path, "w", newline="") as fh:
-        w = csv.writer(fh)
+    to_stdout = str(csv_path) == "-"                  # `--csv -`: the CSV on stdout, not a file named -
+    fh = sys.stdout if to_stdout else open(csv_path, "w", newline="")
+    try:
+        w = csv.writer(fh, lineterminator="\n" if to_stdout else "\r\n")
         w.writerow(["time_s"] + [p.strip("/").replace("/", ".") for p in columns])
         values = [np.interp(base_t, *series[p], left=np.nan, right=np.nan) if p != BASE else series[p][1]
                   for p in columns]
         for i, t in enumerate(base_t):
             w.writerow([f"{t:.6f}"] + [f"{v[i]:.9g}" for v in values])
+    finally:
+        if to_stdout:
+            fh.flush()
+        else:
+            fh.close()
     return len(base_t)
 
 

@@ -45,6 +45,8 @@ def add_parser(sub) -> None:
     p.add_argument("--twin-preset", default="spiderwire-58in",
                    help="the lockstep twin: a preset, or 'none' (default: %(default)s, the rig's own line)")
     p.add_argument("--serve-port", type=int, help="serve the Rerun stream on this port for a viewer")
+    from rigd.service.serve_cli import SOCKET_HELP
+    p.add_argument("--socket", metavar="PATH", help="without --sim/--port: " + SOCKET_HELP)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("view", help="open a run folder's recording in the Rerun viewer")
@@ -183,6 +185,67 @@ def _model(args):
     return sim_motor_model()
 
 
+def _print_plan(plan: dict) -> None:
+    rpm = 60 / (2 * 3.141592653589793)
+    print(f"{plan['name']}: {len(plan['segments'])} segments, end = {plan['end']}"
+          + (f", abort {plan['abort']}" if plan.get("abort") else ""))
+    print(f"{'#':>4} {'segment':>9} {'kind':<10} {'start s':>9} {'from rad/s':>11} {'to rad/s':>9} "
+          f"{'to rpm':>8} {'duration s':>12}  note")
+    for r in plan["segments"]:
+        d = r["duration_s"]
+        dur = f"{d[0]:g}..{d[1]:g}" if isinstance(d, list) else (f"{d:g}" if isinstance(d, (int, float)) else d)
+        extra = []
+        if r.get("text"):
+            extra.append(repr(r["text"]))
+        if r.get("stop"):
+            extra.append("motor stopped")
+        if r.get("rate_rad_s2"):
+            extra.append(f"rate {r['rate_rad_s2']:g} rad/s^2 ({r['rate_rad_s2'] * rpm:.4g} rpm/s)")
+        if r.get("abort"):
+            extra.append(f"abort {r['abort']}")
+        print(f"{r['index'] + 1:4d} {r['segment']:>9} {r['kind']:<10} {r['start_s']:9.2f} {r['from_rad_s']:11.4f} "
+              f"{r['to_rad_s']:9.4f} {r['to_rpm']:8.2f} {dur:>12}  {'; '.join(extra)}")
+    t = plan["total_s"]
+    total = f"{t[0]:g} to {t[1]:g} s ({t[0] / 60:.1f} to {t[1] / 60:.1f} min)" if isinstance(t, list) else \
+        f"{t:g} s ({t / 60:.1f} min)"
+    pauses = f", plus {plan['pauses']} operator pause(s)" if plan.get("pauses") else ""
+    print(f"total {total}{pauses}")
+
+
+def _refuse_unrunnable(args, schedule, twin_cfg) -> None:
+    """What a standalone run could never do, refused before anything moves."""
+    if schedule.has_pause() and not sys.stdin.isatty():
+        path = next(p for p, s in schedule.primitives() if s.kind == "pause")
+        raise ConfigError(f"{args.schedule}: segment {path} (pause): a standalone run without a terminal "
+                          "cannot be resumed (Enter resumes it in a terminal); run it from a terminal, or on "
+                          "the daemon (`rigd serve ...`, `rigd run FILE`, then `rigd resume`)")
+    where = schedule.needs_twin()
+    if where and twin_cfg is None:
+        why = "--no-record" if args.no_record else "--twin-preset none"
+        raise ConfigError(f"{args.schedule}: {where}: tip radius and verticality come from the lockstep twin, "
+                          f"and this run has none ({why}); give --twin-preset PRESET with a recording")
+
+
+class KeyResume:
+    """Enter on the terminal resumes a pause (and ends an `end = "hold"`): a thread reads
+    stdin's lines; `resume()` is true once a line came after the pause began."""
+
+    def __init__(self):
+        import threading
+        self._event = threading.Event()
+        threading.Thread(target=self._read, name="rigd-stdin", daemon=True).start()
+
+    def _read(self) -> None:
+        for _ in sys.stdin:
+            self._event.set()
+
+    def arm(self) -> None:
+        self._event.clear()
+
+    def __call__(self) -> bool:
+        return self._event.is_set()
+
+
 def cmd_run(args) -> int:
     from rigd.schedule.model import ScheduleError, load_schedule
     from rigd.schedule.profile import dry_run
@@ -195,10 +258,7 @@ def cmd_run(args) -> int:
         if args.json:
             print(json.dumps(plan, indent=2))
         else:
-            for r in plan["segments"]:
-                print(f"{r['index']:3d} {r['segment']:>8} {r['kind']:<10} t={r['start_s']:>9.2f} s  "
-                      f"{r['from_rad_s']:7.3f} -> {r['to_rad_s']:7.3f} rad/s  {r['duration_s']} s")
-            print(f"total {plan['total_s']} s")
+            _print_plan(plan)
         return 0
     if not args.sim and not args.port:
         from rigd.service.serve_cli import run_on_daemon
@@ -211,6 +271,7 @@ def cmd_run(args) -> int:
         raise ConfigError(f"{args.schedule}: {over} exceeds control.max_speed_rad_s "
                           f"{settings.max_speed_rad_s:g}")
     twin_cfg = _twin_config(args)
+    _refuse_unrunnable(args, schedule, twin_cfg)
     recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg)
     try:
         session = _session(args, tlog)
@@ -226,11 +287,22 @@ def cmd_run(args) -> int:
                        on_event=recorded.on_event if recorded else None)
     if recorded and recorded.twin:
         loop.load_torque = recorded.twin.load_torque
+    keys = KeyResume() if (schedule.has_pause() or schedule.end == "hold") and sys.stdin.isatty() else None
+    n = len(schedule.primitives())
+    hooks = {
+        "on_segment": lambda stats: _print_segment(stats, n),
+        "resume": keys,
+        "twin": recorded.twin if recorded else None,
+        "on_pause": lambda what: (keys and keys.arm(), print(
+            f"rigd: {what}: press Enter to resume", file=sys.stderr, flush=True)),
+        "on_hold": lambda sp: (keys and keys.arm(), print(
+            f"rigd: schedule done; holding {sp:g} rad/s (end = \"hold\"): "
+            + ("Enter or " if keys else "") + "Ctrl-C stops the motor", file=sys.stderr, flush=True)),
+    }
     with StopOnSignals(loop) as signals:
         if recorded:
             print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr, flush=True)
-        live = None if args.json else _print_segment     # progress: each segment as it ends
-        outcome = _run(schedule, session, settings, loop, signals, live)
+        outcome = _run(schedule, session, settings, loop, signals, **hooks)
         if signals.estop_requested:               # a second Ctrl-C: latch the e-stop
             conf = loop.estop("e-stop by a second SIGINT")
             print(f"rigd: {conf.text}", file=sys.stderr)
@@ -247,13 +319,76 @@ def cmd_run(args) -> int:
         session.close()
     if outcome.code:
         print(f"rigd: run {outcome.status}: {outcome.ended}", file=sys.stderr)
+    folder = str(recorded.folder.path) if recorded else None
     if args.json:
-        print(json.dumps(outcome.segments, indent=2))
+        out = {"run_folder": folder, "status": outcome.status, "ended": outcome.ended,
+               "exit_code": outcome.code, "segments": outcome.segments}
+        if outcome.held:
+            out["held"] = outcome.held
+        print(json.dumps(out, indent=2))
+    else:
+        print_table(outcome.segments)
+        print(f"{outcome.status}: {outcome.ended}" + (f"; {outcome.held}" if outcome.held else "")
+              + (f"; run folder {folder}" if folder else ""))
     return outcome.code
 
 
-def _print_segment(stats: dict) -> None:
-    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in stats.items()), flush=True)
+def _f(v, fmt: str) -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def _hms(s: float) -> str:
+    s = max(float(s), 0.0)
+    return f"{s:.1f} s" if s < 120 else f"{int(s // 60)} min {s % 60:04.1f} s"
+
+
+def _remaining(r) -> str:
+    if r is None:
+        return "?"
+    if isinstance(r, list):
+        return _hms(r[0]) if abs(r[1] - r[0]) < 0.05 else f"{_hms(r[0])} to {_hms(r[1])}"
+    return _hms(r)
+
+
+def _print_segment(stats: dict, total: int | None = None, file=None) -> None:
+    """One progress line as a segment ends (stderr): what it was, how it went, and the
+    schedule's elapsed and remaining time."""
+    rpm = 60 / (2 * 3.141592653589793)
+    n = f"[{stats.get('index', 0) + 1}/{total}] " if total else ""
+    head = f"rigd: {n}segment {stats.get('segment')} {stats.get('kind')}"
+    kind = stats.get("kind")
+    if kind == "mark":
+        body = f" {stats.get('text')!r}"
+    elif kind == "pause":
+        body = f" resumed after {stats.get('duration_s', 0):.1f} s" + (" (motor was stopped)" if stats.get("stop") else "")
+    else:
+        sp = stats.get("setpoint_rad_s") or 0.0
+        body = (f" {sp:g} rad/s ({sp * rpm:.1f} rpm), {stats.get('duration_s', 0):.2f} s: mean "
+                f"{_f(stats.get('mean_rad_s'), '.4f')} rad/s, RMS error {_f(stats.get('rms_error_rad_s'), '.2g')} rad/s, "
+                f"settled after {_f(stats.get('settle_s'), '.2f')} s")
+        if "settled" in stats:
+            body += "" if stats["settled"] else " (NOT settled within timeout_s)"
+    tail = ""
+    if "elapsed_s" in stats:
+        tail = f" | elapsed {_hms(stats['elapsed_s'])}, remaining {_remaining(stats.get('remaining_s'))}"
+    print(head + body + tail, file=file or sys.stderr, flush=True)
+
+
+def print_table(segments: list[dict], file=None) -> None:
+    """The per-segment results as a table (after a run)."""
+    out = file or sys.stdout
+    print(f"{'#':>4} {'segment':>9} {'kind':<10} {'setpoint rad/s':>14} {'rpm':>7} {'duration s':>10} "
+          f"{'mean rad/s':>11} {'RMS err rad/s':>13} {'settle s':>8}", file=out)
+    rpm = 60 / (2 * 3.141592653589793)
+    for s in segments:
+        if s.get("kind") == "mark":
+            print(f"{s['index'] + 1:4d} {s['segment']:>9} {'mark':<10} {s.get('text', '')!r}", file=out)
+            continue
+        sp = s.get("setpoint_rad_s") or 0.0
+        flag = " not settled" if s.get("settled") is False else ""
+        print(f"{s['index'] + 1:4d} {s['segment']:>9} {s['kind']:<10} {sp:14.4f} {sp * rpm:7.2f} "
+              f"{s.get('duration_s', 0):10.2f} {_f(s.get('mean_rad_s'), '11.4f'):>11} "
+              f"{_f(s.get('rms_error_rad_s'), '13.3g'):>13} {_f(s.get('settle_s'), '8.2f'):>8}{flag}", file=out)
 
 
 EXIT_COMPLETED, EXIT_ABORTED, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
@@ -271,20 +406,21 @@ class Outcome:
     ended: str           # the cause, in words
     code: int            # the process's exit code
     segments: list
+    held: str | None = None   # end = "hold": how long it held and what ended it
 
 
-def _run(schedule, session, settings, loop, signals, on_segment=None) -> Outcome:
+def _run(schedule, session, settings, loop, signals, on_segment=None, **hooks) -> Outcome:
     from rigd.control.loop import Preempted
     from rigd.service.runner import RunAborted, run_schedule
     try:
-        result = run_schedule(schedule, session, settings, loop, on_segment)
+        result = run_schedule(schedule, session, settings, loop, on_segment, **hooks)
     except RunAborted as exc:
         return Outcome("aborted", str(exc), EXIT_ABORTED, getattr(exc, "segments", []))
     except Preempted as exc:
         code = {signal.SIGTERM: EXIT_SIGTERM, signal.SIGHUP: 129}.get(signals.signal, EXIT_SIGINT)
         return Outcome("interrupted", f"interrupted by {exc}", code, getattr(exc, "segments", []))
     result.pop("loop")
-    return Outcome("completed", "completed", EXIT_COMPLETED, result["segments"])
+    return Outcome("completed", "completed", EXIT_COMPLETED, result["segments"], result.get("held"))
 
 
 class StopOnSignals:

@@ -60,57 +60,99 @@ def run_on_daemon(args) -> int:
         return 130
     finally:
         client.close()
+    if args.json:
+        print(json.dumps(reply, indent=2))
+    else:
+        from rigd.service.cli import _print_segment
+        for seg in reply.get("segments") or []:
+            _print_segment(seg)
     if not reply.get("ok"):
         print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
         return EXIT_RUN_FAILED
-    print(json.dumps(reply["segments"], indent=2))
+    if not args.json:
+        n = len(reply.get("segments") or [])
+        print(f"rigd: run completed on the daemon: {n} segment{'s' if n != 1 else ''}"
+              + (f"; {reply['stopped']}" if reply.get("stopped") else ""), file=sys.stderr)
     return 0
 
 
-def _add_client_args(q) -> None:
-    q.add_argument("--socket", help="control socket (default: $XDG_RUNTIME_DIR/rigd.sock or /tmp/rigd-$UID/)")
-    q.add_argument("--tcp", type=int, help="the daemon's TCP listener on 127.0.0.1 instead")
-    q.add_argument("--token-file", help="with --tcp: the token (else $RIGD_TOKEN)")
-    q.add_argument("--json", action="store_true", help="print the whole reply as JSON")
+SOCKET_HELP = "the daemon's Unix control socket (default: $XDG_RUNTIME_DIR/rigd.sock, else /tmp/rigd-$UID/rigd.sock)"
+
+
+def _add_client_args(q, json_help: str = "print the daemon's whole reply as JSON") -> None:
+    q.add_argument("--socket", metavar="PATH", help=SOCKET_HELP)
+    q.add_argument("--tcp", type=int, metavar="PORT", help="the daemon's TCP listener on 127.0.0.1:PORT instead")
+    q.add_argument("--token-file", metavar="FILE", help="with --tcp: the token (else $RIGD_TOKEN)")
+    q.add_argument("--json", action="store_true", help=json_help)
 
 
 def add_daemon_parsers(sub) -> None:
     p = sub.add_parser("serve", help="the daemon: closed-loop control and the control socket")
     from rigd.service.cli import _add_target
     _add_target(p)
+    p.set_defaults(speedup="1")
+    for action in p._actions:
+        if action.dest == "speedup":
+            action.help = ("with --sim: N times real time (max does not apply: a daemon keeps its clients' "
+                           "time)")
     p.add_argument("--model", help="identified motor model (rigd identify)")
-    p.add_argument("--socket", help="Unix control socket (default $XDG_RUNTIME_DIR/rigd.sock, else "
-                                    "/tmp/rigd-$UID/rigd.sock in a 0700 directory)")
-    p.add_argument("--tcp", type=int, help="also listen on 127.0.0.1:PORT (needs a token)")
-    p.add_argument("--token-file", help="the TCP token, in a file only you can read (else $RIGD_TOKEN, "
-                                        "else a fresh one written next to the socket)")
+    p.add_argument("--socket", metavar="PATH", help="Unix control socket (default $XDG_RUNTIME_DIR/rigd.sock, "
+                                    "else /tmp/rigd-$UID/rigd.sock in a 0700 directory)")
+    p.add_argument("--tcp", type=int, metavar="PORT", help="also listen on 127.0.0.1:PORT (needs a token)")
+    p.add_argument("--token-file", metavar="FILE", help="the TCP token, in a file only you can read (else "
+                                        "$RIGD_TOKEN, else a fresh one written next to the socket)")
     p.add_argument("--token", help="refused: a token in argv is visible to every user (use --token-file)")
     p.add_argument("--runs-dir", help="root of run folders (default ~/.local/share/rigd/runs)")
     p.add_argument("--no-record", action="store_true", help="no run folder")
-    p.add_argument("--record-budget-mb", type=float, default=4096.0,
-                   help="disk budget of the daemon's recording segments; the oldest go first (default 4096)")
+    p.add_argument("--record-budget-mb", type=float, default=4096.0, metavar="MB",
+                   help="disk budget of the daemon's recording segments, MB; the oldest go first")
     p.add_argument("--twin-preset", default="spiderwire-58in",
                    help="the lockstep twin: a preset, or 'none' (default: %(default)s, the rig's own line)")
-    p.add_argument("--serve-port", type=int, default=9876, help="Rerun stream for viewers (loopback)")
+    p.add_argument("--serve-port", type=int, default=9876, metavar="PORT",
+                   help="TCP port of the Rerun stream for viewers")
     p.add_argument("--viewer", action="store_true", help="also start a Rerun viewer attached to it")
-    p.add_argument("--job-wait", type=float, default=120.0,
-                   help="a job not started within this many seconds is cancelled (default 120)")
+    p.add_argument("--job-wait", type=float, default=120.0, metavar="S",
+                   help="a job not started within this many seconds is cancelled, s")
     p.set_defaults(func=cmd_serve)
-    for name, cmd, help_ in (("status", "status", "print the daemon's status"),
+    for name, cmd, help_ in (("status", "status", "the daemon's state: rig, speed, trip, job, twin, link"),
                              ("stop", "stop", "stop the motor (preempts); prints the rig's confirmation"),
                              ("estop", "estop", "latched e-stop (preempts); prints the rig's confirmation"),
                              ("arm", "arm", "re-arm after a trip (after an e-stop: clear-estop first)"),
-                             ("clear-estop", "clear_estop", "clear a latched e-stop (then arm)")):
-        q = sub.add_parser(name, help=help_)
-        _add_client_args(q)
-        q.set_defaults(func=cmd_client, client_cmd=cmd)
+                             ("clear-estop", "clear_estop", "clear a latched e-stop (then arm)"),
+                             ("resume", "resume", "resume a schedule waiting at an operator pause")):
+        q = sub.add_parser(name, help=help_, description=help_)
+        _add_client_args(q, "print the daemon's whole reply as JSON" if cmd != "status" else
+                         "the daemon's status reply as JSON (speeds rad/s, times s)")
+        q.set_defaults(func=cmd_status if cmd == "status" else cmd_client, client_cmd=cmd)
+    q = sub.add_parser("set-speed", help="hold the motor at a speed until `rigd stop` (or for --duration)",
+                       description="Hold the motor at SPEED (rad/s, or rpm with --rpm) through the daemon: "
+                                   "until `rigd stop` or the next job, or for --duration seconds and then stop.")
+    q.add_argument("speed", type=float, metavar="SPEED", help="the speed, rad/s (rpm with --rpm)")
+    q.add_argument("--rpm", action="store_true", help="SPEED is in revolutions per minute")
+    q.add_argument("--duration", type=float, metavar="S",
+                   help="hold this many seconds, then stop the motor (default: hold until `rigd stop`)")
+    _add_client_args(q)
+    q.set_defaults(func=cmd_set_speed, client_cmd="set_speed")
     q = sub.add_parser("call", help="send any control command to the daemon, e.g. "
                                     "`rigd call hold speed_rad_s=12 duration_s=5`")
     q.add_argument("command", help="status, arm, clear_estop, stop, estop, set_speed, ramp, settle, "
-                                   "hold, mark, run")
+                                   "hold, mark, run (fields in SI: rad/s, s)")
     q.add_argument("fields", nargs="*", metavar="KEY=VALUE", help="values are JSON (else text)")
     _add_client_args(q)
     q.set_defaults(func=cmd_call)
+
+
+def _viewer_binary() -> str | None:
+    """The Rerun viewer: the binary rerun-sdk installs (found without PATH), else `rerun` on PATH."""
+    import shutil
+    try:
+        import rerun_cli
+        path = Path(rerun_cli.__file__).parent / "rerun"
+        if path.is_file() and os.access(path, os.X_OK):
+            return str(path)
+    except ImportError:
+        pass
+    return shutil.which("rerun")
 
 
 def _default_socket():
@@ -162,7 +204,15 @@ def cmd_serve(args) -> int:
         from rigd.link.ports import resolve
         args.port = resolve("auto")
     if args.sim and args.speedup == "max":
-        args.speedup = "1"           # a daemon waits for people: real time unless told otherwise
+        raise ConfigError("--speedup max: a daemon runs on its clients' clock (jobs, holds, status), so it "
+                          "cannot run as fast as the CPU allows; give a number (1 = real time, the default)")
+    if not args.sim and args.speedup not in ("1", "max"):
+        raise ConfigError(f"--speedup {args.speedup}: only with --sim (a real rig runs in real time)")
+    viewer = _viewer_binary() if args.viewer else None
+    if args.viewer and (args.no_record or viewer is None):
+        raise ConfigError("--viewer: " + ("--no-record has no stream to view" if args.no_record else
+                          "no Rerun viewer (`rerun`) on PATH; pip install rerun-sdk, or leave out --viewer "
+                          "and attach one later with the `rerun URL` this prints"))
     try:
         sock_path = prepare_socket_path(Path(args.socket) if args.socket else None)
         token = _server_token(args, sock_path.parent) if args.tcp is not None else None
@@ -191,7 +241,7 @@ def cmd_serve(args) -> int:
         print(f"rigd serve: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
         if args.viewer:
             import subprocess
-            subprocess.Popen(["rerun", recorded.recording.url])
+            subprocess.Popen([viewer, recorded.recording.url])
     servers = []
     try:
         servers.append(UnixControlServer(sock_path, service))
@@ -215,6 +265,9 @@ def cmd_serve(args) -> int:
     try:
         service.run()
     finally:
+        if args.sim:
+            from rigd.service.pace import report
+            report(session, args.speedup, "rigd serve")
         for s in servers:
             s.shutdown()
             s.server_close()
@@ -226,22 +279,154 @@ def cmd_serve(args) -> int:
 
 
 def _print_reply(args, reply: dict) -> None:
-    if args.json or args.client_cmd == "status":
+    if args.json:
         print(json.dumps(reply, indent=2))
     elif reply.get("ok"):
-        print(reply.get("text") or "ok")
+        print(reply.get("text") or _did(args.client_cmd, reply))
     else:
-        print(f"rigd {args.client_cmd}: {reply.get('text') or reply.get('error')}", file=sys.stderr)
+        print(f"rigd {args.client_cmd.replace('_', '-')}: {reply.get('text') or reply.get('error')}",
+              file=sys.stderr)
+
+
+def _did(cmd: str, reply: dict) -> str:
+    """One line for an ok reply without its own text."""
+    if cmd == "set_speed":
+        return f"holding {_speed(reply.get('setpoint_rad_s'))} until `rigd stop` or the next job"
+    if cmd in ("hold", "ramp", "settle", "run"):
+        segs = reply.get("segments") or []
+        tail = f"; holding {_speed(reply['holding_rad_s'])}" if reply.get("holding_rad_s") else ""
+        if reply.get("stopped"):
+            tail = f"; {reply['stopped']}"
+        return f"{cmd}: {len(segs)} segment{'s' if len(segs) != 1 else ''} done{tail}"
+    if cmd == "mark":
+        return "mark recorded"
+    return f"{cmd}: ok"
+
+
+def _speed(rad_s) -> str:
+    import math
+    if not isinstance(rad_s, (int, float)):
+        return "-"
+    return f"{rad_s:.3f} rad/s ({rad_s * 60 / (2 * math.pi):.1f} rpm)"
+
+
+def _call(args, cmd: str, **fields) -> dict:
+    client = _connect(args)
+    try:
+        return client.call(cmd, **fields)
+    finally:
+        client.close()
 
 
 def cmd_client(args) -> int:
-    client = _connect(args)
-    try:
-        reply = client.call(args.client_cmd)
-    finally:
-        client.close()
+    reply = _call(args, args.client_cmd)
     _print_reply(args, reply)
     return 0 if reply.get("ok") else EXIT_REFUSED
+
+
+def cmd_status(args) -> int:
+    reply = _call(args, "status")
+    if args.json:
+        print(json.dumps(reply, indent=2))
+    elif not reply.get("ok"):
+        print(f"rigd status: {reply.get('error')}", file=sys.stderr)
+    else:
+        print("\n".join(status_lines(reply)))
+    return 0 if reply.get("ok") else EXIT_REFUSED
+
+
+def status_lines(st: dict) -> list[str]:
+    """The status reply for people: names, units, the trip's cause and what to do."""
+    link = st.get("link") or {}
+    faults = ", ".join(st.get("faults") or []) or "none"
+    conn = "connected" if st.get("connected") else "NOT connected (the link reconnects by itself)"
+    fw = f", firmware {link['firmware_version']}" if link.get("firmware_version") else ""
+    hz = f", telemetry {link['telemetry_hz']:g} Hz" if isinstance(link.get("telemetry_hz"), (int, float)) else ""
+    lines = [f"rig:       {st.get('rig_state') or 'unknown'}, {conn}{fw}{hz}; faults: {faults}"]
+    duty = st.get("duty")
+    duty_text = f", duty {duty:.3f} ({100 * duty:.1f} %)" if isinstance(duty, (int, float)) else ""
+    lines.append(f"speed:     {_speed(st.get('speed_rad_s'))} (estimate), measured "
+                 f"{_speed(st.get('measured_rad_s'))}; setpoint {_speed(st.get('setpoint_rad_s'))}{duty_text}")
+    if st.get("true_speed_rad_s") is not None:
+        lines.append(f"true:      {_speed(st.get('true_speed_rad_s'))} (the simulated plant)")
+    if st.get("estop"):
+        safety = "e-stop LATCHED: `rigd clear-estop`, then `rigd arm`"
+    elif st.get("tripped"):
+        safety = f"TRIPPED: {st['tripped']}; nothing moves until `rigd arm`"
+    else:
+        safety = ("armed" if st.get("armed") else "disarmed (the next job arms it)") + ", no trip"
+    lines.append(f"safety:    {safety}")
+    job = st.get("job")
+    queued = st.get("queued") or 0
+    held = st.get("setpoint_rad_s")
+    if job:
+        job_text = f"{job} running" + (f", {queued} queued" if queued else "")
+    elif st.get("armed") and isinstance(held, (int, float)) and held > 0:
+        job_text = f"none; HOLDING {_speed(held)} until `rigd stop`"
+    else:
+        job_text = "none" + (f", {queued} queued" if queued else "")
+    lines.append(f"job:       {job_text}")
+    lines.append(f"twin:      {_twin_text(st)}")
+    losses = st.get("link_losses") or 0
+    lines.append(f"link:      {link.get('frames', '-')} frames, {link.get('bad_crc', 0)} bad CRC, "
+                 f"{link.get('seq_gaps', 0)} sequence gaps, {losses} loss{'es' if losses != 1 else ''}")
+    if isinstance(st.get("time_s"), (int, float)):
+        lines.append(f"clock:     {st['time_s']:.2f} s of loop time")
+    return lines
+
+
+def _twin_text(st: dict) -> str:
+    twin = st.get("twin")
+    if isinstance(twin, dict):
+        parts = []
+        for key, value in twin.items():
+            if isinstance(value, float):
+                unit = " s" if key.endswith("_s") else " m" if key.endswith("_m") else ""
+                parts.append(f"{key.removesuffix('_s').removesuffix('_m').replace('_', ' ')} {value:.4g}{unit}")
+            elif value is not None:
+                parts.append(f"{key.replace('_', ' ')} {value}")
+        return ", ".join(parts) or "running"
+    if twin:
+        return str(twin)
+    return "not reported by this daemon" if "twin" not in st else "none (no lockstep twin)"
+
+
+def cmd_set_speed(args) -> int:
+    import math
+    rad_s = args.speed * 2 * math.pi / 60 if args.rpm else args.speed
+    if not math.isfinite(rad_s) or rad_s < 0:
+        raise ConfigError(f"set-speed {args.speed:g}: a speed is a finite number >= 0")
+    if args.duration is None:
+        reply = _call(args, "set_speed", rad_s=rad_s)
+        _print_reply(args, reply)
+        return 0 if reply.get("ok") else EXIT_REFUSED
+    if not math.isfinite(args.duration) or args.duration <= 0:
+        raise ConfigError(f"--duration {args.duration:g}: seconds, > 0")
+    client = _connect(args)
+    try:
+        reply = client.call("hold", speed_rad_s=rad_s, duration_s=args.duration)
+    except KeyboardInterrupt:
+        stop = _call(args, "stop")
+        print(f"rigd set-speed: interrupted: {stop.get('text') or stop.get('error')}", file=sys.stderr)
+        return 130
+    finally:
+        client.close()
+    stop = None
+    if reply.get("ok") and reply.get("holding_rad_s"):      # the daemon would keep it spinning
+        stop = _call(args, "stop")
+        reply["stop"] = stop
+    if args.json:
+        print(json.dumps(reply, indent=2))
+    elif not reply.get("ok"):
+        print(f"rigd set-speed: {reply.get('error')}", file=sys.stderr)
+    else:
+        seg = (reply.get("segments") or [{}])[-1]
+        mean = seg.get("mean_rad_s")
+        mean_text = f" (mean {_speed(mean)})" if isinstance(mean, (int, float)) else ""
+        end = (stop.get("text") or stop.get("error")) if stop else reply.get("stopped") or "motor stopped"
+        print(f"held {_speed(rad_s)} for {args.duration:g} s{mean_text}; {end}")
+    ok = reply.get("ok") and (stop is None or stop.get("ok"))
+    return 0 if ok else EXIT_REFUSED
 
 
 def cmd_call(args) -> int:
@@ -262,7 +447,8 @@ def cmd_call(args) -> int:
     finally:
         client.close()
     args.client_cmd = args.command
-    _print_reply(args, reply) if args.command != "status" else print(json.dumps(reply, indent=2))
-    if reply.get("ok") and not args.json and "segments" in reply:
-        print(json.dumps(reply["segments"], indent=2))
+    if args.command == "status" and reply.get("ok") and not args.json:
+        print("\n".join(status_lines(reply)))
+    else:
+        _print_reply(args, reply)
     return 0 if reply.get("ok") else EXIT_REFUSED
