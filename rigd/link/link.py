@@ -58,9 +58,11 @@ class LinkStats:
 
 class RigLink:
     def __init__(self, cfg: LinkConfig, on_telemetry: Callable | None = None,
-                 writer: Callable[[bytes], None] | None = None):
+                 writer: Callable[[bytes], None] | None = None, tlog_clock: Callable[[], float] | None = None):
         """`writer` given: lockstep mode, no port and no thread; the owner of the clock
-        passes the device's bytes to feed() and the link writes through `writer`."""
+        passes the device's bytes to feed() and the link writes through `writer`.
+        `tlog_clock()`: the tlog's time stamps, s since the epoch (default the wall clock;
+        a simulated session passes its simulated time, rigd.link.tlog.simulated_clock)."""
         self.cfg = cfg
         self.on_telemetry = on_telemetry
         self.stats = LinkStats()
@@ -71,7 +73,7 @@ class RigLink:
         self._mav.robust_parsing = True
         self._rx = bytearray()              # bytes not yet framed (rigd.link.framing)
         self._port: serial.SerialBase | None = None
-        self._tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
+        self._tlog = TlogWriter(cfg.tlog, clock=tlog_clock) if cfg.tlog else None
         self._lock = threading.Condition()
         self._acks: dict[int, object] = {}
         self._params: dict[int, object] = {}

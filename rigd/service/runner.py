@@ -14,6 +14,7 @@ from typing import Protocol
 from rigd.config import LinkConfig
 from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
 from rigd.link.link import RigLink
+from rigd.link.tlog import simulated_clock
 from rigd.schedule.model import Schedule
 
 __all__ = ["Session", "SimSession", "PortSession", "run_schedule", "RunAborted"]
@@ -48,7 +49,11 @@ class SimSession:
 
     def __init__(self, device, speedup: float | None = None, tlog=None):
         self.device = device
-        self.link = RigLink(LinkConfig(port="sim", tlog=str(tlog) if tlog else None), writer=device.write)
+        # the tlog on simulated time (the plant's: it runs with the MCU's clock and does not
+        # restart when the simulated MCU resets), not the wall clock (rigd.link.tlog)
+        sim_time = (lambda: device.plant.time_s) if hasattr(device, "plant") else (lambda: device.time_s)
+        self.link = RigLink(LinkConfig(port="sim", tlog=str(tlog) if tlog else None), writer=device.write,
+                            tlog_clock=simulated_clock(sim_time))
         self.speedup = speedup
         self._wall0 = time.monotonic()
         self._sim0 = device.time_s
