@@ -316,6 +316,8 @@ def cmd_run(args) -> int:
         if signals.estop_requested and not loop_estopped(loop):   # a second Ctrl-C meanwhile
             conf = loop.estop("e-stop by a second SIGINT")
             print(f"rigd: {conf.text}", file=sys.stderr)
+        from rigd.service.pace import report
+        report(session, args.speedup if args.sim else None)    # a --speedup not reached says so
         session.close()
     if outcome.code:
         print(f"rigd: run {outcome.status}: {outcome.ended}", file=sys.stderr)

@@ -13,13 +13,19 @@ Commands (fields; defaults):
   arm                                  explicit re-arm after a trip (e-stop: clear_estop first)
   clear_estop                          clear a latched e-stop (then arm)
   stop                                 preempts a running job; confirmed by the rig
+  resume                               resume a schedule waiting at a `pause` segment (ok: false
+                                       "resume: nothing is paused" when none is)
   estop                                preempts; latches; confirmed by the rig
   set_speed  rad_s                     hold this speed between jobs
-  ramp       to_rad_s, duration_s
-  settle     speed_rad_s, tolerance_frac=0.01, min_s=5, timeout_s=60
-  hold       speed_rad_s, duration_s
+  ramp       to_rad_s, duration_s, end="hold"
+  settle     speed_rad_s, tolerance_frac=0.01, min_s=5, timeout_s=60, end="hold"
+  hold       speed_rad_s, duration_s, end="hold"
+                                       a segment job's `end`: "hold" keeps the motor at its
+                                       speed until the next job or stop (scripts chain them),
+                                       "stop" stops it (confirmed) when the job ends
   mark       text                      an event in the recording
-  run        schedule                  a schedule's TOML text (rigd.schedule.model)
+  run        schedule                  a schedule's TOML text (rigd.schedule.model); ends as its
+                                       `end` says: "stop" (default) or "hold"
   telemetry  count                     `count` lines, one per control tick, then requests again
 """
 from __future__ import annotations
@@ -62,15 +68,23 @@ class Estop(_Req):
     cmd: Literal["estop"]
 
 
+class Resume(_Req):
+    cmd: Literal["resume"]
+
+
 class SetSpeed(_Req):
     cmd: Literal["set_speed"]
     rad_s: Speed
+
+
+End = Literal["hold", "stop"]
 
 
 class RampReq(_Req):
     cmd: Literal["ramp"]
     to_rad_s: Speed
     duration_s: Duration
+    end: End = "hold"
 
 
 class SettleReq(_Req):
@@ -79,12 +93,14 @@ class SettleReq(_Req):
     tolerance_frac: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = 0.01
     min_s: Duration = 5.0
     timeout_s: Duration = 60.0
+    end: End = "hold"
 
 
 class HoldReq(_Req):
     cmd: Literal["hold"]
     speed_rad_s: Speed
     duration_s: Duration
+    end: End = "hold"
 
 
 class MarkReq(_Req):
@@ -102,12 +118,13 @@ class Telemetry(_Req):
     count: Annotated[int, Field(ge=1, le=MAX_TELEMETRY, strict=True)]
 
 
-Request = Annotated[Union[Status, Arm, ClearEstop, Stop, Estop, SetSpeed, RampReq, SettleReq, HoldReq,
+Request = Annotated[Union[Status, Arm, ClearEstop, Stop, Estop, Resume, SetSpeed, RampReq, SettleReq, HoldReq,
                           MarkReq, RunReq, Telemetry], Field(discriminator="cmd")]
 _REQUEST = TypeAdapter(Request)
 
-COMMANDS = ("status", "arm", "clear_estop", "stop", "estop", "set_speed", "ramp", "settle", "hold",
+COMMANDS = ("status", "arm", "clear_estop", "stop", "estop", "resume", "set_speed", "ramp", "settle", "hold",
             "mark", "run", "telemetry")
+IMMEDIATE = ("status", "resume")                    # answered on the caller's thread at once
 URGENT = ("stop", "estop", "arm", "clear_estop")   # served between ticks, before queued jobs
 PREEMPTING = ("stop", "estop")                      # also end a running job at its next tick
 JOBS = ("set_speed", "ramp", "settle", "hold", "mark", "run")   # one at a time, in order

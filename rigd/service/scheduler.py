@@ -32,8 +32,9 @@ from pydantic import TypeAdapter, ValidationError
 
 from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
 from rigd.link import rigd_mavlink as mav
-from rigd.schedule.model import Schedule, Segment
+from rigd.schedule.model import ScheduleError, Segment, load_text
 from rigd.service import protocol as P
+from rigd.service.runner import ScheduleAborted, Watch, execute
 
 _SEGMENT = TypeAdapter(Segment)
 MOTION_JOBS = ("run", "hold", "ramp", "settle")   # each starts a new recording segment
@@ -123,6 +124,9 @@ class RigService:
         self.link_losses = 0
         self.link_lost_at: float | None = None    # wall clock of the last loss, for status
         self.link_back_at: float | None = None
+        self.paused: str | None = None    # what a schedule waiting at a pause says, for status
+        self._resume = threading.Event()
+        self.holding_after: str | None = None     # which job left the motor held, for status
 
     # ---------------------------------------------------------------- any thread
     def handle(self, obj, alive: Callable[[], bool] | None = None) -> dict:
@@ -131,6 +135,8 @@ class RigService:
             req = P.parse(obj)
             if req.cmd == "status":
                 return self.status()
+            if req.cmd == "resume":
+                return self.resume()
             if req.cmd == "telemetry":
                 return P.error("telemetry streams lines: use telemetry() (the socket does)")
             return self.request(req, alive)
@@ -188,6 +194,26 @@ class RigService:
                             "cancelled: nothing ran")
                         work.done.set()
         return work.reply
+
+    def resume(self) -> dict:
+        """Resume a schedule waiting at a pause (any thread; answered at once)."""
+        paused = self.paused
+        if paused is None:
+            job = self.current.req.cmd if self.current else None
+            return P.error("resume: nothing is paused" + (f" (the running job is {job})" if job else " (no job is running)"))
+        self._resume.set()
+        return {"ok": True, "text": f"resumed: {paused}"}
+
+    def _resumed(self) -> bool:
+        if self._resume.is_set():
+            self.paused = None
+            return True
+        return False
+
+    def _on_pause(self, what: str) -> None:
+        self._resume.clear()
+        self.paused = what
+        print(f"rigd serve: {what}: waiting for `rigd resume`", file=sys.stderr, flush=True)
 
     def telemetry(self, count: int):
         """Yield `count` samples (dicts: t, setpoint_rad_s, speed_rad_s, duty, armed), one per
@@ -257,6 +283,11 @@ class RigService:
                 "measured_rad_s": loop.est.measured, "duty": loop.reg.duty,
                 "true_speed_rad_s": self.session.true_speed(),
                 "time_s": loop.time_s, "job": current.req.cmd if current else None, "queued": queued,
+                "paused": self.paused,
+                "holding_rad_s": self.hold_speed if loop.armed and current is None else None,
+                "holding": (f"holding {self.hold_speed:g} rad/s after {self.holding_after} (end = hold): "
+                            "until the next job or stop") if loop.armed and current is None and self.holding_after
+                else None,
                 "rig_state": state, "faults": faults, "connected": bool(connected),
                 "link_losses": self.link_losses, "link_lost_at": self.link_lost_at,
                 "link_back_at": self.link_back_at,
@@ -430,7 +461,7 @@ class RigService:
         return {"ok": True}
 
     def _segment_job(self, req) -> dict:
-        fields = req.model_dump(exclude={"cmd"})
+        fields = req.model_dump(exclude={"cmd", "end"})
         for f in ("speed_rad_s", "to_rad_s"):
             if f in fields:
                 P.check_speed(req.cmd, f, fields[f], self.loop.s.max_speed_rad_s)
@@ -439,61 +470,89 @@ class RigService:
         except ValidationError as exc:
             raise P.BadRequest(P.describe(req.cmd, exc)) from None
         self._n += 1
-        return self._run(req.cmd, [(str(self._n), seg)])
+        reply = self._run(req.cmd, [(str(self._n), seg)])
+        return self._end(reply, req.end, f"the {req.cmd} job")
 
     _do_hold = _do_ramp = _do_settle = _segment_job
 
     def _do_run(self, req) -> dict:
         try:
-            schedule = Schedule.model_validate(tomllib.loads(req.schedule))
-        except tomllib.TOMLDecodeError as exc:
-            return P.error(f"run: schedule: not valid TOML: {exc}")
-        except ValidationError as exc:
-            return P.error(P.describe("run", exc).replace("run: ", "run: schedule: ", 1))
+            schedule = load_text(req.schedule, "run: schedule")
+        except ScheduleError as exc:
+            return P.error("; ".join(str(exc).splitlines()))
         limit = min(self.loop.s.max_speed_rad_s, schedule.max_speed_rad_s)
-        for path, seg in schedule.primitives():
+        primitives = schedule.primitives()
+        for path, seg in primitives:
             for f in ("speed_rad_s", "to_rad_s", "h0", "h1"):
                 v = getattr(seg, f, None)
                 if v is not None:
                     P.check_speed("run", f"segment {path} ({seg.kind}): {f}", v, limit)
+        if schedule.has_pause() and not self.threaded:
+            path = next(p for p, s in primitives if s.kind == "pause")
+            return P.error(f"run: schedule: segment {path} (pause): the in-process rig runs a job on the "
+                           "caller's thread, so nothing could resume it; use `rigd serve` and `rigd resume`")
+        twin = getattr(self.recorded, "twin", None) if self.recorded is not None else None
+        where = schedule.needs_twin()
+        if where and twin is None:
+            return P.error(f"run: schedule: {where}: tip radius and verticality come from the lockstep twin, "
+                           "and this daemon runs none (rigd serve --twin-preset PRESET, with a recording)")
         loop, own = self.loop, self.loop.s.max_speed_rad_s
-        primitives = schedule.primitives()
+        watch = Watch(schedule.abort, twin) if (schedule.abort is not None or where or any(
+            s.abort is not None for _, s in primitives)) else None
         try:
             if limit < own:
                 loop.set_speed_limit(limit)         # its trips and the MCU's, for this schedule
-            reply = self._run(schedule.name, primitives)
+            reply = self._run(schedule.name, primitives, watch=watch)
         finally:
+            self.paused = None
             if loop.s.max_speed_rad_s != own:
                 loop.set_speed_limit(own)
-        if reply.get("ok"):                          # a whole schedule ends stopped, as rigd run does
+        reply["status"] = "completed" if reply.get("ok") else reply.get("status", "aborted")
+        return self._end(reply, schedule.end, f"schedule {schedule.name!r}")
+
+    def _end(self, reply: dict, end: str, what: str) -> dict:
+        """A job that completed ends as its `end` says: stopped (confirmed), or held."""
+        if not reply.get("ok"):
+            return reply
+        reply["end"] = end
+        if end == "stop":
             self.hold_speed = 0.0
-            conf = self._stop_motor("schedule completed")
+            self.holding_after = None
+            conf = self._stop_motor(f"{what} completed (end = stop)")
             reply["stopped"] = conf.text if conf is not None else "not armed"
+            reply["holding_rad_s"] = None
+            reply["text"] = f"{what} completed; motor stopped ({reply['stopped']})"
+        else:
+            self.holding_after = what
+            reply["text"] = (f"{what} completed; holding {self.hold_speed:g} rad/s until the next job or "
+                             "stop (end = hold)")
         return reply
 
-    def _run(self, name: str, segments) -> dict:
+    def _run(self, name: str, segments, watch=None) -> dict:
         refused = self._ready(name)
         if refused:
             return refused
         stats = []
-        loop = self.loop
+        self.holding_after = None
         try:
-            for path, seg in segments:
-                stats.append(loop.run_segment(len(stats), path, seg))
-                for f in ("speed_rad_s", "to_rad_s"):
-                    if hasattr(seg, f):
-                        self.hold_speed = getattr(seg, f)
+            stats, end_sp = execute(self.loop, segments, watch, resume=self._resumed, on_pause=self._on_pause)
+            self.hold_speed = end_sp
         except Preempted as exc:
             self._serve_urgent()                    # the stop or e-stop itself, before this reply
-            return P.error(f"preempted: {exc}", segments=stats)
+            return P.error(f"preempted: {exc}", segments=getattr(exc, "segments", stats), status="interrupted")
+        except ScheduleAborted as exc:              # an abort condition: motor stopped, not a trip
+            self.hold_speed = 0.0
+            self._stop_motor(str(exc))
+            return P.error(f"aborted: {exc}", segments=getattr(exc, "segments", stats), status="aborted",
+                           ended=str(exc))
         except RunAborted as exc:
             self._trip(str(exc))
-            return P.error(str(exc), segments=stats)
+            return P.error(str(exc), segments=getattr(exc, "segments", stats), status="aborted")
         except Exception as exc:
             traceback.print_exc()
             cause = describe_exception(exc)
             self._trip(cause)
-            return P.error(f"{name}: {cause}", segments=stats)
+            return P.error(f"{name}: {cause}", segments=getattr(exc, "segments", stats), status="aborted")
         return {"ok": True, "segments": stats, "holding_rad_s": self.hold_speed}
 
     def _serve_urgent(self) -> None:
