@@ -54,11 +54,15 @@ class TetherConfig(Strict):
     inertia: InertiaConfig = InertiaConfig()
     # The line as a material, independent of how finely it is cut into links: a bending
     # moment EI*kappa + c*dkappa/dt over a link of length l is a joint spring EI/l and damper
-    # c/l, added at every joint (the tow point too: the line bends where it leaves the arm)
+    # c/l between links; at the tow point it depends on how the line is held (tow_end)
     bending_stiffness: float = Field(0.0, ge=0, description="EI, N m^2", **_dim("bending_stiffness"))
     bending_damping: float = Field(
         0.0, ge=0, description="N m^2 s: internal (Kelvin-Voigt) damping of bending; no force "
         "in steady whirl, where the joints do not move relative to each other", **_dim("bending_damping"))
+    tow_end: Literal["pinned", "clamped"] = Field(
+        "pinned", description="how the line leaves the arm: pinned (a knot that swivels: the "
+        "line's bending acts between links only) or clamped (held vertical in the arm: the "
+        "first joint bends over half a link, 2 EI/l and 2 c/l)")
 
 
 PerJoint = float | list[float]
@@ -139,10 +143,12 @@ class TwinConfig(Strict):
 
     def joint_totals(self, name: str) -> list[float]:
         """Per joint, what the model carries: the bushings plus the line's own bending
-        stiffness or damping over one link length (N m/rad, N m s/rad)."""
+        stiffness or damping over one link length (N m/rad, N m s/rad); the first joint
+        (arm to first link) by `tether.tow_end`."""
         material = {"stiffness": self.tether.bending_stiffness,
                     "damping": self.tether.bending_damping}[name] / self.link_length
-        return [v + material for v in self.joint_values(name)]
+        tow = 2 * material if self.tether.tow_end == "clamped" else 0.0
+        return [v + (tow if i == 0 else material) for i, v in enumerate(self.joint_values(name))]
 
     @property
     def link_length(self) -> float:

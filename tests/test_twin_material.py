@@ -3,8 +3,10 @@ per-joint springs and dampers from the link length, the damping leaves steady wh
 is, and the stiffness moves verticality by what the README states."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
+from rigd.twin.fit import model_curves
 from rigd.twin.mjcf import build_mjcf
 from rigd.twin.presets import load_twin_config
 from rigd.twin.steady import SteadySettings, steady_points
@@ -18,49 +20,49 @@ def test_the_preset_states_the_line_in_si():
     cfg = load_twin_config(PRESET)
     assert cfg.tether.bending_stiffness == pytest.approx(1.0e-7, rel=1e-6)     # N m^2
     assert cfg.tether.bending_damping == pytest.approx(1.0e-7, rel=1e-6)       # N m^2 s
+    assert cfg.tether.tow_end == "pinned"
 
 
 @pytest.mark.parametrize("links", [15, 29, 58])
-def test_per_joint_values_follow_the_link_length(links):
-    cfg = load_twin_config(PRESET, overrides=[f"tether.links={links}", "joint.stiffness=2e-6"])
-    l = cfg.tether.length / links
-    assert cfg.joint_totals("stiffness") == pytest.approx([2e-6 + 1e-7 / l] * links, rel=1e-6)
-    assert cfg.joint_totals("damping") == pytest.approx([1e-7 / l] * links, rel=1e-6)
+@pytest.mark.parametrize("tow_end,first", [("pinned", 0.0), ("clamped", 2.0)])
+def test_per_joint_values_follow_the_link_length(links, tow_end, first):
+    cfg = load_twin_config(PRESET, overrides=[f"tether.links={links}", "joint.stiffness=2e-6",
+                                              f"tether.tow_end={tow_end}"])
+    k = 1e-7 / (cfg.tether.length / links)
+    assert cfg.joint_totals("stiffness") == pytest.approx([2e-6 + first * k] + [2e-6 + k] * (links - 1), rel=1e-6)
+    assert cfg.joint_totals("damping") == pytest.approx([first * k] + [k] * (links - 1), rel=1e-6)
     xml = build_mjcf(cfg)
-    assert xml.count(f'stiffness="{2e-6 + cfg.tether.bending_stiffness / l!r}"') == 2 * links  # hinge2
+    inner = cfg.joint_totals("stiffness")[1]
+    assert xml.count(f'stiffness="{inner!r}"') == 2 * (links - 1)          # hinge2: two per joint
 
 
 @pytest.fixture(scope="module")
 def steady():
-    """Steady whirl at 12, 18 and 24 rad/s for the preset and its variants, in parallel."""
-    variants = {"default": [], "damping/10": ["tether.bending_damping=1e-8"],
-                "EI=0": ["tether.bending_stiffness=0"]}
-    out = {}
-    for name, overrides in variants.items():
-        points = steady_points(load_twin_config(PRESET, overrides=overrides), list(SPEEDS), SETTLED)
-        assert all(p.settled for p in points), name
-        out[name] = {p.omega_rad_s: p for p in points}
-    return out
+    """Steady whirl in the time domain at 12, 18 and 24 rad/s, the preset as it is."""
+    points = steady_points(load_twin_config(PRESET), list(SPEEDS), SETTLED)
+    assert all(p.settled for p in points)
+    return {p.omega_rad_s: p for p in points}
 
 
 def test_damping_does_not_move_steady_whirl(steady):
-    # Zero damping does not hold steady whirl at 1 ms (it diverged at t = 18.7 s at 24 rad/s),
-    # so a tenth of the preset's stands for it: 0.002 % apart at most, as measured
-    for w in SPEEDS:
-        a, b = steady["default"][w], steady["damping/10"][w]
-        print(f"{w:.0f} rad/s: tip radius {a.tip_radius_m:.5f} / {b.tip_radius_m:.5f} m, "
-              f"verticality {a.verticality_m:.5f} / {b.verticality_m:.5f} m")
-        assert a.tip_radius_m == pytest.approx(b.tip_radius_m, rel=2e-3)
-        assert a.verticality_m == pytest.approx(b.verticality_m, rel=2e-3)
+    # The branch solver's equilibria have no damping at all (the joints do not move); zero
+    # damping cannot be run in time at 1 ms (it diverged even in steady whirl, t = 18.7 s)
+    undamped = model_curves(load_twin_config(PRESET), np.array(SPEEDS))
+    for i, w in enumerate(SPEEDS):
+        p = steady[w]
+        print(f"{w:.0f} rad/s: tip radius {p.tip_radius_m:.5f} (undamped {undamped['tip_radius_m'][i]:.5f}) m, "
+              f"verticality {p.verticality_m:.5f} ({undamped['verticality_m'][i]:.5f}) m")
+        assert p.tip_radius_m == pytest.approx(undamped["tip_radius_m"][i], rel=5e-4)
+        assert p.verticality_m == pytest.approx(undamped["verticality_m"][i], rel=5e-4)
 
 
-def test_bending_stiffness_raises_verticality_a_little(steady):
-    # measured: +0.45 %, +0.66 %, +0.78 % at 12, 18, 24 rad/s (the line's lower end, where
-    # tension is least, stays straighter and hangs lower)
-    expected = {12.0: 0.45, 18.0: 0.66, 24.0: 0.78}
-    for w in SPEEDS:
-        stiff, limp = steady["default"][w], steady["EI=0"][w]
-        rise = 100 * (stiff.verticality_m / limp.verticality_m - 1)
-        print(f"{w:.0f} rad/s: verticality {limp.verticality_m:.5f} -> {stiff.verticality_m:.5f} m "
-              f"({rise:+.2f} %), tip radius {limp.tip_radius_m:.5f} -> {stiff.tip_radius_m:.5f} m")
-        assert rise == pytest.approx(expected[w], abs=0.1)
+@pytest.mark.parametrize("tow_end,expected", [("pinned", (0.18, 0.21, 0.18)), ("clamped", (0.69, 1.04, 1.23))])
+def test_bending_stiffness_raises_verticality_a_little(tow_end, expected):
+    # verticality (the tip's drop below the tow point) with EI against EI = 0, branch solver
+    stiff = model_curves(load_twin_config(PRESET, overrides=[f"tether.tow_end={tow_end}"]), np.array(SPEEDS))
+    limp = model_curves(load_twin_config(PRESET, overrides=["tether.bending_stiffness=0"]), np.array(SPEEDS))
+    rise = 100 * (stiff["verticality_m"] / limp["verticality_m"] - 1)
+    tip = 100 * (stiff["tip_radius_m"] / limp["tip_radius_m"] - 1)
+    print(f"{tow_end}: verticality {np.round(limp['verticality_m'], 5)} -> {np.round(stiff['verticality_m'], 5)} m "
+          f"({np.round(rise, 2)} %), tip radius {np.round(tip, 2)} %")
+    assert rise == pytest.approx(expected, abs=0.03)
