@@ -227,6 +227,13 @@ def test_recorded_values_are_what_the_loop_produced(tmp_path):
         t, v = series[entity]
         np.testing.assert_allclose(t, [s.t - t0 for s in loop.samples], atol=1e-9)
         np.testing.assert_allclose(v, [getattr(s, attr) for s in loop.samples], rtol=0, atol=0)
+    # the error against the setpoint, and the plant's truth (an in-process simulated rig has it)
+    for entity, value in (("/rig/speed_error_rad_s", lambda s: s.estimate - s.setpoint),
+                          ("/rig/true_speed_rad_s", lambda s: s.true),
+                          ("/rig/true_speed_error_rad_s", lambda s: s.true - s.setpoint)):
+        t, v = series[entity]
+        np.testing.assert_allclose(t, [s.t - t0 for s in loop.samples], atol=1e-9)
+        np.testing.assert_allclose(v, [value(s) for s in loop.samples], rtol=0, atol=0)
     t, r = series["/twin/tip_radius_m"]
     assert r[-1] == pytest.approx(twin.latest.tip_radius_m)
     assert len(series["/rig/link/frames"][0]) >= 5                      # once a second
@@ -303,3 +310,145 @@ def test_daemon_recordings_rotate_and_the_oldest_go_first_past_the_budget(tmp_pa
         assert 0 < start - end <= 0.0101
     assert spans[-1][1] == pytest.approx(29.99, abs=0.02)
     assert all(400 <= n <= 600 for _, _, n in spans[:-1])   # ~5 s at 100 Hz each
+
+
+# ---------------------------------------------------------------- ready to read (issue 13)
+def _blueprints(rrd) -> list[dict]:
+    """Each blueprint store of a recording, in file order: {entity path: {column: value}}."""
+    reader = RrdReader(str(rrd))
+    out = []
+    for store in reader.blueprints():
+        parts: dict = {}
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            entry = parts.setdefault(str(chunk.entity_path), {})
+            for name in batch.schema.names:
+                if ":" in name and not name.startswith("rerun."):
+                    entry[name] = batch.column(name).to_pylist()[-1]
+        out.append(parts)
+    return out
+
+
+def _views(bp: dict) -> dict:
+    """display name -> {property archetype: its columns} for one blueprint."""
+    views = {}
+    for path, cols in bp.items():
+        if path.startswith("/view/") and "ViewBlueprint:display_name" in cols:
+            props = {p.rsplit("/", 1)[1]: c for p, c in bp.items() if p.startswith(path + "/")}
+            views[cols["ViewBlueprint:display_name"][0]] = {**props, "origin": cols["ViewBlueprint:space_origin"][0]}
+    return views
+
+
+def test_the_run_opens_paused_on_the_whole_run(recorded):
+    from rerun.blueprint.components import LoopMode, PlayState
+    bps = _blueprints(recorded / "run.rrd")
+    closing = [bp for bp in bps if "TimePanelBlueprint:time_selection" in bp.get("/time_panel", {})]
+    assert closing, "no blueprint with the whole run's time selection (sent at close)"
+    panel = closing[-1]["/time_panel"]
+    assert panel["TimePanelBlueprint:play_state"] == [PlayState.Paused.value]
+    assert panel["TimePanelBlueprint:loop_mode"] == [LoopMode.Off.value]
+    assert panel["TimePanelBlueprint:timeline"] == ["time"]
+    (selection,) = panel["TimePanelBlueprint:time_selection"]
+    end = max(_entities(recorded / "run.rrd")["/rig/speed_rad_s"]["t"])
+    assert selection["min"] == 0 and selection["max"] / 1e9 == pytest.approx(end, abs=0.02)
+    # the first (default) blueprint is paused as well: an unfinished file opens the same way
+    assert bps[0]["/time_panel"]["TimePanelBlueprint:play_state"] == [PlayState.Paused.value]
+
+
+def test_the_views_show_the_error_the_line_and_the_events(recorded):
+    from rigd.record.blueprint import DEFAULT_LINE_LENGTH_M, ERROR_RANGE_RAD_S, GRID_SPACING_M, ground_z
+    views = _views(_blueprints(recorded / "run.rrd")[-1])
+    speed = views["speed (rad/s)"]["ViewContents"]["ViewContents:query"]
+    assert {"/rig/speed_rad_s", "/rig/setpoint_rad_s", "/rig/true_speed_rad_s"} <= set(speed)
+    (err_name,) = [n for n in views if n.startswith("speed error")]
+    err = views[err_name]
+    assert set(err["ViewContents"]["ViewContents:query"]) == {"/rig/speed_error_rad_s", "/rig/true_speed_error_rad_s"}
+    assert err["ScalarAxis"]["ScalarAxis:range"] == [[-ERROR_RANGE_RAD_S, ERROR_RANGE_RAD_S]]
+    (tether_name,) = [n for n in views if n.startswith("tether")]
+    tether = views[tether_name]
+    assert {"/twin/tether", "/twin/arm", "/twin/axis", "/twin/scale"} <= set(tether["ViewContents"]["ViewContents:query"])
+    grid = tether["LineGrid3D"]
+    assert grid["LineGrid3D:visible"] == [True] and grid["LineGrid3D:spacing"] == [pytest.approx(GRID_SPACING_M)]
+    length = 1.4732                                   # the rig's own line, as the twin measured it
+    assert grid["LineGrid3D:plane"][0][3] == pytest.approx(ground_z(length), rel=1e-3)
+    eye = tether["EyeControls3D"]
+    target, pos = np.array(eye["EyeControls3D:look_target"][0]), np.array(eye["EyeControls3D:position"][0])
+    assert target[2] == pytest.approx(-0.45 * DEFAULT_LINE_LENGTH_M, rel=1e-3)
+    assert np.linalg.norm(pos - target) > 1.5 * (0.2286 + length)   # back far enough for the whole reach
+    cols = views["events"]["TextLogColumns"]["TextLogColumns:text_log_columns"]
+    assert {c["kind"]: c["visible"] for c in cols} == {3: True, 1: False, 2: False}   # body only
+
+
+def test_the_recording_has_the_error_true_speed_and_the_rigs_geometry(recorded):
+    from rigd.record.export import read_scalars
+    series = read_scalars(recorded / "run.rrd")
+    _, speed = series["/rig/speed_rad_s"]
+    _, sp = series["/rig/setpoint_rad_s"]
+    _, err = series["/rig/speed_error_rad_s"]
+    np.testing.assert_array_equal(err, speed - sp)
+    _, true = series["/rig/true_speed_rad_s"]
+    _, true_err = series["/rig/true_speed_error_rad_s"]
+    np.testing.assert_array_equal(true_err, true - sp)
+    assert abs(true[-1] - 10.0) < 0.05 and np.max(np.abs(err[-100:])) < 0.05   # holding 10 rad/s
+    static = {}
+    for chunk in RrdReader(str(recorded / "run.rrd")).stream():
+        if chunk.is_static:
+            static[chunk.entity_path] = chunk.to_record_batch()
+    assert {"/twin/axis", "/twin/scale", "/twin"} <= set(static)
+    assert "ViewCoordinates:xyz" in static["/twin"].schema.names                 # z up
+    assert "/twin/arm" in _entities(recorded / "run.rrd")
+
+
+def test_a_live_view_follows_the_data(tmp_path):
+    from rerun.blueprint.components import PlayState
+    from rigd.record.blueprint import run_blueprint
+    run_blueprint(live=True).save("rigd", str(tmp_path / "live.rbl"))
+    (bp,) = _blueprints(tmp_path / "live.rbl")
+    assert bp["/time_panel"]["TimePanelBlueprint:play_state"] == [PlayState.Following.value]
+
+
+def test_the_exported_mjcf_can_be_driven_in_mujocos_viewer(tmp_path):
+    """`rigd twin export` carries a velocity actuator on the arm and a camera; the twin's own
+    model has neither and is exactly the export without them (so its dynamics are unchanged)."""
+    import xml.etree.ElementTree as ET
+
+    import mujoco
+
+    from rigd.twin.engine import Twin
+    from rigd.twin.mjcf import ARM_ACTUATOR, ARM_JOINT, CAMERA, build_mjcf
+    out = tmp_path / "rig.xml"
+    r = subprocess.run([sys.executable, "-m", "rigd.cli", "twin", "export", "--preset", "spiderwire-58in",
+                        "-o", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    m = mujoco.MjModel.from_xml_path(str(out))
+    assert m.nu == 1 and mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, 0) == ARM_ACTUATOR
+    assert m.actuator_trnid[0, 0] == mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, ARM_JOINT)
+    assert m.ncam == 1 and mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_CAMERA, 0) == CAMERA
+    d = mujoco.MjData(m)
+    d.ctrl[0] = 10.0                                   # the slider: arm speed, rad/s
+    for _ in range(2000):
+        mujoco.mj_step(m, d)
+    assert d.qvel[0] == pytest.approx(10.0, rel=0.01)
+    # the camera sees the axis, the tow point and the line's tip hanging at rest
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    cam_pos, cam_mat = d.cam_xpos[0], d.cam_xmat[0].reshape(3, 3)
+    fovy = np.radians(m.cam_fovy[0])
+    for point in ([0, 0, 0], [0.2286, 0, 0], [0.2286, 0, -1.4732]):
+        local = cam_mat.T @ (np.asarray(point) - cam_pos)          # camera frame: looks along -z
+        assert local[2] < 0 and abs(local[1] / -local[2]) < np.tan(fovy / 2) * 0.9, point
+    # the twin's model: no actuator, no camera, and otherwise the very same text
+    cfg = load_twin_config("spiderwire-58in")
+    twin_xml = build_mjcf(cfg)
+    assert Twin(cfg).xml == twin_xml                  # what the twin runs
+    tm = mujoco.MjModel.from_xml_string(twin_xml)
+    assert tm.nu == 0 and tm.ncam == 0
+    root = ET.fromstring(build_mjcf(cfg, for_export=True))
+    for parent in root.iter():
+        for child in list(parent):
+            if child.tag in ("actuator", "camera", "statistic"):
+                parent.remove(child)
+    root.find("visual/global").attrib.pop("azimuth")
+    root.find("visual/global").attrib.pop("elevation")
+    ET.indent(root)
+    assert ET.tostring(root, encoding="unicode") == twin_xml

@@ -1,26 +1,91 @@
-"""The default layout of a run in the Rerun viewer: speed, setpoint and duty plots, the 3D
-tether with the arm, tip radius and verticality, the twin's lag, and the event log."""
+"""The default layout of a run in the Rerun viewer: speed against setpoint (and the plant's
+true speed in simulated runs), the speed error on a scale that shows it, duty, the event
+log; the 3D tether with the arm and the axis over a ground grid, tip radius and verticality,
+the twin's lag.
+
+A run folder's recording opens **paused, on the whole run**: the time panel is paused
+(Rerun then puts the cursor at the end of the data, so the plots show everything and the 3D
+view the final state) and, once the run has ended, its time selection spans the whole run
+(RunRecording sends that blueprint again at close, when the end is known). A live view
+(`serve_port`) follows the data instead."""
 from __future__ import annotations
 
+import math
+
+import rerun as rr
 import rerun.blueprint as rrb
+from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
+
+ERROR_RANGE_RAD_S = 0.2          # the error plot's y range, +-: ramps lag ~0.1, holds ~0.01; steps clip
+GRID_SPACING_M = 0.1             # the ground grid's squares: the 3D view's scale
+# the rig's own line (spiderwire-58in): 9 in arm, 58 in line; used until a run's twin says otherwise
+DEFAULT_TOW_RADIUS_M = 0.2286
+DEFAULT_LINE_LENGTH_M = 1.4732
 
 
-def run_blueprint() -> rrb.Blueprint:
+def ground_z(line_length_m: float) -> float:
+    """The ground plane's height: a little below the line hanging straight down."""
+    return -1.05 * line_length_m
+
+
+def eye(tow_radius_m: float, line_length_m: float) -> rrb.EyeControls3D:
+    """An orbital eye that frames the axis, the arm and the whole line, hanging or whirling
+    out to the arm plus the line (z up; looking at the middle of the line's height)."""
+    reach = tow_radius_m + line_length_m
+    target = (0.0, 0.0, -0.45 * line_length_m)
+    d = 1.7 * reach
+    direction = (0.62, -0.72, 0.32)
+    norm = math.sqrt(sum(c * c for c in direction))
+    position = tuple(t + d * c / norm for t, c in zip(target, direction))
+    return rrb.EyeControls3D(kind="Orbital", position=position, look_target=target, eye_up=(0.0, 0.0, 1.0))
+
+
+def run_blueprint(duration_s: float | None = None, live: bool = False,
+                  tow_radius_m: float = DEFAULT_TOW_RADIUS_M,
+                  line_length_m: float = DEFAULT_LINE_LENGTH_M) -> rrb.Blueprint:
+    """`duration_s`: the run's length on the `time` timeline, once known: the time selection
+    spans it. `live`: follow the data (a viewer attached to a running service)."""
+    selection = None
+    if duration_s is not None and duration_s > 0:
+        selection = rr.encodings.AbsoluteTimeRange(min=0, max=int(round(duration_s * 1e9)))
+    speed = rrb.TimeSeriesView(
+        name="speed (rad/s)", origin="/rig",
+        contents=["/rig/speed_rad_s", "/rig/setpoint_rad_s", "/rig/true_speed_rad_s"])
+    error = rrb.TimeSeriesView(
+        name="speed error (rad/s): measured and true minus setpoint", origin="/rig",
+        contents=["/rig/speed_error_rad_s", "/rig/true_speed_error_rad_s"],
+        axis_y=rrb.ScalarAxis(range=(-ERROR_RANGE_RAD_S, ERROR_RANGE_RAD_S), zoom_lock=False))
+    duty = rrb.TimeSeriesView(name="duty", origin="/rig", contents=["/rig/duty"])
+    events = rrb.TextLogView(
+        name="events", origin="/rig/events",
+        # the run's time and the text, nothing else: the entity path and level columns
+        # (always /rig/events, always INFO) took the width the text needs
+        columns=rrb.TextLogColumns(
+            timeline_columns=[TimelineColumn("time", visible=True), TimelineColumn("wall", visible=False)],
+            text_log_columns=[TextLogColumn("Body", visible=True), TextLogColumn("EntityPath", visible=False),
+                              TextLogColumn("LogLevel", visible=False)]),
+        format_options=rrb.TextLogFormat(monospace_body=False))
+    tether = rrb.Spatial3DView(
+        name="tether (grid 0.1 m)", origin="/twin",
+        contents=["/twin/tether", "/twin/arm", "/twin/axis", "/twin/scale", "/twin/tip", "/twin/node"],
+        line_grid=rrb.LineGrid3D(visible=True, spacing=GRID_SPACING_M,
+                                 # z = d for dot(n, P) - d = 0 (rerun's Plane3D)
+                                 plane=rr.encodings.Plane3D((0.0, 0.0, 1.0), ground_z(line_length_m)),
+                                 stroke_width=1.0, color=[120, 120, 120, 120]),
+        eye_controls=eye(tow_radius_m, line_length_m))
     return rrb.Blueprint(
         rrb.Horizontal(
+            rrb.Vertical(speed, error, duty, events, row_shares=[3, 2, 1.5, 2.5]),
             rrb.Vertical(
-                rrb.TimeSeriesView(name="speed (rad/s)", origin="/rig",
-                                   contents=["/rig/speed_rad_s", "/rig/setpoint_rad_s"]),
-                rrb.TimeSeriesView(name="duty", origin="/rig", contents=["/rig/duty"]),
-                rrb.TextLogView(name="events", origin="/rig/events"),
-            ),
-            rrb.Vertical(
-                rrb.Spatial3DView(name="tether", origin="/twin", contents=["/twin/tether", "/twin/tip", "/twin/node"]),
+                tether,
                 rrb.TimeSeriesView(name="tip radius and verticality (m)", origin="/twin",
                                    contents=["/twin/tip_radius_m", "/twin/verticality_m", "/twin/node_radius_m"]),
                 rrb.TimeSeriesView(name="twin lag behind the rig (s)", origin="/twin", contents=["/twin/lag_s"]),
+                row_shares=[4, 2, 1],
             ),
         ),
-        rrb.TimePanel(timeline="time"),       # seconds since run start (MCU clock)
+        # seconds since run start (MCU clock); paused on the whole run, or following a live one
+        rrb.TimePanel(timeline="time", play_state="following" if live else "paused",
+                      loop_mode="off", time_selection=selection),
         collapse_panels=True,
     )

@@ -21,7 +21,10 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-RIG_SCALARS = ("speed_rad_s", "setpoint_rad_s", "duty", "arm_angle_rad")
+RIG_SCALARS = ("speed_rad_s", "setpoint_rad_s", "duty", "arm_angle_rad", "speed_error_rad_s")
+# the plant's own speed, only where the run has the plant's truth (an in-process simulated rig,
+# `--sim`: a rig on a port, even `rigd sim`'s, sends none), and its error against the setpoint
+TRUE_SCALARS = ("true_speed_rad_s", "true_speed_error_rad_s")
 TWIN_SCALARS = ("tip_radius_m", "verticality_m", "load_torque_Nm")
 # the twin's node (Observation.find_node): a point with each shape, empty while there is none,
 # and its radius as a scalar for the samples that have one
@@ -45,7 +48,7 @@ class RunRecording:
             # absent or slow viewer costs the control loop nothing (memory-capped backlog)
             self._served = rr.RecordingStream(application_id, recording_id=self.recording_id)
             server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=serve_port, server_memory_limit=serve_memory_limit)
-            self._served.set_sinks(server, default_blueprint=run_blueprint())
+            self._served.set_sinks(server, default_blueprint=run_blueprint(live=True))   # follows the data
             self.url = server.uri
         self._streams = [s for s in (self.rec, self._served) if s is not None]
         # bounded: if the disk stalls, samples are dropped and counted rather than the
@@ -59,6 +62,8 @@ class RunRecording:
         self._thread = threading.Thread(target=self._run, name="rigd-record", daemon=True)
         self.dropped = 0
         self.rotations = 0
+        self._t_end = 0.0                  # the latest time logged (the run's length at close)
+        self._geometry: tuple[float, float] | None = None   # (tow radius, line length), from the twin
         self._thread.start()
 
     def _file_stream(self) -> rr.RecordingStream:
@@ -74,8 +79,10 @@ class RunRecording:
         except queue.Full:
             self.dropped += 1
 
-    def rig(self, t: float, speed: float, setpoint: float, duty: float, angle: float) -> None:
-        self._put(("rig", t, time.time(), (speed, setpoint, duty, angle)))
+    def rig(self, t: float, speed: float, setpoint: float, duty: float, angle: float,
+            true: float | None = None) -> None:
+        """`true`: the plant's speed where the run has it (a simulated rig), else None."""
+        self._put(("rig", t, time.time(), (speed, setpoint, duty, angle, true)))
 
     def twin(self, t: float, obs) -> None:
         self._put(("twin", t, time.time(), obs))
@@ -104,14 +111,16 @@ class RunRecording:
 
     def _run(self) -> None:
         rig_t, rig_wall, rig_v = [], [], []
+        true_t, true_wall, true_v = [], [], []
         twin_t, twin_wall, twin_v = [], [], []
         lag_t, lag_wall, lag_v = [], [], []
         node_t, node_wall, node_v = [], [], []
-        batches = ((rig_t, rig_wall, rig_v), (twin_t, twin_wall, twin_v), (lag_t, lag_wall, lag_v),
-                   (node_t, node_wall, node_v))
+        batches = ((rig_t, rig_wall, rig_v), (true_t, true_wall, true_v), (twin_t, twin_wall, twin_v),
+                   (lag_t, lag_wall, lag_v), (node_t, node_wall, node_v))
 
         def send():
             self._send("/rig", RIG_SCALARS, rig_t, rig_wall, rig_v)
+            self._send("/rig", TRUE_SCALARS, true_t, true_wall, true_v)
             self._send("/twin", TWIN_SCALARS, twin_t, twin_wall, twin_v)
             self._send("/twin", ("lag_s",), lag_t, lag_wall, [[v] for v in lag_v])
             self._send("/twin", ("node_radius_m",), node_t, node_wall, [[v] for v in node_v])
@@ -129,8 +138,14 @@ class RunRecording:
                     if stopping:
                         break
                     continue
+                if t > self._t_end:
+                    self._t_end = t
                 if kind == "rig":
-                    rig_t.append(t), rig_wall.append(wall), rig_v.append(payload)
+                    speed, setpoint, duty, angle, true = payload
+                    rig_t.append(t), rig_wall.append(wall)
+                    rig_v.append((speed, setpoint, duty, angle, speed - setpoint))
+                    if true is not None:
+                        true_t.append(t), true_wall.append(wall), true_v.append((true, true - setpoint))
                 elif kind == "lag":
                     lag_t.append(t), lag_wall.append(wall), lag_v.append(payload)
                 elif kind == "twin":
@@ -139,10 +154,14 @@ class RunRecording:
                     node_r = getattr(payload, "node_radius_m", None)
                     if node_r is not None:
                         node_t.append(t), node_wall.append(wall), node_v.append(node_r)
+                    if self._geometry is None:
+                        self._log_geometry(payload.polyline_m)
                     if t - self._last_shape >= self._shape_period:
                         self._last_shape = t
                         self._set_time(t, wall)
                         self._log("/twin/tether", rr.LineStrips3D([payload.polyline_m], radii=0.002))
+                        self._log("/twin/arm", rr.LineStrips3D([payload.polyline_m[:2]], radii=0.005,
+                                                               colors=[[150, 150, 160]]))
                         self._tip_path.append(payload.tip_position_m)
                         self._log("/twin/tip", rr.Points3D(np.asarray(self._tip_path), radii=0.004))
                         node = getattr(payload, "node_position_m", None)
@@ -164,6 +183,26 @@ class RunRecording:
                 s.flush()
             if stopping:
                 return
+
+    def _log_geometry(self, polyline) -> None:
+        """Static, once, from the twin's first shape (axis, tow point, link ends): the axis of
+        rotation, and a 0.5 m scale bar with 0.1 m ticks on the ground grid's plane."""
+        from rigd.record.blueprint import GRID_SPACING_M, ground_z
+        p = np.asarray(polyline, dtype=float)
+        tow_radius = float(np.hypot(*p[1, :2]))
+        length = float(np.linalg.norm(np.diff(p[1:], axis=0), axis=1).sum())
+        self._geometry = (tow_radius, length)
+        z0 = ground_z(length)
+        for s in self._streams:
+            s.log("/twin", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+            s.log("/twin/axis", rr.LineStrips3D([[[0, 0, 0.1 * length], [0, 0, z0]]], radii=0.0015,
+                                                colors=[[90, 90, 90]], labels=["axis"]), static=True)
+            x0, y0, bar = -0.25, -(tow_radius + 0.5 * length), 0.5
+            ticks = [[[x0 + k * GRID_SPACING_M, y0, z0], [x0 + k * GRID_SPACING_M, y0 + 0.03, z0]]
+                     for k in range(int(round(bar / GRID_SPACING_M)) + 1)]
+            s.log("/twin/scale", rr.LineStrips3D([[[x0, y0, z0], [x0 + bar, y0, z0]], *ticks], radii=0.003,
+                                                 colors=[[230, 140, 20]], labels=["0.5 m (ticks and grid 0.1 m)"]
+                                                 + [""] * len(ticks)), static=True)
 
     def _rotate(self, archive: Path, then) -> None:
         # One stream for life, its file sink replaced: a new RecordingStream per segment, or
@@ -199,6 +238,14 @@ class RunRecording:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(10)
+        try:
+            # the file opens paused on the whole run, framed on this twin: the end is known now
+            from rigd.record.blueprint import run_blueprint
+            extent = {} if self._geometry is None else dict(zip(("tow_radius_m", "line_length_m"), self._geometry))
+            self.rec.send_blueprint(run_blueprint(duration_s=self._t_end, **extent), make_active=True,
+                                    make_default=True)
+        except Exception:                 # the layout is a nicety; the data must still be closed
+            pass
         for s in self._streams:
             s.flush()
             s.disconnect()        # closes the file sink: the .rrd gets its footer

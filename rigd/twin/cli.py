@@ -238,7 +238,7 @@ def cmd_fit(args) -> int:
 
 def cmd_export(args) -> int:
     from rigd.twin.mjcf import build_mjcf
-    xml = build_mjcf(_load(args))
+    xml = build_mjcf(_load(args), for_export=True)     # with an arm actuator and a camera for MuJoCo's viewer
     if args.output:
         Path(args.output).write_text(xml)
     else:

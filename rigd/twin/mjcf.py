@@ -20,6 +20,14 @@ DRAG_RECORD = 8
 KIND_ADAMS, KIND_CROSSFLOW, KIND_SPHERE = 0, 1, 2
 ARM_BODY = "arm"
 ARM_JOINT = "arm"
+# export only (for_export=True, `rigd twin export`): what MuJoCo's own viewer needs to drive
+# and frame the model. The twin's model has neither: it drives the arm kinematically, and an
+# actuator would change its dynamics (a velocity actuator at ctrl 0 applies -kv*qvel, and
+# implicitfast folds actuator velocity derivatives into the step).
+ARM_ACTUATOR = "arm_speed"
+CAMERA = "rig"
+ARM_SPEED_RANGE_RAD_S = 30.0
+ARM_SPIN_UP_S = 0.3              # the exported velocity servo's time constant (armature / kv)
 
 
 def link_name(i: int) -> str:
@@ -66,8 +74,24 @@ def drag_records(cfg: TwinConfig, body_ids: dict[str, int]) -> list[float]:
     return header + [x for rec in records for x in rec]
 
 
-def build_mjcf(cfg: TwinConfig, body_ids: dict[str, int] | None = None) -> str:
-    """The MJCF text. Body ids are fixed by the tree order: world 0, arm 1, links 2.., drogue."""
+def _camera_axes(pos, target, up=(0.0, 0.0, 1.0)) -> tuple[float, ...]:
+    """MJCF xyaxes for a camera at `pos` looking at `target` (it looks along its -z)."""
+    f = [t - p for t, p in zip(target, pos)]
+    n = math.sqrt(sum(c * c for c in f))
+    f = [c / n for c in f]
+    x = [f[1] * up[2] - f[2] * up[1], f[2] * up[0] - f[0] * up[2], f[0] * up[1] - f[1] * up[0]]
+    n = math.sqrt(sum(c * c for c in x))
+    x = [c / n for c in x]
+    y = [x[1] * f[2] - x[2] * f[1], x[2] * f[0] - x[0] * f[2], x[0] * f[1] - x[1] * f[0]]
+    return (*x, *y)
+
+
+def build_mjcf(cfg: TwinConfig, body_ids: dict[str, int] | None = None, for_export: bool = False) -> str:
+    """The MJCF text. Body ids are fixed by the tree order: world 0, arm 1, links 2.., drogue.
+    `for_export`: add what MuJoCo's viewer needs to drive and see the model (`rigd twin
+    export`): a velocity actuator on the arm joint (its slider is the arm's speed, rad/s), a
+    camera framing the axis, arm and line, and the free camera's framing. The twin never
+    uses it (see ARM_ACTUATOR); without it the text is exactly the twin's."""
     n = cfg.tether.links
     l, radius = cfg.link_length, cfg.tether.diameter / 2
     if body_ids is None:
@@ -84,6 +108,14 @@ def build_mjcf(cfg: TwinConfig, body_ids: dict[str, int] | None = None) -> str:
     vis = ET.SubElement(root, "visual")
     ET.SubElement(vis, "global", offwidth="1280", offheight="720")
     ET.SubElement(vis, "map", znear="0.001")
+    reach = cfg.tow_radius + cfg.tether.length
+    target = (0.0, 0.0, -0.45 * cfg.tether.length)
+    if for_export:
+        # the free camera's default: looking at the middle of the line, far enough for the
+        # line whirled out to its full reach
+        ET.SubElement(root, "statistic", center=_fmt(*target), extent=repr(float(reach)))
+        vis.find("global").set("azimuth", "-50")
+        vis.find("global").set("elevation", "-15")
     custom = ET.SubElement(root, "custom")
     ET.SubElement(custom, "numeric", name=DRAG_FIELD,
                   data=_fmt(*drag_records(cfg, body_ids)))
@@ -91,6 +123,11 @@ def build_mjcf(cfg: TwinConfig, body_ids: dict[str, int] | None = None) -> str:
     ET.SubElement(world, "light", pos="0 0 2", dir="0 0 -1")
     ET.SubElement(world, "geom", type="plane", size="1 1 0.01", pos=_fmt(0, 0, -1.2 * cfg.tether.length),
                   rgba="0.9 0.9 0.9 1")
+    if for_export:
+        d = 1.7 * reach
+        pos = (target[0] + 0.62 * d, target[1] - 0.72 * d, target[2] + 0.32 * d)
+        ET.SubElement(world, "camera", name=CAMERA, mode="fixed", pos=_fmt(*pos),
+                      xyaxes=_fmt(*_camera_axes(pos, target)), fovy="45")
     R = cfg.tow_radius
     arm = ET.SubElement(world, "body", name=ARM_BODY)
     ET.SubElement(arm, "joint", name=ARM_JOINT, type="hinge", axis="0 0 1",
@@ -127,5 +164,12 @@ def build_mjcf(cfg: TwinConfig, body_ids: dict[str, int] | None = None) -> str:
         ET.SubElement(drogue, "inertial", pos="0 0 0", mass=repr(d.mass), diaginertia=_fmt(di, di, di))
         ET.SubElement(drogue, "geom", type="sphere", size=repr(d.diameter / 2), mass="0",
                       rgba="0.9 0.3 0.2 1")
+    if for_export:
+        # a velocity servo: ctrl is the arm's speed; kv sets the spin-up time against the
+        # arm's armature. MuJoCo's viewer has no rigd drag (that is the twin's callback).
+        act = ET.SubElement(root, "actuator")
+        ET.SubElement(act, "velocity", name=ARM_ACTUATOR, joint=ARM_JOINT,
+                      kv=repr(cfg.physics.arm_inertia / ARM_SPIN_UP_S),
+                      ctrlrange=_fmt(-ARM_SPEED_RANGE_RAD_S, ARM_SPEED_RANGE_RAD_S))
     ET.indent(root)
     return ET.tostring(root, encoding="unicode")
