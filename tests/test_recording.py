@@ -452,3 +452,19 @@ def test_the_exported_mjcf_can_be_driven_in_mujocos_viewer(tmp_path):
     root.find("visual/global").attrib.pop("elevation")
     ET.indent(root)
     assert ET.tostring(root, encoding="unicode") == twin_xml
+
+
+def test_a_twin_run_recording_has_the_arm(tmp_path):
+    from rigd.record.twin_stream import TwinStream, file_recording
+    from rigd.twin.engine import Twin
+    twin = Twin(load_twin_config("russell-anderson-1977"))
+    rec = file_recording(tmp_path / "twin.rrd")
+    stream = TwinStream(rec)
+    for k in range(20):
+        twin.advance_to((k + 1) * 0.01, 0.05 * (k + 1), 5.0)
+        stream.add(twin.observe())
+    stream.flush()
+    rec.flush()
+    rec.disconnect()
+    seen = _entities(tmp_path / "twin.rrd")
+    assert "/twin/arm" in seen and "/twin/tether" in seen

@@ -3,6 +3,7 @@
 Samples are buffered and sent as columns (`send_columns`) in batches, because one `log`
 call costs ~0.1 ms; the 3D tether is logged per sample at a capped rate.
 Entity paths are a contract shared with the live service (README, "Rerun entities").
+The arm is `/twin/arm` (axis to tow point, with each shape), z is up.
 The node (Observation.find_node) is `/twin/node`, a point logged with each shape (an empty
 one while there is none), and `/twin/node_radius_m`, a scalar for the samples that have one.
 """
@@ -53,11 +54,16 @@ class TwinStream:
         if node_r is not None:
             self._node_times.append(obs.time_s)
             self._node_radii.append(node_r)
+        if self._last_shape_t == -np.inf:
+            self.rec.log("/twin", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         if obs.time_s - self._last_shape_t >= self._shape_period - 1e-9:
             self._last_shape_t = obs.time_s
             self.rec.set_time(TIMELINE, duration=obs.time_s)
             self.rec.log("/twin/tether", rr.LineStrips3D([obs.polyline_m], radii=0.002,
                                                          colors=[[60, 110, 230]]))
+            # the arm (axis to tow point, the polyline's first segment), as in a run's recording
+            self.rec.log("/twin/arm", rr.LineStrips3D([obs.polyline_m[:2]], radii=0.005,
+                                                      colors=[[150, 150, 160]]))
             self.rec.log("/twin/tip", rr.Points3D(np.asarray(self._trail), radii=0.003,
                                                  colors=[[230, 80, 60]]))
             node = getattr(obs, "node_position_m", None)
