@@ -3,6 +3,11 @@ settles. Runs unchanged against the simulated rig (--sim, virtual time) and the 
 (a running `rigd serve --port /dev/ttyACM0`).
 
     python examples/thesis_experiment.py --sim
+
+The same experiment as a schedule is examples/thesis-experiment.toml (a staircase:
+`rigd run examples/thesis-experiment.toml --sim`); this script shows the scripted API, one
+job per step. Its segment jobs leave the motor held between them (a job's `end` defaults
+to "hold"), and leaving the `with` block stops the motor.
 """
 import argparse
 import json

@@ -330,7 +330,8 @@ def cmd_run(args) -> int:
         print(json.dumps(out, indent=2))
     else:
         print_table(outcome.segments)
-        print(f"{outcome.status}: {outcome.ended}" + (f"; {outcome.held}" if outcome.held else "")
+        print(outcome.status + ("" if outcome.ended == outcome.status else f": {outcome.ended}")
+              + (f"; {outcome.held}" if outcome.held else "")
               + (f"; run folder {folder}" if folder else ""))
     return outcome.code
 
