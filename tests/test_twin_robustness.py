@@ -11,6 +11,7 @@ import pytest
 
 from rigd.config import ControlConfig
 from rigd.twin.engine import Twin
+from rigd.twin.fit import model_curves
 from rigd.twin.motion import PiecewiseLinearSpeed
 from rigd.twin.presets import load_twin_config
 from rigd.twin.steady import parallel_map
@@ -23,10 +24,23 @@ MAX_ACCEL = 470 * 2 * np.pi / 60 / 0.2
 
 
 def follow(times, speeds, until_s):
-    """Run the twin along linear ramps between knots; the observation at the end."""
+    """Run the twin along linear ramps between knots; the twin at the end."""
     twin = Twin(load_twin_config(PRESET))
     twin.follow(PiecewiseLinearSpeed(tuple(times), tuple(speeds)), until_s)
-    return twin.observe()
+    return twin
+
+
+def joint_speed(twin) -> float:
+    """The fastest the line's joints turn relative to each other, rad/s (0 in steady whirl)."""
+    return float(np.max(np.abs(twin.data.qvel[1:])))
+
+
+@pytest.fixture(scope="module")
+def steady():
+    """The undamped steady whirl (branch solver) at each speed the cases end at."""
+    speeds = np.array([12.0, 25.0] + list(range(12, 26)))
+    curves = model_curves(load_twin_config(PRESET), speeds)
+    return {float(w): (curves["tip_radius_m"][i], curves["verticality_m"][i]) for i, w in enumerate(speeds)}
 
 
 def physical(o, cfg=load_twin_config(PRESET)) -> None:
@@ -39,15 +53,36 @@ def physical(o, cfg=load_twin_config(PRESET)) -> None:
 
 @pytest.mark.parametrize("name,times,speeds,until,final_w", [
     ("spin-up 0->25 in 0.3 s", (0, 0.3), (0, 25), 6.0, 25),
-    ("spin-up 0->12 in 0.15 s", (0, 0.15), (0, 12), 6.0, 12),
-    ("steps 12->25->12", (0, 3, 3.01, 7, 7.01), (0, 12, 25, 25, 12), 11.0, 12),
-    ("e-stop 25->0 in 0.5 s", (0, 3, 6, 6.5), (0, 25, 25, 0), 9.0, 0),
+    ("spin-up 0->12 in 0.15 s", (0, 0.15), (0, 12), 8.0, 12),
+    ("spin-up 0->30 at 1000 rad/s^2", (0, 0.03), (0, 30), 6.0, 30),
+    ("steps 12->25->12", (0, 3, 3.01, 7, 7.01), (0, 12, 25, 25, 12), 13.0, 12),
 ])
-def test_the_rigs_line_survives_a_rigs_motions(name, times, speeds, until, final_w):
-    o = follow(times, speeds, until)
+def test_the_rigs_line_survives_a_rigs_motions(name, times, speeds, until, final_w, steady):
+    twin = follow(times, speeds, until)
+    o = twin.observe()
     physical(o)
     assert o.omega_rad_s == pytest.approx(final_w, abs=1e-4)
-    print(f"{name}: tip radius {o.tip_radius_m:.4f} m, verticality {o.verticality_m:.4f} m at {until} s")
+    print(f"{name}: tip radius {o.tip_radius_m:.4f} m, verticality {o.verticality_m:.4f} m at {until} s, "
+          f"joints at most {joint_speed(twin):.2g} rad/s")
+    if final_w in steady:     # on the steady whirl: within 0.5 % (12 rad/s settles slowest), joints all but still
+        tip, vert = steady[final_w]
+        assert o.tip_radius_m == pytest.approx(tip, rel=5e-3)
+        assert o.verticality_m == pytest.approx(vert, rel=5e-3)
+        assert joint_speed(twin) < 0.05      # measured 1e-6 to 0.041 (a step down to 12 rad/s rings longest)
+
+
+def test_after_an_e_stop_the_line_comes_to_hang():
+    """25 -> 0 rad/s in 0.5 s: the line swings down and its motion dies away."""
+    twin = follow((0, 3, 6, 6.5), (0, 25, 25, 0), 6.5)
+    cfg, speeds = twin.cfg, []
+    for t in (8.0, 11.0, 14.0):
+        twin.follow(PiecewiseLinearSpeed((0, 3, 6, 6.5), (0, 25, 25, 0)), t)
+        physical(twin.observe())
+        speeds.append(joint_speed(twin))
+    o = twin.observe()
+    print(f"e-stop: joints at most {np.round(speeds, 3)} rad/s at 8, 11, 14 s; verticality {o.verticality_m:.4f} m")
+    assert speeds[0] > speeds[1] > speeds[2]          # measured 1.5, 0.42, 0.19 rad/s
+    assert o.verticality_m > 0.97 * cfg.tether.length and o.tip_radius_m < cfg.tow_radius + 0.1
 
 
 def _staircase(_):
@@ -69,15 +104,15 @@ def _staircase(_):
     return out
 
 
-def test_a_30_s_hold_at_every_speed_of_the_experiment():
+def test_a_30_s_hold_at_every_speed_of_the_experiment(steady):
     holds = _staircase(None)
-    w, r, v = np.array(holds).T
-    for row in holds:
-        print("hold %.0f rad/s: tip radius %.4f m, verticality %.4f m" % row)
-    assert np.allclose(w, np.arange(12, 26), atol=1e-6)
-    assert np.all(np.diff(v) < 0)        # the line rises (verticality falls) with every rad/s...
-    # ...and the tip radius barely moves over the range (0.45 m within 2 %, as measured)
-    assert np.ptp(r) / r.mean() < 0.02
+    for w, r, v in holds:
+        tip, vert = steady[round(w)]
+        print(f"hold {w:.0f} rad/s: tip radius {r:.4f} m ({100 * (r / tip - 1):+.3f} %), "
+              f"verticality {v:.4f} m ({100 * (v / vert - 1):+.3f} %)")
+        assert r == pytest.approx(tip, rel=1e-3) and v == pytest.approx(vert, rel=1e-3)
+    w = np.array(holds)[:, 0]
+    assert np.allclose(w, np.arange(12, 26), atol=1e-4)
 
 
 def random_schedule(seed: int, duration_s: float = 6.0):
