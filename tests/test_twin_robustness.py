@@ -148,3 +148,16 @@ def test_fifty_random_schedules_run_without_a_restart():
     assert [seed for seed, _, _ in done] == list(range(50))
     assert max(top for _, _, top in done) > 0.9 * MAX_SPEED      # the schedules reach the limit
     print(f"50 random schedules, {sum(n for _, n, _ in done)} knots, none diverged")
+
+
+def test_a_divergence_is_one_line_that_names_the_cure():
+    import subprocess
+    import sys
+    p = subprocess.run([sys.executable, "-m", "rigd.cli", "twin", "run", "--preset", PRESET,
+                        "--set", "tether.bending_damping=0", "--profile", "ramp:0=0,0.3=25",
+                        "--duration", "2", "--json"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1 and p.stdout == ""
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    assert lines[0].startswith("rigd: error: the twin's integration diverged between t = 0.4")
+    assert "try tether.bending_damping=1e-07 (now 0 N m^2 s" in lines[0]

@@ -7,6 +7,7 @@ than the tether, as on the rig).
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -19,19 +20,28 @@ from rigd.twin.errors import TwinUnstable  # noqa: F401  (raised here, re-export
 from rigd.twin.mjcf import ARM_BODY, ARM_JOINT, build_mjcf, link_name
 from rigd.twin.motion import Motion
 
+log = logging.getLogger(__name__)
+
 
 def stability_advice(cfg: TwinConfig) -> list[str]:
-    """What could make this model integrate stably, for a TwinUnstable message."""
-    advice = [f"physics.timestep={cfg.physics.timestep / 2:g} (now {cfg.physics.timestep:g} s)"]
+    """What could make this model integrate stably, most likely cure first, for a
+    TwinUnstable message (README, "The rig's line": a chain's zigzag modes diverge first,
+    and a smaller step alone did not cure them)."""
+    advice = []
     if cfg.tether.links > 1:
-        # the chain's zigzag modes are what diverge first (README, "The rig's line")
-        advice.append(f"tether.bending_damping={max(2 * cfg.tether.bending_damping, 5e-8):g} "
+        advice.append(f"tether.bending_damping={max(2 * cfg.tether.bending_damping, 1e-7):g} "
                       f"(now {cfg.tether.bending_damping:g} N m^2 s; it leaves steady whirl alone)")
     if cfg.joint.kind == "ball":
         advice.append("joint.kind=hinge2 (a thin link's spin about itself is stiff and undriven)")
-    if cfg.physics.integrator in ("Euler", "RK4"):
-        advice.append("physics.integrator=implicitfast")
+    if cfg.physics.integrator != "implicit":
+        advice.append(f"physics.integrator=implicit (now {cfg.physics.integrator}; it costs more per step)")
+    advice.append(f"physics.timestep={cfg.physics.timestep / 2:g} (now {cfg.physics.timestep:g} s)")
     return advice
+
+
+def _mujoco_warning(text: str) -> None:
+    # MuJoCo prints its own warning when a step blows up; TwinUnstable says it in one line
+    log.debug("MuJoCo: %s", text)
 
 
 @dataclass(frozen=True)
@@ -110,6 +120,7 @@ class Twin:
 
     def __post_init__(self):
         drag.install()
+        mujoco.set_mju_user_warning(_mujoco_warning)
         self.xml = build_mjcf(self.cfg)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
@@ -145,7 +156,8 @@ class Twin:
         t0 = d.time
         mujoco.mj_step(self.model, d, nsteps)
         if d.time < t0:  # MuJoCo resets the data when the integration blows up
-            raise TwinUnstable(f"the twin's integration diverged near t = {t0:.3f} s; "
+            raise TwinUnstable(f"the twin's integration diverged between t = {t0:.3f} and "
+                               f"{t0 + nsteps * self.dt:.3f} s; "
                                f"try {' or '.join(stability_advice(self.cfg))}")
 
     def follow(self, motion: Motion, until_s: float,
