@@ -147,7 +147,9 @@ def test_run_json_contract(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rigd.cli", "run", str(schedule_file(tmp_path, STEP)), "--sim",
                         "--speedup", "max", "--json"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    segs = json.loads(r.stdout)
+    out = json.loads(r.stdout)
+    assert out["status"] == "completed" and out["exit_code"] == 0 and out["run_folder"]
+    segs = out["segments"]
     assert [s["kind"] for s in segs] == ["settle", "hold", "step"]
     for s in segs:
         assert {"index", "kind", "setpoint_rad_s", "mean_rad_s", "rms_error_rad_s", "settle_s",

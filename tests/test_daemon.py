@@ -240,6 +240,9 @@ def test_the_same_commands_over_the_socket_and_in_process(daemon, backend):
     seen.add("stop"), rig.stop()
     seen.add("estop"), rig.estop()
     seen.add("clear_estop"), rig.clear_estop()
+    seen.add("resume")
+    with pytest.raises(RigError, match="nothing is paused"):
+        rig.call("resume")
     assert seen == set(COMMANDS)
     rig.close()
 

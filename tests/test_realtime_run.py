@@ -347,7 +347,7 @@ def test_a_supply_sag_is_ridden_through_and_reported_true(rig, tmp_path):
     no_traceback(p)
     # 9 V of 12 still reaches 12 rad/s: the regulator rides through; the run says how it went
     assert p.returncode == 0, p.stderr
-    hold = json.loads(p.stdout)[1]
+    hold = json.loads(p.stdout)["segments"][1]
     assert hold["kind"] == "hold" and abs(hold["mean_rad_s"] - 12) < 0.2
 
 
@@ -357,7 +357,7 @@ def test_a_lossy_link_still_holds_the_speed(rig, tmp_path, fault):
     p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=5), "--json")
     no_traceback(p)
     assert p.returncode == 0, p.stderr
-    hold = json.loads(p.stdout)[1]
+    hold = json.loads(p.stdout)["segments"][1]
     true = [w for _, t, w, d in r.samples if d > 0][-300:]
     print(f"{fault}: hold mean {hold['mean_rad_s']:.3f} rad/s, true {sum(true) / len(true):.3f}")
     assert abs(hold["mean_rad_s"] - 15) < 0.1
