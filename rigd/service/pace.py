@@ -21,8 +21,10 @@ def achieved(session) -> tuple[float, float] | None:
     return device.time_s - sim0, time.monotonic() - wall0
 
 
-def shortfall(session, asked: float | None, min_wall_s: float = 0.5) -> str | None:
-    """The warning, or None when the asked speedup was reached (or none was asked)."""
+def shortfall(session, asked: float | None, min_wall_s: float = 2.0) -> str | None:
+    """The warning, or None when the asked speedup was reached (or none was asked). Runs of
+    under `min_wall_s` are not judged: their start (arming, a fresh loop) has no time to be
+    caught up, and the pace is anchored at the session's start."""
     if not asked:
         return None
     got = achieved(session)
@@ -35,8 +37,8 @@ def shortfall(session, asked: float | None, min_wall_s: float = 0.5) -> str | No
     if rate >= THRESHOLD * asked:
         return None
     return (f"warning: --speedup {asked:g} asked, {rate:.1f}x reached ({100 * rate / asked:.0f} %): this "
-            f"CPU cannot keep up (the simulated rig, the loop, the recording and the twin share it); "
-            f"--no-record or --twin-preset none run faster, or ask for less")
+            f"CPU cannot keep up (the simulated rig, the control loop and any recording and twin share it; "
+            f"--no-record or --twin-preset none lighten it); ask for less to keep a steady pace")
 
 
 def report(session, speedup_text: str | None, prefix: str = "rigd") -> str | None:

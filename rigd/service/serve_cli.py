@@ -358,11 +358,15 @@ def status_lines(st: dict) -> list[str]:
     lines.append(f"safety:    {safety}")
     job = st.get("job")
     queued = st.get("queued") or 0
-    held = st.get("setpoint_rad_s")
-    if job:
+    held = st.get("holding_rad_s", st.get("setpoint_rad_s"))
+    if job and st.get("paused"):
+        job_text = f"{job} PAUSED ({st['paused']}): `rigd resume` goes on" + (f", {queued} queued" if queued else "")
+    elif job:
         job_text = f"{job} running" + (f", {queued} queued" if queued else "")
     elif st.get("armed") and isinstance(held, (int, float)) and held > 0:
-        job_text = f"none; HOLDING {_speed(held)} until `rigd stop`"
+        job_text = f"none; HOLDING {_speed(held)} until `rigd stop` or the next job"
+        if st.get("holding"):
+            job_text = f"none; HOLDING {_speed(held)}: {st['holding']}"
     else:
         job_text = "none" + (f", {queued} queued" if queued else "")
     lines.append(f"job:       {job_text}")
