@@ -2,7 +2,7 @@
 `rigd sim --realtime` process), with the lockstep twin in its thread and the recording on.
 Prints the loop-period jitter and the CPU use of the controlling process, for the 5-link
 and the 29-link twin. Goals (issue 6): jitter p99 <= 1 ms; CPU <= 30 % of one core (5-link);
-29-link still real time (no lag events).
+29-link still real time (no lag events, no restart) with at least 5x headroom (issue 12).
 Run: python bench/bench_live.py [--seconds 20]
 """
 from __future__ import annotations
@@ -76,13 +76,15 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
     print(f"{'twin':24} {'ticks':>6} {'period ms':>9} {'jitter p99 ms':>13} {'max ms':>7} "
-          f"{'CPU % core':>10} {'twin busy %':>11} {'lag':>4} {'resets':>6}")
+          f"{'CPU % core':>10} {'twin busy %':>11} {'headroom':>8} {'lag':>4} {'resets':>6}")
     for preset in ("russell-anderson-1977", "spiderwire-58in"):
         r = measure(preset, args.seconds, tmp)
         print(f"{r['preset']:24} {r['ticks']:6d} {r['period_ms_mean']:9.3f} {r['jitter_ms_p99']:13.3f} "
               f"{r['jitter_ms_max']:7.2f} {r['cpu_pct_of_one_core']:10.1f} {r['twin_busy_pct']:11.1f} "
+              f"{100 / max(r['twin_busy_pct'], 1e-9):7.1f}x "
               f"{r['twin_lag_events']:4d} {r['twin_resets']:6d}")
-    print("goals: jitter p99 <= 1 ms; CPU <= 30 % of one core with the 5-link twin; 29-link: no lag")
+    print("goals: jitter p99 <= 1 ms; CPU <= 30 % of one core with the 5-link twin; 29-link: no lag, "
+          "no restart, headroom (real time over the twin's busy share) >= 5x")
 
 
 if __name__ == "__main__":
