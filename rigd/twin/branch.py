@@ -15,7 +15,12 @@ effect on the shape (checked against ball joints in the time domain, tests).
 """
 from __future__ import annotations
 
+import ctypes
+import glob
+import os
+from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import lru_cache
 
 import mujoco
 import numpy as np
@@ -33,6 +38,43 @@ class BranchPoint:
     max_growth_rate: float       # largest real part of the eigenvalues, 1/s
 
 
+@lru_cache(maxsize=1)
+def _openblas_threads():
+    """(get, set) of the thread count of numpy's bundled OpenBLAS, or None (another BLAS)."""
+    here = os.path.dirname(np.__file__)
+    for path in glob.glob(os.path.join(here, "..", "numpy.libs", "*openblas*")) + \
+            glob.glob(os.path.join(here, ".dylibs", "*openblas*")):
+        try:
+            lib = ctypes.CDLL(path)           # the copy numpy already loaded
+        except OSError:
+            continue
+        for suffix in ("64_", "_64_", ""):
+            get = getattr(lib, f"scipy_openblas_get_num_threads{suffix}", None)
+            put = getattr(lib, f"scipy_openblas_set_num_threads{suffix}", None)
+            if get and put:
+                get.restype, put.argtypes = ctypes.c_int, [ctypes.c_int]
+                return get, put
+    return None
+
+
+@contextmanager
+def one_blas_thread():
+    """Dense algebra on one thread while tracing. The matrices are small (59 and 116 square);
+    spread over all cores of a busy machine, OpenBLAS ran a 116x116 eigenproblem in 1.1 s
+    against 16 ms on one thread, and that was most of a branch's time."""
+    fns = _openblas_threads()
+    if fns is None:
+        yield
+        return
+    get, put = fns
+    before = get()
+    put(1)
+    try:
+        yield
+    finally:
+        put(before)
+
+
 class SteadySolver:
     def __init__(self, cfg: TwinConfig):
         cfg = cfg.model_copy(deep=True)
@@ -48,10 +90,14 @@ class SteadySolver:
 
     def _set(self, x: np.ndarray, omega: float, v: np.ndarray | None = None) -> None:
         m, d = self.m, self.d
-        dq = np.zeros(m.nv)
-        dq[self.tdofs] = x
-        qpos = self.base.copy()
-        mujoco.mj_integratePos(m, qpos, dq, 1.0)
+        if m.nq == m.nv:                 # hinges only: the tangent offset is the coordinate offset
+            qpos = self.base.copy()
+            qpos[1:] += x
+        else:
+            dq = np.zeros(m.nv)
+            dq[self.tdofs] = x
+            qpos = self.base.copy()
+            mujoco.mj_integratePos(m, qpos, dq, 1.0)
         d.qpos[:] = qpos
         d.qvel[:] = 0.0
         d.qvel[0] = omega
@@ -63,7 +109,7 @@ class SteadySolver:
 
     def residual(self, x: np.ndarray, omega: float) -> np.ndarray:
         self._set(x, omega)
-        return self.d.qfrc_smooth[self.tdofs] * self.scale
+        return self.d.qfrc_smooth[1:] * self.scale       # the tether's dofs follow the arm's
 
     def jacobian(self, x: np.ndarray, omega: float, h: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
         r0 = self.residual(x, omega)
@@ -76,51 +122,62 @@ class SteadySolver:
         return r0, jx, jw
 
     def growth_rate(self, x: np.ndarray, omega: float, h: float = 1e-7) -> float:
-        """Largest real part of the eigenvalues of the tether's linearized dynamics."""
-        m, n = self.m, self.n
-
-        def accel(xx, vv):
-            self._set(xx, omega, vv)
-            full = np.zeros((m.nv, m.nv))
-            mujoco.mj_fullM(m, self.d, full)
-            mtt = full[np.ix_(self.tdofs, self.tdofs)]
-            return np.linalg.solve(mtt, self.d.qfrc_smooth[self.tdofs])
-
-        v0 = np.zeros(n)
-        a0 = accel(x, v0)
-        ax, av = np.empty((n, n)), np.empty((n, n))
+        """Largest real part of the eigenvalues of the tether's linearized dynamics
+        M q'' = f(q, q'). At an equilibrium f = 0, so d(M^-1 f) = M^-1 df: the stiffness
+        is the residual's own Jacobian, the damping its derivative in the velocities (the
+        position stage is reused for those), and M is factored once."""
+        m, d, n, t = self.m, self.d, self.n, self.tdofs
+        _, jx, _ = self.jacobian(x, omega, h)
+        self._set(x, omega)
+        f0 = d.qfrc_smooth[t].copy()
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        jv = np.empty((n, n))
         for i in range(n):
-            e = np.zeros(n)
-            e[i] = h
-            ax[:, i] = (accel(x + e, v0) - a0) / h
-            av[:, i] = (accel(x, v0 + e) - a0) / h
-        a = np.block([[np.zeros((n, n)), np.eye(n)], [ax, av]])
+            d.qvel[t] = 0.0
+            d.qvel[t[i]] = h
+            mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_POS, 0)
+            jv[:, i] = (d.qfrc_smooth[t] - f0) / h
+        d.qvel[t] = 0.0
+        mk = np.linalg.solve(full[np.ix_(t, t)], np.hstack([jx / self.scale, jv]))
+        a = np.block([[np.zeros((n, n)), np.eye(n)], [mk[:, :n], mk[:, n:]]])
         return float(np.max(np.linalg.eigvals(a).real))
 
     def observe(self, x: np.ndarray, omega: float):
         self._set(x, omega)
         return self.twin.observe()
 
-    def correct(self, x, omega, tangent, y_pred, tol=1e-10, max_iter=12):
-        """Newton on [residual; tangent . (y - y_pred)] = 0. The Jacobian (finite
-        differences, the costly part) is reused while the residual keeps shrinking fast."""
+    def correct(self, x, omega, tangent, y_pred, tol=1e-10, max_iter=40, jac=None, info=None):
+        """Newton on [residual; tangent . (y - y_pred)] = 0. The Jacobian of the residual
+        (finite differences: n + 1 residuals, the costly part) is reused while the residual
+        keeps shrinking fast (a chord iteration, ~0.05 per step here; at most 3 Jacobians).
+        `jac`, if given, is one to start with. `info`, if given, receives "jac" (the Jacobian
+        last used) and "fresh" (how many were computed)."""
         y = y_pred.copy()
-        jac = None
+        fresh = 0
         last = np.inf
         for it in range(max_iter):
             if jac is None:
+                if fresh == 3:
+                    break
                 r, jx, jw = self.jacobian(y[:-1], y[-1])
-                jac = np.vstack([np.hstack([jx, jw[:, None]]), tangent[None, :]])
+                jac = np.hstack([jx, jw[:, None]])
+                fresh += 1
+                last = np.inf
             else:
                 r = self.residual(y[:-1], y[-1])
             size = np.max(np.abs(r))
+            if info is not None:
+                info.update(jac=jac, fresh=fresh)
             if size < tol:
                 return y, it
-            refresh = size > 0.25 * last      # converging slowly: a fresh Jacobian next time
+            if not np.isfinite(size) or size > 4 * last:      # diverging
+                return None, it
+            refresh = size > 0.5 * last       # converging slowly: a fresh Jacobian next time
             last = size
             f = np.concatenate([r, [tangent @ (y - y_pred)]])
             try:
-                y = y - np.linalg.solve(jac, f)
+                y = y - np.linalg.solve(np.vstack([jac, tangent[None, :]]), f)
             except np.linalg.LinAlgError:
                 return None, it
             if refresh:
@@ -128,6 +185,7 @@ class SteadySolver:
         return None, max_iter
 
 
+@one_blas_thread()
 def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: float = 0.12,
                  max_points: int = 2000, solver: "SteadySolver | None" = None, raw: list | None = None,
                  stability: bool = True) -> tuple[list[BranchPoint], list[dict]]:
@@ -153,8 +211,9 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
     while len(ys) < max_points and y[-1] < omega_stop:
         for _ in range(20):
             y_pred = y + step * tangent
-            y_new, iters = s.correct(y[:-1], y[-1], tangent, y_pred)
-            if y_new is not None:
+            info: dict = {}
+            y_new, iters = s.correct(y[:-1], y[-1], tangent, y_pred, info=info)
+            if y_new is not None and np.linalg.norm(y_new - y) > 1e-9:
                 break
             step *= 0.5
         else:
@@ -164,7 +223,8 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
         y, tangent = y_new, t_new
         ys.append(y)
         tangents.append(tangent)
-        step = min(ds, step * (1.3 if iters <= 3 else 1.0))
+        # grow the step while one Jacobian carries the corrector through
+        step = min(ds, step * (1.3 if info["fresh"] <= 1 and iters <= 10 else 1.0))
     if raw is not None:
         raw.extend(ys)
     out = []
@@ -179,6 +239,7 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
     return [p for p in out if p.omega_rad_s <= omega_stop + 1e-9], folds
 
 
+@one_blas_thread()
 def refine_at(solver: SteadySolver, ys: list, omega: float, first_only: bool = True) -> list[np.ndarray]:
     """Exact equilibria at `omega` on the traced branch: one per crossing of omega along it
     (the first is the one reached by sweeping up from rest)."""
