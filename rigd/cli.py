@@ -7,7 +7,7 @@ import sys
 import traceback
 
 from rigd.config import ConfigError
-from rigd.twin.errors import TwinUnstable
+from rigd.twin.errors import SolverFailed, TwinUnstable
 
 # optional dependencies (pyproject extras) and the extra that brings each
 EXTRAS = {"dask": "dask", "distributed": "dask", "matplotlib": "plots"}
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"rigd: error: {exc}", file=sys.stderr)
         return 2
-    except TwinUnstable as exc:
+    except (TwinUnstable, SolverFailed) as exc:
         print(f"rigd: error: {exc}", file=sys.stderr)
         return 1
     except ModuleNotFoundError as exc:

@@ -27,6 +27,7 @@ import numpy as np
 
 from rigd.config import TwinConfig
 from rigd.twin.engine import Twin
+from rigd.twin.errors import SolverFailed
 
 
 @dataclass
@@ -201,7 +202,7 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
             tangent[-1] = 1.0
             y, _ = s.correct(x, w, tangent, np.concatenate([x, [w]]))
             if y is None:
-                raise RuntimeError(f"no steady whirl found near {w:.3f} rad/s")
+                raise SolverFailed(f"no steady whirl found near {w:.3f} rad/s")
             x = y[:-1]
     y = np.concatenate([x, [omega]])
     tangent = np.zeros(n + 1)
@@ -217,7 +218,7 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
                 break
             step *= 0.5
         else:
-            raise RuntimeError(f"continuation stalled near {y[-1]:.3f} rad/s")
+            raise SolverFailed(f"continuation stalled near {y[-1]:.3f} rad/s (try a smaller --ds)")
         t_new = y_new - y
         t_new /= np.linalg.norm(t_new)
         y, tangent = y_new, t_new

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 import time
 from dataclasses import asdict
@@ -33,6 +34,16 @@ def _floats(text: str) -> list[float]:
     if not values:
         raise argparse.ArgumentTypeError("expected at least one number")
     return values
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return v
 
 
 def add_parser(sub) -> None:
@@ -68,7 +79,7 @@ def add_parser(sub) -> None:
     p = tsub.add_parser("branch", help="steady whirl solved directly, traced through the folds")
     _add_config_args(p)
     p.add_argument("--omega", type=_range, required=True, metavar="START:STOP", help="rad/s")
-    p.add_argument("--ds", type=float, default=0.12, help="largest continuation step")
+    p.add_argument("--ds", type=_positive, default=0.12, help="largest continuation step")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_branch)
 
@@ -143,6 +154,9 @@ def cmd_branch(args) -> int:
         for f in folds:
             print(f"fold at {f['omega_rad_s']:.4f} rad/s, tip radius {f['tip_radius_m']:.4f} m")
         print(f"{len(points)} points from {points[0].omega_rad_s:.3f} to {points[-1].omega_rad_s:.3f} rad/s")
+    if points[-1].omega_rad_s < args.omega[1] - 1e-6:
+        print(f"rigd: the trace stopped at {points[-1].omega_rad_s:.3f} rad/s, short of {args.omega[1]:g}: "
+              f"{len(points)} points is its limit (a larger --ds goes further)", file=sys.stderr)
     return 0
 
 
@@ -174,12 +188,9 @@ def cmd_sweep(args) -> int:
 
 def _value_list(flag: str, text: str) -> list[float]:
     try:
-        values = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ConfigError(f"{flag} {text}: expected numbers separated by commas") from None
-    if not values:
-        raise ConfigError(f"{flag} {text}: expected at least one number")
-    return values
+        return _floats(text)
+    except argparse.ArgumentTypeError as exc:
+        raise ConfigError(f"{flag} {text}: {exc}") from None
 
 
 def cmd_stiffness_study(args) -> int:
@@ -200,6 +211,9 @@ def cmd_stiffness_study(args) -> int:
     if args.branches is not None and not args.png:
         raise ConfigError("--branches: only with --png")
     cfg = _load(args)
+    if cfg.tether.bending_stiffness > 0:
+        print(f"rigd: the line's own EI adds {cfg.tether.bending_stiffness / cfg.link_length:.3g} N m/rad "
+              "between links (tether.bending_stiffness); k is the bushings' on top", file=sys.stderr)
     results = stiffness_study(cfg, values, keep_points=bool(args.png and args.branches),
                               omega_stop=args.omega_stop, omega_max=args.omega_max, ds=args.ds,
                               stability=not args.no_stability)

@@ -3,3 +3,8 @@
 
 class TwinUnstable(RuntimeError):
     """The physics diverged; the message says where and what to change."""
+
+
+class SolverFailed(RuntimeError):
+    """The steady-whirl solver found no equilibrium or could not continue; the message says
+    where (rad/s)."""
