@@ -6,7 +6,8 @@ the 5-link benchmark and the 29-link experiment presets:
   bare-n    the same, nstep=10 per call (how the twin calls it)
   twin      Twin.follow at constant speed: compiled drag inside the step, arm set per 10 steps
   numpy     a vectorised numpy drag between mj_step1 and mj_step2 (the naive way)
-Goals (issue 2): twin/bare <= 2.0; 5-link at 1 kHz >= 50x real time.
+Goals (issue 12): twin/bare <= 1.2; the 29-link line at 1 kHz >= 25x real time, the 5-link
+benchmark >= 80x (issue 2 had asked twin/bare <= 2.0 and 50x).
 Run: python bench/bench_twin_step.py [--seconds S]
 """
 from __future__ import annotations
@@ -110,7 +111,7 @@ def main() -> None:
         print(f"{preset:24} {r['nv']:3d} {us['bare']:8.2f} {us['bare-n']:9.2f} {us['twin']:8.2f} "
               f"{us['numpy']:9.2f} {r['twin'] / r['bare']:9.2f} {r['twin'] / r['bare-n']:11.2f} "
               f"{r['numpy'] / r['bare']:10.2f} {rtf:11.1f}")
-    print("goal: twin/bare <= 2.0; russell-anderson-1977 at 1 kHz >= 50x real time")
+    print("goals (issue 12): twin/bare <= 1.2; spiderwire-58in >= 25x and russell-anderson-1977 >= 80x real time at 1 kHz")
 
 
 if __name__ == "__main__":
