@@ -88,8 +88,14 @@ class SpeedEstimator:
     def update(self, edge_count: int, last_edge_ticks: int, period_ticks: int) -> bool:
         """Take a telemetry frame's tach facts; returns True if a new edge was used."""
         if self._last_edge_count is None:
+            # the baseline (the first frame after an arm): count the edges seen so far, but
+            # not their time. The last of them came before this estimator began (before the
+            # arm, maybe before a stop, an e-stop and minutes at rest), so the period of the
+            # first edge after it spans motion the observer never modelled: taken as a speed
+            # it dragged the estimate and the load towards zero and the next good edges
+            # tripped "faster than the model". That first edge only resyncs, as at boot.
             self._last_edge_count = edge_count
-            self._last_edge_t = last_edge_ticks / TICKS_PER_S if edge_count else None
+            self._last_edge_t = None
             return False
         new = edge_count - self._last_edge_count
         if new <= 0:

@@ -205,11 +205,13 @@ class ControlLoop:
             self.stop("refused to arm")
             raise RunAborted(conf.text)
         tel = self.link.telemetry
-        # a fresh estimate at every arm: after a trip the old edge history means nothing
+        # a fresh estimate at every arm: after a trip, a stop or an e-stop the old edge
+        # history means nothing (nor does the edge before the arm: see SpeedEstimator.update)
         self.est = SpeedEstimator(self.s.model, self.s.estimator)
         self.est.t = tel.time_us / 1e6
         self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks)
         self.reg.start(0.0, 0.0)
+        self.setpoint = 0.0                # the last job's setpoint is not where this one starts
         self._duty_at_edge, self._last_duty, self._frozen_duty = 0.0, 0.0, None
         self._last_clock = None
         self.safety = self._new_chain()
