@@ -96,9 +96,10 @@ class RigService:
     urgent_wait_s = 10.0             # stop/estop/arm: the loop confirms or gives up well before
 
     def __init__(self, session, settings: LoopSettings, recorded=None, threaded: bool = True,
-                 on_sample: Callable | None = None):
+                 on_sample: Callable | None = None, twin_preset: str | None = None):
         self.session = session
         self.recorded = recorded          # a RecordedRun: run folder, Rerun stream, twin
+        self.twin_preset = twin_preset    # the twin's preset name for status (else found from its config)
         self.threaded = threaded
         self._user_on_sample = on_sample
         self.loop = ControlLoop(session, settings, on_sample=self._on_sample,
@@ -290,8 +291,43 @@ class RigService:
                 else None,
                 "rig_state": state, "faults": faults, "connected": bool(connected),
                 "link_losses": self.link_losses, "link_lost_at": self.link_lost_at,
-                "link_back_at": self.link_back_at,
+                "link_back_at": self.link_back_at, "twin": self.twin_status(),
                 "link": {**loop.link.summary(), "connected": bool(connected)}}
+
+    def twin_status(self) -> dict | None:
+        """The lockstep twin for `status`: its preset, the latest tip radius and verticality
+        (None until it has observed), its lag behind the rig and how often it restarted; None
+        when the daemon runs no twin (--no-record, --twin-preset none)."""
+        twin = getattr(self.recorded, "twin", None) if self.recorded is not None else None
+        if twin is None:
+            return None
+        try:
+            obs = getattr(twin, "latest", None)
+            lag = getattr(twin, "lag_s", None)
+            return {"preset": self._twin_preset_name(twin),
+                    "tip_radius_m": float(obs.tip_radius_m) if obs is not None else None,
+                    "verticality_m": float(obs.verticality_m) if obs is not None else None,
+                    "lag_s": float(lag) if lag is not None else None,
+                    "resets": int(getattr(twin, "resets", 0) or 0)}
+        except Exception as exc:                   # status must answer whatever the twin does
+            return {"error": describe_exception(exc)}
+
+    def _twin_preset_name(self, twin) -> str:
+        """The preset given to the service, else the preset whose config the twin runs, else
+        "custom" (a --twin-config file or overrides); looked up once."""
+        if self.twin_preset is None:
+            self.twin_preset = "custom"
+            cfg = getattr(getattr(twin, "twin", None), "cfg", None)
+            if cfg is not None:
+                try:
+                    from rigd.twin.presets import load_twin_config, preset_names
+                    for name in preset_names():
+                        if load_twin_config(name) == cfg:
+                            self.twin_preset = name
+                            break
+                except Exception:
+                    pass
+        return self.twin_preset
 
     def shutdown(self) -> None:
         """Stop serving: a running job ends at its next tick and the motor is stopped
