@@ -235,7 +235,8 @@ def cmd_serve(args) -> int:
         recorded.link_summary = session.link.summary
     if recorded:
         recorded.budget_mb = args.record_budget_mb
-    service = RigService(session, settings, recorded)
+    twin_preset = None if getattr(args, "twin_preset", "none") == "none" else args.twin_preset
+    service = RigService(session, settings, recorded, twin_preset=twin_preset)
     service.job_wait_s = args.job_wait
     if recorded and recorded.recording.url:
         print(f"rigd serve: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
