@@ -30,25 +30,39 @@ def saturated_hues(png: Path) -> int:
 
 
 def two_shots_script(path: Path) -> Path:
-    """browser/screenshot.mjs taking two screenshots of one page, WAIT2 ms apart:
-    `node two_shots.mjs URL A.png B.png WAIT_MS WAIT2_MS`."""
+    """browser/screenshot.mjs taking screenshots of one page WAIT2 ms apart until the page is
+    still: `node two_shots.mjs URL A.png B.png WAIT_MS WAIT2_MS SETTLE_MS`."""
     src = (ROOT / "tests" / "browser" / "screenshot.mjs").read_text()
     src = src.replace("const [url, out, waitMs] = process.argv.slice(2);",
-                      "const [url, out, out2, waitMs, wait2Ms] = process.argv.slice(2);")
+                      "const [url, out, out2, waitMs, wait2Ms, settleMs] = process.argv.slice(2);")
+    # a frame of the viewer on a software renderer and shared cores can take 10-30 s: more than
+    # playwright's default 30 s screenshot timeout,
+    # and the viewer may take minutes to take in the recording there: shots WAIT2 ms apart until
+    # two in a row are the same picture (or SETTLE ms have passed), the last two kept
     src = src.replace("await page.screenshot({ path: out });",
-                      "await page.screenshot({ path: out });\nawait page.waitForTimeout(Number(wait2Ms));\n"
-                      "await page.screenshot({ path: out2 });")
+                      "const fs = await import('fs');\n"
+                      "let prev = await page.screenshot({ path: out, timeout: 90000 });\n"
+                      "const until = Date.now() + Number(settleMs);\nlet shots = 1;\n"
+                      "for (;;) {\n  await page.waitForTimeout(Number(wait2Ms));\n"
+                      "  const cur = await page.screenshot({ path: out2, timeout: 90000 }); shots++;\n"
+                      "  if (cur.equals(prev) || Date.now() > until) break;\n"
+                      "  fs.writeFileSync(out, cur); prev = cur;\n}\nconsole.log(JSON.stringify({ shots }));")
     assert "out2" in src and "wait2Ms" in src, "tests/browser/screenshot.mjs changed: update two_shots_script"
     path.write_text(src)
     return path
 
 
 def time_panel(rrd: Path) -> dict:
-    """The time panel of the recording's last blueprint (the one sent when the run ended)."""
+    """The time panel of the recording's last blueprint (the one sent when the run ended, which
+    the viewer makes active). `RrdReader.blueprints()` lists the stores in no fixed order (not
+    the order they were sent in), so the last one is the one with the newest chunks: chunk ids
+    are time-ordered (TUIDs, nanoseconds first)."""
     from rerun.chunk import RrdReader
     reader = RrdReader(str(rrd))
+    stores = [list(reader.stream(store=b)) for b in reader.blueprints()]
+    newest = max(stores, key=lambda chunks: max(int(str(c.id).rsplit("_", 1)[-1], 16) for c in chunks))
     panel = {}
-    for chunk in reader.stream(store=reader.blueprints()[-1]):
+    for chunk in newest:
         if str(chunk.entity_path) == "/time_panel":
             batch = chunk.to_record_batch()
             panel.update({n: batch.column(n).to_pylist()[-1] for n in batch.schema.names if "TimePanel" in n})
@@ -76,9 +90,9 @@ def test_web_viewer_renders_the_run_blueprint(tmp_path):
         time.sleep(2)
         shot, later = tmp_path / "viewer.png", tmp_path / "viewer_later.png"
         r = subprocess.run(["node", str(two_shots_script(tmp_path / "two_shots.mjs")), url, str(shot), str(later),
-                            "25000", "4000"], capture_output=True, text=True, timeout=150,
+                            "25000", "4000", "240000"], capture_output=True, text=True, timeout=420,
                            env={**os.environ, "PLAYWRIGHT_CORE_DIR": str(PW)})
-        assert r.returncode == 0, r.stderr
+        assert r.returncode == 0, r.stdout + r.stderr
         assert '"errors":[]' in r.stdout, r.stdout
         assert saturated_hues(shot) >= 4, "the views did not render (welcome, loading or crash page?)"
         # paused: 4 s on, the same picture (playing, the cursor line of each of the six plots
