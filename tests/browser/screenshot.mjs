@@ -16,6 +16,7 @@ const errors = [];
 page.on("pageerror", (e) => errors.push(String(e)));
 await page.goto(url, { waitUntil: "load", timeout: 60000 });
 await page.waitForTimeout(Number(waitMs));
-await page.screenshot({ path: out });
+// a frame on a software renderer sharing two cores can take over 30 s (the default limit)
+await page.screenshot({ path: out, timeout: 90000 });
 console.log(JSON.stringify({ errors }));
 await browser.close();
