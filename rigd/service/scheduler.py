@@ -280,8 +280,12 @@ class RigService:
             queued = len(self._jobs)
         return {"ok": True, "armed": loop.armed, "estop": self.estopped, "tripped": tripped,
                 "last_trip": tripped, "ready": not (tripped or self.estopped),
-                "setpoint_rad_s": loop.setpoint, "speed_rad_s": loop.est.omega,
-                "measured_rad_s": loop.est.measured, "duty": loop.reg.duty,
+                # disarmed, nothing is commanded and the duty is the rig's (0 once stopped); the
+                # speed figures are the last estimate while armed (the loop estimates only then)
+                "setpoint_rad_s": loop.setpoint if loop.armed else 0.0, "speed_rad_s": loop.est.omega,
+                "measured_rad_s": loop.est.measured,
+                "duty": loop.reg.duty if loop.armed or tel is None else tel.duty / 65535,
+                "speed_is_stale": not loop.armed,
                 "true_speed_rad_s": self.session.true_speed(),
                 "time_s": loop.time_s, "job": current.req.cmd if current else None, "queued": queued,
                 "paused": self.paused,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -48,17 +49,30 @@ def run_on_daemon(args) -> int:
         raise ConfigError(f"{', '.join(local)}: the daemon runs with its own settings and model; give them "
                           "to `rigd serve`, or run here with --sim or --port PATH")
     client = _connect(args)
+    got: list[int] = []
+
+    def interrupt(signum, frame):
+        got.append(signum)
+        raise KeyboardInterrupt
+    # installed explicitly: a job started in the background of a script inherits SIGINT
+    # ignored, and SIGTERM or a closed terminal must stop the motor too
+    old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         reply = client.call("run", schedule=Path(args.schedule).read_text())
     except KeyboardInterrupt:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
         stopper = _connect(args)
         try:
             stop = stopper.call("stop")
         finally:
             stopper.close()
-        print(f"rigd: interrupted: {stop.get('text') or stop.get('error')}", file=sys.stderr)
-        return 130
+        name = signal.Signals(got[0]).name if got else "SIGINT"
+        print(f"rigd: interrupted by {name}: {stop.get('text') or stop.get('error')}", file=sys.stderr)
+        return {signal.SIGTERM: 143, signal.SIGHUP: 129}.get(got[0] if got else signal.SIGINT, 130)
     finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
         client.close()
     if args.json:
         print(json.dumps(reply, indent=2))
@@ -346,7 +360,8 @@ def status_lines(st: dict) -> list[str]:
     lines = [f"rig:       {st.get('rig_state') or 'unknown'}, {conn}{fw}{hz}; faults: {faults}"]
     duty = st.get("duty")
     duty_text = f", duty {duty:.3f} ({100 * duty:.1f} %)" if isinstance(duty, (int, float)) else ""
-    lines.append(f"speed:     {_speed(st.get('speed_rad_s'))} (estimate), measured "
+    estimate = "(last estimate while armed)" if st.get("speed_is_stale") else "(estimate)"
+    lines.append(f"speed:     {_speed(st.get('speed_rad_s'))} {estimate}, measured "
                  f"{_speed(st.get('measured_rad_s'))}; setpoint {_speed(st.get('setpoint_rad_s'))}{duty_text}")
     if st.get("true_speed_rad_s") is not None:
         lines.append(f"true:      {_speed(st.get('true_speed_rad_s'))} (the simulated plant)")
