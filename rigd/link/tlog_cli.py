@@ -137,6 +137,12 @@ def _quiet_pipe(fn):
     def run(args) -> int:
         try:
             return fn(args)
+        except (ValueError, OverflowError, OSError) as exc:
+            if isinstance(exc, BrokenPipeError):
+                raise
+            from rigd.config import ConfigError
+            # random bytes read as a tlog give absurd timestamps (ValueError: year out of range)
+            raise ConfigError(f"{getattr(args, 'path', 'the file')}: not a MAVLink tlog ({exc})") from None
         except BrokenPipeError:
             import os
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # no second error at exit
@@ -278,6 +284,7 @@ def tlog_stats(files: list[Path]) -> dict:
     }
 
 
+@_quiet_pipe
 def cmd_stats(args) -> int:
     st = tlog_stats(tlog_files(args.path))
     if args.json:
@@ -316,6 +323,11 @@ def mavlogdump_main(argv: list[str] | None = None) -> None:
     # a run folder stands for its live link.tlog (mavlogdump reads one file)
     argv = [str(Path(a) / "link.tlog") if Path(a).is_dir() and (Path(a) / "link.tlog").exists() else a
             for a in argv]
+    # pymavlink opens a name that is no file as a serial port (a traceback): say so instead
+    if argv and not argv[-1].startswith("-") and not Path(argv[-1]).is_file():
+        print(f"rigd-mavlogdump: {argv[-1]}: no such tlog (give a .tlog file or a run folder with link.tlog)",
+              file=sys.stderr)
+        raise SystemExit(2)
     sys.argv = ["mavlogdump.py", *argv]
     try:
         runpy.run_module("pymavlink.tools.mavlogdump", run_name="__main__", alter_sys=True)
