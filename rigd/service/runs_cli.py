@@ -27,13 +27,16 @@ def list_runs(root: Path) -> list[dict]:
         folder = meta_path.parent
         try:
             meta = json.loads(meta_path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+            if not isinstance(meta, dict):
+                raise ValueError(f"a JSON {type(meta).__name__}, not an object")
+        except (OSError, ValueError) as exc:          # JSONDecodeError and UnicodeDecodeError too
             rows.append({"path": str(folder), "folder": folder.name, "name": None, "start": None,
                          "target": None, "status": "unreadable", "duration_s": None,
                          "ended": f"run.json: {exc}"})
             continue
         status = meta.get("status")
-        start, end = meta.get("start_wall"), meta.get("end_wall")
+        start, end = (v if isinstance(v, (int, float)) else None
+                      for v in (meta.get("start_wall"), meta.get("end_wall")))
         if status == "running" and not is_live(folder):
             status, end = "interrupted", None             # its process died; not yet marked
         elif status == "running":
