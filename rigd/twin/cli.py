@@ -36,6 +36,9 @@ def _floats(text: str) -> list[float]:
     return values
 
 
+MAX_OMEGA = 200.0      # rad/s: far past any rig (the thesis motor tops out near 48)
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -66,12 +69,12 @@ def add_parser(sub) -> None:
     p.add_argument("--approach", choices=["up", "down"], default="up",
                    help="up: spin up from rest; down: come down from --from-omega")
     p.add_argument("--from-omega", type=float, help="start speed for --approach down (default 2x)")
-    p.add_argument("--spinup-s", type=float, default=10.0)
-    p.add_argument("--ramp-s", type=float, default=20.0, help="down: ramp time to the target")
+    p.add_argument("--spinup-s", type=float, default=10.0, help="s, smooth spin-up from rest (default 10)")
+    p.add_argument("--ramp-s", type=float, default=20.0, help="down: ramp time to the target, s (default 20)")
     p.add_argument("--tolerance", type=float, default=1e-3,
                    help="steadiness: peak-to-peak over the window, fraction of tether length")
-    p.add_argument("--window-s", type=float, default=3.0)
-    p.add_argument("--max-time-s", type=float, default=300.0)
+    p.add_argument("--window-s", type=float, default=3.0, help="s, the steadiness window (default 3)")
+    p.add_argument("--max-time-s", type=float, default=300.0, help="s of simulated time at most (default 300)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_steady)
@@ -280,6 +283,18 @@ def _dotted(d: dict, prefix: str = ""):
 
 def cmd_steady(args) -> int:
     from rigd.twin.steady import SteadySettings, steady_points
+    bad = [w for w in args.omega if not (math.isfinite(w) and 0 <= w <= MAX_OMEGA)]
+    if bad:
+        raise ConfigError(f"--omega {bad[0]:g}: speeds are 0 to {MAX_OMEGA:g} rad/s")
+    for flag, v in (("--spinup-s", args.spinup_s), ("--ramp-s", args.ramp_s), ("--window-s", args.window_s),
+                    ("--tolerance", args.tolerance), ("--max-time-s", args.max_time_s)):
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"{flag} {v:g}: must be > 0")
+    if args.max_time_s < args.spinup_s + args.window_s:
+        raise ConfigError(f"--max-time-s {args.max_time_s:g}: shorter than the spin-up and one window "
+                          f"({args.spinup_s + args.window_s:g} s)")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: at least 1")
     cfg = _load(args)
     settings = SteadySettings(approach=args.approach, spinup_s=args.spinup_s, from_omega=args.from_omega,
                               ramp_s=args.ramp_s, window_s=args.window_s, tolerance=args.tolerance,
