@@ -85,8 +85,9 @@ def run_on_daemon(args) -> int:
         return EXIT_RUN_FAILED
     if not args.json:
         n = len(reply.get("segments") or [])
+        held = "" if reply.get("stopped") or not reply.get("text") else f"; {reply['text']}"
         print(f"rigd: run completed on the daemon: {n} segment{'s' if n != 1 else ''}"
-              + (f"; {reply['stopped']}" if reply.get("stopped") else ""), file=sys.stderr)
+              + (f"; {reply['stopped']}" if reply.get("stopped") else "") + held, file=sys.stderr)
     return 0
 
 
