@@ -339,20 +339,16 @@ def _views(bp: dict) -> dict:
     return views
 
 
-def test_the_run_opens_paused_on_the_whole_run(recorded):
+def test_the_run_opens_paused(recorded):
+    # one blueprint, paused (a second one at close, to select the whole run, made rerun 0.41's
+    # web viewer open on its welcome page: tests/test_viewer_browser.py)
     from rerun.blueprint.components import LoopMode, PlayState
     bps = _blueprints(recorded / "run.rrd")
-    closing = [bp for bp in bps if "TimePanelBlueprint:time_selection" in bp.get("/time_panel", {})]
-    assert closing, "no blueprint with the whole run's time selection (sent at close)"
-    panel = closing[-1]["/time_panel"]
+    assert len(bps) == 1
+    panel = bps[0]["/time_panel"]
     assert panel["TimePanelBlueprint:play_state"] == [PlayState.Paused.value]
     assert panel["TimePanelBlueprint:loop_mode"] == [LoopMode.Off.value]
     assert panel["TimePanelBlueprint:timeline"] == ["time"]
-    (selection,) = panel["TimePanelBlueprint:time_selection"]
-    end = max(_entities(recorded / "run.rrd")["/rig/speed_rad_s"]["t"])
-    assert selection["min"] == 0 and selection["max"] / 1e9 == pytest.approx(end, abs=0.02)
-    # the first (default) blueprint is paused as well: an unfinished file opens the same way
-    assert bps[0]["/time_panel"]["TimePanelBlueprint:play_state"] == [PlayState.Paused.value]
 
 
 def test_the_views_show_the_error_the_line_and_the_events(recorded):

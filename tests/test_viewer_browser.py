@@ -1,8 +1,8 @@
 """`rigd view RUN_DIR --web` in a real browser: Debian's Chromium, headless, driven by
 playwright-core (.ci/run installs both). The screenshot must show the blueprint's views
 drawn (plot lines in several colours), not the viewer's welcome, loading or crash page. The
-recording's defaults (issue 13: paused, the whole run selected) are read from the recording's
-blueprint; a check of them in the screenshot (two shots seconds apart alike) was tried and
+recording's default (issue 13: paused) is read from the recording's blueprint (a second
+blueprint sent at close to select the whole run made the web viewer open on its welcome page); a check of them in the screenshot (two shots seconds apart alike) was tried and
 dropped: on a software renderer sharing two cores the web viewer took minutes to take in a
 60 s run's 3,900 chunks, so the picture never settled within a test's time."""
 import os
@@ -56,12 +56,10 @@ def recorded_run(tmp_path, hold_s: float) -> Path:
     return next((tmp_path / "runs").iterdir())
 
 
-def test_the_recording_opens_paused_on_the_whole_run(tmp_path):
+def test_the_recording_opens_paused(tmp_path):
     from rerun.blueprint.components import PlayState
     panel = time_panel(recorded_run(tmp_path, 4) / "run.rrd")
     assert panel["TimePanelBlueprint:play_state"] == [PlayState.Paused.value]
-    (selection,) = panel["TimePanelBlueprint:time_selection"]
-    assert selection["min"] == 0 and abs(selection["max"] / 1e9 - 6.0) < 0.05     # the whole run
 
 
 def test_web_viewer_renders_the_run_blueprint(tmp_path):

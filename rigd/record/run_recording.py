@@ -238,14 +238,9 @@ class RunRecording:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(10)
-        try:
-            # the file opens paused on the whole run, framed on this twin: the end is known now
-            from rigd.record.blueprint import run_blueprint
-            extent = {} if self._geometry is None else dict(zip(("tow_radius_m", "line_length_m"), self._geometry))
-            self.rec.send_blueprint(run_blueprint(duration_s=self._t_end, **extent), make_active=True,
-                                    make_default=True)
-        except Exception:                 # the layout is a nicety; the data must still be closed
-            pass
+        # No second blueprint at close (to carry the run's end as the time selection): in
+        # rerun 0.41's web viewer a file with two blueprint stores opened on the welcome page
+        # (tests/test_viewer_browser.py), so the file keeps the one it was opened with (paused).
         for s in self._streams:
             s.flush()
             s.disconnect()        # closes the file sink: the .rrd gets its footer

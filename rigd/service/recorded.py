@@ -178,7 +178,7 @@ class RecordedRun:
         if self.rotating:
             self.maybe_rotate()
         rec, t = self.recording, self._rel(s.t)
-        rec.rig(t, s.estimate, s.setpoint, s.duty, s.angle, true=s.true)   # true: the plant's, --sim only
+        rec.rig(t, s.estimate, s.setpoint, s.duty, s.angle, true=getattr(s, "true", None))  # the plant's, --sim only
         if self.link_summary is not None and t - self._link_logged >= 1.0:
             self._link_logged = t
             rec.link(t, self.link_summary())
