@@ -334,7 +334,12 @@ def cmd_run(args) -> int:
         rec = file_recording(args.record)
         stream = TwinStream(rec)
 
+    from rigd.progress import bar
+    progress = bar(total=round(args.duration, 3), desc="twin run", unit="sim s")
+
     def sample(tw) -> None:
+        progress.n = round(tw.time, 3)
+        progress.refresh() if progress.n >= progress.total else progress.update(0)
         if writer is None and stream is None:
             return
         o = tw.observe()
@@ -348,6 +353,7 @@ def cmd_run(args) -> int:
     try:
         twin.follow(motion, args.duration, sample)
     finally:
+        progress.close()
         wall = time.perf_counter() - t0
         if csv_file:
             csv_file.close()

@@ -120,7 +120,11 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
     columns = [c for c in COLUMNS if c in data]
     w = data["omega_rad_s"]
 
+    from rigd.progress import bar
+    evaluations = bar(desc="fit", unit="eval")
+
     def residuals(z):
+        evaluations.update(1)
         try:
             curves = model_curves(_with(base, keys, z * scale), w)
         except (RuntimeError, ValueError, ConfigError):
@@ -128,8 +132,9 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
         return np.concatenate([(curves[c] - data[c])[np.isfinite(data[c])] for c in columns])
 
     lower = np.where(x0 >= 0, 0.0, -np.inf)
-    sol = optimize.least_squares(residuals, x0 / scale, x_scale=1.0, bounds=(lower, np.inf),
-                                 diff_step=1e-3)
+    with evaluations:
+        sol = optimize.least_squares(residuals, x0 / scale, x_scale=1.0, bounds=(lower, np.inf),
+                                     diff_step=1e-3)
     est = sol.x * scale
     res = sol.fun
     dof = max(len(res) - len(keys), 1)

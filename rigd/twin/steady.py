@@ -102,15 +102,37 @@ def steady_points(cfg: TwinConfig, omegas: list[float], settings: SteadySettings
                   workers: int | None = None) -> list[SteadyPoint]:
     """Each speed independently from rest, in parallel across cores (in the given order)."""
     jobs = [(cfg.model_dump(), w, settings) for w in omegas]
-    return [SteadyPoint(**r) for r in parallel_map(_worker, jobs, workers)]
+    return [SteadyPoint(**r) for r in parallel_map(_worker, jobs, workers, desc="steady")]
 
 
-def parallel_map(fn, jobs: list, workers: int | None = None) -> list:
-    """fn over jobs on local cores, in order (one process: no pool at all)."""
+def parallel_map(fn, jobs: list, workers: int | None = None, desc: str | None = None) -> list:
+    """fn over jobs on local cores, in order (one process: no pool at all); with `desc`, a
+    progress bar of jobs done (rigd.progress: a terminal only)."""
+    from rigd.progress import bar
     workers = min(len(jobs), workers or os.cpu_count() or 1)
-    if workers <= 1:
-        return [fn(j) for j in jobs]
-    # fork: workers start at once and need no importable __main__ (MuJoCo holds no threads)
-    method = "fork" if "fork" in get_all_start_methods() else "spawn"
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(method)) as pool:
-        return list(pool.map(fn, jobs))
+    with bar(total=len(jobs), desc=desc or "", unit="job") if desc else _NoBar() as progress:
+        if workers <= 1:
+            out = []
+            for j in jobs:
+                out.append(fn(j))
+                progress.update(1)
+            return out
+        # fork: workers start at once and need no importable __main__ (MuJoCo holds no threads)
+        method = "fork" if "fork" in get_all_start_methods() else "spawn"
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(method)) as pool:
+            out = []
+            for r in pool.map(fn, jobs):
+                out.append(r)
+                progress.update(1)
+            return out
+
+
+class _NoBar:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, n=1):
+        pass

@@ -40,7 +40,7 @@ def sweep(cfg: TwinConfig, key: str, values: list[float], omega_start: float, om
                 return client.gather(client.map(_branch_job, jobs, pure=False))
         with Client(dask) as client:
             return client.gather(client.map(_branch_job, jobs, pure=False))
-    return parallel_map(_branch_job, jobs, workers)
+    return parallel_map(_branch_job, jobs, workers, desc=f"sweep {key}")
 
 
 def write_png(results: list[dict], key: str, path) -> None:
