@@ -10,15 +10,14 @@ import threading
 import time
 
 import pytest
+from daemon_support import served_daemon
 
 from rigd.client import Rig, RigError
 from rigd.control.loop import LoopSettings
 from rigd.control.model import MotorModel
 from rigd.record.run_folder import RunFolder, finalize_unfinished
-from rigd.service.daemon import Client, RigService, UnixControlServer
+from rigd.service.daemon import Client, UnixControlServer
 from rigd.service.protocol import COMMANDS
-from rigd.service.runner import SimSession
-from rigd.sim_command import make_device
 from sim.faults import Window
 from sim.plant import MotorParams
 
@@ -31,19 +30,8 @@ def settings():
 
 @pytest.fixture
 def daemon(tmp_path):
-    device, _ = make_device(False)
-    session = SimSession(device, speedup=20.0)
-    service = RigService(session, settings())
-    path = tmp_path / "rigd.sock"
-    server = UnixControlServer(path, service)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    loop = threading.Thread(target=service.run, daemon=True)
-    loop.start()
-    yield path, service, device
-    service.shutdown()
-    loop.join(5)
-    server.shutdown()
-    server.server_close()
+    with served_daemon(tmp_path, settings()) as served:
+        yield served
 
 
 def local_rig():

@@ -13,12 +13,13 @@ import time
 from pathlib import Path
 
 import pytest
+from daemon_support import served_daemon
 
 from rigd.control.loop import LoopSettings
 from rigd.control.model import MotorModel
 from rigd.schedule.model import RPM, ScheduleError, load_schedule, load_text
 from rigd.schedule.profile import dry_run
-from rigd.service.daemon import Client, RigService, UnixControlServer
+from rigd.service.daemon import Client
 from rigd.service.runner import ScheduleAborted, SimSession, run_schedule
 from rigd.sim_command import make_device
 from sim.plant import MotorParams
@@ -268,19 +269,8 @@ def test_a_standalone_run_stops_by_default_and_holds_when_asked(tmp_path):
 # ------------------------------------------------------------------ the daemon
 @pytest.fixture
 def daemon(tmp_path):
-    device, _ = make_device(False)
-    session = SimSession(device, speedup=20.0)
-    service = RigService(session, LoopSettings(model=MODEL, max_speed_rad_s=20.0))
-    path = tmp_path / "rigd.sock"
-    server = UnixControlServer(path, service)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    loop = threading.Thread(target=service.run, daemon=True)
-    loop.start()
-    yield path, service, device
-    service.shutdown()
-    loop.join(5)
-    server.shutdown()
-    server.server_close()
+    with served_daemon(tmp_path, LoopSettings(model=MODEL, max_speed_rad_s=20.0)) as served:
+        yield served
 
 
 def _run_in_thread(path, text):

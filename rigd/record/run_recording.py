@@ -62,7 +62,6 @@ class RunRecording:
         self._thread = threading.Thread(target=self._run, name="rigd-record", daemon=True)
         self.dropped = 0
         self.rotations = 0
-        self._t_end = 0.0                  # the latest time logged (the run's length at close)
         self._geometry: tuple[float, float] | None = None   # (tow radius, line length), from the twin
         self._thread.start()
 
@@ -138,8 +137,6 @@ class RunRecording:
                     if stopping:
                         break
                     continue
-                if t > self._t_end:
-                    self._t_end = t
                 if kind == "rig":
                     speed, setpoint, duty, angle, true = payload
                     rig_t.append(t), rig_wall.append(wall)
