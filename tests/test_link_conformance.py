@@ -69,6 +69,11 @@ def serve(built, tmp_path):
         s.close()
 
 
+# waits for a moment of MCU time: simavr fell to ~45 % of real time under a 2-core CPU load
+# (measured), so the wall-clock bound is wide; what is asserted is timed on the MCU's clock
+MCU_WAIT_S = 10.0
+
+
 def wait_until(pred, timeout_s, what):
     deadline = time.monotonic() + timeout_s
     while not pred():
@@ -212,7 +217,7 @@ def test_estop_input_latches_and_clear_is_refused_while_open(serve, tmp_path, ba
         assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
         assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_OK
         wait_until(lambda: link.command(R.RIG_CMD_KEEPALIVE) == 0 and
-                   link.telemetry.time_us >= 2_100_000, 3.0, "e-stop input open")
+                   link.telemetry.time_us >= 2_100_000, MCU_WAIT_S, "e-stop input open")
         assert link.command(R.RIG_CMD_CLEAR_ESTOP) == R.RIG_RESULT_DENIED_ESTOP
         assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_DENIED_ESTOP
         assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_DENIED_ESTOP
@@ -223,7 +228,7 @@ def test_estop_input_latches_and_clear_is_refused_while_open(serve, tmp_path, ba
                               m.faults & R.RIG_FAULT_ESTOP_INPUT and m.faults & R.RIG_FAULT_ESTOP
                               for m in opened)
         wait_until(lambda: link.command(R.RIG_CMD_KEEPALIVE) == 0 and
-                   link.telemetry.time_us >= 2_600_000, 3.0, "e-stop input closed again")
+                   link.telemetry.time_us >= 2_600_000, MCU_WAIT_S, "e-stop input closed again")
         closed = [m for m in tel if m.time_us >= 2_502_000]
         assert closed and all(m.state == R.RIG_STATE_ESTOP and not m.faults & R.RIG_FAULT_ESTOP_INPUT
                               and m.faults & R.RIG_FAULT_ESTOP for m in closed)      # still latched
@@ -247,7 +252,7 @@ def test_mcu_reset_sets_time_back_and_reports_an_external_reset(serve, tmp_path,
         assert link.command(R.RIG_CMD_ARM) == R.RIG_RESULT_OK
         assert link.command(R.RIG_CMD_SET_DUTY, 30000) == R.RIG_RESULT_OK
         wait_until(lambda: link.command(R.RIG_CMD_KEEPALIVE) == 0 and
-                   any(b.time_us < a.time_us for a, b in zip(tel, tel[1:])), 3.0, "time going back")
+                   any(b.time_us < a.time_us for a, b in zip(tel, tel[1:])), MCU_WAIT_S, "time going back")
         k = next(i for i, (a, b) in enumerate(zip(tel, tel[1:])) if b.time_us < a.time_us)
         last, first = tel[k], tel[k + 1]
         assert last.time_us >= 1_970_000 and last.reset_cause == 1 and last.state == R.RIG_STATE_ARMED

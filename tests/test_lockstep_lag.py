@@ -71,9 +71,10 @@ def test_a_twin_that_keeps_up_reads_about_zero(tmp_path, cfg):
     feed_in_real_time(rec, 1.5)
     rec.close("completed")
     lag = json.loads((rec.folder.path / "run.json").read_text())["twin_lag"]
-    # the 5-link twin steps 10 ms of physics in ~1 ms: done before the next sample comes
-    # (a shared machine may delay the worker now and then: the p99 and the count say so)
-    assert lag["p99_s"] <= 0.0105 and lag["over_count"] == 0, lag
+    # the 5-link twin steps 10 ms of physics in ~1 ms: done before the next sample comes, so
+    # the median is within a tick; a loaded 2-core CI machine delayed the worker by a second
+    # tick on 1 % of samples (p99 20 ms measured), never near the slow twin's >= 30 ms
+    assert twin.lag.quantile(0.5) <= 0.0105 and lag["p99_s"] <= 0.0205 and lag["over_count"] == 0, lag
     assert lag["samples"] == int(1.5 / TICK) - 1
 
 

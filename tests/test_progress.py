@@ -26,3 +26,14 @@ def test_steady_counts_its_speeds():
              "--max-time-s", "20", "--json", progress=True)
     assert p.returncode == 0, p.stderr
     assert "steady: 100%" in p.stderr and "2/2" in p.stderr
+
+
+def test_the_last_state_is_drawn_when_jobs_end_together(monkeypatch, capsys):
+    # two cores finish their jobs within tqdm's redraw interval: the bar still ends at 100 %
+    from rigd.progress import bar
+    monkeypatch.setenv("RIGD_PROGRESS", "1")
+    b = bar(total=2, desc="steady", unit="job")
+    b.update(1)
+    b.update(1)
+    b.close()
+    assert "steady: 100%" in capsys.readouterr().err

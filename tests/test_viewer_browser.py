@@ -5,6 +5,7 @@ recording's default (issue 13: paused) is read from the recording's blueprint (a
 blueprint sent at close to select the whole run made the web viewer open on its welcome page); a check of them in the screenshot (two shots seconds apart alike) was tried and
 dropped: on a software renderer sharing two cores the web viewer took minutes to take in a
 60 s run's 3,900 chunks, so the picture never settled within a test's time."""
+import json
 import os
 import shutil
 import subprocess
@@ -70,13 +71,25 @@ def test_web_viewer_renders_the_run_blueprint(tmp_path):
         url = viewer.stderr.readline().split("rigd view: ", 1)[1].strip()
         assert url.startswith("http://127.0.0.1:9391/")
         time.sleep(2)
-        shot = tmp_path / "viewer.png"
-        r = subprocess.run(["node", str(ROOT / "tests" / "browser" / "screenshot.mjs"), url, str(shot), "25000"],
-                           capture_output=True, text=True, timeout=180,
-                           env={**os.environ, "PLAYWRIGHT_CORE_DIR": str(PW)})
-        assert r.returncode == 0, r.stderr
-        assert '"errors":[]' in r.stdout, r.stdout
-        assert saturated_hues(shot) >= 4, "the views did not render (welcome, loading or crash page?)"
+        # shots every 10 s from 20 s on, up to 140 s: the CI machine once had drawn nothing
+        # at 25 s (two hues: the chrome), where this one draws at ~20 s
+        shooter = subprocess.Popen(["node", str(ROOT / "tests" / "browser" / "screenshot.mjs"), url,
+                                    str(tmp_path / "viewer"), "20000", "10000", "13"],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   env={**os.environ, "PLAYWRIGHT_CORE_DIR": str(PW)})
+        hues, last = 0, None
+        try:
+            for line in shooter.stdout:
+                last = json.loads(line)
+                assert last["errors"] == [], last
+                hues = saturated_hues(Path(last["shot"]))
+                if hues >= 4:
+                    break
+        finally:
+            shooter.kill()
+            _, err = shooter.communicate(timeout=30)
+        assert last is not None, f"no screenshot: {err}"
+        assert hues >= 4, f"the views did not render by {last['shot']} (welcome, loading or crash page?)"
     finally:
         viewer.terminate()
         viewer.wait(10)
