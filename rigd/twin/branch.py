@@ -236,7 +236,8 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
     folds = []
     for i in range(1, len(tangents) - 1):
         if tangents[i][-1] * tangents[i + 1][-1] < 0:          # d omega / ds changes sign
-            folds.append({"omega_rad_s": out[i].omega_rad_s, "tip_radius_m": out[i].tip_radius_m})
+            folds.append({"omega_rad_s": out[i].omega_rad_s, "tip_radius_m": out[i].tip_radius_m,
+                          "verticality_m": out[i].verticality_m})
     return [p for p in out if p.omega_rad_s <= omega_stop + 1e-9], folds
 
 

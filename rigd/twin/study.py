@@ -119,30 +119,13 @@ def stiffness_study(cfg: TwinConfig, stiffness: list[float], keep_points: bool =
     return [fold_speeds(cfg, k, keep_points=keep_points, **kw) for k in stiffness]
 
 
-def _segments(points):
-    """Runs of equal stability (None: not computed), each sharing its first point with the
-    previous run."""
-    segs, cur, cur_stable = [], [], None
-    for p in points:
-        stable = None if np.isnan(p.max_growth_rate) else p.stable
-        if cur and stable != cur_stable:
-            segs.append((cur_stable, cur + [p]))
-            cur = []
-        cur.append(p)
-        cur_stable = stable
-    if cur:
-        segs.append((cur_stable, cur))
-    return segs
-
-
 def write_png(results: list[StiffnessPoint], path, title: str = "", overlay: list[float] | None = None) -> None:
     """Fold speeds against stiffness (log axis; the thesis's series shaded; zero stiffness as
     dashed lines) and, where the results carry their points, the branches overlaid (tip
     radius against speed; stable solid, unstable dashed): all of them, or those whose
     stiffness is in `overlay`."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from rigd.plots.style import plot_branch, pyplot
+    plt = pyplot()
     overlay = [r for r in results if r.points and (overlay is None or
                                                    any(np.isclose(r.stiffness, k, rtol=1e-9, atol=0) for k in overlay))]
     fig, axes = plt.subplots(1, 2 if overlay else 1, figsize=(12 if overlay else 6.5, 4.6), squeeze=False)
@@ -173,10 +156,7 @@ def write_png(results: list[StiffnessPoint], path, title: str = "", overlay: lis
         ax2 = axes[0, 1]
         for n, r in enumerate(overlay):
             colour = f"C{n % 10}"
-            for stable, seg in _segments(r.points):
-                ax2.plot([p.omega_rad_s for p in seg], [p.tip_radius_m for p in seg],
-                         "-" if stable is not False else "--", color=colour, lw=1.2)
-            ax2.plot([], [], color=colour, label=f"{r.stiffness:.3g} N m/rad")
+            plot_branch(ax2, r.points, "tip_radius_m", colour, f"{r.stiffness:.3g} N m/rad")
         ax2.set_xscale("log")
         ax2.set_xlabel("arm speed (rad/s)")
         ax2.set_ylabel("tip radius (m)")

@@ -44,37 +44,17 @@ def sweep(cfg: TwinConfig, key: str, values: list[float], omega_start: float, om
 
 
 def write_png(results: list[dict], key: str, path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
-    for r in results:
-        pts = r["points"]
-        line = None
-        for ax, field in ((ax1, "tip_radius_m"), (ax2, "verticality_m")):
-            # stable solid, unstable dashed, in one colour per value
-            segs, cur, cur_stable = [], [], None
-            for p in pts:
-                if cur_stable is not None and p["stable"] != cur_stable:
-                    segs.append((cur_stable, cur + [p]))
-                    cur = []
-                cur.append(p)
-                cur_stable = p["stable"]
-            segs.append((cur_stable, cur))
-            for stable, seg in segs:
-                kw = {"color": line.get_color()} if line is not None else {}
-                (l,) = ax.plot([p["omega_rad_s"] for p in seg], [p[field] for p in seg],
-                               "-" if stable else "--", **kw)
-                if line is None:
-                    line = l
-                    l.set_label(f"{key} = {r['value']:g}")
-    ax1.set_xlabel("arm speed (rad/s)"), ax1.set_ylabel("tip radius (m)")
-    ax2.set_xlabel("arm speed (rad/s)"), ax2.set_ylabel("verticality (m)")
-    ax1.legend(fontsize=8)
-    fig.suptitle(f"steady whirl against {key} (dashed: unstable)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from rigd.plots.style import figure, plot_branch, pyplot, save
+    colors = pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
+    with figure(2, size=(12, 4.5), title=f"steady whirl against {key} (dashed: unstable)") as (fig, (ax1, ax2)):
+        for i, r in enumerate(results):
+            color = colors[i % len(colors)]
+            for ax, field in ((ax1, "tip_radius_m"), (ax2, "verticality_m")):
+                plot_branch(ax, r["points"], field, color, f"{key} = {r['value']:g}" if ax is ax1 else None)
+        ax1.set_xlabel("arm speed (rad/s)"), ax1.set_ylabel("tip radius (m)")
+        ax2.set_xlabel("arm speed (rad/s)"), ax2.set_ylabel("verticality (m)")
+        ax1.legend()
+        save(fig, path)
 
 
 def write_rerun(results: list[dict], key: str, path) -> None:

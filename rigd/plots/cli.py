@@ -1,0 +1,137 @@
+"""`rigd plot superposition|tip-path|curves RUN_DIR`: the thesis's pictures of a recorded run
+as PNG (default: in the run folder), with the numbers behind them on stdout (--json)."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from rigd.config import ConfigError
+
+RPM = 2 * math.pi / 60
+
+
+def add_parser(sub) -> None:
+    plot = sub.add_parser("plot", help="pictures of a recorded run (PNG)")
+    psub = plot.add_subparsers(dest="plot_command", required=True)
+    for name, what in (("superposition", "every tether shape of a window together, front and bottom view"),
+                       ("tip-path", "the tip's path over a window, top and side view")):
+        p = psub.add_parser(name, help=what)
+        p.add_argument("run_dir", metavar="RUN_DIR")
+        p.add_argument("--from-s", type=float, help="window start, s since the run began")
+        p.add_argument("--to-s", type=float, help="window end, s since the run began")
+        p.add_argument("--speed", type=float, metavar="W",
+                       help="the window: the hold segment at W rad/s (its settled last half)")
+        p.add_argument("--rpm", action="store_true", help="--speed is in revolutions per minute")
+        p.add_argument("-o", "--output", help="PNG to write (default: RUN_DIR/<picture>.png)")
+        p.add_argument("--json", action="store_true")
+        p.set_defaults(func=cmd_shape_picture, picture=name)
+    p = psub.add_parser("curves", help="verticality and tip radius against speed, per hold segment, "
+                                       "over the twin's branch")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("-o", "--output", help="PNG to write (default: RUN_DIR/curves.png)")
+    p.add_argument("--no-branch", action="store_true", help="leave out the twin's branch (it is traced: slow)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_curves)
+
+
+def _load(run_dir: str):
+    from rigd.plots.run_data import RunData, RunDataError
+    try:
+        return RunData.load(run_dir)
+    except RunDataError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _window(run, args) -> tuple[float, float, str]:
+    from rigd.plots.curves import SETTLED_FRACTION
+    from rigd.plots.run_data import RunDataError
+    if args.speed is not None:
+        if args.from_s is not None or args.to_s is not None:
+            raise ConfigError("--speed: give either --speed or --from-s/--to-s, not both")
+        w_rad_s = args.speed * RPM if args.rpm else args.speed
+        try:
+            hold = run.hold_at(w_rad_s)
+        except RunDataError as exc:
+            raise ConfigError(str(exc)) from None
+        t0 = hold.t1 - SETTLED_FRACTION * (hold.t1 - hold.t0)
+        return t0, hold.t1, f"{hold.label}, settled half"
+    if args.rpm:
+        raise ConfigError("--rpm: only with --speed")
+    t0 = 0.0 if args.from_s is None else args.from_s
+    t1 = run.end_s if args.to_s is None else args.to_s
+    if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
+        raise ConfigError(f"--from-s {t0:g} --to-s {t1:g}: the window needs from < to")
+    return t0, t1, f"{t0:g} s to {t1:g} s"
+
+
+def cmd_shape_picture(args) -> int:
+    from rigd.plots.figures import plot_superposition, plot_tip_path
+    from rigd.plots.run_data import MEASURED_SHAPE, TWIN_SHAPE
+    from rigd.plots.shapes import in_window
+    run = _load(args.run_dir)
+    t0, t1, what = _window(run, args)
+    times, lines = in_window(*run.shapes(TWIN_SHAPE), t0, t1)
+    if len(lines) == 0:
+        have = run.shapes(TWIN_SHAPE)[0]
+        span = f"the twin's shapes cover {have[0]:.2f} s to {have[-1]:.2f} s" if len(have) else \
+            "the run has no twin shapes (recorded with --twin-preset none?)"
+        raise ConfigError(f"{args.run_dir}: no tether shapes in {what} ({span})")
+    out = Path(args.output) if args.output else Path(args.run_dir) / f"{args.picture}.png"
+    title = f"{run.name}: {what}"
+    result = {"run": str(run.path), "picture": str(out), "from_s": round(t0, 6), "to_s": round(t1, 6),
+              "shapes": int(len(lines))}
+    if args.picture == "superposition":
+        measured = in_window(*run.shapes(MEASURED_SHAPE), t0, t1)[1]
+        env = plot_superposition(lines, out, "superposition, " + title, measured if len(measured) else None)
+        result["measured_shapes"] = int(len(measured))
+        result["node"] = None if env.node is None else dict(zip(("arc_m", "radius_m", "height_m"), env.node))
+        line = "node: " + ("none" if env.node is None else
+                           f"{env.node[1] * 100:.2f} cm from the axis, {env.node[0]:.3f} m down the line")
+    else:
+        tip = run.series("/twin/tip_radius_m")
+        twin_r = None
+        if tip is not None:
+            keep = (tip[0] >= t0) & (tip[0] <= t1)
+            twin_r = float(tip[1][keep].mean()) if keep.any() else None
+        tp = plot_tip_path(lines, out, "tip path, " + title, twin_r)
+        result.update(path_radius_m=tp.radius_m, path_radius_spread_m=tp.radius_spread_m,
+                      twin_tip_radius_m=twin_r, tip_height_m=tp.height_m)
+        line = f"path radius {tp.radius_m * 100:.2f} cm (spread {tp.radius_spread_m * 100:.2f} cm)"
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{out}: {len(lines)} shapes, {what}; {line}")
+    return 0
+
+
+def cmd_curves(args) -> int:
+    from rigd.plots.curves import hold_points, plot_curves, twin_branch
+    from rigd.twin.reference import reference_points
+    run = _load(args.run_dir)
+    points = hold_points(run)
+    if not points:
+        raise ConfigError(f"{args.run_dir}: the run has no hold segments to put on the curves")
+    branch, reference = None, []
+    twin_meta = run.meta.get("twin")
+    if twin_meta:
+        from rigd.config import TwinConfig
+        try:
+            cfg = TwinConfig.model_validate(twin_meta)
+        except ValueError as exc:
+            raise ConfigError(f"{run.path / 'run.json'}: field twin: not a twin configuration ({exc})") from None
+        reference = reference_points(cfg)
+        if not args.no_branch:
+            top = max([p["speed_rad_s"] or 0.0 for p in points] + [r["omega_rad_s"] for r in reference] + [1.0])
+            branch = twin_branch(cfg, 1.1 * top)
+    out = Path(args.output) if args.output else Path(args.run_dir) / "curves.png"
+    plot_curves(points, out, branch, reference, title=f"{run.name}: verticality and tip radius against speed")
+    if args.json:
+        print(json.dumps({"run": str(run.path), "picture": str(out), "holds": points,
+                          "folds": branch["folds"] if branch else None, "reference": reference}, indent=2))
+    else:
+        print(f"{out}: {len(points)} hold segments" + (f", {len(branch['folds'])} folds on the twin's branch"
+                                                         if branch else ""), file=sys.stdout)
+    return 0
