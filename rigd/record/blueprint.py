@@ -1,13 +1,14 @@
 """The default layout of a run in the Rerun viewer: speed against setpoint (and the plant's
 true speed in simulated runs), the speed error on a scale that shows it, duty, the event
-log; the 3D tether with the arm and the axis over a ground grid, tip radius and verticality,
-the twin's lag.
+log; in tabs, the 3D tether with the arm and the axis over a ground grid, and the
+superposition of the last 2 s of shapes (front and bottom view, with the tip's trail and the
+node); tip radius and verticality against time and, in a tab beside them, against speed (a
+point per hold); the twin's lag.
 
-A run folder's recording opens **paused, on the whole run**: the time panel is paused
-(Rerun then puts the cursor at the end of the data, so the plots show everything and the 3D
-view the final state) and, once the run has ended, its time selection spans the whole run
-(RunRecording sends that blueprint again at close, when the end is known). A live view
-(`serve_port`) follows the data instead."""
+A run folder's recording opens **paused** (Rerun then puts the cursor at the end of the
+data, so the plots show everything and the 3D views the final state). It carries no time
+selection: a second blueprint sent at close to select the whole run made rerun 0.41's web
+viewer open on its welcome page. A live view (`serve_port`) follows the data instead."""
 from __future__ import annotations
 
 import math
@@ -18,6 +19,10 @@ from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
 
 ERROR_RANGE_RAD_S = 0.2          # the error plot's y range, +-: ramps lag ~0.1, holds ~0.01; steps clip
 GRID_SPACING_M = 0.1             # the ground grid's squares: the 3D view's scale
+SUPERPOSITION_S = 2.0            # the superposition views show the shapes of the last 2 s
+CURVES = "/curves"               # hold points against speed (rigd.record.hold_curves)
+CURVE_X_PER_RAD_S = 10.0         # the curves view's x: 10 units per rad/s against y in cm
+MEASURED_SHAPE = "/rig/shape/tether"   # a measured line, where a run records one
 # the rig's own line (spiderwire-58in): 9 in arm, 58 in line; used until a run's twin says otherwise
 DEFAULT_TOW_RADIUS_M = 0.2286
 DEFAULT_LINE_LENGTH_M = 1.4732
@@ -38,6 +43,31 @@ def eye(tow_radius_m: float, line_length_m: float) -> rrb.EyeControls3D:
     norm = math.sqrt(sum(c * c for c in direction))
     position = tuple(t + d * c / norm for t, c in zip(target, direction))
     return rrb.EyeControls3D(kind="Orbital", position=position, look_target=target, eye_up=(0.0, 0.0, 1.0))
+
+
+def eye_below(tow_radius_m: float, line_length_m: float) -> rrb.EyeControls3D:
+    """Straight up from under the line (the thesis's bottom view), far enough for the whirl."""
+    reach = tow_radius_m + line_length_m
+    return rrb.EyeControls3D(kind="Orbital", position=(0.0, -0.01 * reach, -1.05 * line_length_m - 2.2 * reach),
+                             look_target=(0.0, 0.0, -0.5 * line_length_m), eye_up=(0.0, 1.0, 0.0))
+
+
+def superposition_views(tow_radius_m: float, line_length_m: float) -> list[rrb.Spatial3DView]:
+    """Every tether shape of the last SUPERPOSITION_S seconds drawn together (the visible time
+    range runs from the cursor back), the twin's and a measured one: a front view and a
+    bottom view, with the tip's trail and the node."""
+    window = rrb.VisibleTimeRange("time", start=rrb.TimeRangeBoundary.cursor_relative(seconds=-SUPERPOSITION_S),
+                                  end=rrb.TimeRangeBoundary.cursor_relative())
+    contents = ["/twin/tether", "/twin/axis", "/twin/tip", "/twin/node", MEASURED_SHAPE]
+    front = rrb.Spatial3DView(name=f"superposition, last {SUPERPOSITION_S:g} s (front)", origin="/twin",
+                              contents=contents, time_ranges=[window],
+                              eye_controls=rrb.EyeControls3D(
+                                  kind="Orbital", look_target=(0.0, 0.0, -0.5 * line_length_m),
+                                  position=(0.0, -2.2 * (tow_radius_m + line_length_m), -0.5 * line_length_m),
+                                  eye_up=(0.0, 0.0, 1.0)))
+    bottom = rrb.Spatial3DView(name=f"bottom view, last {SUPERPOSITION_S:g} s", origin="/twin",
+                               contents=contents, time_ranges=[window], eye_controls=eye_below(tow_radius_m, line_length_m))
+    return [front, bottom]
 
 
 def run_blueprint(duration_s: float | None = None, live: bool = False,
@@ -73,13 +103,17 @@ def run_blueprint(duration_s: float | None = None, live: bool = False,
                                  plane=rr.encodings.Plane3D((0.0, 0.0, 1.0), ground_z(line_length_m)),
                                  stroke_width=1.0, color=[120, 120, 120, 120]),
         eye_controls=eye(tow_radius_m, line_length_m))
+    curves = rrb.Spatial2DView(
+        name="curves against speed, per hold (x: rad/s, y: cm; Rd blue, h orange)", origin=CURVES)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(speed, error, duty, events, row_shares=[3, 2, 1.5, 2.5]),
             rrb.Vertical(
-                tether,
-                rrb.TimeSeriesView(name="tip radius and verticality (m)", origin="/twin",
-                                   contents=["/twin/tip_radius_m", "/twin/verticality_m", "/twin/node_radius_m"]),
+                rrb.Tabs(tether, *superposition_views(tow_radius_m, line_length_m), active_tab=0),
+                rrb.Tabs(rrb.TimeSeriesView(name="tip radius and verticality (m)", origin="/twin",
+                                            contents=["/twin/tip_radius_m", "/twin/verticality_m",
+                                                      "/twin/node_radius_m"]),
+                         curves, active_tab=0),
                 rrb.TimeSeriesView(name="twin lag behind the rig (s)", origin="/twin", contents=["/twin/lag_s"]),
                 row_shares=[4, 2, 1],
             ),

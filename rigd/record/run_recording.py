@@ -96,6 +96,10 @@ class RunRecording:
     def link(self, t: float, stats: dict) -> None:
         self._put(("link", t, time.time(), stats))
 
+    def curves(self, t: float, points: list[dict]) -> None:
+        """The hold points so far (rigd.record.hold_curves) for the curves view, at time t."""
+        self._put(("curves", t, time.time(), [dict(p) for p in points]))
+
     def rotate(self, archive: Path, then=None) -> None:
         """Close the current file (it gets its footer), rename it to `archive`, and go on in
         a fresh file at the same path; everything queued before this call lands in the old
@@ -172,6 +176,9 @@ class RunRecording:
                     for k, v in payload.items():
                         if isinstance(v, (int, float)) and not isinstance(v, bool):
                             self._log(f"/rig/link/{k}", rr.Scalars(float(v)))
+                elif kind == "curves":
+                    self._set_time(t, wall)
+                    self._log_curves(payload)
                 elif kind == "rotate":
                     send()
                     self._rotate(*payload)
@@ -200,6 +207,24 @@ class RunRecording:
             s.log("/twin/scale", rr.LineStrips3D([[[x0, y0, z0], [x0 + bar, y0, z0]], *ticks], radii=0.003,
                                                  colors=[[230, 140, 20]], labels=["0.5 m (ticks and grid 0.1 m)"]
                                                  + [""] * len(ticks)), static=True)
+
+    def _log_curves(self, points: list[dict]) -> None:
+        """Tip radius and verticality against speed as 2D points (x: CURVE_X_PER_RAD_S per
+        rad/s, y: centimetres, up; rerun's 2D y runs down, hence the sign), each labelled with
+        its figures, over axes with ticks (5 rad/s, 10 cm)."""
+        from rigd.record.blueprint import CURVE_X_PER_RAD_S, CURVES
+        xs = [p["speed_rad_s"] * CURVE_X_PER_RAD_S for p in points]
+        for q, colour, short in (("tip_radius_m", [31, 95, 191], "Rd"), ("verticality_m", [217, 72, 15], "h")):
+            pos = [[x, -100.0 * p[q]] for x, p in zip(xs, points)]
+            labels = [f"{p['speed_rad_s']:.2f} rad/s: {short} {100 * p[q]:.1f} cm" for p in points]
+            self._log(f"{CURVES}/{q}", rr.Points2D(pos, radii=1.2, colors=[colour], labels=labels))
+        top_w = 5 * (int(max(p["speed_rad_s"] for p in points) / 5) + 1)
+        top_cm = 10 * (int(max(100 * max(p["tip_radius_m"], p["verticality_m"]) for p in points) / 10) + 1)
+        strips = [[[0, 0], [top_w * CURVE_X_PER_RAD_S, 0]], [[0, 0], [0, -top_cm]]]
+        strips += [[[w * CURVE_X_PER_RAD_S, 0], [w * CURVE_X_PER_RAD_S, 2]] for w in range(5, top_w + 1, 5)]
+        strips += [[[0, -c], [-2, -c]] for c in range(10, top_cm + 1, 10)]
+        labels = ["rad/s", "cm"] + [f"{w}" for w in range(5, top_w + 1, 5)] + [f"{c}" for c in range(10, top_cm + 1, 10)]
+        self._log(f"{CURVES}/axes", rr.LineStrips2D(strips, radii=0.3, colors=[[120, 120, 120]], labels=labels))
 
     def _rotate(self, archive: Path, then) -> None:
         # One stream for life, its file sink replaced: a new RecordingStream per segment, or

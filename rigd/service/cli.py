@@ -55,9 +55,11 @@ def add_parser(sub) -> None:
     p.add_argument("--web-port", type=int, default=9090)
     p.set_defaults(func=cmd_view)
 
-    p = sub.add_parser("export", help="a run folder's scalar channels as one CSV")
+    p = sub.add_parser("export", help="a run folder's scalar channels as one CSV, its segments as another")
     p.add_argument("run_dir")
-    p.add_argument("--csv", required=True)
+    p.add_argument("--csv", help="the scalar channels on the control ticks ('-': stdout)")
+    p.add_argument("--segments", metavar="CSV", help="one row per segment: the report's statistics, and "
+                                                    "tip radius and verticality of each hold ('-': stdout)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("identify", help="staircase test: identify the duty-to-speed model")
@@ -134,11 +136,19 @@ def cmd_view(args) -> int:
 
 def cmd_export(args) -> int:
     from rigd.record.export import export_csv
+    if not args.csv and not args.segments:
+        raise ConfigError("export: give --csv FILE, --segments FILE or both")
     try:
-        rows = export_csv(Path(args.run_dir), Path(args.csv))
+        if args.csv:
+            rows = export_csv(Path(args.run_dir), Path(args.csv))
+            print(f"{rows} rows to {args.csv}", file=sys.stderr)
+        if args.segments:
+            from rigd.plots.run_data import RunData
+            from rigd.plots.tables import write_segments_csv
+            rows = write_segments_csv(RunData.load(args.run_dir), args.segments)
+            print(f"{rows} segments to {args.segments}", file=sys.stderr)
     except (OSError, ValueError) as exc:
         raise ConfigError(str(exc)) from None
-    print(f"{rows} rows to {args.csv}", file=sys.stderr)
     return 0
 
 

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from rigd.control.loop import RunAborted
+from rigd.record.hold_curves import HoldCurves
 from rigd.record.run_folder import RunFolder, enforce_budget, recordings_bytes, segment_paths
 from rigd.record.run_recording import SERVE_MEMORY_LIMIT, RunRecording
 
@@ -51,10 +52,12 @@ class RecordedRun:
         self.recording = RunRecording(folder.rrd, serve_port=serve_port, serve_memory_limit=serve_memory_limit)
         self.twin = twin
         self._last_twin_t = None
+        self._last_rel: float | None = None  # the latest time seen, on that timeline
         self._t0: float | None = None       # timeline "time": seconds since run start, MCU clock
         self._disk_checked = -1e9
         self.link_summary = link_summary
         self._link_logged = -1e9
+        self.curves = HoldCurves()          # a point per hold, for the live curves view
         # segments (off until enable_rotation)
         self.rotating = False
         self.budget_mb = DEFAULT_BUDGET_MB
@@ -160,7 +163,8 @@ class RecordedRun:
     def _rel(self, t: float) -> float:
         if self._t0 is None:
             self._t0 = t
-        return t - self._t0
+        self._last_rel = t - self._t0
+        return self._last_rel
 
     def check_disk(self) -> None:
         """A full disk is reported and the motor stopped, not ignored (once a second)."""
@@ -189,9 +193,13 @@ class RecordedRun:
             if obs is not None and obs.time_s != self._last_twin_t:
                 self._last_twin_t = obs.time_s
                 rec.twin(t, obs)
+                self.curves.add(t, s.estimate, obs.tip_radius_m, obs.verticality_m)
 
     def on_event(self, t: float, text: str) -> None:
-        self.recording.event(self._rel(t), text)
+        t = self._rel(t)
+        self.recording.event(t, text)
+        if self.curves.on_event(t, text) is not None:
+            self.recording.curves(t, self.curves.points)
 
     def link_stats(self, t: float, summary: dict) -> None:
         self.recording.link(self._rel(t), summary)
@@ -203,6 +211,9 @@ class RecordedRun:
                      "twin_skipped_posts": self.twin.skipped, "twin_busy_s": round(self.twin.busy_s, 3),
                      "twin_resets": self.twin.resets, "twin_last_error": self.twin.last_error}
             self.twin.close()
+            end = self._last_rel
+            if end is not None and self.curves.end(end) is not None:
+                self.recording.curves(end, self.curves.points)
         self.recording.close()
         if self.rotating:
             extra.update(self._segment_fields())

@@ -131,6 +131,10 @@ def add_parser(sub) -> None:
     p.add_argument("--duration", type=float, required=True, help="simulated seconds")
     p.add_argument("--csv", help="write every sample (one per 10 physics steps)")
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    p.add_argument("--superposition", metavar="PNG", help="draw every shape of the window together (front, bottom view)")
+    p.add_argument("--tip-path", metavar="PNG", help="draw the tip's path over the window (top, side view)")
+    p.add_argument("--window-s", type=_range, metavar="START:STOP",
+                   help="the pictures' window, simulated s (default: the last 2 s)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_run)
 
@@ -314,6 +318,21 @@ CSV_COLUMNS = ["time_s", "arm_angle_rad", "omega_rad_s", "tip_radius_m", "vertic
                "tip_x_m", "tip_y_m", "tip_z_m", "load_torque_Nm"]
 
 
+def _twin_pictures(args, shapes: list, window: tuple[float, float], tip_radius_m: float) -> dict:
+    import numpy as np
+    from rigd.plots.figures import plot_superposition, plot_tip_path
+    lines = np.asarray(shapes)
+    what = f"twin run, {window[0]:g} s to {window[1]:g} s"
+    out = {"window_s": list(window), "shapes": len(lines)}
+    if args.superposition:
+        env = plot_superposition(lines, args.superposition, "superposition, " + what)
+        out["node"] = None if env.node is None else dict(zip(("arc_m", "radius_m", "height_m"), env.node))
+    if args.tip_path:
+        tp = plot_tip_path(lines, args.tip_path, "tip path, " + what, tip_radius_m)
+        out["path_radius_m"] = tp.radius_m
+    return out
+
+
 def cmd_run(args) -> int:
     from rigd.twin.engine import Twin
     cfg = _load(args)
@@ -323,6 +342,11 @@ def cmd_run(args) -> int:
         raise ConfigError(str(exc)) from None
     if args.duration <= 0:
         raise ConfigError(f"--duration {args.duration}: must be > 0")
+    window = args.window_s or (max(args.duration - 2.0, 0.0), args.duration)
+    if window[0] >= args.duration:
+        raise ConfigError(f"--window-s {window[0]:g}:{window[1]:g}: starts after the run ends ({args.duration:g} s)")
+    pictures = bool(args.superposition or args.tip_path)
+    shapes: list = []
     twin = Twin(cfg)
     writer = stream = rec = None
     csv_file = open(args.csv, "w", newline="") if args.csv else None
@@ -340,9 +364,12 @@ def cmd_run(args) -> int:
     def sample(tw) -> None:
         progress.n = round(tw.time, 3)
         progress.refresh() if progress.n >= progress.total else progress.update(0)
-        if writer is None and stream is None:
+        in_window = pictures and window[0] - 1e-9 <= tw.time <= window[1] + 1e-9
+        if writer is None and stream is None and not in_window:
             return
         o = tw.observe()
+        if in_window:
+            shapes.append(o.polyline_m.copy())
         if writer is not None:
             writer.writerow([f"{o.time_s:.6f}", o.arm_angle_rad, o.omega_rad_s, o.tip_radius_m,
                              o.verticality_m, *o.tip_position_m, o.load_torque_Nm])
@@ -364,8 +391,13 @@ def cmd_run(args) -> int:
     result = {"sim_s": round(twin.time, 9), "steps": int(round(twin.time / twin.dt)), "wall_s": wall,
               "tip_radius_m": o.tip_radius_m, "verticality_m": o.verticality_m,
               "omega_rad_s": o.omega_rad_s, "load_torque_Nm": o.load_torque_Nm}
+    if pictures:
+        result.update(_twin_pictures(args, shapes, window, o.tip_radius_m))
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(" ".join(f"{k}={v:.6g}" for k, v in result.items()))
+        print(" ".join(f"{k}={v:.6g}" for k, v in result.items() if isinstance(v, (int, float))))
+        for flag in ("superposition", "tip_path"):
+            if getattr(args, flag):
+                print(f"{getattr(args, flag)}: {result['shapes']} shapes, {window[0]:g} s to {window[1]:g} s")
     return 0

@@ -1,0 +1,46 @@
+"""The per-segment table of a run (what `rigd report` shows and `rigd export --segments`
+writes): run.json's figures for each segment, its window on the recording's clock, and for
+holds the twin's (and a measured line's) tip radius and verticality over the settled half."""
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+from rigd.plots.curves import hold_point
+from rigd.plots.run_data import RunData
+
+STAT_COLUMNS = ("kind", "setpoint_rad_s", "duration_s", "samples", "edges", "mean_rad_s", "rms_error_rad_s",
+                "settle_s", "overshoot_frac", "true_mean_rad_s", "true_rms_error_rad_s", "true_settle_s",
+                "true_overshoot_frac")
+SHAPE_COLUMNS = ("twin_tip_radius_m", "twin_verticality_m", "measured_tip_radius_m", "measured_verticality_m")
+COLUMNS = ("index", "segment", "from_s", "to_s") + STAT_COLUMNS + SHAPE_COLUMNS
+
+
+def segment_rows(run: RunData) -> list[dict]:
+    rows = []
+    for w in run.windows:
+        row = {"index": w.index + 1, "segment": w.segment, "from_s": round(w.t0, 6), "to_s": round(w.t1, 6)}
+        row.update({k: w.stats.get(k) for k in STAT_COLUMNS})
+        row["kind"] = w.kind
+        if w.kind == "hold":
+            point = hold_point(run, w)
+            row.update({k: point.get(k) for k in SHAPE_COLUMNS})
+        rows.append(row)
+    return rows
+
+
+def write_segments_csv(run: RunData, path: str) -> int:
+    rows = segment_rows(run)
+    to_stdout = path == "-"
+    fh = sys.stdout if to_stdout else open(Path(path), "w", newline="")
+    try:
+        w = csv.writer(fh, lineterminator="\n" if to_stdout else "\r\n")
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow(["" if r.get(c) is None else (f"{r[c]:.9g}" if isinstance(r[c], float) else r[c])
+                        for c in COLUMNS])
+    finally:
+        if not to_stdout:
+            fh.close()
+    return len(rows)
