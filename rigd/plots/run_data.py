@@ -61,28 +61,27 @@ class RunData:
 
     # ------------------------------------------------------------------ channels
     @cached_property
-    def scalars(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        from rigd.record.export import read_scalars
-        return read_scalars(self.rrds)
+    def _channels(self):
+        # one pass over the recording for everything the pictures need
+        from rigd.record.export import read_channels
+        scalars, events, lines = read_channels(self.rrds, (TWIN_SHAPE, MEASURED_SHAPE))
+        return scalars, events, {e: _stacked(rows) for e, rows in lines.items()}
 
-    @cached_property
+    @property
+    def scalars(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        return self._channels[0]
+
+    @property
     def events(self) -> list[tuple[float, str]]:
-        from rigd.record.export import read_events
-        return read_events(self.rrds)
+        return self._channels[1]
 
     def series(self, entity: str) -> tuple[np.ndarray, np.ndarray] | None:
         return self.scalars.get(entity)
 
     def shapes(self, entity: str = TWIN_SHAPE) -> tuple[np.ndarray, np.ndarray]:
-        """(t (N,), polylines (N, P, 3)) of a line entity, in time order; (0,) and (0, 0, 3)
-        when the run has none."""
-        return self._shapes(entity)
-
-    def _shapes(self, entity: str):
-        cache = self.__dict__.setdefault("_shape_cache", {})
-        if entity not in cache:
-            cache[entity] = read_shapes(self.rrds, entity)
-        return cache[entity]
+        """(t (N,), polylines (N, P, 3)) of the twin's line or the measured one
+        (MEASURED_SHAPE), in time order; (0,) and (0, 0, 3) when the run has none."""
+        return self._channels[2][entity]
 
     # ------------------------------------------------------------------ segments
     @cached_property
@@ -132,27 +131,12 @@ class RunData:
         return str(self.meta.get("name") or self.path.name)
 
 
-def read_shapes(rrd, entity: str = TWIN_SHAPE) -> tuple[np.ndarray, np.ndarray]:
-    """(t, polylines) of a LineStrips3D entity (its first strip per row) from an .rrd or a
-    list of segment files; rows whose strip has another point count are left out."""
-    from rigd.record.export import _chunks
-    times, lines = [], []
-    for chunk in _chunks(rrd):
-        if str(chunk.entity_path) != entity or chunk.is_static:
-            continue
-        batch = chunk.to_record_batch()
-        names = batch.schema.names
-        col = next((n for n in names if n.endswith("LineStrips3D:strips")), None)
-        if col is None or "time" not in names:
-            continue
-        t = batch.column("time").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
-        for ti, strips in zip(t, batch.column(col).to_pylist()):
-            if strips:
-                times.append(float(ti))
-                lines.append(np.asarray(strips[0], dtype=float))
-    if not lines:
+def _stacked(rows: list) -> tuple[np.ndarray, np.ndarray]:
+    """[(t, (P, 3))] as (t, (N, P, 3)) in time order; rows whose point count is not the
+    usual one (a different line) are left out."""
+    if not rows:
         return np.zeros(0), np.zeros((0, 0, 3))
-    n = max(set(len(p) for p in lines), key=[len(p) for p in lines].count)   # the usual count
-    keep = [(t, p) for t, p in zip(times, lines) if len(p) == n]
-    order = np.argsort([t for t, _ in keep], kind="stable")
-    return (np.asarray([keep[i][0] for i in order]), np.stack([keep[i][1] for i in order]))
+    counts = [len(p) for _, p in rows]
+    n = max(set(counts), key=counts.count)
+    keep = sorted(((t, p) for t, p in rows if len(p) == n), key=lambda r: r[0])
+    return np.asarray([t for t, _ in keep]), np.stack([p for _, p in keep])

@@ -22,27 +22,55 @@ def _chunks(rrd):
         yield from RrdReader(str(path)).stream()    # also reads a killed run (no footer)
 
 
-def read_scalars(rrd) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Scalar series of an .rrd (or a list of segment .rrd files): entity -> (t, values)."""
+def _times(batch) -> np.ndarray:
+    return batch.column("time").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
+
+
+def read_channels(rrd, shapes: tuple[str, ...] = ()) -> tuple[dict, list, dict]:
+    """One pass over an .rrd (or a list of segment files): (scalars: entity -> (t, values),
+    events: [(t, text)] of /rig/events in time order, shapes: entity -> [(t, (P, 3) array)]
+    for each LineStrips3D entity in `shapes`, its first strip per row)."""
     series: dict[str, list] = {}
+    events: list[tuple[float, str]] = []
+    lines: dict[str, list] = {e: [] for e in shapes}
     for chunk in _chunks(rrd):
         if chunk.is_static:
             continue
+        entity = str(chunk.entity_path)
         batch = chunk.to_record_batch()
         names = batch.schema.names
-        col = next((n for n in names if n.endswith("Scalars:scalars")), None)
-        if col is None or "time" not in names:
+        if "time" not in names:
             continue
-        t = batch.column("time").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
+        if entity in lines:
+            col = next((n for n in names if n.endswith("LineStrips3D:strips")), None)
+            if col is not None:
+                for ti, strips in zip(_times(batch), batch.column(col).to_pylist()):
+                    if strips:
+                        lines[entity].append((float(ti), np.asarray(strips[0], dtype=float)))
+            continue
+        if entity == "/rig/events":
+            col = next((n for n in names if n.endswith("TextLog:text")), None)
+            if col is not None:
+                for ti, txt in zip(_times(batch), batch.column(col).to_pylist()):
+                    events.append((float(ti), txt[0] if isinstance(txt, list) else txt))
+            continue
+        col = next((n for n in names if n.endswith("Scalars:scalars")), None)
+        if col is None:
+            continue
         v = np.array([x[0] if x is not None and len(x) else np.nan for x in batch.column(col).to_pylist()])
-        series.setdefault(chunk.entity_path, []).append((t, v))
+        series.setdefault(entity, []).append((_times(batch), v))
     out = {}
     for path, parts in series.items():
         t = np.concatenate([p[0] for p in parts])
         v = np.concatenate([p[1] for p in parts])
         order = np.argsort(t, kind="stable")
         out[path] = (t[order], v[order])
-    return out
+    return out, sorted(events), lines
+
+
+def read_scalars(rrd) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Scalar series of an .rrd (or a list of segment .rrd files): entity -> (t, values)."""
+    return read_channels(rrd)[0]
 
 
 def export_csv(run_dir: Path, csv_path: Path) -> int:
@@ -74,15 +102,4 @@ def export_csv(run_dir: Path, csv_path: Path) -> int:
 
 def read_events(rrd) -> list[tuple[float, str]]:
     """(time, text) of /rig/events, in time order (an .rrd or a list of segments)."""
-    out = []
-    for chunk in _chunks(rrd):
-        if chunk.entity_path != "/rig/events" or chunk.is_static:
-            continue
-        batch = chunk.to_record_batch()
-        col = next((n for n in batch.schema.names if n.endswith("TextLog:text")), None)
-        if col is None or "time" not in batch.schema.names:
-            continue
-        t = batch.column("time").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
-        for ti, txt in zip(t, batch.column(col).to_pylist()):
-            out.append((float(ti), txt[0] if isinstance(txt, list) else txt))
-    return sorted(out)
+    return read_channels(rrd)[1]
