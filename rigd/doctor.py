@@ -14,8 +14,8 @@ from importlib import metadata
 from pathlib import Path
 
 PASS, WARN, FAIL = "pass", "warn", "FAIL"
-REQUIRED = ("rigd", "mujoco", "numpy", "pydantic", "rerun-sdk", "pyserial", "pymavlink", "scipy")
-OPTIONAL = {"matplotlib": "plots", "dask": "dask"}
+REQUIRED = ("rigd", "mujoco", "numpy", "pydantic", "rerun-sdk", "pyserial", "pymavlink", "scipy", "matplotlib", "tqdm")
+OPTIONAL = {"dask": "dask"}
 MUJOCO_PIN = "4.0.1"
 MIN_FREE_BYTES = 2 * 1024 ** 3
 AVR_LIBC_HEADER = Path("/usr/lib/avr/include/avr/io.h")

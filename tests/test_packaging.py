@@ -116,9 +116,9 @@ def test_a_missing_optional_dependency_names_its_extra(monkeypatch, capsys):
     import rigd.cli as cli
 
     def needs_plots(args):
-        raise ModuleNotFoundError("No module named 'matplotlib'", name="matplotlib")
+        raise ModuleNotFoundError("No module named 'dask'", name="dask")
     parser = argparse.ArgumentParser()
     parser.set_defaults(func=needs_plots)
     monkeypatch.setattr(cli, "build_parser", lambda: parser)
     assert cli.main([]) == 2
-    assert "needs the optional dependency matplotlib: pip install 'rigd[plots]'" in capsys.readouterr().err
+    assert "needs the optional dependency dask: pip install 'rigd[dask]'" in capsys.readouterr().err
