@@ -251,7 +251,8 @@ def test_a_standalone_run_stops_by_default_and_holds_when_asked(tmp_path):
     session.close()
     # from the outside: the held run keeps the motor until a signal, then completes (exit 0)
     f = write(tmp_path, 'name = "h"\nend = "hold"\n[[segment]]\nkind = "hold"\nspeed = 9\nduration_s = 0.5\n')
-    p = subprocess.Popen([*RIGD, "run", str(f), "--sim", "--no-record", "--json"], stdin=subprocess.DEVNULL,
+    p = subprocess.Popen([*RIGD, "run", str(f), "--sim", "--runs-dir", str(tmp_path / "runs"), "--twin-preset",
+                          "none", "--json"], stdin=subprocess.DEVNULL,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err = ""
     while "holding 9 rad/s" not in err:
@@ -264,6 +265,8 @@ def test_a_standalone_run_stops_by_default_and_holds_when_asked(tmp_path):
     out, _ = p.communicate(timeout=60)
     res = json.loads(out)
     assert p.returncode == 0 and res["status"] == "completed" and "until SIGINT" in res["held"]
+    meta = json.loads((Path(res["run_folder"]) / "run.json").read_text())     # the folder says so too
+    assert meta["held"] == res["held"]
 
 
 # ------------------------------------------------------------------ the daemon

@@ -320,7 +320,8 @@ def cmd_run(args) -> int:
         if recorded:
             recorded.link_stats(loop.time_s, session.link.summary())
             recorded.close(outcome.ended, firmware_version=session.link.firmware_version,
-                           segments=outcome.segments, exit_code=outcome.code)
+                           segments=outcome.segments, exit_code=outcome.code,
+                           **({"held": outcome.held} if outcome.held else {}))
             if outcome.status == "interrupted":
                 recorded.folder.update(status="interrupted")
         if signals.estop_requested and not loop_estopped(loop):   # a second Ctrl-C meanwhile
