@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     from rigd.twin import cli as twin_cli
     from rigd.service import runs_cli
     from rigd.plots import cli as plots_cli
+    from rigd.report import cli as report_cli
     parser = argparse.ArgumentParser(prog="rigd", description="Bench-rig controller and tether twin",
                                      formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"rigd {_version()}")
@@ -37,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     doctor.add_parser(sub)
     runs_cli.add_parser(sub)
     plots_cli.add_parser(sub)
+    report_cli.add_parser(sub)
     _add_verbosity(parser, 0)
     _finish_help(parser, ["rigd"])
     return parser

@@ -51,6 +51,13 @@ def test_the_thesis_staircase_expands_to_exactly_the_old_42_segments():
     assert dry_run(new)["total_s"] == dry_run(old)["total_s"] == [392.0, 1190.0]
 
 
+def test_units_are_read_whatever_their_case():
+    a = load_text('name = "x"\n[[segment]]\nkind = "hold"\nspeed = "120 RPM"\nduration_s = 1\n', "a.toml")
+    b = load_text('name = "x"\n[[segment]]\nkind = "ramp"\nto = "12 Rad/s"\nrate = "30 RPM/s"\n', "b.toml")
+    assert a.primitives()[0][1].speed_rad_s == pytest.approx(120 * RPM)
+    assert b.primitives()[0][1].to_rad_s == pytest.approx(12.0) and b.primitives()[0][1].rate_rad_s2 == pytest.approx(30 * RPM)
+
+
 def test_speeds_in_rpm_per_value_and_per_file_are_converted_once_at_load():
     per_value = load_text('name = "x"\n[[segment]]\nkind = "hold"\nspeed = "120 rpm"\nduration_s = 1\n'
                           '[[segment]]\nkind = "ramp"\nto = "5 rad/s"\nduration_s = 1\n'

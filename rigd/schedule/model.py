@@ -428,7 +428,7 @@ def _si(value, quantity: str, units: str):
         if not m:
             raise _UnitError(f"{value!r}: expected a number with a unit ({known}), e.g. "
                              + ('"30 rpm/s"' if kind == "rate" else '"120 rpm"'))
-        unit = m.group(2)
+        unit = m.group(2).lower()               # "120 RPM" is what people write too
         if unit not in _UNITS[kind]:
             raise _UnitError(f"{value!r}: unknown unit {unit!r} ({known})")
         return float(m.group(1)) * _UNITS[kind][unit]
@@ -438,7 +438,7 @@ def _si(value, quantity: str, units: str):
 def _unit_of(value, units: str) -> str:
     if isinstance(value, str):
         m = _VALUE.match(value)
-        if m and m.group(2) == "rpm":
+        if m and m.group(2).lower() == "rpm":
             return "rpm"
         return "rad/s"
     return units

@@ -1,0 +1,344 @@
+"""The numbers of a report, from a run folder (rigd.plots.run_data.RunData): plain values,
+no HTML. Speeds rad/s, times s, fractions as fractions (the page shows percent)."""
+from __future__ import annotations
+
+import json
+import math
+import re
+import warnings
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Callable
+
+from rigd.config import ConfigError
+
+NOT_RECORDED = "not recorded"
+UNFINISHED = ("running", "interrupted")
+
+
+# ------------------------------------------------------------------ loading
+@dataclass
+class Run:
+    data: Any                      # RunData
+    recording_error: str | None    # why run.rrd could not be read (the run.json facts still are)
+    live: bool                     # a process still holds the run's lock: it is running now
+
+
+def load(run_dir: str) -> Run:
+    """A run folder, or ConfigError naming it and why not. A recording that cannot be read
+    (a killed run's last batch cut short) is not an error: the report says so and goes on
+    with run.json alone."""
+    from rigd.plots.run_data import RunData, RunDataError
+    from rigd.record.run_folder import is_live
+    path = Path(run_dir)
+    if not path.exists():
+        raise ConfigError(f"{path}: no such run folder")
+    if not path.is_dir():
+        raise ConfigError(f"{path}: not a folder (give a run folder: `rigd runs` lists them)")
+    try:
+        run = RunData.load(path)
+    except RunDataError as exc:
+        raise ConfigError(str(exc)) from None
+    error = None
+    try:
+        with warnings.catch_warnings():
+            # a killed run's .rrd has no footer; rerun warns, the report says it instead
+            warnings.filterwarnings("ignore", message=".*has no footer.*")
+            _ = (run.scalars, run.events)        # read now, so a bad file is seen here
+    except (RuntimeError, OSError, ValueError) as exc:
+        error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        run = RunData(run.path, run.meta, [])       # no recording: empty channels, same run.json
+    return Run(run, error, is_live(path))
+
+
+# ------------------------------------------------------------------ formatting
+def fmt(value, spec: str = "g", scale: float = 1.0, suffix: str = "") -> str:
+    """A number as the page shows it; None (and NaN) as an en dash."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return str(value)
+    return f"{value * scale if scale != 1.0 else value:{spec}}{suffix}"
+
+
+def plain(value) -> str:
+    """Any run.json value as one short line of text."""
+    if value is None:
+        return "–"
+    if isinstance(value, (dict, list)):
+        return json.dumps(value, separators=(", ", ": "))
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def flatten(tree, prefix: str = "") -> dict[str, Any]:
+    """{"control": {"kp": 0.04}} -> {"control.kp": 0.04}; lists stay values."""
+    if not isinstance(tree, dict):
+        return {prefix: tree} if prefix else {}
+    out = {}
+    for k, v in tree.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        out.update(flatten(v, key) if isinstance(v, dict) else {key: v})
+    return out
+
+
+def local_time(epoch_s) -> str | None:
+    if not isinstance(epoch_s, (int, float)):
+        return None
+    return datetime.fromtimestamp(epoch_s).astimezone().isoformat(sep=" ", timespec="seconds")
+
+
+# ------------------------------------------------------------------ what ran, how it ended
+def what_ran(run: Run) -> list[tuple[str, str]]:
+    m, d = run.data.meta, run.data
+    start, end = m.get("start_wall"), m.get("end_wall")
+    wall = end - start if isinstance(start, (int, float)) and isinstance(end, (int, float)) else None
+    rows = [("run", d.name), ("folder", str(d.path)), ("target", d.target),
+            ("software version", plain(m.get("software_version", NOT_RECORDED))),
+            ("firmware version", plain(m.get("firmware_version", NOT_RECORDED))),
+            ("started", local_time(start) or NOT_RECORDED),
+            ("finished", local_time(end) or "–"),
+            ("wall time", fmt(wall, ".1f", suffix=" s")),
+            ("recording", f"{d.end_s:.2f} s of data" if not run.recording_error
+             else f"could not be read: {run.recording_error}")]
+    return rows
+
+
+def ending(run: Run) -> dict:
+    """status, cause, exit code and a sentence for the reader; `alarm` when it did not
+    complete."""
+    m = run.data.meta
+    status = str(m.get("status") or "unknown")
+    ended = m.get("ended")
+    if status == "completed":
+        sentence = "The run completed its schedule."
+    elif status in UNFINISHED and run.live:
+        sentence = "The run is still going on (its process holds the run's lock): this is a report of it so far."
+    elif status in UNFINISHED:
+        sentence = ("The run did not finish: its process stopped without closing the run (killed, or the "
+                    "machine went down), so there are no segment statistics; "
+                    + ("its recording could not be read either (see What ran)." if run.recording_error
+                       else "what the recording holds up to then is shown."))
+    elif status == "aborted":
+        sentence = f"The run was aborted: {ended or 'cause not recorded'}."
+    else:
+        sentence = f"The run ended: {ended or status}."
+    rows = [("status", status), ("ended", plain(ended) if ended is not None else NOT_RECORDED),
+            ("exit code", plain(m.get("exit_code")) if "exit_code" in m else NOT_RECORDED)]
+    for key, what in (("held", "held after the schedule"), ("finalized_at", "marked interrupted at"),
+                      ("recording_dropped", "recording samples dropped")):
+        if key in m and m[key] is not None:
+            rows.append((what, local_time(m[key]) if key == "finalized_at" else plain(m[key])))
+    return {"status": status, "sentence": sentence, "alarm": status != "completed", "rows": rows}
+
+
+def schedule(meta: dict) -> tuple[list[tuple[str, str]], list[str], list[list[str]]]:
+    """(top-level fields, segment columns, segment rows) of run.json's schedule; columns
+    that are empty in every segment are left out."""
+    sched = meta.get("schedule") if isinstance(meta.get("schedule"), dict) else {}
+    top = [(k, plain(v)) for k, v in sched.items() if k != "segment"]
+    segs = [s for s in sched.get("segment") or [] if isinstance(s, dict)]
+    cols: list[str] = []
+    for s in segs:
+        cols += [k for k in s if k not in cols]
+    cols = [c for c in cols if any(s.get(c) is not None for s in segs)]
+    return top, cols, [[plain(s.get(c)) for c in cols] for s in segs]
+
+
+# ------------------------------------------------------------------ segments
+@dataclass(frozen=True)
+class Column:
+    key: str                           # run.json's field
+    header: str
+    show: Callable[[Any], str]
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _speed(v):
+    return fmt(v, ".4f")
+
+
+SEGMENT_COLUMNS = [
+    Column("index", "#", lambda v: str(v + 1) if _is_int(v) else plain(v)),      # counted from 1
+    Column("segment", "segment", plain),
+    Column("kind", "kind", plain),
+    Column("setpoint_rad_s", "setpoint (rad/s)", _speed),
+    Column("duration_s", "duration (s)", lambda v: fmt(v, ".2f")),
+    Column("mean_rad_s", "mean (rad/s)", _speed),
+    Column("rms_error_rad_s", "RMS error (rad/s)", lambda v: fmt(v, ".3g")),
+    Column("settle_s", "settle time (s)", lambda v: fmt(v, ".2f")),
+    Column("overshoot_frac", "overshoot", lambda v: fmt(v, ".2f", 100, " %")),
+]
+TRUE_COLUMNS = [       # the plant's own speed: the simulated rig only
+    Column("true_mean_rad_s", "true mean (rad/s)", _speed),
+    Column("true_rms_error_rad_s", "true RMS error (rad/s)", lambda v: fmt(v, ".3g")),
+    Column("true_settle_s", "true settle time (s)", lambda v: fmt(v, ".2f")),
+    Column("true_overshoot_frac", "true overshoot", lambda v: fmt(v, ".2f", 100, " %")),
+]
+EDGES = Column("edges", "edges", plain)
+
+
+def segments(meta: dict) -> list[dict]:
+    """run.json's per-segment figures: the entries with a kind (one per segment run)."""
+    return [s for s in meta.get("segments") or [] if isinstance(s, dict) and "kind" in s]
+
+
+def segment_columns(segs: list[dict]) -> list[Column]:
+    true = any(s.get(c.key) is not None for s in segs for c in TRUE_COLUMNS)
+    return SEGMENT_COLUMNS + (TRUE_COLUMNS if true else []) + [EDGES]
+
+
+
+
+# ------------------------------------------------------------------ tach and link
+LINK_NAMES = {   # /rig/link/<name>: what it counts (the link's summary, logged once a second)
+    "frames": "MAVLink frames received from the rig",
+    "seq_gaps": "frames missing, by sequence number (gaps)",
+    "bad_crc": "frames refused for a bad checksum",
+    "reconnects": "times the link reconnected",
+    "reader_errors": "serial read errors",
+    "edges": "tach edges the firmware counted",
+    "telemetry_hz": "telemetry rate (Hz)",
+    "latency_ms_mean": "mean command round trip (ms)",
+}
+
+
+def link_stats(run: Run) -> list[tuple[str, str, str]]:
+    """(name, what, last value and when) of every /rig/link/* scalar, known ones first."""
+    prefix = "/rig/link/"
+    have = {k[len(prefix):]: v for k, v in run.data.scalars.items() if k.startswith(prefix) and len(v[0])}
+    order = [n for n in LINK_NAMES if n in have] + sorted(n for n in have if n not in LINK_NAMES)
+    rows = []
+    for n in order:
+        t, v = have[n]
+        rows.append((n, LINK_NAMES.get(n, ""), f"{fmt(float(v[-1]), 'g')} (at {t[-1]:.1f} s)"))
+    return rows
+
+
+def last_telemetry(run_dir: Path) -> dict | None:
+    """The rig's last RIG_TELEMETRY in the live link.tlog (its counters since the MCU's last
+    boot), from the file's tail only: parsing a whole tlog takes about 1 ms a frame."""
+    path = Path(run_dir) / "link.tlog"
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, 2)
+            fh.seek(max(0, fh.tell() - 4096))
+            buf = bytearray(fh.read())
+    except OSError:
+        return None
+    from rigd.link import rigd_mavlink as mav
+    from rigd.link.framing import DIALECT_MAX_PAYLOAD, split_frames
+    parser, last = mav.MAVLink(None), None
+    for frame in split_frames(buf, DIALECT_MAX_PAYLOAD):   # the tlog's timestamps are skipped as noise
+        try:
+            msg = parser.decode(bytearray(frame))
+        except Exception:                                  # a false frame start: its CRC fails
+            continue
+        if msg.get_type() == "RIG_TELEMETRY":
+            last = msg
+    if last is None:
+        return None
+    return {"rejected_edges": last.rejected_edges, "edge_count": last.edge_count,
+            "bad_frames": last.bad_frames, "time_s": last.time_us / 1e6}
+
+
+_TACH_EVENT = re.compile(r"tach|edge|outlier", re.I)
+
+
+def tach_quality(run: Run, telemetry: dict | None) -> list[tuple[str, str, str]]:
+    """(what, value, where it comes from) for what rigd records of the tach's quality."""
+    m = run.data.meta
+    ctl = (m.get("config") or {}).get("control") or {}
+    segs = segments(m)
+    edges = run.data.series("/rig/link/edges")
+    rows = [("tach edges counted by the firmware",
+             fmt(float(edges[1][-1]), "g") if edges is not None and len(edges[0]) else NOT_RECORDED,
+             "recording: /rig/link/edges (last value)")]
+    seg_edges = [s["edges"] for s in segs if isinstance(s.get("edges"), int)]
+    rows.append(("tach edges used, all segments", str(sum(seg_edges)) if seg_edges else NOT_RECORDED,
+                 "run.json: segments[].edges (per segment in the table above)"))
+    rows.append(("edges refused by the firmware's glitch filter (too close together)",
+                 str(telemetry["rejected_edges"]) if telemetry else NOT_RECORDED,
+                 "link.tlog: the last RIG_TELEMETRY.rejected_edges (since the MCU's last boot)"))
+    gate = f"outlier gate: a period over {fmt(ctl.get('outlier_frac'), 'g', 100, ' %')} from the model's prediction"
+    if "rejected_edges" in m:
+        rows.append((f"periods rejected by the estimator ({gate})", plain(m["rejected_edges"]),
+                     "run.json: rejected_edges"))
+    else:
+        rows.append((f"periods rejected by the estimator ({gate})", NOT_RECORDED,
+                     "the estimator counts them during the run, but rigd writes no count to run.json or "
+                     f"the recording; {plain(ctl.get('max_rejected_edges'))} in a row trip the run "
+                     "(control.max_rejected_edges)"))
+    events = [(t, text) for t, text in run.data.events if _TACH_EVENT.search(text)]
+    rows.append(("tach events (trips, tach loss)",
+                 "; ".join(f"{t:.2f} s: {text}" for t, text in events) if events else "none",
+                 "recording: /rig/events"))
+    return rows
+
+
+# ------------------------------------------------------------------ twin
+TWIN_FIELDS = [("twin_resets", "twin restarts (after a failure)"),
+               ("twin_last_error", "the twin's last error"),
+               ("twin_skipped_posts", "rig samples the twin skipped (it was busy)"),
+               ("twin_lag_events", "times the twin fell behind its lag limit"),
+               ("twin_busy_s", "time the twin spent stepping (s)")]
+LAG_FIELDS = [("max_s", "lag, largest (s)"), ("p99_s", "lag, 99th percentile (s)"), ("limit_s", "lag limit (s)"),
+              ("over_count", "episodes over the limit"), ("over_s", "time over the limit (s)"),
+              ("samples", "lag samples")]
+
+
+def twin_health(meta: dict) -> tuple[str | None, list[tuple[str, str]]]:
+    """(a note when there is no twin, rows) of the twin's lag and restarts."""
+    if not meta.get("twin") and not any(k in meta for k, _ in TWIN_FIELDS):
+        return "no twin in this run (--twin-preset none)", []
+    lag = meta.get("twin_lag") if isinstance(meta.get("twin_lag"), dict) else None
+    rows = [(what, plain(lag.get(k)) if lag is not None and k in lag else NOT_RECORDED) for k, what in LAG_FIELDS]
+    rows += [(what, plain(meta[k]) if k in meta else NOT_RECORDED) for k, what in TWIN_FIELDS]
+    return None, rows
+
+
+# ------------------------------------------------------------------ several runs
+COMPARED = ["kind", "setpoint_rad_s", "mean_rad_s", "rms_error_rad_s", "settle_s"]
+
+
+def _same_segment(a: dict | None, b: dict | None) -> bool:
+    if a is None or b is None or a.get("kind") != b.get("kind"):
+        return False
+    sa, sb = a.get("setpoint_rad_s"), b.get("setpoint_rad_s")
+    if sa is None or sb is None:
+        return sa is sb
+    return math.isclose(sa, sb, rel_tol=1e-6, abs_tol=1e-9)
+
+
+def comparison(per_run: list[list[dict]]) -> dict:
+    """Segments side by side by index: rows [(index, [segment or None per run], matches)],
+    whether the schedules match, and a sentence saying how they were compared."""
+    n = max((len(s) for s in per_run), default=0)
+    rows = []
+    for i in range(n):
+        cells = [s[i] if i < len(s) else None for s in per_run]
+        rows.append((i, cells, all(_same_segment(cells[0], c) for c in cells[1:])))
+    same = all(ok for _, _, ok in rows) and len({len(s) for s in per_run}) == 1
+    if same:
+        note = f"The runs ran the same {n} segments: each row compares one segment across the runs."
+    else:
+        counts = ", ".join(str(len(s)) for s in per_run)
+        off = [str(i + 1) for i, _, ok in rows if not ok]
+        note = (f"The runs' schedules differ ({counts} segments; rows {', '.join(off)} do not match in kind or "
+                "setpoint): rows compare segments by index, the ones that do not match are marked.")
+    return {"rows": rows, "same_schedule": same, "note": note}
+
+
+def differences(metas: list[dict]) -> list[tuple[str, list[str]]]:
+    """The settings that differ between runs: (dotted key, value per run)."""
+    keys = ("target", "software_version", "firmware_version", "config", "motor_model", "twin")
+    flat = [flatten({k: m.get(k) for k in keys}) for m in metas]
+    names = []
+    for f in flat:
+        names += [k for k in f if k not in names]
+    return [(k, [plain(f.get(k)) for f in flat]) for k in names if len({plain(f.get(k)) for f in flat}) > 1]
