@@ -10,7 +10,7 @@ from rigd.config import ConfigError
 from rigd.twin.errors import SolverFailed, TwinUnstable
 
 # optional dependencies (pyproject extras) and the extra that brings each
-EXTRAS = {"dask": "dask", "distributed": "dask", "matplotlib": "plots"}
+EXTRAS = {"dask": "dask", "distributed": "dask"}
 
 
 def build_parser() -> argparse.ArgumentParser:

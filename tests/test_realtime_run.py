@@ -248,16 +248,18 @@ def test_estop_is_confirmed_under_a_lossy_link(tmp_path, fault):
 
 # ------------------------------------------------------------------ issue 11: how runs end
 def test_unplug_mid_run_ends_aborted_link_lost_and_the_firmware_stops_the_motor(rig, tmp_path):
-    r = rig(False, ["unplug=5:2"])
+    # device time 9 s: a loaded machine once took over 7 s to start `rigd run` (imports), and
+    # an unplug at 5 s was over before the run had connected
+    r = rig(False, ["unplug=9:2"])
     p = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20), record=True)
     no_traceback(p)
     assert p.returncode == 3 and "link lost" in p.stderr, p.stderr
     run = json.loads(next((tmp_path / "runs").glob("*/run.json")).read_text())
     assert run["status"] == "aborted" and "link lost" in run["ended"]
-    # the port vanished at device time 5 s: the MCU's watchdog (250 ms) and ramp stop the motor
-    stopped = next(t for _, t, _, d in r.samples if t > 5.0 and d == 0)
-    print(f"unplug: duty 0 after {1e3 * (stopped - 5.0):.0f} ms of device time")
-    assert stopped - 5.0 <= 0.350
+    # the port vanished at device time 9 s: the MCU's watchdog (250 ms) and ramp stop the motor
+    stopped = next(t for _, t, _, d in r.samples if t > 9.0 and d == 0)
+    print(f"unplug: duty 0 after {1e3 * (stopped - 9.0):.0f} ms of device time")
+    assert stopped - 9.0 <= 0.350
 
 
 def test_sigstop_of_rigd_for_300_ms_is_a_failsafe_trip_not_an_mcu_reset(rig, tmp_path):
