@@ -396,7 +396,7 @@ class ControlLoop:
             if self.armed and self.session.due():
                 self.tick(self.setpoint)   # marks take no time, but the watchdog wants commands
             return {"index": index, "segment": path, "kind": "mark", "text": seg.text, "t_s": round(self.est.t, 6)}
-        n0, e0 = self._n_samples, self._n_edges
+        n0, e0, rejected0 = self._n_samples, self._n_edges, self.est.rejected
         start_sp, t0 = self.setpoint, self.est.t
         _, longest = nominal_duration(seg)
         in_band_since = None
@@ -423,6 +423,7 @@ class ControlLoop:
         stats = segment_stats(index, path, seg, _tail(self.samples, self._n_samples - n0),
                               _tail(self.edges, self._n_edges - e0), start_sp,
                               self.s.settle_band, t0, self.est.t)
+        stats["rejected_edges"] = self.est.rejected - rejected0     # tach periods the outlier gate refused
         if isinstance(seg, Settle):
             stats["settled"] = settled
         return stats

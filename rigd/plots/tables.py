@@ -10,7 +10,7 @@ from pathlib import Path
 from rigd.plots.curves import hold_point
 from rigd.plots.run_data import RunData
 
-STAT_COLUMNS = ("kind", "setpoint_rad_s", "duration_s", "samples", "edges", "mean_rad_s", "rms_error_rad_s",
+STAT_COLUMNS = ("kind", "setpoint_rad_s", "duration_s", "samples", "edges", "rejected_edges", "mean_rad_s", "rms_error_rad_s",
                 "settle_s", "overshoot_frac", "true_mean_rad_s", "true_rms_error_rad_s", "true_settle_s",
                 "true_overshoot_frac")
 SHAPE_COLUMNS = ("twin_tip_radius_m", "twin_verticality_m", "measured_tip_radius_m", "measured_verticality_m")

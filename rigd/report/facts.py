@@ -268,7 +268,7 @@ def tach_quality(run: Run, telemetry: dict | None) -> list[tuple[str, str, str]]
     gate = f"outlier gate: a period over {fmt(ctl.get('outlier_frac'), 'g', 100, ' %')} from the model's prediction"
     if "rejected_edges" in m:
         rows.append((f"periods rejected by the estimator ({gate})", plain(m["rejected_edges"]),
-                     "run.json: rejected_edges"))
+                     "run.json: rejected_edges (the segments' sum; each segment's in segments[].rejected_edges)"))
     else:
         rows.append((f"periods rejected by the estimator ({gate})", NOT_RECORDED,
                      "the estimator counts them during the run, but rigd writes no count to run.json or "

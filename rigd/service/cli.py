@@ -321,6 +321,7 @@ def cmd_run(args) -> int:
             recorded.link_stats(loop.time_s, session.link.summary())
             recorded.close(outcome.ended, firmware_version=session.link.firmware_version,
                            segments=outcome.segments, exit_code=outcome.code,
+                           rejected_edges=sum(s.get("rejected_edges") or 0 for s in outcome.segments),
                            **({"held": outcome.held} if outcome.held else {}))
             if outcome.status == "interrupted":
                 recorded.folder.update(status="interrupted")
