@@ -135,7 +135,8 @@ def test_the_report_says_what_ran_and_how_it_ended(made):
     assert float(link["frames"].split()[0]) > 2000 and link["seq_gaps"].startswith("0 ")
     tach = {r["cells"][0]["text"]: r["cells"][1]["text"] for r in page.tables["tach-1"]["rows"][1:]}
     assert tach["tach edges used, all segments"] == str(sum(s["edges"] for s in meta["segments"]))
-    assert any(v == "not recorded" for v in tach.values())      # the estimator's rejections: not written
+    rejected = next(v for k, v in tach.items() if k.startswith("periods rejected by the estimator"))
+    assert rejected == str(meta["rejected_edges"])
 
 
 def test_one_segment_row_per_segment_with_run_json_figures(made):
