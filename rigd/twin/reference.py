@@ -13,7 +13,7 @@ _TABLE_A1_IN = [(0.0, 9.00, 9.00), (0.968, 10.04, 9.60), (1.936, 13.13, 11.83), 
                 (12.777, 2.83, 3.02)]
 TABLE_A1 = [{"omega_rad_s": w, "published_tip_radius_m": p * INCH,
              "adams_tip_radius_m": None if a is None else a * INCH} for w, p, a in _TABLE_A1_IN]
-REFERENCES = {"russell-anderson-1977": TABLE_A1}
+REFERENCES = {"russell-anderson-1977": TABLE_A1, "russell-anderson-1977-physical": TABLE_A1}
 
 
 def preset_of(cfg: TwinConfig | dict | None) -> str | None:
