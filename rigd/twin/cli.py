@@ -86,6 +86,22 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_branch)
 
+    p = tsub.add_parser("converge", help="discretisation error of steady results: N, 2N, 4N links, "
+                                         "observed order, Richardson extrapolation")
+    _add_config_args(p)
+    p.add_argument("--omega", type=_floats, required=True, metavar="W1,W2,...", help="rad/s")
+    p.add_argument("--links", type=int, help="N (default: the configuration's)")
+    p.add_argument("--branch", choices=["first", "narrow"], default="first",
+                   help="first: where sweeping up from rest first meets the speed; narrow: the smallest "
+                        "tip radius there (past the jump)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_converge)
+
+    p = tsub.add_parser("experiment", help="Table A.1: the published experiment, ADAMS and the benchmark "
+                                           "presets, with errors (markdown)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_experiment)
+
     p = tsub.add_parser("sweep", help="the steady branch for each value of a config key")
     _add_config_args(p)
     p.add_argument("--param", required=True, metavar="KEY=V1,V2,...", help="e.g. tow_radius=0.18,0.23,0.28")
@@ -164,6 +180,38 @@ def cmd_branch(args) -> int:
     if points[-1].omega_rad_s < args.omega[1] - 1e-6:
         print(f"rigd: the trace stopped at {points[-1].omega_rad_s:.3f} rad/s, short of {args.omega[1]:g}: "
               f"{len(points)} points is its limit (a larger --ds goes further)", file=sys.stderr)
+    return 0
+
+
+def cmd_converge(args) -> int:
+    from rigd.twin.convergence import converge
+    bad = [w for w in args.omega if not (math.isfinite(w) and 0 < w <= MAX_OMEGA)]
+    if bad:
+        raise ConfigError(f"--omega {bad[0]:g}: speeds are above 0, at most {MAX_OMEGA:g} rad/s")
+    if args.links is not None and not 1 <= args.links <= 50:
+        raise ConfigError(f"--links {args.links}: 1 to 50 (4N links are solved too)")
+    cfg = _load(args)
+    results = converge(cfg, args.omega, args.links, args.branch)
+    if args.json:
+        print(json.dumps([asdict(c) for c in results], indent=2))
+        return 0
+    n = results[0].links
+    print(f"{'omega rad/s':>12} " + " ".join(f"{f'Rd@{k} m':>11}" for k in n)
+          + f" {'order':>6} {'Rd@inf m':>11} {f'error@{n[0]}':>11}")
+    for c in results:
+        order = f"{c.order:6.2f}" if c.order is not None else f"{'-':>6}"
+        print(f"{c.omega_rad_s:12.4f} " + " ".join(f"{r:11.6f}" for r in c.tip_radius_m)
+              + f" {order} {c.tip_radius_extrapolated_m:11.6f} {c.tip_radius_error_m:+11.2e}")
+    return 0
+
+
+def cmd_experiment(args) -> int:
+    from rigd.twin.experiment import experiment_table, markdown
+    rows = experiment_table()
+    if args.json:
+        print(json.dumps([asdict(r) for r in rows], indent=2))
+    else:
+        print(markdown(rows))
     return 0
 
 
