@@ -28,6 +28,14 @@ duration_s = 3
 kind = "hold"
 speed_rad_s = 8.7
 duration_s = 10
+[[segment]]
+kind = "ramp"
+to_rad_s = 12
+duration_s = 2
+[[segment]]
+kind = "hold"
+speed_rad_s = 12
+duration_s = 6
 """
 
 
@@ -61,10 +69,17 @@ def test_the_superposition_past_the_jump_has_the_node_and_before_it_none(run_dir
     # each over its hold's settled half: 5 s of shapes, logged at up to 25 Hz (110 here)
     assert before["shapes"] >= 100 and after["shapes"] >= 100
     assert before["node"] is None
-    node = after["node"]
-    # the narrow branch's node: within 2.5 cm of the axis (the tow radius is 22.9 cm), part
-    # way down the 0.654 m line (measured: 2.07 cm, 0.494 m)
-    assert node is not None and node["radius_m"] < 0.025 and 0.35 < node["arc_m"] < 0.6, node
+    from rigd.plots.run_data import RunData
+    t, r = RunData.load(run_dir).series("/twin/node_radius_m")
+    for d in (after, picture(run_dir, "superposition", tmp_path, "--speed", "12")):
+        node = d["node"]
+        assert node is not None, d
+        twin = r[(t >= d["from_s"]) & (t <= d["to_s"])]
+        # the envelope is the largest radius each point of the line reaches over the window,
+        # so its waist is at least the twin's node radius and, for a steady whirl, near it
+        # (measured: 5.38 mm against the twin's 5.33 mm at 8.7 rad/s; 1.4 mm against 0.07 at 12)
+        assert twin.max() - 1e-6 <= node["radius_m"] <= twin.max() + 0.0015, (node, twin.max())
+        assert 0.45 < node["arc_m"] < 0.6, node                     # along the 0.654 m line
     # a window by time gives the same picture as the hold's settled half
     again = picture(run_dir, "superposition", tmp_path, "--from-s", str(after["from_s"]), "--to-s", str(after["to_s"]))
     assert again["shapes"] == after["shapes"] and again["node"] == pytest.approx(after["node"])
@@ -73,8 +88,9 @@ def test_the_superposition_past_the_jump_has_the_node_and_before_it_none(run_dir
 def test_the_tip_path_radius_is_the_twins_tip_radius(run_dir, tmp_path):
     for speed, expect in (("5", 0.505), ("8.7", 0.1125)):
         d = picture(run_dir, "tip-path", tmp_path, "--speed", speed)
-        # shapes at 25 Hz against the scalar at every twin sample: measured within 2.3e-6 m
-        assert d["path_radius_m"] == pytest.approx(d["twin_tip_radius_m"], abs=2e-5)
+        # shapes at 25 Hz against the scalar at every twin sample: 2.3e-6 m apart on a settled
+        # hold, 5.8e-6 m on this 10 s one past the jump (the line still drifts as it settles)
+        assert d["path_radius_m"] == pytest.approx(d["twin_tip_radius_m"], abs=1.2e-5)
         assert d["path_radius_m"] == pytest.approx(expect, rel=0.01)       # the branch it is on
         # a near-steady circle: the narrow branch still settles 8 s after the jump (1.06 cm)
         assert d["path_radius_spread_m"] < 0.015
@@ -88,7 +104,7 @@ def test_every_hold_segment_is_on_the_curves_over_the_branch_and_table_a1(run_di
     assert [h["segment"] for h in d["holds"]] == [s["segment"] for s in holds]
     for point, seg in zip(d["holds"], holds):
         assert point["speed_rad_s"] == pytest.approx(seg["setpoint_rad_s"], abs=0.01)
-    wide, narrow = d["holds"]
+    wide, narrow, fast = d["holds"]
     assert wide["twin_tip_radius_m"] > 0.45 > 0.15 > narrow["twin_tip_radius_m"]
     # the benchmark twin's branch folds twice around the jump (5.8 .. 7.2 rad/s)
     assert len(d["folds"]) == 2 and all(5.8 < f["omega_rad_s"] < 7.3 for f in d["folds"])
@@ -108,7 +124,7 @@ def test_the_live_curves_view_has_the_same_hold_points(run_dir):
     points = hold_points(RunData.load(run_dir))
     for q in ("tip_radius_m", "verticality_m"):
         live = np.asarray(last[f"/curves/{q}"])              # x: 10 per rad/s, y: -cm
-        assert len(live) == len(points) == 2
+        assert len(live) == len(points) == 3
         assert live[:, 0] / 10 == pytest.approx([p["speed_rad_s"] for p in points], abs=0.01)
         assert -live[:, 1] / 100 == pytest.approx([p[f"twin_{q}"] for p in points], abs=2e-4)
 
@@ -118,7 +134,7 @@ def test_export_segments_has_one_row_per_segment_with_run_json_figures(run_dir):
     text = rigd("export", str(run_dir), "--segments", "-").stdout
     rows = list(csv.DictReader(text.splitlines()))
     meta = json.loads((run_dir / "run.json").read_text())
-    assert [r["kind"] for r in rows] == [s["kind"] for s in meta["segments"]] == ["ramp", "hold", "ramp", "hold"]
+    assert [r["kind"] for r in rows] == [s["kind"] for s in meta["segments"]] == ["ramp", "hold"] * 3
     for r, s in zip(rows, meta["segments"]):
         if s["rms_error_rad_s"] is not None:
             assert float(r["rms_error_rad_s"]) == pytest.approx(s["rms_error_rad_s"], rel=1e-8)
@@ -135,10 +151,12 @@ def test_twin_run_draws_the_superposition_of_its_last_seconds(tmp_path):
 
 @pytest.mark.parametrize("args, says", [
     (["superposition", "{nowhere}"], "not a run folder"),
-    (["superposition", "{run}", "--speed", "7"], "no hold segment at 7 rad/s (holds at: 5, 8.7 rad/s)"),
+    (["superposition", "{run}", "--speed", "7"], "no hold segment at 7 rad/s (holds at: 5, 8.7, 12 rad/s)"),
+    (["superposition", "{run}", "--segment", "3"], "--segment 3: no hold segment by that path (holds: 2, 4, 6)"),
+    (["superposition", "{run}", "--speed", "nan"], "--speed nan: not a number"),
     (["superposition", "{run}", "--from-s", "40", "--to-s", "50"], "no tether shapes in 40 s to 50 s"),
     (["tip-path", "{run}", "--from-s", "5", "--to-s", "2"], "the window needs from < to"),
-    (["superposition", "{run}", "--speed", "5", "--from-s", "1"], "either --speed or --from-s/--to-s"),
+    (["superposition", "{run}", "--speed", "5", "--from-s", "1"], "either --speed/--segment or --from-s/--to-s"),
 ])
 def test_bad_windows_get_one_line_and_exit_2(run_dir, tmp_path, args, says):
     args = [a.format(run=run_dir, nowhere=tmp_path / "nowhere") for a in args]

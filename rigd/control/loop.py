@@ -27,6 +27,7 @@ from rigd.link import rigd_mavlink as mav
 from rigd.link.link import LinkError
 from rigd.schedule.model import Mark, Settle
 from rigd.schedule.profile import nominal_duration, setpoint
+from rigd.schedule.events import done_text
 
 _LINK = LinkConfig.model_fields
 PARAM_NAMES = {mav.RIG_PARAM_MARKERS_PER_REV: "MARKERS_PER_REV", mav.RIG_PARAM_OVERSPEED_US: "OVERSPEED_US",
@@ -424,6 +425,7 @@ class ControlLoop:
                               _tail(self.edges, self._n_edges - e0), start_sp,
                               self.s.settle_band, t0, self.est.t)
         stats["rejected_edges"] = self.est.rejected - rejected0     # tach periods the outlier gate refused
+        self.event(done_text(path, stats["setpoint_rad_s"]))        # where its window ends, for the pictures
         if isinstance(seg, Settle):
             stats["settled"] = settled
         return stats

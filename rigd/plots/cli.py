@@ -25,6 +25,8 @@ def add_parser(sub) -> None:
         p.add_argument("--speed", type=float, metavar="W",
                        help="the window: the hold segment at W rad/s (its settled last half)")
         p.add_argument("--rpm", action="store_true", help="--speed is in revolutions per minute")
+        p.add_argument("--segment", metavar="PATH", help="the window: that hold segment (its settled last half), "
+                                                         "e.g. where several holds share a speed")
         p.add_argument("-o", "--output", help="PNG to write (default: RUN_DIR/<picture>.png)")
         p.add_argument("--json", action="store_true")
         p.set_defaults(func=cmd_shape_picture, picture=name)
@@ -46,18 +48,21 @@ def _load(run_dir: str):
 
 
 def _window(run, args) -> tuple[float, float, str]:
-    from rigd.plots.curves import SETTLED_FRACTION
     from rigd.plots.run_data import RunDataError
-    if args.speed is not None:
+    from rigd.plots.curves import settled
+    if args.speed is not None or args.segment is not None:
         if args.from_s is not None or args.to_s is not None:
-            raise ConfigError("--speed: give either --speed or --from-s/--to-s, not both")
-        w_rad_s = args.speed * RPM if args.rpm else args.speed
+            raise ConfigError(f"{'--speed' if args.speed is not None else '--segment'}: give either "
+                              "--speed/--segment or --from-s/--to-s, not both")
+        if args.speed is not None and not math.isfinite(args.speed):
+            raise ConfigError(f"--speed {args.speed}: not a number")
+        w_rad_s = (args.speed * RPM if args.rpm else args.speed) if args.speed is not None else 0.0
         try:
-            hold = run.hold_at(w_rad_s)
+            hold = run.hold_at(w_rad_s, args.segment)
         except RunDataError as exc:
             raise ConfigError(str(exc)) from None
-        t0 = hold.t1 - SETTLED_FRACTION * (hold.t1 - hold.t0)
-        return t0, hold.t1, f"{hold.label}, settled half"
+        t0, t1 = settled(hold)
+        return t0, t1, f"{hold.label}, settled half"
     if args.rpm:
         raise ConfigError("--rpm: only with --speed")
     t0 = 0.0 if args.from_s is None else args.from_s
@@ -122,7 +127,7 @@ def cmd_curves(args) -> int:
             cfg = TwinConfig.model_validate(twin_meta)
         except ValueError as exc:
             raise ConfigError(f"{run.path / 'run.json'}: field twin: not a twin configuration ({exc})") from None
-        reference = reference_points(cfg)
+        reference = reference_points(cfg, run.meta.get("twin_preset"))
         if not args.no_branch:
             top = max([p["speed_rad_s"] or 0.0 for p in points] + [r["omega_rad_s"] for r in reference] + [1.0])
             branch = twin_branch(cfg, 1.1 * top)

@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from rigd.plots.run_data import RunData, Window
-
-SETTLED_FRACTION = 0.5
+from rigd.schedule.events import SETTLED_FRACTION
 
 
 def _mean(series, t0: float, t1: float) -> float | None:
@@ -21,8 +20,13 @@ def _mean(series, t0: float, t1: float) -> float | None:
     return float(v[keep].mean()) if keep.any() else None
 
 
+def settled(w: Window) -> tuple[float, float]:
+    """A hold's settled part: its last SETTLED_FRACTION."""
+    return w.t1 - SETTLED_FRACTION * (w.t1 - w.t0), w.t1
+
+
 def hold_point(run: RunData, w: Window) -> dict:
-    t0 = w.t1 - SETTLED_FRACTION * (w.t1 - w.t0)
+    t0, _ = settled(w)
     speed = _mean(run.series("/rig/speed_rad_s"), t0, w.t1)
     true = _mean(run.series("/rig/true_speed_rad_s"), t0, w.t1)
     out = {"segment": w.segment, "setpoint_rad_s": w.setpoint_rad_s, "from_s": round(t0, 6), "to_s": round(w.t1, 6),

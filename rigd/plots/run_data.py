@@ -2,22 +2,24 @@
 events, the tether shapes (the twin's `/twin/tether`, and a measured one at `/rig/shape/tether`
 where a run records one), and the schedule's segments as windows on the recording's clock.
 
-A segment's window starts at its event ("segment PATH (KIND)", logged as it starts) and lasts
-its recorded duration (run.json); where run.json has none (a daemon's folder, a run that was
-cut), it ends where the next segment starts or the data ends."""
+A segment's window starts at its event ("segment PATH (KIND)", logged as it starts) and ends
+at its "segment PATH done at W rad/s" event (rigd.schedule.events); a recording without that
+event (older rigd, a segment cut by a stop or an abort) ends it after its duration in
+run.json, else where the next segment starts or the data ends. The setpoint is the done
+event's, else run.json's, else the recorded setpoint at the window's end."""
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from rigd.record.blueprint import MEASURED_SHAPE    # the contract for a measured line (cameras)
+from rigd.schedule.events import SEGMENT_DONE, SEGMENT_START
+
 TWIN_SHAPE = "/twin/tether"
-MEASURED_SHAPE = "/rig/shape/tether"          # the contract for a measured line (cameras)
-_SEGMENT_EVENT = re.compile(r"^segment (\S+) \((\w+)\)$")
 
 
 class RunDataError(ValueError):
@@ -87,35 +89,62 @@ class RunData:
     @cached_property
     def windows(self) -> list[Window]:
         stats = [s for s in self.meta.get("segments") or [] if isinstance(s, dict) and "kind" in s]
-        starts = [(t, m.group(1), m.group(2)) for t, text in self.events
-                  if (m := _SEGMENT_EVENT.match(text))]
-        end_of_data = self.end_s
-        out = []
-        used = 0
+        starts, dones = [], []
+        for t, text in self.events:
+            if m := SEGMENT_START.match(text):
+                starts.append((t, m.group(1), m.group(2)))
+            elif m := SEGMENT_DONE.match(text):
+                dones.append((t, m.group(1), float(m.group(2))))
+        out, used = [], 0
         for k, (t0, path, kind) in enumerate(starts):
             st = {}
             for j in range(used, len(stats)):       # run.json's figures, matched in order
                 if str(stats[j].get("segment")) == path and stats[j].get("kind") == kind:
                     st, used = stats[j], j + 1
                     break
-            nxt = starts[k + 1][0] if k + 1 < len(starts) else end_of_data
-            t1 = t0 + float(st["duration_s"]) if st.get("duration_s") is not None else nxt
-            out.append(Window(k, path, kind, t0, t1, st.get("setpoint_rad_s"), st))
+            nxt = starts[k + 1][0] if k + 1 < len(starts) else self.end_s
+            done = next(((t, sp) for t, p, sp in dones if p == path and t0 <= t <= nxt + 1e-9), None)
+            if done is not None:
+                t1, sp = done
+            else:
+                t1 = t0 + float(st["duration_s"]) if st.get("duration_s") is not None else nxt
+                sp = st.get("setpoint_rad_s")
+            if sp is None:
+                sp = self._setpoint_at(t1)
+            out.append(Window(k, path, kind, t0, t1, sp, st))
         return out
+
+    def _setpoint_at(self, t: float) -> float | None:
+        sp = self.series("/rig/setpoint_rad_s")
+        if sp is None or not len(sp[0]):
+            return None
+        i = max(int(np.searchsorted(sp[0], t, side="right")) - 1, 0)
+        return float(sp[1][i])
 
     def holds(self) -> list[Window]:
         return [w for w in self.windows if w.kind == "hold"]
 
-    def hold_at(self, speed_rad_s: float) -> Window:
-        """The hold segment at a speed (the nearest setpoint within 2 %, or 0.05 rad/s)."""
+    def hold_at(self, speed_rad_s: float, segment: str | None = None) -> Window:
+        """The hold segment at a speed (the nearest setpoint within 2 %, or 0.05 rad/s), or
+        the one named by `segment` (its path); several holds at that speed must be named."""
         holds = [w for w in self.holds() if w.setpoint_rad_s is not None]
+        if segment is not None:
+            named = [w for w in self.holds() if w.segment == segment]
+            if not named:
+                have = ", ".join(w.segment for w in self.holds()) or "none"
+                raise RunDataError(f"{self.path}: --segment {segment}: no hold segment by that path (holds: {have})")
+            return named[0]
         if not holds:
             raise RunDataError(f"{self.path}: the run has no hold segments")
-        best = min(holds, key=lambda w: abs(w.setpoint_rad_s - speed_rad_s))
-        if abs(best.setpoint_rad_s - speed_rad_s) > max(0.02 * abs(speed_rad_s), 0.05):
+        near = [w for w in holds if abs(w.setpoint_rad_s - speed_rad_s) <= max(0.02 * abs(speed_rad_s), 0.05)]
+        if not near:
             have = ", ".join(f"{w.setpoint_rad_s:g}" for w in holds)
             raise RunDataError(f"{self.path}: no hold segment at {speed_rad_s:g} rad/s (holds at: {have} rad/s)")
-        return best
+        if len(near) > 1:
+            which = ", ".join(w.segment for w in near)
+            raise RunDataError(f"{self.path}: {len(near)} hold segments at {speed_rad_s:g} rad/s (segments {which}): "
+                               "name one with --segment PATH")
+        return near[0]
 
     @cached_property
     def end_s(self) -> float:

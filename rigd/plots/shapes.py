@@ -17,10 +17,13 @@ import numpy as np
 
 @dataclass
 class Envelope:
-    radius_m: np.ndarray          # (P-1,) per point of the line, tow point first
-    height_m: np.ndarray          # (P-1,) mean height of each point
-    arc_m: np.ndarray             # (P-1,) mean arc length from the tow point
+    radius_m: np.ndarray          # (M,) along the line, tow point first (POINTS_PER_LINK a link)
+    height_m: np.ndarray          # (M,) mean height of each point
+    arc_m: np.ndarray             # (M,) mean arc length from the tow point
     node: tuple[float, float, float] | None   # (arc length, radius, height) of the node, or None
+
+
+POINTS_PER_LINK = 20       # the envelope samples each link: its waist lies inside links, not at joints
 
 
 def in_window(times: np.ndarray, lines: np.ndarray, t0: float, t1: float):
@@ -28,22 +31,31 @@ def in_window(times: np.ndarray, lines: np.ndarray, t0: float, t1: float):
     return times[keep], lines[keep]
 
 
+def along(lines: np.ndarray, per_link: int = POINTS_PER_LINK) -> np.ndarray:
+    """Each line (N, P, 3) sampled at `per_link` points a link (straight between its points)."""
+    u = np.arange(per_link) / per_link
+    a, b = lines[:, :-1, None, :], lines[:, 1:, None, :]
+    dense = (a + (b - a) * u[None, None, :, None]).reshape(len(lines), -1, 3)
+    return np.concatenate([dense, lines[:, -1:, :]], axis=1)
+
+
 def envelope(lines: np.ndarray) -> Envelope:
     from rigd.twin.engine import Observation
     if len(lines) == 0:
         raise ValueError("no shapes in the window")
-    line = lines[:, 1:, :]                                   # from the tow point on
+    line = along(lines[:, 1:, :])                            # from the tow point on
     r = np.hypot(line[..., 0], line[..., 1])
     r_env = r.max(axis=0)
     z = line[..., 2].mean(axis=0)
     seg = np.linalg.norm(np.diff(line, axis=1), axis=2).mean(axis=0)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
-    # the outline as a line in a vertical plane: its distance from the axis is r_env
+    # the twin's own node criterion on the outline, drawn as a line in a vertical plane
     node = Observation.find_node(np.column_stack([r_env, np.zeros_like(r_env), z]))
     found = None
     if node is not None:
-        s, radius, pos = node
-        found = (float(s), float(radius), float(pos[2]))
+        _, radius, pos = node
+        k = int(np.argmin(np.hypot(r_env - radius, z - pos[2])))     # where on the line it is
+        found = (float(arc[k]), float(radius), float(pos[2]))
     return Envelope(r_env, z, arc, found)
 
 

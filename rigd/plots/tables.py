@@ -18,14 +18,27 @@ COLUMNS = ("index", "segment", "from_s", "to_s") + STAT_COLUMNS + SHAPE_COLUMNS
 
 
 def segment_rows(run: RunData) -> list[dict]:
+    """One row per segment of run.json (marks and pauses included, numbered as there, from 1),
+    each with its window where the recording has one; a folder whose run.json has no
+    per-segment figures (a daemon's) gets a row per window."""
+    stats = [s for s in run.meta.get("segments") or [] if isinstance(s, dict) and "kind" in s]
+    windows = list(run.windows)
     rows = []
-    for w in run.windows:
-        row = {"index": w.index + 1, "segment": w.segment, "from_s": round(w.t0, 6), "to_s": round(w.t1, 6)}
-        row.update({k: w.stats.get(k) for k in STAT_COLUMNS})
-        row["kind"] = w.kind
-        if w.kind == "hold":
+    for k, st in enumerate(stats or [w.stats for w in windows]):
+        w = None
+        if stats:
+            w = next((x for x in windows if x.stats is st), None)
+        else:
+            w = windows[k]
+        row = {"index": (st.get("index", k) if stats else k) + 1, "segment": st.get("segment", w.segment if w else ""),
+               "from_s": round(w.t0, 6) if w else None, "to_s": round(w.t1, 6) if w else None}
+        row.update({c: st.get(c) for c in STAT_COLUMNS})
+        row["kind"] = st.get("kind") or (w.kind if w else None)
+        if w is not None and w.setpoint_rad_s is not None and row["setpoint_rad_s"] is None:
+            row["setpoint_rad_s"] = w.setpoint_rad_s
+        if w is not None and w.kind == "hold":
             point = hold_point(run, w)
-            row.update({k: point.get(k) for k in SHAPE_COLUMNS})
+            row.update({c: point.get(c) for c in SHAPE_COLUMNS})
         rows.append(row)
     return rows
 

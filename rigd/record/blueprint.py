@@ -1,8 +1,8 @@
 """The default layout of a run in the Rerun viewer: speed against setpoint (and the plant's
 true speed in simulated runs), the speed error on a scale that shows it, duty, the event
 log; in tabs, the 3D tether with the arm and the axis over a ground grid, and the
-superposition of the last 2 s of shapes (front and bottom view, with the tip's trail and the
-node); tip radius and verticality against time and, in a tab beside them, against speed (a
+superposition of the last 2 s of shapes (front and bottom view, with the node; the tether's
+ends there are the tip's path over those 2 s); tip radius and verticality against time and, in a tab beside them, against speed (a
 point per hold); the twin's lag.
 
 A run folder's recording opens **paused** (Rerun then puts the cursor at the end of the
@@ -55,10 +55,11 @@ def eye_below(tow_radius_m: float, line_length_m: float) -> rrb.EyeControls3D:
 def superposition_views(tow_radius_m: float, line_length_m: float) -> list[rrb.Spatial3DView]:
     """Every tether shape of the last SUPERPOSITION_S seconds drawn together (the visible time
     range runs from the cursor back), the twin's and a measured one: a front view and a
-    bottom view, with the tip's trail and the node."""
+    bottom view, with the node. (Not /twin/tip: each of its values is a trail of the last
+    6 s, which would show tips from before the window.)"""
     window = rrb.VisibleTimeRange("time", start=rrb.TimeRangeBoundary.cursor_relative(seconds=-SUPERPOSITION_S),
                                   end=rrb.TimeRangeBoundary.cursor_relative())
-    contents = ["/twin/tether", "/twin/axis", "/twin/tip", "/twin/node", MEASURED_SHAPE]
+    contents = ["/twin/tether", "/twin/axis", "/twin/node", MEASURED_SHAPE]
     front = rrb.Spatial3DView(name=f"superposition, last {SUPERPOSITION_S:g} s (front)", origin="/twin",
                               contents=contents, time_ranges=[window],
                               eye_controls=rrb.EyeControls3D(

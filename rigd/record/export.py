@@ -65,7 +65,7 @@ def read_channels(rrd, shapes: tuple[str, ...] = ()) -> tuple[dict, list, dict]:
         v = np.concatenate([p[1] for p in parts])
         order = np.argsort(t, kind="stable")
         out[path] = (t[order], v[order])
-    return out, sorted(events), lines
+    return out, sorted(events, key=lambda e: e[0]), lines     # stable: same-time events keep their order
 
 
 def read_scalars(rrd) -> dict[str, tuple[np.ndarray, np.ndarray]]:

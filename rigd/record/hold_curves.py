@@ -1,18 +1,19 @@
 """Live points for the curves against speed: one per hold segment, the mean speed, twin tip
 radius and verticality over the hold's settled last half (as `rigd plot curves` takes them
 from the recording afterwards, rigd/plots/curves.py). Fed from the recording's own sample
-stream; a hold ends where the next segment starts or the run ends."""
+stream; a hold ends at its "segment PATH done" event (rigd.schedule.events), or where the
+next segment starts or the run ends if that never came (a stop, an abort)."""
 from __future__ import annotations
 
-import re
 from collections import deque
 
-_SEGMENT = re.compile(r"^segment (\S+) \((\w+)\)$")
+from rigd.schedule.events import SEGMENT_DONE, SEGMENT_START, SETTLED_FRACTION
+
 MAX_SAMPLES = 400_000          # a hold's twin samples kept (over an hour at 100 Hz); older ones go
 
 
 class HoldCurves:
-    def __init__(self, settled_fraction: float = 0.5):
+    def __init__(self, settled_fraction: float = SETTLED_FRACTION):
         self.settled_fraction = settled_fraction
         self.points: list[dict] = []
         self._hold: tuple[str, float] | None = None        # (segment path, start t)
@@ -24,7 +25,9 @@ class HoldCurves:
 
     def on_event(self, t: float, text: str) -> dict | None:
         """A segment event: ends the hold in progress (its point, or None) and starts the next."""
-        m = _SEGMENT.match(text)
+        if SEGMENT_DONE.match(text):
+            return self.end(t)
+        m = SEGMENT_START.match(text)
         if m is None:
             return None
         point = self.end(t)

@@ -112,7 +112,11 @@ def ending(run: Run) -> dict:
     m = run.data.meta
     status = str(m.get("status") or "unknown")
     ended = m.get("ended")
-    if status == "completed":
+    daemon = any(isinstance(x, dict) and "rrd" in x for x in m.get("segments") or [])
+    if daemon:
+        sentence = (f"A daemon's session ({status}): it ran its clients' jobs, whose per-segment figures went "
+                    "to the clients' replies; the segments below are read from the recording.")
+    elif status == "completed":
         sentence = "The run completed its schedule."
     elif status in UNFINISHED and run.live:
         sentence = "The run is still going on (its process holds the run's lock): this is a report of it so far."

@@ -83,8 +83,10 @@ def _segments(run: facts.Run, table_id: str) -> str:
     else:
         out.append(segments_table([], table_id))
         begun = run.data.windows
-        out.append(para("No segment statistics in run.json" + (
-            f" (the run did not finish); the recording shows these segments begun: "
+        daemon = any(isinstance(x, dict) and "rrd" in x for x in run.data.meta.get("segments") or [])
+        why = "a daemon's session: the jobs' figures went to its clients" if daemon else "the run did not finish"
+        out.append(para(f"No segment statistics in run.json ({why})" + (
+            "; the recording shows these segments: "
             + "; ".join(f"{w.label} at {w.t0:.2f} s" for w in begun) if begun else ""), "missing"))
     return "".join(out)
 

@@ -81,12 +81,12 @@ def speed_and_duty(run, out: Path) -> Picture:
 
 def _settled_half(run):
     """(t0, t1, label) of the last hold segment's settled half, or None without holds."""
-    from rigd.plots.curves import SETTLED_FRACTION
+    from rigd.plots.curves import settled
     holds = run.holds()
     if not holds:
         return None
     w = holds[-1]
-    return w.t1 - SETTLED_FRACTION * (w.t1 - w.t0), w.t1, f"{w.label}, settled half"
+    return (*settled(w), f"{w.label}, settled half")
 
 
 def _no_shapes(run, what: str) -> str:
@@ -158,7 +158,7 @@ def curves(run, out: Path, branch: bool = True) -> Picture:
             cfg = None
             notes.append(f"run.json's twin is not a twin configuration ({str(exc).splitlines()[0]}): no branch")
         if cfg is not None:
-            reference = reference_points(cfg)
+            reference = reference_points(cfg, run.meta.get("twin_preset"))
             if branch:
                 top = max([p["speed_rad_s"] or 0.0 for p in points] + [r["omega_rad_s"] for r in reference] + [1.0])
                 try:

@@ -100,7 +100,8 @@ def _open_record(args, name: str, schedule: dict, settings, twin_cfg):
     meta = {"schedule": schedule, "target": "port " + args.port if args.port else
             ("sim (firmware in simavr)" if args.fil else "sim (virtual rig)"),
             "config": _settings(args).model_dump(), "motor_model": settings.model.model_dump(),
-            "twin": twin_cfg.model_dump() if twin_cfg else None}
+            "twin": twin_cfg.model_dump() if twin_cfg else None,
+            "twin_preset": getattr(args, "twin_preset", None) if twin_cfg else None}
     folder = RunFolder(args.runs_dir or DEFAULT_ROOT, name, meta)
     twin = LockstepTwin(twin_cfg, threaded=bool(args.port)) if twin_cfg else None
     return RecordedRun(folder, twin, args.serve_port), folder.tlog

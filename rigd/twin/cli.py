@@ -370,6 +370,8 @@ def _twin_pictures(args, shapes: list, window: tuple[float, float], tip_radius_m
     import numpy as np
     from rigd.plots.figures import plot_superposition, plot_tip_path
     lines = np.asarray(shapes)
+    if len(lines) == 0:
+        raise ConfigError(f"--window-s {window[0]:g}:{window[1]:g}: no sample in it (samples come every 10 ms)")
     what = f"twin run, {window[0]:g} s to {window[1]:g} s"
     out = {"window_s": list(window), "shapes": len(lines)}
     if args.superposition:

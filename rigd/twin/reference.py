@@ -28,5 +28,7 @@ def preset_of(cfg: TwinConfig | dict | None) -> str | None:
     return None
 
 
-def reference_points(cfg) -> list[dict]:
-    return REFERENCES.get(preset_of(cfg) or "", [])
+def reference_points(cfg, preset: str | None = None) -> list[dict]:
+    """The published points for a run's twin: by the preset it names (run.json twin_preset;
+    its --set overrides change the model, not the experiment), else by its configuration."""
+    return REFERENCES.get(preset or preset_of(cfg) or "", [])
