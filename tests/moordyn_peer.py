@@ -48,6 +48,7 @@ import os
 import struct
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -70,6 +71,7 @@ class PeerResult:
     simulated_s: float
     steps: int                # MoorDyn internal steps taken
     dtM_s: float
+    step_wall_s: float        # wall time of the stepping loop (MoorDyn's steps and the driving)
     history: np.ndarray = field(repr=False, default=None)   # (t, tip radius, verticality)
 
 
@@ -264,6 +266,7 @@ def steady_whirl(b: dict, omega: float, segments: int = 20, shape: np.ndarray | 
             variation = drift = float("nan")
             n_max = int(math.ceil(t_max / dtc))
             check = max(1, per_rev // 8)
+            wall0 = time.perf_counter()
             while k < n_max:
                 th1 = theta(t + dtc)
                 x1 = np.array([rt * math.cos(th1), rt * math.sin(th1), z0])
@@ -285,6 +288,7 @@ def steady_whirl(b: dict, omega: float, segments: int = 20, shape: np.ndarray | 
                     if variation < tol:
                         converged = True
                         break
+            step_wall = time.perf_counter() - wall0
             steps = int(round(t / dtm))
         finally:
             with _quiet_fd():
@@ -294,5 +298,5 @@ def steady_whirl(b: dict, omega: float, segments: int = 20, shape: np.ndarray | 
     return PeerResult(omega_rad_s=omega, segments=segments,
                       tip_radius_m=float(np.mean(hist[w, 1])), verticality_m=float(np.mean(hist[w, 2])),
                       converged=converged, variation=float(variation), drift=float(drift),
-                      simulated_s=t, steps=steps, dtM_s=dtm,
+                      simulated_s=t, steps=steps, dtM_s=dtm, step_wall_s=step_wall,
                       history=hist if keep_history else None)
