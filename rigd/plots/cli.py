@@ -96,11 +96,7 @@ def cmd_shape_picture(args) -> int:
         line = "node: " + ("none" if env.node is None else
                            f"{env.node[1] * 100:.2f} cm from the axis, {env.node[0]:.3f} m down the line")
     else:
-        tip = run.series("/twin/tip_radius_m")
-        twin_r = None
-        if tip is not None:
-            keep = (tip[0] >= t0) & (tip[0] <= t1)
-            twin_r = float(tip[1][keep].mean()) if keep.any() else None
+        twin_r = run.mean("/twin/tip_radius_m", t0, t1)
         tp = plot_tip_path(lines, out, "tip path, " + title, twin_r)
         result.update(path_radius_m=tp.radius_m, path_radius_spread_m=tp.radius_spread_m,
                       twin_tip_radius_m=twin_r, tip_height_m=tp.height_m)

@@ -12,14 +12,6 @@ from rigd.plots.run_data import RunData, Window
 from rigd.schedule.events import SETTLED_FRACTION
 
 
-def _mean(series, t0: float, t1: float) -> float | None:
-    if series is None:
-        return None
-    t, v = series
-    keep = (t >= t0) & (t <= t1) & np.isfinite(v)
-    return float(v[keep].mean()) if keep.any() else None
-
-
 def settled(w: Window) -> tuple[float, float]:
     """A hold's settled part: its last SETTLED_FRACTION."""
     return w.t1 - SETTLED_FRACTION * (w.t1 - w.t0), w.t1
@@ -27,13 +19,13 @@ def settled(w: Window) -> tuple[float, float]:
 
 def hold_point(run: RunData, w: Window) -> dict:
     t0, _ = settled(w)
-    speed = _mean(run.series("/rig/speed_rad_s"), t0, w.t1)
-    true = _mean(run.series("/rig/true_speed_rad_s"), t0, w.t1)
+    speed = run.mean("/rig/speed_rad_s", t0, w.t1)
+    true = run.mean("/rig/true_speed_rad_s", t0, w.t1)
     out = {"segment": w.segment, "setpoint_rad_s": w.setpoint_rad_s, "from_s": round(t0, 6), "to_s": round(w.t1, 6),
            "speed_rad_s": speed, "true_speed_rad_s": true}
     for who, root in (("twin", "/twin"), ("measured", "/rig/measured")):
         for q in ("tip_radius_m", "verticality_m"):
-            out[f"{who}_{q}"] = _mean(run.series(f"{root}/{q}"), t0, w.t1)
+            out[f"{who}_{q}"] = run.mean(f"{root}/{q}", t0, w.t1)
     return out
 
 

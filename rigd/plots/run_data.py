@@ -80,6 +80,14 @@ class RunData:
     def series(self, entity: str) -> tuple[np.ndarray, np.ndarray] | None:
         return self.scalars.get(entity)
 
+    def mean(self, entity: str, t0: float, t1: float) -> float | None:
+        """The mean of a scalar channel over [t0, t1] (finite values), or None."""
+        s = self.series(entity)
+        if s is None:
+            return None
+        keep = (s[0] >= t0) & (s[0] <= t1) & np.isfinite(s[1])
+        return float(s[1][keep].mean()) if keep.any() else None
+
     def shapes(self, entity: str = TWIN_SHAPE) -> tuple[np.ndarray, np.ndarray]:
         """(t (N,), polylines (N, P, 3)) of the twin's line or the measured one
         (MEASURED_SHAPE), in time order; (0,) and (0, 0, 3) when the run has none."""

@@ -97,11 +97,10 @@ def _no_shapes(run, what: str) -> str:
     return f"not drawn: no tether shapes in {what} (the twin's cover {have[0]:.2f} s to {have[-1]:.2f} s)"
 
 
-def superposition(run, out: Path) -> Picture:
-    from rigd.plots.figures import plot_superposition
-    from rigd.plots.run_data import MEASURED_SHAPE, TWIN_SHAPE
+def _last_hold_shapes(run, title: str):
+    """(t0, t1, what, twin shapes) of the last hold's settled half, or a Picture saying why not."""
+    from rigd.plots.run_data import TWIN_SHAPE
     from rigd.plots.shapes import in_window
-    title = "superposition of the tether's shapes"
     window = _settled_half(run)
     if window is None:
         return Picture(title, None, "not drawn: the run has no hold segment")
@@ -109,6 +108,18 @@ def superposition(run, out: Path) -> Picture:
     lines = in_window(*run.shapes(TWIN_SHAPE), t0, t1)[1]
     if not len(lines):
         return Picture(title, None, _no_shapes(run, what))
+    return t0, t1, what, lines
+
+
+def superposition(run, out: Path) -> Picture:
+    from rigd.plots.figures import plot_superposition
+    from rigd.plots.run_data import MEASURED_SHAPE
+    from rigd.plots.shapes import in_window
+    title = "superposition of the tether's shapes"
+    got = _last_hold_shapes(run, title)
+    if isinstance(got, Picture):
+        return got
+    t0, t1, what, lines = got
     measured = in_window(*run.shapes(MEASURED_SHAPE), t0, t1)[1]
     env = plot_superposition(lines, out, f"superposition, {run.name}: {what}", measured if len(measured) else None)
     node = "no node" if env.node is None else \
@@ -119,20 +130,12 @@ def superposition(run, out: Path) -> Picture:
 
 def tip_path(run, out: Path) -> Picture:
     from rigd.plots.figures import plot_tip_path
-    from rigd.plots.run_data import TWIN_SHAPE
-    from rigd.plots.shapes import in_window
     title = "the tip's path"
-    window = _settled_half(run)
-    if window is None:
-        return Picture(title, None, "not drawn: the run has no hold segment")
-    t0, t1, what = window
-    lines = in_window(*run.shapes(TWIN_SHAPE), t0, t1)[1]
-    if not len(lines):
-        return Picture(title, None, _no_shapes(run, what))
-    tip, twin_r = run.series("/twin/tip_radius_m"), None
-    if tip is not None:
-        keep = (tip[0] >= t0) & (tip[0] <= t1)
-        twin_r = float(tip[1][keep].mean()) if keep.any() else None
+    got = _last_hold_shapes(run, title)
+    if isinstance(got, Picture):
+        return got
+    t0, t1, what, lines = got
+    twin_r = run.mean("/twin/tip_radius_m", t0, t1)
     tp = plot_tip_path(lines, out, f"tip path, {run.name}: {what}", twin_r)
     return Picture(title, out, f"{what} ({t0:.2f} s to {t1:.2f} s): path radius {tp.radius_m * 100:.2f} cm "
                                f"(spread {tp.radius_spread_m * 100:.2f} cm).")
