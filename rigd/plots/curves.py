@@ -6,7 +6,6 @@ A hold's point is the mean over its last half (the first half is left to the lin
 settle: the thesis waited 25 s at each speed; the hold's own settle time is in its stats)."""
 from __future__ import annotations
 
-import numpy as np
 
 from rigd.plots.run_data import RunData, Window
 from rigd.schedule.events import SETTLED_FRACTION
