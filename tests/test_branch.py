@@ -68,7 +68,7 @@ def test_branch_cli_contract():
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert set(out["points"][0]) == {"omega_rad_s", "tip_radius_m", "verticality_m", "stable"}
-    assert [set(f) for f in out["folds"]] == [{"omega_rad_s", "tip_radius_m"}] * 2
+    assert [set(f) for f in out["folds"]] == [{"omega_rad_s", "tip_radius_m", "verticality_m"}] * 2
 
 
 def test_fit_recovers_the_drag_coefficient_it_was_made_with(tmp_path):
