@@ -176,3 +176,68 @@ def test_the_run_blueprint_has_superposition_views_on_the_last_two_seconds(tmp_p
               if "VisibleTimeRanges:ranges" in c.to_record_batch().schema.names]
     assert len(ranges) == 2 and all(r == [{"timeline": "time", "range": {"start": -2_000_000_000, "end": 0}}]
                                     for r in ranges)
+
+
+def in_process(capsys, *args) -> tuple[int, str]:
+    from rigd.cli import main
+    code = main(list(args))
+    return code, capsys.readouterr().err
+
+
+def test_the_run_folders_own_files_and_bad_outputs_are_refused_and_nothing_is_written(run_dir, tmp_path, capsys):
+    before = {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()}
+    cases = [
+        (["plot", "superposition", str(run_dir), "--speed", "5", "-o", str(run_dir / "run.json")], "must end in .png"),
+        (["plot", "tip-path", str(run_dir), "--speed", "5", "-o", str(tmp_path / "x.txt")], "must end in .png"),
+        (["plot", "tip-path", str(run_dir), "--speed", "5", "-o", str(tmp_path)], "is a folder"),
+        (["plot", "curves", str(run_dir), "-o", str(tmp_path / "no" / "c.png")], "does not exist"),
+        (["report", str(run_dir), "-o", str(run_dir / "run.json")], "must end in .html"),
+        (["export", str(run_dir), "--segments", str(run_dir / "run.json")], "the run folder's own run.json"),
+        (["export", str(run_dir), "--csv", str(run_dir / "link.tlog")], "the run folder's own link.tlog"),
+        (["export", str(run_dir), "--csv", "-", "--segments", "-"], "the same as --csv"),
+        (["plot", "superposition", str(run_dir), "--speed", "5", "--segment", "2"], "either --speed or --segment"),
+    ]
+    for args, says in cases:
+        code, err = in_process(capsys, *args)
+        assert code == 2 and says in err and len(err.strip().splitlines()) == 1, (args, err)
+    assert {p.name: p.stat().st_mtime_ns for p in run_dir.iterdir()} == before
+    assert not list(tmp_path.iterdir())
+
+
+def test_twin_run_refuses_a_bad_speed_or_picture_before_any_work(tmp_path, capsys):
+    csv_path = tmp_path / "x.csv"
+    for args, says in ((["--omega", "nan"], "--omega nan"), (["--omega", "inf"], "--omega inf"),
+                       (["--omega", "5", "--tip-path", str(tmp_path / "t.txt")], "--tip-path"),
+                       (["--omega", "5", "--window-s", "0:1"], "--window-s: only with")):
+        code, err = in_process(capsys, "twin", "run", "--preset", "russell-anderson-1977", "--duration", "1",
+                               "--csv", str(csv_path), *args)
+        assert code == 2 and says in err, (args, err)
+        assert not csv_path.exists()                          # nothing half-written
+
+
+def test_a_damaged_recording_is_one_line_naming_it(run_dir, tmp_path, capsys):
+    import shutil
+    bad = tmp_path / "bad"
+    shutil.copytree(run_dir, bad)
+    with open(bad / "run.rrd", "r+b") as fh:
+        fh.truncate(4000)
+    for args in (["plot", "curves", str(bad)], ["export", str(bad), "--segments", "-"]):
+        code, err = in_process(capsys, *args)
+        assert code == 2 and "run.rrd" in err and "cannot be read" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_hold_cut_short_is_labelled_so_and_left_off_the_curves(run_dir):
+    from rigd.plots.curves import hold_points
+    from rigd.plots.run_data import RunData
+    from rigd.schedule.events import SEGMENT_DONE
+    run = RunData.load(run_dir)
+    scalars, events, shapes = run._channels
+    # the last hold's end never came (the run was stopped in it): no done event, and run.json
+    # has no figures for it
+    last = max(k for k, (_, text) in enumerate(events) if SEGMENT_DONE.match(text))
+    run.__dict__["_channels"] = (scalars, events[:last] + events[last + 1:], shapes)
+    run.meta = {**run.meta, "status": "interrupted", "segments": run.meta["segments"][:-1]}
+    run.__dict__.pop("windows", None)
+    cut = run.holds()[-1]
+    assert cut.cut and "cut short at" in cut.label
+    assert [p["segment"] for p in hold_points(run)] == [w.segment for w in run.holds()[:-1]]

@@ -61,30 +61,37 @@ def _window(run, args) -> tuple[float, float, str]:
             hold = run.hold_at(w_rad_s, args.segment)
         except RunDataError as exc:
             raise ConfigError(str(exc)) from None
+        if args.speed is not None and args.segment is not None:
+            raise ConfigError("--segment: give either --speed or --segment, not both")
         t0, t1 = settled(hold)
-        return t0, t1, f"{hold.label}, settled half"
+        return t0, t1, hold.label + (": the last half of what ran, not settled" if hold.cut else ", settled half")
     if args.rpm:
         raise ConfigError("--rpm: only with --speed")
     t0 = 0.0 if args.from_s is None else args.from_s
     t1 = run.end_s if args.to_s is None else args.to_s
-    if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
+    if math.isnan(t0) or math.isnan(t1) or t1 <= t0:
         raise ConfigError(f"--from-s {t0:g} --to-s {t1:g}: the window needs from < to")
-    return t0, t1, f"{t0:g} s to {t1:g} s"
+    return max(t0, 0.0), min(t1, run.end_s), ""
 
 
 def cmd_shape_picture(args) -> int:
     from rigd.plots.figures import plot_superposition, plot_tip_path
     from rigd.plots.run_data import MEASURED_SHAPE, TWIN_SHAPE
     from rigd.plots.shapes import in_window
+    from rigd.plots.output import check_output
     run = _load(args.run_dir)
+    out = check_output(args.output or Path(args.run_dir) / f"{args.picture}.png", "-o", (".png",), [args.run_dir])
     t0, t1, what = _window(run, args)
     times, lines = in_window(*run.shapes(TWIN_SHAPE), t0, t1)
     if len(lines) == 0:
         have = run.shapes(TWIN_SHAPE)[0]
         span = f"the twin's shapes cover {have[0]:.2f} s to {have[-1]:.2f} s" if len(have) else \
             "the run has no twin shapes (recorded with --twin-preset none?)"
-        raise ConfigError(f"{args.run_dir}: no tether shapes in {what} ({span})")
-    out = Path(args.output) if args.output else Path(args.run_dir) / f"{args.picture}.png"
+        asked = what or (f"{args.from_s if args.from_s is not None else 0:g} s to "
+                         f"{args.to_s if args.to_s is not None else run.end_s:g} s")
+        raise ConfigError(f"{args.run_dir}: no tether shapes in {asked} ({span})")
+    if not what:            # a window by time: say what the data covers, not what was asked
+        what = f"{times[0]:.2f} s to {times[-1]:.2f} s"
     title = f"{run.name}: {what}"
     result = {"run": str(run.path), "picture": str(out), "from_s": round(t0, 6), "to_s": round(t1, 6),
               "shapes": int(len(lines))}
@@ -111,10 +118,14 @@ def cmd_shape_picture(args) -> int:
 def cmd_curves(args) -> int:
     from rigd.plots.curves import hold_points, plot_curves, twin_branch
     from rigd.twin.reference import reference_points
+    from rigd.plots.output import check_output
     run = _load(args.run_dir)
+    out = check_output(args.output or Path(args.run_dir) / "curves.png", "-o", (".png",), [args.run_dir])
     points = hold_points(run)
     if not points:
-        raise ConfigError(f"{args.run_dir}: the run has no hold segments to put on the curves")
+        raise ConfigError(f"{args.run_dir}: the run has no hold segment that ran to its end, for the curves")
+    if all(p["twin_tip_radius_m"] is None and p["measured_tip_radius_m"] is None for p in points):
+        raise ConfigError(f"{args.run_dir}: the run recorded no tip radius (no twin: --twin-preset none?)")
     branch, reference = None, []
     twin_meta = run.meta.get("twin")
     if twin_meta:
@@ -127,7 +138,6 @@ def cmd_curves(args) -> int:
         if not args.no_branch:
             top = max([p["speed_rad_s"] or 0.0 for p in points] + [r["omega_rad_s"] for r in reference] + [1.0])
             branch = twin_branch(cfg, 1.1 * top)
-    out = Path(args.output) if args.output else Path(args.run_dir) / "curves.png"
     plot_curves(points, out, branch, reference, title=f"{run.name}: verticality and tip radius against speed")
     if args.json:
         print(json.dumps({"run": str(run.path), "picture": str(out), "holds": points,

@@ -29,7 +29,8 @@ def hold_point(run: RunData, w: Window) -> dict:
 
 
 def hold_points(run: RunData) -> list[dict]:
-    return [hold_point(run, w) for w in run.holds()]
+    """A point per hold that ran to its end (a hold cut short never settled)."""
+    return [hold_point(run, w) for w in run.holds() if not w.cut]
 
 
 def twin_branch(cfg, omega_stop: float) -> dict:

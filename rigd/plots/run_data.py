@@ -16,14 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
+from rigd.config import ConfigError
 from rigd.record.blueprint import MEASURED_SHAPE    # the contract for a measured line (cameras)
 from rigd.schedule.events import SEGMENT_DONE, SEGMENT_START
 
 TWIN_SHAPE = "/twin/tether"
 
 
-class RunDataError(ValueError):
-    """A run folder that cannot be read: the message names the folder and why."""
+class RunDataError(ConfigError):
+    """A run folder that cannot be read: the message names the folder and why (a ConfigError:
+    the CLI says it in one line, exit 2, wherever it is raised)."""
 
 
 @dataclass(frozen=True)
@@ -35,11 +37,12 @@ class Window:
     t1: float
     setpoint_rad_s: float | None
     stats: dict                # run.json's figures for it ({} when it has none)
+    cut: bool = False          # it never ended (a stop, an abort, a kill): the data ends early
 
     @property
     def label(self) -> str:
         sp = f" {self.setpoint_rad_s:g} rad/s" if self.setpoint_rad_s is not None else ""
-        return f"segment {self.segment} ({self.kind}{sp})"
+        return f"segment {self.segment} ({self.kind}{sp}" + (f", cut short at {self.t1:.2f} s)" if self.cut else ")")
 
 
 class RunData:
@@ -59,6 +62,11 @@ class RunData:
             raise RunDataError(f"{meta_path}: unreadable ({exc})") from None
         if not isinstance(meta, dict):
             raise RunDataError(f"{meta_path}: not a JSON object")
+        for field, kind in (("config", dict), ("schedule", dict), ("twin", dict), ("motor_model", dict),
+                            ("segments", list), ("twin_lag", dict), ("status", str), ("name", str)):
+            if meta.get(field) is not None and not isinstance(meta[field], kind):
+                raise RunDataError(f"{meta_path}: field {field}: expected {'an object' if kind is dict else 'a list' if kind is list else 'a string'}, "
+                                   f"got {type(meta[field]).__name__}")
         return cls(path, meta, list(recording_files(path)))
 
     # ------------------------------------------------------------------ channels
@@ -66,7 +74,10 @@ class RunData:
     def _channels(self):
         # one pass over the recording for everything the pictures need
         from rigd.record.export import read_channels
-        scalars, events, lines = read_channels(self.rrds, (TWIN_SHAPE, MEASURED_SHAPE))
+        try:
+            scalars, events, lines = read_channels(self.rrds, (TWIN_SHAPE, MEASURED_SHAPE))
+        except RuntimeError as exc:          # rerun's reader on a damaged file
+            raise RunDataError(f"{self.path / 'run.rrd'}: cannot be read ({str(exc).splitlines()[0]})") from None
         return scalars, events, {e: _stacked(rows) for e, rows in lines.items()}
 
     @property
@@ -104,6 +115,7 @@ class RunData:
             elif m := SEGMENT_DONE.match(text):
                 dones.append((t, m.group(1), float(m.group(2))))
         out, used = [], 0
+        finished = self.meta.get("status") == "completed"
         for k, (t0, path, kind) in enumerate(starts):
             st = {}
             for j in range(used, len(stats)):       # run.json's figures, matched in order
@@ -113,13 +125,16 @@ class RunData:
             nxt = starts[k + 1][0] if k + 1 < len(starts) else self.end_s
             done = next(((t, sp) for t, p, sp in dones if p == path and t0 <= t <= nxt + 1e-9), None)
             if done is not None:
-                t1, sp = done
+                (t1, sp), cut = done, False
             else:
                 t1 = t0 + float(st["duration_s"]) if st.get("duration_s") is not None else nxt
                 sp = st.get("setpoint_rad_s")
+                # no end of its own: cut short, where the recording marks ends (newer rigd) or
+                # where it is the last of a run that did not complete
+                cut = not st and (bool(dones) or (not finished and k == len(starts) - 1))
             if sp is None:
                 sp = self._setpoint_at(t1)
-            out.append(Window(k, path, kind, t0, t1, sp, st))
+            out.append(Window(k, path, kind, t0, t1, sp, st, cut))
         return out
 
     def _setpoint_at(self, t: float) -> float | None:

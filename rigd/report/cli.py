@@ -22,22 +22,6 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_report)
 
 
-def check_writable(out: Path) -> None:
-    """A file can be made where the page goes (tried, not guessed from permissions: root
-    passes every access check)."""
-    if out.is_dir():
-        raise ConfigError(f"-o {out}: is a folder; give the HTML file's name (e.g. {out / 'report.html'})")
-    parent = out.parent
-    if not parent.is_dir():
-        why = "is not a folder" if parent.exists() else "does not exist"
-        raise ConfigError(f"-o {out}: cannot write there: {parent} {why}")
-    try:
-        with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{out.name}.", suffix=".tmp"):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"-o {out}: cannot write there ({exc.strerror or exc})") from None
-
-
 def write_whole(out: Path, text: str) -> None:
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     try:
@@ -53,8 +37,8 @@ def cmd_report(args) -> int:
     from rigd.progress import bar
     from rigd.report import facts, page
     from rigd.report.pictures import RUN_PICTURES, Picture, overlay, run_picture
-    out = Path(args.output)
-    check_writable(out)
+    from rigd.plots.output import check_output
+    out = check_output(args.output, "-o", (".html", ".htm"), args.run_dirs)
     runs = [facts.load(d) for d in args.run_dirs]
     several = len(runs) > 1
     pictures: list[dict] = []

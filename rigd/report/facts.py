@@ -106,6 +106,15 @@ def what_ran(run: Run) -> list[tuple[str, str]]:
     return rows
 
 
+def shown_status(run: Run) -> str:
+    """run.json's status as a reader should take it: a "running" run whose process is gone
+    was killed."""
+    status = str(run.data.meta.get("status") or "unknown")
+    if status == "running" and not run.live:
+        return "running in run.json, but its process is gone (killed)"
+    return status
+
+
 def ending(run: Run) -> dict:
     """status, cause, exit code and a sentence for the reader; `alarm` when it did not
     complete."""
@@ -118,6 +127,9 @@ def ending(run: Run) -> dict:
                     "to the clients' replies; the segments below are read from the recording.")
     elif status == "completed":
         sentence = "The run completed its schedule."
+    elif status == "interrupted" and "exit_code" in m:
+        # closed by rigd itself after a signal: its segments up to then are in run.json
+        sentence = f"The run was interrupted: {ended or 'cause not recorded'}; the segments up to then are below."
     elif status in UNFINISHED and run.live:
         sentence = "The run is still going on (its process holds the run's lock): this is a report of it so far."
     elif status in UNFINISHED:
@@ -280,6 +292,7 @@ def tach_quality(run: Run, telemetry: dict | None) -> list[tuple[str, str, str]]
                      "(control.max_rejected_edges)"))
     events = [(t, text) for t, text in run.data.events if _TACH_EVENT.search(text)]
     rows.append(("tach events (trips, tach loss)",
+                 "unknown: the recording could not be read" if run.recording_error else
                  "; ".join(f"{t:.2f} s: {text}" for t, text in events) if events else "none",
                  "recording: /rig/events"))
     return rows
@@ -330,6 +343,10 @@ def comparison(per_run: list[list[dict]]) -> dict:
     same = all(ok for _, _, ok in rows) and len({len(s) for s in per_run}) == 1
     if same:
         note = f"The runs ran the same {n} segments: each row compares one segment across the runs."
+    elif any(not s for s in per_run):
+        empty = ", ".join(f"run {k + 1}" for k, s in enumerate(per_run) if not s)
+        note = (f"{empty} has no segment figures in run.json (it did not finish): rows compare segments by "
+                "index where there are any.")
     else:
         counts = ", ".join(str(len(s)) for s in per_run)
         off = [str(i + 1) for i, _, ok in rows if not ok]

@@ -129,7 +129,7 @@ def comparison_section(runs: list[facts.Run], overlay: Picture) -> str:
     cmp = facts.comparison([facts.segments(r.data.meta) for r in runs])
     out = ['<section id="compare"><h2>Comparison</h2>',
            table([row([cell(h, "th", scope="col") for h in ("run", "name", "target", "status", "folder")])],
-                 [row([cell(k), cell(r.data.name), cell(r.data.target), cell(r.data.meta.get("status", "unknown")),
+                 [row([cell(k), cell(r.data.name), cell(r.data.target), cell(facts.shown_status(r)),
                        cell(str(r.data.path))]) for k, r in enumerate(runs, 1)], class_="runs"),
            figure_block(overlay, "Speed, error and duty, overlaid"), "<h3>Segments side by side</h3>",
            para(cmp["note"], "note" if cmp["same_schedule"] else "missing")]

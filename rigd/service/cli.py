@@ -139,6 +139,13 @@ def cmd_export(args) -> int:
     from rigd.record.export import export_csv
     if not args.csv and not args.segments:
         raise ConfigError("export: give --csv FILE, --segments FILE or both")
+    if args.csv and args.segments and (args.csv == args.segments or
+                                       (args.csv != "-" and Path(args.csv).resolve() == Path(args.segments).resolve())):
+        raise ConfigError(f"--segments {args.segments}: the same as --csv; give each its own file")
+    from rigd.plots.output import check_output
+    for flag, path in (("--csv", args.csv), ("--segments", args.segments)):
+        if path and path != "-":
+            check_output(path, flag, run_dirs=[args.run_dir])
     try:
         if args.csv:
             rows = export_csv(Path(args.run_dir), Path(args.csv))
@@ -150,6 +157,8 @@ def cmd_export(args) -> int:
             print(f"{rows} segments to {args.segments}", file=sys.stderr)
     except (OSError, ValueError) as exc:
         raise ConfigError(str(exc)) from None
+    except RuntimeError as exc:            # rerun's reader on a damaged file
+        raise ConfigError(f"{args.run_dir}: the recording cannot be read ({str(exc).splitlines()[0]})") from None
     return 0
 
 

@@ -390,9 +390,21 @@ def cmd_run(args) -> int:
         motion = parse_profile(args.profile) if args.profile else ConstantSpeed(args.omega, args.spinup_s)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    if args.duration <= 0:
+    if not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration {args.duration}: must be > 0")
+    if args.omega is not None and not (math.isfinite(args.omega) and abs(args.omega) <= MAX_OMEGA):
+        raise ConfigError(f"--omega {args.omega}: speeds are -{MAX_OMEGA:g} to {MAX_OMEGA:g} rad/s")
+    if not math.isfinite(args.spinup_s) or args.spinup_s < 0:
+        raise ConfigError(f"--spinup-s {args.spinup_s}: must be >= 0")
+    from rigd.plots.output import check_output
+    for flag, path, kinds in (("--superposition", args.superposition, (".png",)), ("--tip-path", args.tip_path, (".png",)),
+                              ("--csv", args.csv, ()), ("--record", args.record, (".rrd",))):
+        if path:
+            check_output(path, flag, kinds)       # before any work: nothing half-written on a bad path
+    if args.window_s and not (args.superposition or args.tip_path):
+        raise ConfigError("--window-s: only with --superposition or --tip-path")
     window = args.window_s or (max(args.duration - 2.0, 0.0), args.duration)
+    window = (window[0], min(window[1], args.duration))
     if window[0] >= args.duration:
         raise ConfigError(f"--window-s {window[0]:g}:{window[1]:g}: starts after the run ends ({args.duration:g} s)")
     pictures = bool(args.superposition or args.tip_path)
