@@ -356,7 +356,9 @@ def test_a_supply_sag_is_ridden_through_and_reported_true(rig, tmp_path):
 @pytest.mark.parametrize("fault", ["drop=0.02", "garbage=0.03"])
 def test_a_lossy_link_still_holds_the_speed(rig, tmp_path, fault):
     r = rig(False, [fault])
-    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=5), "--json")
+    # 3 % garbled bytes spoil ~47 % of the 1 Hz HEARTBEATs (21 bytes): 3 s missed all three in
+    # one suite run (~10 % odds); what is tested is the hold, so the opening may wait 10 s
+    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=5), "--json", "--set", "link.heartbeat_timeout_s=10")
     no_traceback(p)
     assert p.returncode == 0, p.stderr
     hold = json.loads(p.stdout)["segments"][1]

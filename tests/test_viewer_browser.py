@@ -52,8 +52,10 @@ def recorded_run(tmp_path, hold_s: float) -> Path:
     sched = tmp_path / "s.toml"
     sched.write_text('name = "view"\n[[segment]]\nkind = "ramp"\nto_rad_s = 12\nduration_s = 2\n'
                      f'[[segment]]\nkind = "hold"\nspeed_rad_s = 12\nduration_s = {hold_s}\n')
-    subprocess.run([sys.executable, "-m", "rigd.cli", "run", str(sched), "--sim", "--runs-dir",
-                    str(tmp_path / "runs")], check=True, capture_output=True)
+    # the 5-link benchmark twin: what is checked is the blueprint, and the 29-link line's run
+    # costs the suite ~15 s more
+    subprocess.run([sys.executable, "-m", "rigd.cli", "run", str(sched), "--sim", "--twin-preset",
+                    "russell-anderson-1977", "--runs-dir", str(tmp_path / "runs")], check=True, capture_output=True)
     return next((tmp_path / "runs").iterdir())
 
 
