@@ -12,7 +12,6 @@ the CLI's wall time at 20x (the same gaps give the same series)."""
 import math
 import subprocess
 import sys
-import threading
 import types
 
 import pytest
@@ -21,7 +20,8 @@ from rigd.client import Rig
 from rigd.control.estimator import SpeedEstimator
 from rigd.control.loop import LoopSettings
 from rigd.control.model import MotorModel
-from rigd.service.daemon import RigService, UnixControlServer
+from daemon_support import serving
+from rigd.service.daemon import RigService
 from rigd.service.runner import SimSession
 from rigd.service.serve_cli import status_lines
 from rigd.sim_command import make_device
@@ -175,11 +175,7 @@ def test_status_reports_the_twin_and_rigd_status_prints_it(tmp_path):
                   "lag_s": 0.0, "resets": 0}                 # found from its config; not yet observed
     tmp_path.chmod(0o700)
     path = tmp_path / "rigd.sock"
-    server = UnixControlServer(path, service)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    loop = threading.Thread(target=service.run, daemon=True)
-    loop.start()
-    try:
+    with serving(service, path):
         rig = Rig.connect(socket=path)
         assert rig.hold(4.0, 1.0)["ok"]
         st = rig.status()["twin"]
@@ -193,11 +189,6 @@ def test_status_reports_the_twin_and_rigd_status_prints_it(tmp_path):
         assert "verticality" in line and "lag" in line and "resets 0" in line
         rig.stop()
         rig.close()
-    finally:
-        service.shutdown()
-        loop.join(5)
-        server.shutdown()
-        server.server_close()
     named = RigService(SimSession(make_device(False)[0]), LoopSettings(model=MODEL),
                        recorded=_Recorded(types.SimpleNamespace(latest=None, lag_s=0.0, resets=2,
                                                                      load_torque=lambda: None)),

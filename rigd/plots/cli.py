@@ -116,7 +116,7 @@ def cmd_shape_picture(args) -> int:
 
 
 def cmd_curves(args) -> int:
-    from rigd.plots.curves import hold_points, plot_curves, twin_branch
+    from rigd.plots.curves import branch_for, hold_points, plot_curves
     from rigd.twin.reference import reference_points
     from rigd.plots.output import check_output
     run = _load(args.run_dir)
@@ -136,8 +136,7 @@ def cmd_curves(args) -> int:
             raise ConfigError(f"{run.path / 'run.json'}: field twin: not a twin configuration ({exc})") from None
         reference = reference_points(cfg, run.meta.get("twin_preset"))
         if not args.no_branch:
-            top = max([p["speed_rad_s"] or 0.0 for p in points] + [r["omega_rad_s"] for r in reference] + [1.0])
-            branch = twin_branch(cfg, 1.1 * top)
+            branch = branch_for(cfg, points, reference)
     plot_curves(points, out, branch, reference, title=f"{run.name}: verticality and tip radius against speed")
     if args.json:
         print(json.dumps({"run": str(run.path), "picture": str(out), "holds": points,

@@ -33,6 +33,13 @@ def hold_points(run: RunData) -> list[dict]:
     return [hold_point(run, w) for w in run.holds() if not w.cut]
 
 
+def branch_for(cfg, points: list[dict], reference: list[dict]) -> dict:
+    """The twin's branch over what the curves show: from rest to 1.1x the fastest hold or
+    reference point."""
+    top = max([p["speed_rad_s"] or 0.0 for p in points] + [r["omega_rad_s"] for r in reference] + [1.0])
+    return twin_branch(cfg, 1.1 * top)
+
+
 def twin_branch(cfg, omega_stop: float) -> dict:
     """The steady branch from rest to `omega_stop` (its points and folds), as JSON-able dicts."""
     from rigd.twin.branch import trace_branch

@@ -5,6 +5,7 @@ stream; a hold ends at its "segment PATH done" event (rigd.schedule.events), or 
 next segment starts or the run ends if that never came (a stop, an abort)."""
 from __future__ import annotations
 
+import itertools
 from collections import deque
 
 from rigd.schedule.events import SEGMENT_DONE, SEGMENT_START, SETTLED_FRACTION
@@ -41,7 +42,9 @@ class HoldCurves:
         segment, t0 = self._hold
         self._hold = None
         cut = t - self.settled_fraction * (t - t0)
-        settled = [s for s in self._samples if s[0] >= cut]
+        # on the control thread (events come from the loop): walk back only over the settled
+        # part, not the whole hold
+        settled = list(itertools.takewhile(lambda s: s[0] >= cut, reversed(self._samples)))
         self._samples.clear()
         if not settled:
             return None

@@ -142,7 +142,7 @@ def tip_path(run, out: Path) -> Picture:
 
 
 def curves(run, out: Path, branch: bool = True) -> Picture:
-    from rigd.plots.curves import hold_points, plot_curves, twin_branch
+    from rigd.plots.curves import branch_for, hold_points, plot_curves
     from rigd.twin.errors import SolverFailed, TwinUnstable
     from rigd.twin.reference import reference_points
     title = "verticality and tip radius against speed"
@@ -163,9 +163,8 @@ def curves(run, out: Path, branch: bool = True) -> Picture:
         if cfg is not None:
             reference = reference_points(cfg, run.meta.get("twin_preset"))
             if branch:
-                top = max([p["speed_rad_s"] or 0.0 for p in points] + [r["omega_rad_s"] for r in reference] + [1.0])
                 try:
-                    traced = twin_branch(cfg, 1.1 * top)
+                    traced = branch_for(cfg, points, reference)
                 except (TwinUnstable, SolverFailed) as exc:
                     notes.append(f"the twin's branch could not be traced: {exc}")
             else:

@@ -320,17 +320,12 @@ class RigService:
         """The preset given to the service, else the preset whose config the twin runs, else
         "custom" (a --twin-config file or overrides); looked up once."""
         if self.twin_preset is None:
-            self.twin_preset = "custom"
             cfg = getattr(getattr(twin, "twin", None), "cfg", None)
-            if cfg is not None:
-                try:
-                    from rigd.twin.presets import load_twin_config, preset_names
-                    for name in preset_names():
-                        if load_twin_config(name) == cfg:
-                            self.twin_preset = name
-                            break
-                except Exception:
-                    pass
+            try:
+                from rigd.twin.reference import preset_of
+                self.twin_preset = (preset_of(cfg) if cfg is not None else None) or "custom"
+            except Exception:
+                self.twin_preset = "custom"
         return self.twin_preset
 
     def shutdown(self) -> None:
