@@ -132,21 +132,33 @@ def test_unplug_mid_job_answers_link_lost_and_the_daemon_stays_up(bench):
     rig.close()
 
 
-def _tlog_last_telemetry_us(path: Path) -> int:
-    """MCU time of the last RIG_TELEMETRY the daemon received (the tlog is unbuffered)."""
-    raw, i, last = path.read_bytes(), 0, None
+def _tlog_traffic(path: Path):
+    """The tlog (unbuffered) as ([(host_s, mcu_us, duty, state)] telemetry received,
+    [(host_s, duty)] SET_DUTY commands sent)."""
+    raw, i, telemetry, commands = path.read_bytes(), 0, [], []
     m = mav.MAVLink(None)
     m.robust_parsing = True
     while i + 10 <= len(raw):
         if raw[i + 8] != 0xFD:
             break
+        host_s = int.from_bytes(raw[i:i + 8], "big") / 1e6
         n = 12 + raw[i + 9] + (13 if raw[i + 10] & 1 else 0)
         for msg in m.parse_buffer(raw[i + 8:i + 8 + n]) or []:
             if msg.get_type() == "RIG_TELEMETRY":
-                last = msg.time_us
+                telemetry.append((host_s, msg.time_us, msg.duty, msg.state))
+            elif msg.get_type() == "RIG_COMMAND" and msg.command == mav.RIG_CMD_SET_DUTY:
+                commands.append((host_s, msg.duty))
         i += 8 + n
-    assert last is not None
-    return last
+    assert telemetry and commands
+    return telemetry, commands
+
+
+def _last_drive_mcu_us(telemetry, commands) -> int:
+    """MCU time of the daemon's last SET_DUTY that drove the motor (duty > 0), as the MCU time of
+    the last telemetry the daemon had received when it sent it: the command reached the rig no
+    earlier, so a stop counted from here is, if anything, counted long."""
+    host = max(h for h, duty in commands if duty > 0)
+    return max(mcu for h, mcu, *_ in telemetry if h <= host)
 
 
 def _pty_backlog(pty: Path):
@@ -185,12 +197,18 @@ def test_kill_9_mid_job_the_firmware_stops_the_motor_and_the_next_start_recovers
     first.wait()
     time.sleep(0.6)                                # the watchdog's 250 ms and its ramp, then some
     folder = next((bench.tmp / "runs").iterdir())
-    t_dead = _tlog_last_telemetry_us(folder / "link.tlog")
-    frames = [f for f in _pty_backlog(bench.pty) if f[0] > t_dead]
-    assert frames and frames[0][1] > 0                           # it was driven when the daemon died
-    stopped = next(t for t, duty, _ in frames if duty == 0)
-    print(f"duty 0 after {(stopped - t_dead) / 1e3:.0f} ms of MCU time")
-    assert (stopped - t_dead) / 1e3 <= 350                        # the firmware's own command watchdog
+    telemetry, commands = _tlog_traffic(folder / "link.tlog")
+    # from the daemon's last driving command, not its last telemetry read: the watchdog counts
+    # from commands, and once on CI (2 cores) the failsafe had tripped before the daemon's last
+    # read telemetry (its commands had stopped >= 250 ms before its reader did)
+    t_last_cmd = _last_drive_mcu_us(telemetry, commands)
+    frames = sorted({f[1:] for f in telemetry} | set(_pty_backlog(bench.pty)))
+    stopped, _, state = next(f for f in frames if f[0] > t_last_cmd and f[1] == 0)
+    assert state == mav.RIG_STATE_FAILSAFE
+    print(f"duty 0 after {(stopped - t_last_cmd) / 1e3:.0f} ms of MCU time since the last driving command "
+          f"(the last telemetry read {(telemetry[-1][1] - t_last_cmd) / 1e3:.0f} ms after it; the longest "
+          f"gap between commands {max(b[0] - a[0] for a, b in zip(commands, commands[1:])) * 1e3:.0f} ms)")
+    assert (stopped - t_last_cmd) / 1e3 <= 350                   # the firmware's own command watchdog
     assert json.loads((folder / "run.json").read_text())["status"] == "running"
     speeds = []
     for chunk in RrdReader(str(folder / "run.rrd")).stream():   # no footer: still readable
