@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     from rigd.service import runs_cli
     from rigd.plots import cli as plots_cli
     from rigd.report import cli as report_cli
+    from rigd.camera import cli as camera_cli
     parser = argparse.ArgumentParser(prog="rigd", description="Bench-rig controller and tether twin",
                                      formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"rigd {_version()}")
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     runs_cli.add_parser(sub)
     plots_cli.add_parser(sub)
     report_cli.add_parser(sub)
+    camera_cli.add_parser(sub)
     _add_verbosity(parser, 0)
     _finish_help(parser, ["rigd"])
     return parser

@@ -42,26 +42,29 @@ def sim_motor_model():
     return MotorModel.from_plant_params(MotorParams())
 
 
-def make_device(fil: bool, faults=(), elf=None, firmware_version=None, seed: int = 1):
+def make_device(fil: bool, faults=(), elf=None, firmware_version=None, seed: int = 1,
+                tether: tuple[str, list[str]] | None = None):
     """A simulated rig with the default plant (thesis motor, spiderwire tether load), and the
     parsed faults. With an estop or reset fault the device comes wrapped so that stepping it
-    applies them (in-process lockstep); serving it on a pty does too."""
-    device, parsed = _make_device(fil, faults, elf, firmware_version, seed)
+    applies them (in-process lockstep); serving it on a pty does too. `tether` = (preset,
+    overrides): the load is that MuJoCo tether in lockstep with the arm (what a rendered
+    camera sees: `device.plant.load.twin`) instead of the steady table."""
+    device, parsed = _make_device(fil, faults, elf, firmware_version, seed, tether)
     if parsed.estop or parsed.reset:
         from sim.faults import FaultDriven
         device = FaultDriven(device, parsed)
     return device, parsed
 
 
-def _make_device(fil: bool, faults, elf, firmware_version, seed: int):
+def _make_device(fil: bool, faults, elf, firmware_version, seed: int, tether=None):
     from sim.faults import Faults
     from sim.plant import MotorPlant
-    from sim.tether_load import SteadyTetherLoad
+    from sim.tether_load import SteadyTetherLoad, TwinTetherLoad
     try:
         parsed = Faults.parse(list(faults), seed=seed)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    plant = MotorPlant(load=SteadyTetherLoad())
+    plant = MotorPlant(load=SteadyTetherLoad() if tether is None else TwinTetherLoad(*tether))
     if fil:
         from sim.fil.harness import DEFAULT_ELF, FilError, FirmwareInTheLoop
         if firmware_version:

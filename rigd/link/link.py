@@ -67,6 +67,7 @@ class RigLink:
         self.on_telemetry = on_telemetry
         self.stats = LinkStats()
         self.telemetry = None               # the latest RIG_TELEMETRY
+        self.telemetry_arrival = None       # (the latest RIG_TELEMETRY, time.monotonic() it arrived)
         self.heartbeat = None
         self.firmware_version: str | None = None
         self._mav = mav.MAVLink(None, srcSystem=HOST_SYSID, srcComponent=HOST_COMPID)
@@ -264,6 +265,9 @@ class RigLink:
 
     def _dispatch(self, m, kind: str) -> None:
         if kind == "RIG_TELEMETRY":
+            # with its arrival on the host's monotonic clock, as one pair a reader cannot see
+            # half-updated (the camera clock mapping)
+            self.telemetry_arrival = (m, time.monotonic())
             self.telemetry = m
             self.stats.telemetry_times_us.append(m.time_us)
             if self.on_telemetry:

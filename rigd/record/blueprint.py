@@ -23,6 +23,13 @@ SUPERPOSITION_S = 2.0            # the superposition views show the shapes of th
 CURVES = "/curves"               # hold points against speed (rigd.record.hold_curves)
 CURVE_X_PER_RAD_S = 10.0         # the curves view's x: 10 units per rad/s against y in cm
 MEASURED_SHAPE = "/rig/shape/tether"   # a measured line, where a run records one
+MEASURED_ROOT = "/rig/measured"        # camera-measured tip_radius_m, verticality_m (rigd.camera)
+MEASURED_TIP = "/rig/measured/tip"     # the camera-measured tip, 3D, in the twin's frame
+
+
+def camera_entity(name: str) -> str:
+    """Where a camera's images and detections go: /camera/NAME/image(/tip, /line)."""
+    return f"/camera/{name}"
 # the rig's own line (spiderwire-58in): 9 in arm, 58 in line; used until a run's twin says otherwise
 DEFAULT_TOW_RADIUS_M = 0.2286
 DEFAULT_LINE_LENGTH_M = 1.4732
@@ -73,9 +80,10 @@ def superposition_views(tow_radius_m: float, line_length_m: float) -> list[rrb.S
 
 def run_blueprint(duration_s: float | None = None, live: bool = False,
                   tow_radius_m: float = DEFAULT_TOW_RADIUS_M,
-                  line_length_m: float = DEFAULT_LINE_LENGTH_M) -> rrb.Blueprint:
+                  line_length_m: float = DEFAULT_LINE_LENGTH_M, cameras: tuple[str, ...] = ()) -> rrb.Blueprint:
     """`duration_s`: the run's length on the `time` timeline, once known: the time selection
-    spans it. `live`: follow the data (a viewer attached to a running service)."""
+    spans it. `live`: follow the data (a viewer attached to a running service). `cameras`:
+    a tab per camera beside the tether, its images with the detection drawn over them."""
     selection = None
     if duration_s is not None and duration_s > 0:
         selection = rr.encodings.AbsoluteTimeRange(min=0, max=int(round(duration_s * 1e9)))
@@ -98,7 +106,7 @@ def run_blueprint(duration_s: float | None = None, live: bool = False,
         format_options=rrb.TextLogFormat(monospace_body=False))
     tether = rrb.Spatial3DView(
         name="tether (grid 0.1 m)", origin="/twin",
-        contents=["/twin/tether", "/twin/arm", "/twin/axis", "/twin/scale", "/twin/tip", "/twin/node"],
+        contents=["/twin/tether", "/twin/arm", "/twin/axis", "/twin/scale", "/twin/tip", "/twin/node", MEASURED_TIP],
         line_grid=rrb.LineGrid3D(visible=True, spacing=GRID_SPACING_M,
                                  # z = d for dot(n, P) - d = 0 (rerun's Plane3D)
                                  plane=rr.encodings.Plane3D((0.0, 0.0, 1.0), ground_z(line_length_m)),
@@ -110,10 +118,14 @@ def run_blueprint(duration_s: float | None = None, live: bool = False,
         rrb.Horizontal(
             rrb.Vertical(speed, error, duty, events, row_shares=[3, 2, 1.5, 2.5]),
             rrb.Vertical(
-                rrb.Tabs(tether, *superposition_views(tow_radius_m, line_length_m), active_tab=0),
-                rrb.Tabs(rrb.TimeSeriesView(name="tip radius and verticality (m)", origin="/twin",
+                rrb.Tabs(tether, *superposition_views(tow_radius_m, line_length_m),
+                         *(rrb.Spatial2DView(name=f"camera {c} (tip yellow, line green)", origin=camera_entity(c))
+                           for c in cameras), active_tab=0),
+                rrb.Tabs(rrb.TimeSeriesView(name="tip radius and verticality (m): twin, and cameras' measured",
+                                            origin="/twin",
                                             contents=["/twin/tip_radius_m", "/twin/verticality_m",
-                                                      "/twin/node_radius_m"]),
+                                                      "/twin/node_radius_m", f"{MEASURED_ROOT}/tip_radius_m",
+                                                      f"{MEASURED_ROOT}/verticality_m"]),
                          curves, active_tab=0),
                 rrb.TimeSeriesView(name="twin lag behind the rig (s)", origin="/twin", contents=["/twin/lag_s"]),
                 row_shares=[4, 2, 1],

@@ -34,8 +34,11 @@ SERVE_MEMORY_LIMIT = "64MB"      # the live view's backlog for late viewers (~20
 
 class RunRecording:
     def __init__(self, rrd_path: Path, application_id: str = "rigd", serve_port: int | None = None,
-                 flush_s: float = 0.1, shape_hz: float = 25.0, serve_memory_limit: str = SERVE_MEMORY_LIMIT):
+                 flush_s: float = 0.1, shape_hz: float = 25.0, serve_memory_limit: str = SERVE_MEMORY_LIMIT,
+                 cameras: tuple[str, ...] = ()):
+        """`cameras`: the names of the run's cameras (a view each in the blueprint)."""
         self.application_id = application_id
+        self.cameras = tuple(cameras)
         self.recording_id = str(uuid.uuid4())
         self.rrd_path = Path(rrd_path)
         self.serve_memory_limit = serve_memory_limit
@@ -48,7 +51,7 @@ class RunRecording:
             # absent or slow viewer costs the control loop nothing (memory-capped backlog)
             self._served = rr.RecordingStream(application_id, recording_id=self.recording_id)
             server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=serve_port, server_memory_limit=serve_memory_limit)
-            self._served.set_sinks(server, default_blueprint=run_blueprint(live=True))   # follows the data
+            self._served.set_sinks(server, default_blueprint=run_blueprint(live=True, cameras=self.cameras))
             self.url = server.uri
         self._streams = [s for s in (self.rec, self._served) if s is not None]
         # bounded: if the disk stalls, samples are dropped and counted rather than the
@@ -68,7 +71,7 @@ class RunRecording:
     def _file_stream(self) -> rr.RecordingStream:
         from rigd.record.blueprint import run_blueprint
         rec = rr.RecordingStream(self.application_id, recording_id=self.recording_id)
-        rec.set_sinks(rr.FileSink(str(self.rrd_path)), default_blueprint=run_blueprint())
+        rec.set_sinks(rr.FileSink(str(self.rrd_path)), default_blueprint=run_blueprint(cameras=self.cameras))
         return rec
 
     # ---- called from the control thread: cheap, never blocks
@@ -99,6 +102,12 @@ class RunRecording:
     def curves(self, t: float, points: list[dict]) -> None:
         """The hold points so far (rigd.record.hold_curves) for the curves view, at time t."""
         self._put(("curves", t, time.time(), [dict(p) for p in points]))
+
+    def camera(self, t: float, name: str, jpeg: bytes | None, size, det, measured, tip3d) -> None:
+        """A camera frame's results at rig time t: the compressed image when one is due, the
+        detection drawn over it, and the measured tip radius and verticality (and the tip in
+        the twin's 3D frame) where the frame gave them."""
+        self._put(("camera", t, time.time(), (name, jpeg, size, det, measured, tip3d)))
 
     def rotate(self, archive: Path, then=None) -> None:
         """Close the current file (it gets its footer), rename it to `archive`, and go on in
@@ -179,6 +188,9 @@ class RunRecording:
                 elif kind == "curves":
                     self._set_time(t, wall)
                     self._log_curves(payload)
+                elif kind == "camera":
+                    self._set_time(t, wall)
+                    self._log_camera(*payload)
                 elif kind == "rotate":
                     send()
                     self._rotate(*payload)
@@ -187,6 +199,22 @@ class RunRecording:
                 s.flush()
             if stopping:
                 return
+
+    def _log_camera(self, name: str, jpeg, size, det, measured, tip3d) -> None:
+        from rigd.record.blueprint import MEASURED_ROOT, MEASURED_TIP, camera_entity
+        root = camera_entity(name)
+        if jpeg is not None:
+            self._log(f"{root}/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+        tip = [] if det.tip_px is None else [det.tip_px]
+        self._log(f"{root}/image/tip", rr.Points2D(tip, radii=4.0, colors=[[255, 220, 0]],
+                                                    labels=[det.tip_from] if tip else None))
+        self._log(f"{root}/image/line", rr.LineStrips2D([det.line_px] if len(det.line_px) > 1 else [],
+                                                         radii=1.0, colors=[[0, 200, 0]]))
+        if measured is not None:
+            self._log(f"{MEASURED_ROOT}/tip_radius_m", rr.Scalars(measured[0]))
+            self._log(f"{MEASURED_ROOT}/verticality_m", rr.Scalars(measured[1]))
+        if tip3d is not None:
+            self._log(MEASURED_TIP, rr.Points3D([tip3d], radii=0.008, colors=[[230, 40, 40]]))
 
     def _log_geometry(self, polyline) -> None:
         """Static, once, from the twin's first shape (axis, tow point, link ends): the axis of

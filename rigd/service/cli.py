@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import signal
 import sys
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ def add_parser(sub) -> None:
     p.add_argument("--serve-port", type=int, help="serve the Rerun stream on this port for a viewer")
     from rigd.service.serve_cli import SOCKET_HELP
     p.add_argument("--socket", metavar="PATH", help="without --sim/--port: " + SOCKET_HELP)
+    _add_camera_options(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("view", help="open a run folder's recording in the Rerun viewer")
@@ -66,6 +68,72 @@ def add_parser(sub) -> None:
     _add_target(p)
     p.add_argument("-o", "--output", required=True, help="motor.toml to write")
     p.set_defaults(func=cmd_identify)
+
+
+def _add_camera_options(p) -> None:
+    p.add_argument("--camera", action="append", default=[], metavar="NAME=DEVICE",
+                   help="record a camera with the run and measure the tether with it: DEVICE is /dev/videoN, "
+                        "a video file or image folder (replayed), or render:side|render:POSE.toml (--sim: "
+                        "the simulated tether drawn by MuJoCo); repeat for two cameras")
+    p.add_argument("--camera-cal", action="append", default=[], metavar="NAME=FILE",
+                   help="the camera's calibration (rigd camera calibrate); a rendered camera without one "
+                        "uses the exact pose it is drawn from")
+    p.add_argument("--camera-image-hz", type=float, default=2.0,
+                   help="camera images per second into the recording (JPEG); every frame is measured")
+    p.add_argument("--sim-tether", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --sim: the simulated rig's tether is a MuJoCo line (the twin's preset) with "
+                        "this change (e.g. drag.cd=0.3): what a fit of the twin to the cameras should find")
+
+
+def _camera_plan(args):
+    """(camera specs, calibration files), checked before anything moves."""
+    from rigd.camera import setup
+    specs = setup.parse_pairs(getattr(args, "camera", []), "--camera")
+    cals = setup.parse_pairs(getattr(args, "camera_cal", []), "--camera-cal")
+    setup.check(specs, cals, bool(args.sim))
+    if specs and args.no_record:
+        raise ConfigError("--camera: the cameras' measurements go to the run folder; drop --no-record")
+    if getattr(args, "sim_tether", []) and not args.sim:
+        raise ConfigError("--sim-tether: the simulated rig's tether; only with --sim")
+    if not math.isfinite(args.camera_image_hz) or args.camera_image_hz < 0:
+        raise ConfigError(f"--camera-image-hz {args.camera_image_hz}: expected a number >= 0")
+    return specs, cals
+
+
+def _sim_tether(args, specs):
+    """(preset, overrides) of the virtual rig's MuJoCo tether, when a rendered camera or
+    --sim-tether asks for one; None keeps the steady table."""
+    from rigd.camera.setup import rendered
+    if not args.sim or not (rendered(specs) or args.sim_tether):
+        return None
+    preset = args.twin_preset if args.twin_preset != "none" else "spiderwire-58in"
+    from rigd.twin.presets import load_twin_config
+    load_twin_config(preset, overrides=list(args.sim_tether))      # a bad key: one line, now
+    return preset, list(args.sim_tether)
+
+
+def _attach_cameras(args, recorded, session, settings, specs, cals) -> None:
+    from rigd.camera.run import CameraRun
+    from rigd.camera.setup import build_channels
+    from rigd.camera.frames import CameraError
+    device = getattr(session, "device", None)
+    try:
+        channels = build_channels(specs, cals, device=device,
+                                  load=getattr(getattr(device, "plant", None), "load", None))
+    except CameraError as exc:                  # missing or busy: before anything moves
+        raise ConfigError(str(exc)) from None
+    clock = None
+    if args.port:
+        from rigd.camera.clock import McuClock
+        clock = McuClock()
+    cameras = CameraRun(channels, realtime=bool(args.port), folder=recorded.folder.path,
+                        markers=settings.estimator.markers, image_hz=args.camera_image_hz,
+                        on_event=recorded.on_event, mcu_clock=clock)
+    recorded.attach_cameras(cameras, session.link)
+    uncal = [c.name for c in channels if c.calibration is None]
+    if uncal:
+        print(f"rigd: camera {', '.join(uncal)}: no --camera-cal: detections are recorded, "
+              "tip radius and verticality are not measured", file=sys.stderr)
 
 
 def _settings(args):
@@ -90,7 +158,7 @@ def _twin_config(args):
     return load_twin_config(args.twin_preset)
 
 
-def _open_record(args, name: str, schedule: dict, settings, twin_cfg):
+def _open_record(args, name: str, schedule: dict, settings, twin_cfg, cameras=()):
     """The run folder, recording and lockstep twin (None when --no-record)."""
     if args.no_record:
         return None, None
@@ -104,7 +172,7 @@ def _open_record(args, name: str, schedule: dict, settings, twin_cfg):
             "twin_preset": getattr(args, "twin_preset", None) if twin_cfg else None}
     folder = RunFolder(args.runs_dir or DEFAULT_ROOT, name, meta)
     twin = LockstepTwin(twin_cfg, threaded=bool(args.port)) if twin_cfg else None
-    return RecordedRun(folder, twin, args.serve_port), folder.tlog
+    return RecordedRun(folder, twin, args.serve_port, cameras=tuple(cameras)), folder.tlog
 
 
 def cmd_view(args) -> int:
@@ -162,7 +230,7 @@ def cmd_export(args) -> int:
     return 0
 
 
-def _session(args, tlog=None):
+def _session(args, tlog=None, tether=None):
     from rigd.service.runner import PortSession, SimSession
     if args.port:
         from rigd.link.link import LinkError
@@ -182,7 +250,7 @@ def _session(args, tlog=None):
         raise ConfigError(f"--fault {port_only[0]}: a fault of the serial line; --sim has none (run "
                           "`rigd sim --realtime --link PTY --fault ...` and `--port PTY`)")
     from rigd.sim_command import make_device
-    device, _ = make_device(args.fil, args.fault)
+    device, _ = make_device(args.fil, args.fault, tether=tether)
     return SimSession(device, _speedup(args.speedup), tlog=tlog)
 
 
@@ -292,9 +360,19 @@ def cmd_run(args) -> int:
                           f"{settings.max_speed_rad_s:g}")
     twin_cfg = _twin_config(args)
     _refuse_unrunnable(args, schedule, twin_cfg)
-    recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg)
+    cam_specs, cam_cals = _camera_plan(args)
+    tether = _sim_tether(args, cam_specs)
+    recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg, cam_specs)
+    if recorded and tether:
+        recorded.folder.update(sim_tether={"preset": tether[0], "overrides": tether[1]})
     try:
-        session = _session(args, tlog)
+        session = _session(args, tlog, tether)
+        if cam_specs:
+            try:
+                _attach_cameras(args, recorded, session, settings, cam_specs, cam_cals)
+            except Exception:
+                session.close()
+                raise
     except (ConfigError, KeyboardInterrupt) as exc:
         if recorded:
             recorded.close(f"not started: {exc or 'interrupted'}")
@@ -310,7 +388,8 @@ def cmd_run(args) -> int:
     keys = KeyResume() if (schedule.has_pause() or schedule.end == "hold") and sys.stdin.isatty() else None
     n = len(schedule.primitives())
     hooks = {
-        "on_segment": lambda stats: _print_segment(stats, n),
+        "on_segment": lambda stats: (recorded and recorded.camera_hold(stats, loop.time_s),
+                                     _print_segment(stats, n)),
         "resume": keys,
         "twin": recorded.twin if recorded else None,
         "on_pause": lambda what: (keys and keys.arm(), print(

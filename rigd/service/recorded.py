@@ -46,10 +46,14 @@ def rotate_tlog(link, archive: Path) -> bool:
 
 class RecordedRun:
     def __init__(self, folder: RunFolder, twin=None, serve_port: int | None = None, link_summary=None,
-                 serve_memory_limit: str = SERVE_MEMORY_LIMIT):
-        """`link_summary()` (the link's statistics) is logged once a second if given."""
+                 serve_memory_limit: str = SERVE_MEMORY_LIMIT, cameras: tuple[str, ...] = ()):
+        """`link_summary()` (the link's statistics) is logged once a second if given;
+        `cameras`: the names of the cameras that `attach_cameras` will bring."""
         self.folder = folder
-        self.recording = RunRecording(folder.rrd, serve_port=serve_port, serve_memory_limit=serve_memory_limit)
+        self.recording = RunRecording(folder.rrd, serve_port=serve_port, serve_memory_limit=serve_memory_limit,
+                                      cameras=cameras)
+        self.cameras = None                 # a rigd.camera.run.CameraRun, once attached
+        self._link_for_cameras = None
         self.twin = twin
         self._last_twin_t = None
         self._last_rel: float | None = None  # the latest time seen, on that timeline
@@ -186,6 +190,9 @@ class RecordedRun:
         if self.link_summary is not None and t - self._link_logged >= 1.0:
             self._link_logged = t
             rec.link(t, self.link_summary())
+        if self.cameras is not None:
+            tel, host_s = getattr(self._link_for_cameras, "telemetry_arrival", None) or (None, None)
+            self.cameras.on_tick(s.t, tel, s.angle, host_s)
         if self.twin is not None:
             self.twin.post(s.t, s.angle, s.estimate)
             rec.lag(t, self.twin.lag_s)
@@ -194,6 +201,22 @@ class RecordedRun:
                 self._last_twin_t = obs.time_s
                 rec.twin(t, obs)
                 self.curves.add(t, s.estimate, obs.tip_radius_m, obs.verticality_m)
+
+    def attach_cameras(self, cameras, link) -> None:
+        """A CameraRun fed from the control loop's ticks, with `link`'s telemetry (the tach's
+        edges for the arm's phase, arrival times for the clock mapping)."""
+        self.cameras, self._link_for_cameras = cameras, link
+        cameras.timeline = self._rel
+        cameras.recording = self.recording
+        cameras.start()
+
+    def camera_hold(self, stats: dict, t_end: float) -> None:
+        """Add the cameras' measurement of a hold that just ended to its statistics."""
+        if self.cameras is None or stats.get("kind") != "hold":
+            return
+        result = self.cameras.hold_result(t_end - stats.get("duration_s", 0.0), t_end)
+        if result is not None:
+            stats["camera"] = result
 
     def on_event(self, t: float, text: str) -> None:
         t = self._rel(t)
@@ -206,6 +229,8 @@ class RecordedRun:
 
     def close(self, ended: str, **fields) -> None:
         extra = {}
+        if self.cameras is not None:
+            extra["cameras"] = self.cameras.close()
         if self.twin is not None:
             extra = {"twin_lag": self.twin.lag_summary(), "twin_lag_events": self.twin.lag_events,
                      "twin_skipped_posts": self.twin.skipped, "twin_busy_s": round(self.twin.busy_s, 3),
