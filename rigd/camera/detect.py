@@ -42,8 +42,20 @@ class Detection:
         return self.tip_px is not None
 
 
+def _components(mask: np.ndarray):
+    """Connected components of a mostly empty mask, on the crop that holds its pixels (the
+    whole frame costs ~3 ms a call): (labels, stats, offset (x, y)) or None when empty."""
+    import cv2
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0 or h == 0:
+        return None
+    crop = mask[y:y + h, x:x + w]
+    _, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(crop, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    return labels, stats, (x, y)
+
+
 def detect(image: np.ndarray, settings: DetectSettings | None = None) -> Detection:
-    """The line and its tip in one BGR frame."""
+    """The line and its tip in one BGR frame (~3 ms at 640x480 on this machine's core)."""
     import cv2
     s = settings or DetectSettings()
     h, w = image.shape[:2]
@@ -56,26 +68,35 @@ def detect(image: np.ndarray, settings: DetectSettings | None = None) -> Detecti
         bead_mask = np.zeros(view.shape[:2], np.uint8)
         for lo, hi in s.bead_hsv:
             bead_mask |= cv2.inRange(hsv, np.array(lo, np.uint8), np.array(hi, np.uint8))
-        n, labels, stats, centroids = cv2.connectedComponentsWithStats(bead_mask, connectivity=8)
-        areas = stats[1:, cv2.CC_STAT_AREA]
-        ok = np.flatnonzero((areas >= s.bead_min_px) & (areas <= s.bead_max_px)) + 1
-        if len(ok):
-            best = ok[np.argmax(stats[ok, cv2.CC_STAT_AREA])]
-            bead_area = int(stats[best, cv2.CC_STAT_AREA])
-            cx, cy = centroids[best]
-            tip, tip_from = (float(cx) + x0, float(cy) + y0), "bead"
+        found = _components(bead_mask)
+        if found is not None:
+            labels, stats, (ox, oy) = found
+            areas = stats[1:, cv2.CC_STAT_AREA]
+            ok = np.flatnonzero((areas >= s.bead_min_px) & (areas <= s.bead_max_px)) + 1
+            if len(ok):
+                best = ok[np.argmax(stats[ok, cv2.CC_STAT_AREA])]
+                bead_area = int(stats[best, cv2.CC_STAT_AREA])
+                blob = np.zeros(view.shape[:2], bool)
+                blob[oy:oy + labels.shape[0], ox:ox + labels.shape[1]] = labels == best
+                st = stats[best].copy()
+                st[0] += ox
+                st[1] += oy
+                cx, cy = _weighted_centre(view, blob, st)
+                tip, tip_from = (cx + x0, cy + y0), "bead"
     gray = cv2.cvtColor(view, cv2.COLOR_BGR2GRAY)
-    backdrop = float(np.median(gray))
-    dark = (gray < backdrop * (1.0 - s.line_contrast)).astype(np.uint8)
-    if bead_mask is not None:
-        dark[bead_mask > 0] = 0
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
+    backdrop = float(np.median(gray[::7, ::7]))       # a sample is plenty for a plain backdrop
+    _, dark = cv2.threshold(gray, backdrop * (1.0 - s.line_contrast), 1, cv2.THRESH_BINARY_INV)
+    if bead_mask is not None and bead_area:
+        dark = cv2.subtract(dark, bead_mask)       # saturates: bead pixels are not line
     line_px, line_area = np.zeros((0, 2)), 0
-    if n > 1:
+    found = _components(dark)
+    if found is not None and len(found[1]) > 1:
+        labels, stats, (ox, oy) = found
         areas = stats[1:, cv2.CC_STAT_AREA]
         best = int(np.argmax(areas)) + 1
         if areas[best - 1] >= s.line_min_px:
             ys, xs = np.nonzero(labels == best)
+            xs, ys = xs + ox, ys + oy
             line_area = int(len(xs))
             order = np.argsort(ys, kind="stable")
             xs, ys = xs[order], ys[order]
@@ -83,10 +104,33 @@ def detect(image: np.ndarray, settings: DetectSettings | None = None) -> Detecti
                 low = ys == ys[-1]                 # the lowest row: its middle pixel
                 tip, tip_from = (float(np.mean(xs[low])) + x0, float(ys[-1]) + y0), "line"
             # the overlay: the line's mean x in evenly spaced rows
-            rows = np.unique(ys)
-            take = rows[np.linspace(0, len(rows) - 1, min(s.max_points, len(rows))).round().astype(int)]
-            line_px = np.array([[xs[ys == r].mean() + x0, r + y0] for r in take], float)
+            rows, start = np.unique(ys, return_index=True)
+            sums = np.add.reduceat(xs.astype(float), start)
+            counts = np.diff(np.append(start, len(xs)))
+            take = np.linspace(0, len(rows) - 1, min(s.max_points, len(rows))).round().astype(int)
+            line_px = np.column_stack([sums[take] / counts[take] + x0, rows[take] + y0]).astype(float)
     return Detection(tip, tip_from, line_px, bead_area, line_area)
+
+
+def _weighted_centre(view: np.ndarray, blob: np.ndarray, stat) -> tuple[float, float]:
+    """The bead's centre weighted by colourfulness (max - min of B, G, R) over the blob grown
+    by 2 px: its anti-aliased rim counts by how much bead each pixel holds, which a binary
+    mask's centroid cannot (0.15 px off against ~0.02 px)."""
+    import cv2
+    x, y, w, h = (int(v) for v in stat[:4])
+    xa, ya = max(x - 3, 0), max(y - 3, 0)
+    xb, yb = min(x + w + 3, view.shape[1]), min(y + h + 3, view.shape[0])
+    patch = view[ya:yb, xa:xb].astype(np.float32)
+    chroma = patch.max(axis=2) - patch.min(axis=2)
+    grown = cv2.dilate(blob[ya:yb, xa:xb].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    background = float(np.median(chroma[~grown])) if (~grown).any() else 0.0
+    wts = np.where(grown, np.clip(chroma - background, 0.0, None), 0.0)
+    total = float(wts.sum())
+    if total <= 0:
+        ys, xs = np.nonzero(blob[ya:yb, xa:xb])
+        return float(xs.mean()) + xa, float(ys.mean()) + ya
+    ys, xs = np.mgrid[ya:yb, xa:xb]
+    return float((wts * xs).sum() / total), float((wts * ys).sum() / total)
 
 
 def draw(image: np.ndarray, det: Detection) -> np.ndarray:

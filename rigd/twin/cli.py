@@ -132,7 +132,9 @@ def add_parser(sub) -> None:
     p = tsub.add_parser("fit", help="fit parameters to measured steady verticality/tip radius")
     _add_config_args(p)
     p.add_argument("--data", required=True, help="CSV (omega_rad_s, verticality_m and/or tip_radius_m), "
-                                                 "or a run folder whose marks carry verticality_m=...")
+                                                 "or a run folder: its cameras' per-hold measurements (weighted "
+                                                 "by their uncertainty; the run's twin preset unless --preset), "
+                                                 "or its marks carrying verticality_m=...")
     p.add_argument("--param", action="append", required=True, metavar="KEY", help="e.g. drag.cd (repeatable)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_fit)
@@ -293,6 +295,11 @@ def cmd_stiffness_study(args) -> int:
 
 def cmd_fit(args) -> int:
     from rigd.twin.fit import fit, read_data
+    if Path(args.data).is_dir() and not args.preset and not args.config:
+        try:                               # a run folder: the twin it ran with, unless told otherwise
+            args.preset = json.loads((Path(args.data) / "run.json").read_text()).get("twin_preset")
+        except (OSError, ValueError, AttributeError):
+            pass
     cfg = _load(args)
     data = read_data(Path(args.data))
     result = fit(cfg, data, args.param)

@@ -22,8 +22,33 @@ from rigd.twin.branch import SteadySolver, refine_at, trace_branch
 COLUMNS = ("verticality_m", "tip_radius_m")
 
 
+MIN_SIGMA_M = 0.5e-3            # a hold's weight is capped: no hold counts as if it were exact
+
+
+def read_camera_holds(run_dir: Path) -> dict[str, np.ndarray] | None:
+    """The cameras' measurement of each hold (run.json's segments, rigd.camera.run): the
+    hold's mean speed, tip radius and verticality, and their 1-sigma uncertainties as
+    `*_sigma` (at least MIN_SIGMA_M). None when the run has none."""
+    import json
+    try:
+        run = json.loads((run_dir / "run.json").read_text())
+    except (OSError, ValueError):
+        return None
+    rows = [(s.get("mean_rad_s") or s.get("setpoint_rad_s"), s["camera"]) for s in run.get("segments") or []
+            if isinstance(s, dict) and isinstance(s.get("camera"), dict) and "tip_radius_m" in s["camera"]]
+    if not rows:
+        return None
+    out = {"omega_rad_s": np.array([float(w) for w, _ in rows])}
+    for c in COLUMNS:
+        out[c] = np.array([float(m[c]) for _, m in rows])
+        unc = c.replace("_m", "_unc_m")
+        out[c + "_sigma"] = np.array([max(float(m.get(unc) or 0.0), MIN_SIGMA_M) for _, m in rows])
+    return out
+
+
 def read_run_folder(run_dir: Path, window_s: float = 2.0) -> dict[str, np.ndarray]:
-    """Measurements marked during a live run: each `mark` whose text holds
+    """The cameras' per-hold measurements when the run has them (read_camera_holds); else the
+    measurements marked during a live run: each `mark` whose text holds
     `verticality_m=...` and/or `tip_radius_m=...` (e.g. rig.mark("verticality_m=0.52") once
     the value is read off the scale) gives one point, at the rig's mean measured speed over
     the `window_s` before the mark."""
@@ -31,6 +56,9 @@ def read_run_folder(run_dir: Path, window_s: float = 2.0) -> dict[str, np.ndarra
     rrd = run_dir / "run.rrd"
     if not rrd.exists():
         raise ConfigError(f"{run_dir}: no run.rrd (is it a run folder?)")
+    cameras = read_camera_holds(run_dir)
+    if cameras is not None:
+        return cameras
     t_speed, speed = read_scalars(rrd)["/rig/speed_rad_s"]
     rows: list[dict] = []
     for t, text in read_events(rrd):
@@ -48,7 +76,8 @@ def read_run_folder(run_dir: Path, window_s: float = 2.0) -> dict[str, np.ndarra
             sel = (t_speed >= t - window_s) & (t_speed <= t)
             rows.append({"omega_rad_s": float(np.mean(speed[sel])), **fields})
     if not rows:
-        raise ConfigError(f"{run_dir}: no marks with verticality_m=... or tip_radius_m=...")
+        raise ConfigError(f"{run_dir}: no camera measurements of holds and no marks with verticality_m=... "
+                          "or tip_radius_m=...")
     out = {"omega_rad_s": np.array([r["omega_rad_s"] for r in rows])}
     for c in COLUMNS:
         if any(c in r for r in rows):
@@ -129,13 +158,16 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
             curves = model_curves(_with(base, keys, z * scale), w)
         except (RuntimeError, ValueError, ConfigError):
             return np.full(sum(np.isfinite(data[c]).sum() for c in columns), 1e3)
-        return np.concatenate([(curves[c] - data[c])[np.isfinite(data[c])] for c in columns])
+        # residuals in units of each point's sigma where the data states one (cameras)
+        return np.concatenate([((curves[c] - data[c]) / data.get(c + "_sigma", 1.0))[np.isfinite(data[c])]
+                               for c in columns])
 
     lower = np.where(x0 >= 0, 0.0, -np.inf)
     with evaluations:
         sol = optimize.least_squares(residuals, x0 / scale, x_scale=1.0, bounds=(lower, np.inf),
                                      diff_step=1e-3)
     est = sol.x * scale
+    weighted = any(c + "_sigma" in data for c in columns)
     res = sol.fun
     dof = max(len(res) - len(keys), 1)
     s2 = float(res @ res) / dof
@@ -145,7 +177,13 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
         half = stats.t.ppf(0.975, dof) * np.sqrt(np.diag(cov))
     except np.linalg.LinAlgError:
         half = np.full(len(keys), np.inf)
+    res_m = res
+    if weighted:                           # back to metres for the report
+        res_m = np.concatenate([(res_part * data.get(c + "_sigma", 1.0)[np.isfinite(data[c])])
+                                for c, res_part in zip(columns, np.split(res, np.cumsum(
+                                    [np.isfinite(data[c]).sum() for c in columns])[:-1]))])
     return {"params": {k: {"estimate": float(e), "ci95": [float(e - h), float(e + h)], "start": float(s)}
                        for k, e, h, s in zip(keys, est, half, x0)},
-            "rms_residual_m": float(np.sqrt(np.mean(res ** 2))), "points": int(len(res)),
-            "residuals_m": [float(r) for r in res], "evaluations": int(sol.nfev), "success": bool(sol.success)}
+            "rms_residual_m": float(np.sqrt(np.mean(res_m ** 2))), "points": int(len(res)),
+            "residuals_m": [float(r) for r in res_m], "weighted": weighted,
+            "evaluations": int(sol.nfev), "success": bool(sol.success)}
