@@ -265,7 +265,8 @@ def cmd_calibrate(args) -> int:
     pose = validate({"origin_m": args.board_origin, "x_axis": args.board_x_axis,
                      "y_axis": args.board_y_axis}, "--board-origin/--board-x-axis/--board-y-axis", BoardPose)
     for f in [*args.images, args.pose_image]:      # every file checked before any work
-        _load(f, 0) if not Path(f).is_file() else None
+        if not Path(f).is_file():
+            _load(f, 0)
     cal = calibrate(args.images, args.pose_image, board, pose, args.name, args.max_rms_px)
     cal.save(out)
     if args.json:
