@@ -2,11 +2,16 @@
 thread, into a small bounded queue.
 
 A thread, not a process, by measurement (bench/bench_camera.py): OpenCV releases the GIL in
-its decode and image calls, so two 640x480 streams at 30 fps with detection leave the 10 ms
-control loop's lateness as it was, without pickling each frame across to another process."""
+its decode and image calls, and a process per camera was no better for the 10 ms control
+loop's lateness (what delays its wake-ups is CPU, not the GIL), only costlier. Two settings
+come with it, both measured there: the thread lowers its own priority (nice +10, Linux
+applies it per thread), so that on a busy machine the control loop's wake-up comes first;
+and OpenCV's own pool is set to one thread (its workers busy-wait: with a thread per camera
+already, two cv2 threads cost ~3x the CPU a frame on this 2-core machine)."""
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -25,13 +30,16 @@ class CaptureThread:
     `on_stop(reason)` is called once (from the thread); `stop()` is not such an end."""
 
     def __init__(self, source, process: Callable[[Frame], object] | None = None, queue_size: int = 4,
-                 on_stop: Callable[[str], None] | None = None, start: bool = True):
+                 on_stop: Callable[[str], None] | None = None, start: bool = True,
+                 nice: int | None = 10, cv_threads: int | None = 1):
         if queue_size < 1:
             raise ValueError("queue_size must be >= 1")
         self.source = source
         self.name = getattr(source, "name", "camera")
         self.process = process
         self.on_stop = on_stop
+        self.nice = nice
+        self.cv_threads = cv_threads
         self.frames = 0
         self.dropped = 0
         self.skipped = 0
@@ -52,6 +60,9 @@ class CaptureThread:
 
     def start(self) -> "CaptureThread":
         if not self._thread.is_alive() and not self._stop.is_set():
+            if self.cv_threads is not None:
+                import cv2                        # process-wide: see the module's note
+                cv2.setNumThreads(self.cv_threads)
             self._thread.start()
         return self
 
@@ -62,6 +73,11 @@ class CaptureThread:
     def _run(self) -> None:
         last_index = None
         reason = None
+        if self.nice:
+            try:                                  # this thread only (Linux: a tid is a process here)
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            except (OSError, AttributeError):
+                pass
         try:
             while not self._stop.is_set():
                 try:
