@@ -14,6 +14,12 @@ the machine falls on both alike. The cameras' CPU is measured on its own (the ma
 asleep), so the loop's spinning is not counted to them; `--process` runs each camera in a
 process of its own instead of a thread, for the comparison the choice of a thread rests on.
 
+Measured on this machine (2 CPUs shared with other sessions, load average 1.5-2):
+capture + detection of both streams 0.55-0.6 cores (~9.5 ms CPU a frame: 2 ms MJPG decode,
+7-8 ms detect), all 60 frames/s kept; the loop's median lateness unchanged (0.03-0.04 ms),
+its p99 up from 1.5-4 ms to 4-5.5 ms with cameras on, in threads and processes alike
+(CPU contention on 2 cores; see rigd/camera/capture.py for the figures behind its choices).
+
 Run: PYTHONPATH=. .venv/bin/python bench/bench_camera.py [--seconds 10] [--process]"""
 from __future__ import annotations
 
@@ -195,7 +201,7 @@ def fmt(late) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=10.0, help="of the loop with cameras on (and as long off)")
-    ap.add_argument("--blocks", type=int, default=4, help="alternating off/on blocks each")
+    ap.add_argument("--blocks", type=int, default=10, help="alternating off/on blocks each")
     ap.add_argument("--process", action="store_true", help="a process per camera instead of a thread")
     ap.add_argument("--cv-threads", type=int, default=1, help="cv2.setNumThreads (CaptureThread's is 1)")
     ap.add_argument("--nice", type=int, default=10, help="the camera threads' niceness (CaptureThread's is 10)")
@@ -230,7 +236,7 @@ def main() -> None:
         wall = time.perf_counter() - w0
         stats = cams.stop()
         print(f"capture + detection, 2 streams: {cpu / wall:.3f} cores ({n / wall:.1f} frames/s of "
-              f"{2 * FPS:g}; {1e3 * cpu / max(n, 1):.2f} ms CPU a frame){'' if args.process else ''}")
+              f"{2 * FPS:g}; {1e3 * cpu / max(n, 1):.2f} ms CPU a frame)")
         if not args.process:
             for s in stats:                                # (nothing drains meanwhile: drops expected)
                 print(f"  {s['name']}: {s['frames']} frames, dropped {s['dropped']}, skipped {s['skipped']}, "

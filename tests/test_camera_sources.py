@@ -272,7 +272,7 @@ class ListSource:
 def test_capture_counts_drops_gaps_and_stops_once():
     stops = []
     src = ListSource([0, 1, 2, 5, 6, 7, 8, 9], fail="camera fake stopped: unplugged")
-    cap = CaptureThread(src, process=lambda f: f.index * 2, queue_size=3, on_stop=stops.append)
+    cap = CaptureThread(src, process=lambda f: f.index * 2, queue_size=3, on_stop=stops.append, cv_threads=None)
     cap._thread.join(2)
     assert stops == ["camera fake stopped: unplugged"] and cap.error == stops[0]
     got = cap.get_all()
@@ -290,7 +290,7 @@ def test_capture_end_of_source_and_a_failing_detection():
             raise ValueError("no line")
         return "ok"
     stops = []
-    cap = CaptureThread(ListSource(range(3)), process=process, on_stop=stops.append)
+    cap = CaptureThread(ListSource(range(3)), process=process, on_stop=stops.append, cv_threads=None)
     cap._thread.join(2)
     assert "ended" in stops[0] and cap.process_errors == 1 and "no line" in cap.process_error
     assert [r for _, r in cap.get_all()] == ["ok", None, "ok"]
@@ -299,7 +299,7 @@ def test_capture_end_of_source_and_a_failing_detection():
 def test_capture_stop_is_not_an_event():
     stops = []
     src = ListSource(range(10 ** 6), delay=0.001)
-    cap = CaptureThread(src, on_stop=stops.append)
+    cap = CaptureThread(src, on_stop=stops.append, cv_threads=None)
     time.sleep(0.05)
     cap.stop()
     assert not cap.alive and stops == [] and cap.error is None and src.closed == 1

@@ -1,13 +1,15 @@
 """One capture thread per camera: it reads frames (and runs detection on them) off the control
 thread, into a small bounded queue.
 
-A thread, not a process, by measurement (bench/bench_camera.py): OpenCV releases the GIL in
-its decode and image calls, and a process per camera was no better for the 10 ms control
-loop's lateness (what delays its wake-ups is CPU, not the GIL), only costlier. Two settings
-come with it, both measured there: the thread lowers its own priority (nice +10, Linux
-applies it per thread), so that on a busy machine the control loop's wake-up comes first;
-and OpenCV's own pool is set to one thread (its workers busy-wait: with a thread per camera
-already, two cv2 threads cost ~3x the CPU a frame on this 2-core machine)."""
+A thread, not a process, by measurement (bench/bench_camera.py, on a shared 2-core machine):
+two 640x480 streams at 30 fps with detection take ~0.55-0.6 cores either way, and the 10 ms
+control loop's tick lateness grew alike with cameras in threads or in processes (median
+unchanged, p99 up from ~2-4 ms to ~4-5 ms: CPU contention, not the GIL, since OpenCV releases
+it in its decode and image calls), so the thread stays: no frame pickled across processes.
+Two settings come with it, both measured there: the thread lowers its own priority (nice
++10, per thread on Linux: ticks over 1 ms late 122 in 1000 against 341 at nice 0); and OpenCV's own pool is
+set to one thread (its workers busy-wait: with a thread per camera already, two cv2 threads
+cost ~3x the CPU a frame, 33 ms against 10 ms)."""
 from __future__ import annotations
 
 import logging
