@@ -6,6 +6,7 @@ import logging
 import sys
 import traceback
 
+from rigd.camera.frames import CameraError
 from rigd.config import ConfigError
 from rigd.twin.errors import SolverFailed, TwinUnstable
 
@@ -156,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
     except (TwinUnstable, SolverFailed) as exc:
         print(f"rigd: error: {exc}", file=sys.stderr)
         return 1
+    except CameraError as exc:              # a camera missing, busy or unreadable: one line
+        print(f"rigd: error: {exc}", file=sys.stderr)
+        return 2
     except ModuleNotFoundError as exc:
         top = (exc.name or "").split(".")[0]
         if top not in EXTRAS:

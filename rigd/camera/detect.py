@@ -1,9 +1,10 @@
 """Find the line and its tip in a frame: a dark thread hanging in front of a plain light
 backdrop, and optionally a small coloured bead at its lower end.
 
-The tip is the bead's centre when a bead is found (sub-pixel: the centroid of its pixels),
-else the lowest pixel of the line (a hanging line's lower end is its lowest point in a
-camera that is upright). A thread much thinner than a pixel barely darkens it: the bead is
+The tip is the bead's centre (sub-pixel: its pixels weighted by colour), or, with
+`bead=False`, the lowest pixel of the line (a hanging line's lower end is its lowest point in
+a camera that is upright). Looking for a bead and not finding one gives no tip: the line's
+lowest pixel is no stand-in, since a faint sub-pixel line ends where its contrast fades. A thread much thinner than a pixel barely darkens it: the bead is
 what makes the tip measurable at lab distances (README, "Cameras").
 
 Thresholds are relative to the backdrop's own brightness (its median), so a dimmer room
@@ -21,7 +22,7 @@ class DetectSettings:
     bead: bool = True                    # look for a bead at the tip
     # the bead's colour as HSV ranges (OpenCV: H 0..180); red wraps around 0
     bead_hsv: tuple = (((0, 120, 70), (10, 255, 255)), ((170, 120, 70), (180, 255, 255)))
-    bead_min_px: int = 6                 # smaller blobs are noise
+    bead_min_px: int = 2                 # smaller blobs are noise (a 4 mm bead at 3 m is ~5 px)
     bead_max_px: int = 5000
     line_contrast: float = 0.35          # line: darker than the backdrop's median by this share
     line_min_px: int = 30                # a line component must have this many pixels
@@ -100,7 +101,7 @@ def detect(image: np.ndarray, settings: DetectSettings | None = None) -> Detecti
             line_area = int(len(xs))
             order = np.argsort(ys, kind="stable")
             xs, ys = xs[order], ys[order]
-            if tip is None:
+            if tip is None and not s.bead:         # looking for a bead and not finding it: no tip
                 low = ys == ys[-1]                 # the lowest row: its middle pixel
                 tip, tip_from = (float(np.mean(xs[low])) + x0, float(ys[-1]) + y0), "line"
             # the overlay: the line's mean x in evenly spaced rows

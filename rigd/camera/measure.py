@@ -121,7 +121,9 @@ def fit_circle(samples: list[TipSample], calibrations: dict, guess: tuple[float,
     best = None
     for phi0 in np.linspace(-math.pi, math.pi, 12, endpoint=False):   # phi is periodic: start from several
         try:
-            sol = optimize.least_squares(residuals, [r0, z0, phi0], x_scale=[0.1, 0.1, 1.0])
+            # soft L1 past 2 px: a stray detection (a bead of another red thing) barely pulls
+            sol = optimize.least_squares(residuals, [r0, z0, phi0], x_scale=[0.1, 0.1, 1.0],
+                                         loss="soft_l1", f_scale=2.0)
         except ValueError:
             continue
         if best is None or sol.cost < best.cost:

@@ -158,7 +158,7 @@ def side_view(tow_radius_m: float, length_m: float, distance_m: float = 3.0, *,
 
 
 # ---------------------------------------------------------------------- the scene
-def _mjcf(pose: CameraPose, board: BoardSpec | None, tex_size: tuple[int, int] | None) -> str:
+def _mjcf(pose: CameraPose, board: BoardSpec | None, tex_size: tuple[int, int] | None, samples: int = 4) -> str:
     r = pose.rotation
     xaxis, yaxis = r[0], -r[1]          # MuJoCo's camera: x right, y up, looking along -z
     fwd = r[2]
@@ -187,7 +187,7 @@ def _mjcf(pose: CameraPose, board: BoardSpec | None, tex_size: tuple[int, int] |
   <statistic extent="2" center="0 0 -0.5"/>
   <visual>
     <global offwidth="{pose.width}" offheight="{pose.height}" fovy="{pose.fovy_deg:.9g}"/>
-    <quality offsamples="8"/>
+    <quality offsamples="{samples}"/>
     <map znear="0.005" zfar="50"/>
     <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
   </visual>
@@ -255,7 +255,9 @@ class Scene:
     def __init__(self, pose: CameraPose, board: BoardSpec | None = None,
                  board_pose: BoardPose | None = None, bead: bool = True,
                  line_radius_m: float = LINE_RADIUS_M, bead_radius_m: float = BEAD_RADIUS_M,
-                 bead_rgba=BEAD_RGBA, board_texels_per_square: int = 128):
+                 bead_rgba=BEAD_RGBA, board_texels_per_square: int = 128, samples: int = 8):
+        """`samples`: multisampling (anti-aliasing) of the offscreen buffer; reading it back
+        is most of a frame's cost in software GL (640x480: ~65 ms at 4, ~20 ms at 0)."""
         if not (line_radius_m > 0 and bead_radius_m > 0):
             raise ConfigError("line and bead radii must be > 0")
         mujoco = _mujoco()
@@ -271,7 +273,7 @@ class Scene:
             # sizes in the chain shifted the rendered corners by ~0.1 px)
             tex = board.image(board_texels_per_square / board.square_m)
         self.model = mujoco.MjModel.from_xml_string(
-            _mjcf(pose, board, None if tex is None else (tex.shape[1], tex.shape[0])))
+            _mjcf(pose, board, None if tex is None else (tex.shape[1], tex.shape[0]), int(samples)))
         if tex is not None:
             tid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_TEXTURE, "board")
             adr = self.model.tex_adr[tid]

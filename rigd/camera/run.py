@@ -154,7 +154,7 @@ class CameraRun:
                     if self.mcu_clock is None:
                         continue
                     t, unc = self.mcu_clock.to_mcu(frame.host_s)
-                    if t is None:
+                    if not math.isfinite(t):       # no telemetry yet: no place on the rig's clock
                         continue
                     self._take(ch, frame, det, jpeg, t, unc, twin_angle_rad, None)
         self._maybe_refit(t_mcu)

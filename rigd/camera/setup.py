@@ -43,32 +43,65 @@ def check(specs: dict[str, str], cals: dict[str, str], sim: bool) -> None:
     """Refuse before anything moves: rendered cameras without --sim, a calibration for a camera
     that is not there, a calibration file that does not load."""
     from rigd.camera.calibration import CameraCalibration
+    import os
     for name, spec in specs.items():
-        if spec.startswith("render:") and not sim:
-            raise ConfigError(f"--camera {name}={spec}: a rendered camera draws the simulated rig's tether; "
-                              "it needs --sim (a real rig needs a real camera: /dev/videoN)")
+        if spec.startswith("render:"):
+            if not sim:
+                raise ConfigError(f"--camera {name}={spec}: a rendered camera draws the simulated rig's tether; "
+                                  "it needs --sim (a real rig needs a real camera: /dev/videoN)")
+            _render_options(name, spec[len("render:"):])
+        elif spec.startswith("/dev/") and not os.path.exists(spec):
+            raise ConfigError(f"--camera {name}={spec}: no such device (`rigd camera list` shows the cameras there are)")
+        elif not spec.startswith("/dev/") and not spec.isdigit() and not Path(spec).exists():
+            raise ConfigError(f"--camera {name}={spec}: no such file or folder to replay, and not a device "
+                              "(/dev/videoN, N, a video file, an image folder, or render:side)")
     for name, path in cals.items():
         if name not in specs:
             raise ConfigError(f"--camera-cal {name}={path}: no --camera {name}=... to calibrate")
         CameraCalibration.load(path)
 
 
+# each option: (type, low, high), inclusive
+RENDER_OPTIONS = {"fps": (float, 0.1, 1000.0), "width": (int, 16, 8192), "height": (int, 16, 8192),
+                  "distance_m": (float, 0.1, 100.0), "samples": (int, 0, 16)}
+RENDER_SAMPLES = 0            # no multisampling: 3x faster in software GL; the bead's centre moved 0.05 mm
+
+
+def _render_options(name: str, what: str) -> tuple[str, dict]:
+    """render:side|POSE.toml[,fps=N,width=W,height=H,distance_m=D,samples=S] -> (where, options)."""
+    where, *opts = what.split(",")
+    options = {}
+    for o in opts:
+        k, sep, v = o.partition("=")
+        if k not in RENDER_OPTIONS or not sep:
+            raise ConfigError(f"--camera {name}=render:{what}: {o!r}: expected one of "
+                              + ", ".join(f"{k}=..." for k in RENDER_OPTIONS))
+        kind, low, high = RENDER_OPTIONS[k]
+        try:
+            options[k] = kind(v)
+        except ValueError:
+            raise ConfigError(f"--camera {name}=render:{what}: {k}={v}: not {'an integer' if kind is int else 'a number'}") from None
+        if not low <= options[k] <= high:          # NaN fails this too
+            raise ConfigError(f"--camera {name}=render:{what}: {k}={v}: outside {low:g}..{high:g}")
+    if where != "side" and not (where.endswith(".toml") and Path(where).is_file()):
+        raise ConfigError(f"--camera {name}=render:{what}: expected render:side or render:POSE.toml "
+                          f"(an existing file)")
+    return where, options
+
+
 def _render_pose(name: str, what: str, twin_cfg):
+    """The rendered camera's pose and multisampling."""
     from rigd.camera.render import CameraPose, side_view
-    if what == "side":
-        return side_view(twin_cfg.tow_radius, twin_cfg.tether.length)
-    path = Path(what)
-    if path.suffix != ".toml":
-        raise ConfigError(f"--camera {name}=render:{what}: expected render:side or render:POSE.toml")
-    import tomllib
+    where, options = _render_options(name, what)
+    samples = options.pop("samples", RENDER_SAMPLES)
+    if where == "side":
+        return side_view(twin_cfg.tow_radius, twin_cfg.tether.length, **options), samples
+    path = Path(where)
+    if "distance_m" in options:
+        raise ConfigError(f"--camera {name}=render:{what}: distance_m is for render:side (a pose file "
+                          "places the camera itself)")
     from rigd.config import validate
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"--camera {name}=render:{what}: no such file") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: not a readable camera pose TOML: {exc}") from None
-    return validate(data, str(path), CameraPose)
+    return validate({**CameraPose.load(path).model_dump(), **options}, f"--camera {name}", CameraPose), samples
 
 
 def build_channels(specs: dict[str, str], cals: dict[str, str], device=None, load=None, twin_cfg=None):
@@ -82,12 +115,12 @@ def build_channels(specs: dict[str, str], cals: dict[str, str], device=None, loa
             cal = CameraCalibration.load(cals[name]) if name in cals else None
             if spec.startswith("render:"):
                 from rigd.camera.render import RenderedCamera, Scene
-                pose = _render_pose(name, spec[len("render:"):], load.twin.cfg)
+                pose, samples = _render_pose(name, spec[len("render:"):], load.twin.cfg)
                 plant, twin = device.plant, load.twin
 
                 def state(plant=plant, twin=twin, device=device):
                     return device.time_s, plant.angle_rad, twin.observe().polyline_m
-                source = RenderedCamera(name, Scene(pose), state)
+                source = RenderedCamera(name, Scene(pose, samples=samples), state)
                 channels.append(CameraChannel(name, source, cal or pose.calibration(name),
                                               truth=lambda twin=twin: twin.observe().polyline_m))
             else:

@@ -124,8 +124,10 @@ def _attach_cameras(args, recorded, session, settings, specs, cals) -> None:
         raise ConfigError(str(exc)) from None
     clock = None
     if args.port:
-        from rigd.camera.clock import McuClock
-        clock = McuClock()
+        from rigd.camera.clock import McuClock, serial_frame_s
+        # a telemetry frame cannot arrive before it has crossed the wire (48 bytes): the
+        # least delay one-way timing cannot see (rigd.camera.clock)
+        clock = McuClock(min_delay_s=serial_frame_s(TELEMETRY_FRAME_BYTES, _settings(args).link.baud))
     cameras = CameraRun(channels, realtime=bool(args.port), folder=recorded.folder.path,
                         markers=settings.estimator.markers, image_hz=args.camera_image_hz,
                         on_event=recorded.on_event, mcu_clock=clock)
@@ -134,6 +136,9 @@ def _attach_cameras(args, recorded, session, settings, specs, cals) -> None:
     if uncal:
         print(f"rigd: camera {', '.join(uncal)}: no --camera-cal: detections are recorded, "
               "tip radius and verticality are not measured", file=sys.stderr)
+
+
+TELEMETRY_FRAME_BYTES = 48           # RIG_TELEMETRY on the wire, MAVLink 2 (header, payload, CRC)
 
 
 def _settings(args):

@@ -232,7 +232,7 @@ class RecordedRun:
         if self.cameras is not None:
             extra["cameras"] = self.cameras.close()
         if self.twin is not None:
-            extra = {"twin_lag": self.twin.lag_summary(), "twin_lag_events": self.twin.lag_events,
+            extra |= {"twin_lag": self.twin.lag_summary(), "twin_lag_events": self.twin.lag_events,
                      "twin_skipped_posts": self.twin.skipped, "twin_busy_s": round(self.twin.busy_s, 3),
                      "twin_resets": self.twin.resets, "twin_last_error": self.twin.last_error}
             self.twin.close()
