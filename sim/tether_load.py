@@ -41,11 +41,16 @@ class SteadyTetherLoad:
 
 
 class TwinTetherLoad:
-    def __init__(self, preset: str = "spiderwire-58in", overrides: list[str] = ()):
+    """The tether advanced in chunks of `update_s` (its torque held between them: the motor's
+    mechanical time constant is ~0.1 s); an observation for each 1 ms plant step cost the
+    virtual rig 60 % of its time."""
+
+    def __init__(self, preset: str = "spiderwire-58in", overrides: list[str] = (), update_s: float = 0.01):
         self.twin = Twin(load_twin_config(preset, overrides=list(overrides)))
+        self.update_s = update_s
         self._torque = 0.0
 
     def torque(self, t: float, angle_rad: float, omega_rad_s: float) -> float:
-        if self.twin.advance_to(t, angle_rad, omega_rad_s):
+        if t - self.twin.time >= self.update_s - 1e-9 and self.twin.advance_to(t, angle_rad, omega_rad_s):
             self._torque = self.twin.observe().load_torque_Nm
         return self._torque

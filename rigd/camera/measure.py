@@ -51,6 +51,15 @@ class ArmPhase:
         if tel.edge_count:
             self._edges.append(((tel.last_edge_ticks + self._wrap) / TICKS_PER_S, int(tel.edge_count)))
 
+    def speed_at(self, t: float) -> float | None:
+        """The arm's speed over the last edge interval before t, rad/s."""
+        e = self._edges
+        for i in range(len(e) - 1, 0, -1):
+            (t0, n0), (t1, n1) = e[i - 1], e[i]
+            if t1 <= t + 1e-9 and t1 > t0:
+                return self.pitch * (n1 - n0) / (t1 - t0)
+        return None
+
     def angle_at(self, t: float) -> float | None:
         e = self._edges
         if len(e) < 2 or t < e[0][0]:
@@ -118,11 +127,19 @@ def fit_circle(samples: list[TipSample], calibrations: dict, guess: tuple[float,
         return np.concatenate([(cal.project(_tip(r, z, th + phi)) - px).ravel() for cal, th, px in groups])
 
     r0, z0 = guess or (0.1, -0.5)
+    # phi is periodic and the cost has local minima: start from the best few of a coarse scan
+    # (each least-squares start costs ~40 ms; a scan point ~0.1 ms)
+    scan = np.linspace(-math.pi, math.pi, 24, endpoint=False)
+    starts = []
+    for rr in (r0, 2 * r0 + 0.2):
+        for zz in (z0, 0.5 * z0):
+            starts += [(float(np.sum(residuals([rr, zz, p]) ** 2)), rr, zz, p) for p in scan]
+    starts.sort(key=lambda s: s[0])
     best = None
-    for phi0 in np.linspace(-math.pi, math.pi, 12, endpoint=False):   # phi is periodic: start from several
+    for _, rr, zz, phi0 in starts[:3]:
         try:
             # soft L1 past 2 px: a stray detection (a bead of another red thing) barely pulls
-            sol = optimize.least_squares(residuals, [r0, z0, phi0], x_scale=[0.1, 0.1, 1.0],
+            sol = optimize.least_squares(residuals, [rr, zz, phi0], x_scale=[0.1, 0.1, 1.0],
                                          loss="soft_l1", f_scale=2.0)
         except ValueError:
             continue

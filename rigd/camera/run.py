@@ -24,6 +24,9 @@ PHASE_WINDOW_S = 4.0          # the running phase fit for per-frame values: the 
 PHASE_EVERY_S = 1.0           # ... refitted once a second
 SETTLED_FRACTION = 0.5        # a hold's measurement: its settled last half (as the curves use)
 PAIR_S = 0.004                # two cameras' frames this close in time are triangulated
+# one camera's per-frame values hold in steady whirl only (the phase is the running fit's):
+STEADY_SPEED_FRAC = 0.01      # ... the arm within 1 % of the speed the fit was made at
+STEADY_RMS_PX = 1.5           # ... and the fit itself good (a changing line fits badly)
 
 
 @dataclass
@@ -60,6 +63,7 @@ class CameraRun:
         self.samples: list[TipSample] = []
         self._truth: list[tuple[float, float, float]] = []      # (t, tip radius, verticality)
         self._fit: TipFit | None = None
+        self._fit_speed: float | None = None    # the arm's speed when the running fit was made
         self._fit_t = -math.inf
         self._fitting = False
         self._lock = threading.Lock()
@@ -95,6 +99,9 @@ class CameraRun:
 
     def _stopped(self, ch: CameraChannel, reason: str) -> None:
         ch.error = reason
+        prefix = f"camera {ch.name} "
+        if reason.startswith(prefix):             # the source's own message names it already
+            reason = "it " + reason[len(prefix):]
         if self.on_event:
             self.on_event(self._t, f"camera {ch.name} stopped: {reason}; the run goes on without it")
 
@@ -145,10 +152,11 @@ class CameraRun:
                 if frame is None:
                     self._stopped(ch, "no more frames")
                     continue
+                # virtual time: the frame is taken at this tick, whatever a replay's stamp says
                 det = detect(frame.image, ch.detect_settings)
-                jpeg = self._maybe_jpeg(ch.name, frame.host_s, frame.image)
+                jpeg = self._maybe_jpeg(ch.name, t_mcu, frame.image)
                 truth = ch.truth() if ch.truth else None
-                self._take(ch, frame, det, jpeg, frame.host_s, 0.0, twin_angle_rad, truth)
+                self._take(ch, frame, det, jpeg, t_mcu, 0.0, twin_angle_rad, truth)
             else:
                 for frame, (det, jpeg) in ch.capture.get_all():
                     if self.mcu_clock is None:
@@ -210,7 +218,9 @@ class CameraRun:
                 self._recent[ch.name] = (sample.t_s, sample.tip_px)
                 return (float(math.hypot(p[0], p[1])), float(-p[2])), "triangulated"
         self._recent[ch.name] = (sample.t_s, sample.tip_px)
-        if self._fit is None:
+        fit, w_fit, w = self._fit, self._fit_speed, self.phase.speed_at(sample.t_s)
+        if fit is None or w_fit is None or w is None or fit.rms_px > STEADY_RMS_PX \
+                or abs(w - w_fit) > STEADY_SPEED_FRAC * w_fit:
             return None, None
         hit = tip_in_plane(ch.calibration, sample.tip_px, sample.arm_angle_rad + self._fit.phase_rad)
         return (hit, "plane") if hit else (None, None)
@@ -224,17 +234,23 @@ class CameraRun:
         cals = {c.name: c.calibration for c in self.channels if c.calibration is not None}
         if len(window) < 8 or not cals:
             return
+        speed = self.phase.speed_at(t)
+
+        def work():
+            fit = fit_circle(window, cals, self._guess())
+            if fit is not None:
+                self._fit, self._fit_speed = fit, speed
         if not self.realtime:
-            self._fit = fit_circle(window, cals, self._guess()) or self._fit
+            work()
             return
 
-        def work():                               # off the control thread: ~10-100 ms of scipy
+        def background():                         # off the control thread: ~10-100 ms of scipy
             try:
-                self._fit = fit_circle(window, cals, self._guess()) or self._fit
+                work()
             finally:
                 self._fitting = False
         self._fitting = True
-        threading.Thread(target=work, name="rigd-camera-fit", daemon=True).start()
+        threading.Thread(target=background, name="rigd-camera-fit", daemon=True).start()
 
     def _guess(self):
         f = self._fit

@@ -50,6 +50,10 @@ def check(specs: dict[str, str], cals: dict[str, str], sim: bool) -> None:
                 raise ConfigError(f"--camera {name}={spec}: a rendered camera draws the simulated rig's tether; "
                                   "it needs --sim (a real rig needs a real camera: /dev/videoN)")
             _render_options(name, spec[len("render:"):])
+        elif sim and (spec.startswith("/dev/") or spec.isdigit()):
+            raise ConfigError(f"--camera {name}={spec}: --sim runs on virtual time, which a live camera's frames "
+                              "are not on; give a recorded video or image folder (replayed a frame per frame "
+                              "time) or render:side")
         elif spec.startswith("/dev/") and not os.path.exists(spec):
             raise ConfigError(f"--camera {name}={spec}: no such device (`rigd camera list` shows the cameras there are)")
         elif not spec.startswith("/dev/") and not spec.isdigit() and not Path(spec).exists():
@@ -123,10 +127,12 @@ def build_channels(specs: dict[str, str], cals: dict[str, str], device=None, loa
                 source = RenderedCamera(name, Scene(pose, samples=samples), state)
                 channels.append(CameraChannel(name, source, cal or pose.calibration(name),
                                               truth=lambda twin=twin: twin.observe().polyline_m))
+            elif device is not None:                # virtual time: a replay at its own frame rate
+                from rigd.camera.sources import ReplayCamera
+                channels.append(CameraChannel(name, ReplayCamera(name, spec, realtime=False), cal))
             else:
                 from rigd.camera.sources import open_source
-                source = open_source(name, spec, 640, 480, 30.0)
-                channels.append(CameraChannel(name, source, cal))
+                channels.append(CameraChannel(name, open_source(name, spec, 640, 480, 30.0), cal))
     except Exception:
         for ch in channels:
             ch.source.close()
