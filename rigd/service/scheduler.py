@@ -570,7 +570,8 @@ class RigService:
         stats = []
         self.holding_after = None
         try:
-            stats, end_sp = execute(self.loop, segments, watch, resume=self._resumed, on_pause=self._on_pause)
+            stats, end_sp = execute(self.loop, segments, watch, resume=self._resumed, on_pause=self._on_pause,
+                                    on_segment=self._camera_hold)
             self.hold_speed = end_sp
         except Preempted as exc:
             self._serve_urgent()                    # the stop or e-stop itself, before this reply
@@ -624,6 +625,11 @@ class RigService:
             return None
 
     # -- samples
+    def _camera_hold(self, stats: dict) -> None:
+        """A hold's camera measurement into its statistics (the job's reply and run.json)."""
+        if self.recorded is not None:
+            self.recorded.camera_hold(stats, self.loop.time_s)
+
     def _on_sample(self, sample) -> None:
         if self.recorded is not None:
             self.recorded.on_sample(sample)

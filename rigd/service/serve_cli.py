@@ -128,6 +128,8 @@ def add_daemon_parsers(sub) -> None:
     p.add_argument("--viewer", action="store_true", help="also start a Rerun viewer attached to it")
     p.add_argument("--job-wait", type=float, default=120.0, metavar="S",
                    help="a job not started within this many seconds is cancelled, s")
+    from rigd.service.cli import _add_camera_options
+    _add_camera_options(p)
     p.set_defaults(func=cmd_serve)
     for name, cmd, help_ in (("status", "status", "the daemon's state: rig, speed, trip, job, twin, link"),
                              ("stop", "stop", "stop the motor (preempts); prints the rig's confirmation"),
@@ -202,7 +204,8 @@ def cmd_serve(args) -> int:
     import signal
     import threading
 
-    from rigd.service.cli import _loop_settings, _model, _open_record, _session, _twin_config
+    from rigd.service.cli import (_attach_cameras, _camera_plan, _loop_settings, _model, _open_record, _session,
+                                  _sim_tether, _twin_config)
     from rigd.service.scheduler import RigService
     from rigd.service.servers import (SocketSecurityError, TcpControlServer, UnixControlServer,
                                       prepare_socket_path)
@@ -235,13 +238,21 @@ def cmd_serve(args) -> int:
         raise ConfigError(str(exc)) from None
     model = _model(args)
     settings = _loop_settings(args, model)
+    cam_specs, cam_cals = _camera_plan(args)
+    tether = _sim_tether(args, cam_specs)
     recorded, tlog = _open_record(args, "serve", {"name": "serve", "segment": "jobs sent over the control "
-                                  "socket (see /rig/events)"}, settings, _twin_config(args))
+                                  "socket (see /rig/events)"}, settings, _twin_config(args), cam_specs)
     if recorded and recorded.folder.recovered:
         for f in recorded.folder.recovered:
             print(f"rigd serve: marked {f} interrupted (its process had died)", file=sys.stderr, flush=True)
     try:
-        session = _session(args, tlog)
+        session = _session(args, tlog, tether)
+        if cam_specs:
+            try:
+                _attach_cameras(args, recorded, session, settings, cam_specs, cam_cals)
+            except Exception:
+                session.close()
+                raise
     except ConfigError:
         if recorded:
             recorded.close("could not open the rig")
