@@ -16,6 +16,7 @@ import pytest
 cv2 = pytest.importorskip("cv2")
 
 from fil_support import ROOT
+from test_realtime_daemon import free_port
 from test_realtime_run import SETTLE_HOLD, no_traceback, rig, run_port   # noqa: F401 (the fixture)
 
 STAIRS = """name = "camera holds"
@@ -145,3 +146,49 @@ def test_a_camera_that_stops_mid_run_is_an_event_and_the_real_time_run_goes_on(r
     assert "camera c stopped: it ended (end of its source); the run goes on without it" in events, events
     hold = run["segments"][1]
     assert hold["kind"] == "hold" and hold["rms_error_rad_s"] < 0.05
+
+
+ONE_HOLD = """name = "one hold"
+[[segment]]
+kind = "settle"
+speed_rad_s = 12
+tolerance_frac = 0.01
+min_s = 1
+timeout_s = 30
+[[segment]]
+kind = "hold"
+speed_rad_s = 12
+duration_s = 6
+"""
+
+
+def test_the_daemons_cameras_measure_the_holds_of_its_jobs(tmp_path):
+    import os
+    import time
+    home = tmp_path / "d"
+    home.mkdir(mode=0o700)
+    sock = home / "rigd.sock"
+    (tmp_path / "one.toml").write_text(ONE_HOLD)
+    serve = subprocess.Popen([sys.executable, "-m", "rigd.cli", "serve", "--sim", "--speedup", "4", "--socket", sock,
+                              "--runs-dir", tmp_path / "runs", "--twin-preset", "none", "--serve-port", str(free_port()),
+                              "--camera", "side=render:side,fps=10"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not sock.exists():
+            assert serve.poll() is None and time.monotonic() < deadline, serve.stderr.read() if serve.poll() else ""
+            time.sleep(0.1)
+        p = _rigd("run", tmp_path / "one.toml", "--socket", sock, "--json", timeout=120)
+        assert p.returncode == 0, p.stderr
+        hold = json.loads(p.stdout)["segments"][1]
+        c = hold["camera"]
+        print(f"daemon: tip radius {c['tip_radius_m'] * 1e3:.2f} mm (truth {c['truth_tip_radius_m'] * 1e3:.2f}), "
+              f"verticality {c['verticality_m'] * 1e3:.2f} (truth {c['truth_verticality_m'] * 1e3:.2f})")
+        # measured 0.1 mm off (the daemon's sim runs at about 2x, paced: the same lockstep)
+        assert abs(c["tip_radius_m"] - c["truth_tip_radius_m"]) < 0.5e-3
+        assert abs(c["verticality_m"] - c["truth_verticality_m"]) < 0.5e-3
+    finally:
+        serve.send_signal(2)
+        serve.wait(30)
+    run = json.loads(next((tmp_path / "runs").iterdir()).joinpath("run.json").read_text())
+    assert run["status"] == "completed" and run["cameras"]["side"]["frames"] >= 40
