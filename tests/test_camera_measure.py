@@ -123,3 +123,19 @@ def test_without_a_bead_the_tip_is_the_lines_lowest_point():
 def test_a_frame_without_a_line_finds_nothing():
     det = detect(np.full((480, 640, 3), 230, np.uint8))
     assert not det.found and det.tip_px is None and len(det.line_px) == 0
+
+
+def test_camera_detect_checks_a_frame_and_refuses_what_is_not_one(tmp_path, capsys):
+    from rigd.cli import main
+    frame = tmp_path / "frame.png"
+    cv2.imwrite(str(frame), _frame((412.3, 301.7)))
+    assert main(["camera", "detect", str(frame), "-o", str(tmp_path / "drawn.png"), "--json"]) == 0
+    out = __import__("json").loads(capsys.readouterr().out)
+    assert out["tip_from"] == "bead" and out["tip_px"] == pytest.approx([412.3, 301.7], abs=0.1)
+    assert cv2.imread(str(tmp_path / "drawn.png")).shape == (480, 640, 3)
+    cv2.imwrite(str(tmp_path / "empty.png"), np.full((480, 640, 3), 230, np.uint8))
+    assert main(["camera", "detect", str(tmp_path / "empty.png")]) == 1        # nothing found: said so
+    assert "no tip found" in capsys.readouterr().out
+    (tmp_path / "not.png").write_text("not an image")
+    assert main(["camera", "detect", str(tmp_path / "not.png")]) == 2
+    assert capsys.readouterr().err.strip() == f"rigd: error: {tmp_path / 'not.png'}: not an image OpenCV can read"

@@ -192,11 +192,11 @@ def _vector(text: str) -> list[float]:
 
 
 def _add_board_args(p) -> None:
-    p.add_argument("--squares", type=_squares, default=(7, 5), metavar="COLSxROWS",
-                   help="squares across and down (default 7x5)")
-    p.add_argument("--square-mm", type=float, default=40.0, help="side of a square, mm (default 40)")
-    p.add_argument("--marker-mm", type=float, default=30.0, help="side of a marker, mm (default 30)")
-    p.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary (default DICT_5X5_100)")
+    p.add_argument("--squares", type=_squares, default="7x5", metavar="COLSxROWS",
+                   help="squares across and down (default %(default)s)")
+    p.add_argument("--square-mm", type=float, default=40.0, help="side of a square, mm (default %(default)s)")
+    p.add_argument("--marker-mm", type=float, default=30.0, help="side of a marker, mm (default %(default)s)")
+    p.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary (default %(default)s)")
 
 
 def _board(args) -> BoardSpec:
@@ -209,9 +209,9 @@ def _board(args) -> BoardSpec:
 def register(csub) -> None:
     p = csub.add_parser("board", help="write a ChArUco calibration board to print")
     _add_board_args(p)
-    p.add_argument("--dpi", type=float, default=300.0, help="print resolution (default 300)")
-    p.add_argument("--margin-mm", type=float, default=10.0, help="white margin, mm (default 10)")
-    p.add_argument("-o", "--output", required=True, metavar="BOARD.png")
+    p.add_argument("--dpi", type=float, default=300.0, help="print resolution (default %(default)s)")
+    p.add_argument("--margin-mm", type=float, default=10.0, help="white margin, mm (default %(default)s)")
+    p.add_argument("-o", "--output", required=True, metavar="BOARD.png", help="the board image to print (.png)")
     p.set_defaults(func=cmd_board)
 
     p = csub.add_parser("calibrate", help="intrinsics from board views, and the camera's pose in the rig's frame")
@@ -220,15 +220,15 @@ def register(csub) -> None:
                    help="the board at its measured place (rigd.camera.board describes the procedure)")
     p.add_argument("--board-origin", type=_vector, required=True, metavar="X,Y,Z",
                    help="the board's top-left outer corner in the rig's frame, m")
-    p.add_argument("--board-x-axis", type=_vector, default=[1.0, 0.0, 0.0], metavar="X,Y,Z",
-                   help="the board's x (along its top row) in the rig's frame (default 1,0,0)")
-    p.add_argument("--board-y-axis", type=_vector, default=[0.0, 0.0, -1.0], metavar="X,Y,Z",
-                   help="the board's y (down the print) in the rig's frame (default 0,0,-1)")
+    p.add_argument("--board-x-axis", type=_vector, default="1,0,0", metavar="X,Y,Z",
+                   help="the board's x (along its top row) in the rig's frame (default %(default)s)")
+    p.add_argument("--board-y-axis", type=_vector, default="0,0,-1", metavar="X,Y,Z",
+                   help="the board's y (down the print) in the rig's frame (default %(default)s)")
     _add_board_args(p)
-    p.add_argument("--name", default="camera", help="the camera's name (default camera)")
+    p.add_argument("--name", default="camera", help="the camera's name (default %(default)s)")
     p.add_argument("--max-rms-px", type=float, default=MAX_RMS_PX,
-                   help=f"refuse a reprojection error over this, px (default {MAX_RMS_PX:g})")
-    p.add_argument("-o", "--output", required=True, metavar="CAMERA.toml")
+                   help=f"refuse a reprojection error over this, px (default %(default)s)")
+    p.add_argument("-o", "--output", required=True, metavar="CAMERA.toml", help="the calibration to write (.toml)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
 

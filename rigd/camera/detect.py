@@ -24,17 +24,18 @@ class DetectSettings:
     bead_hsv: tuple = (((0, 120, 70), (10, 255, 255)), ((170, 120, 70), (180, 255, 255)))
     bead_min_px: int = 2                 # smaller blobs are noise (a 4 mm bead at 3 m is ~5 px)
     bead_max_px: int = 5000
-    line_contrast: float = 0.35          # line: darker than the backdrop's median by this share
+    line_contrast: float = 0.2           # line: darker than the backdrop's median by this share (a
+                                         # sub-pixel line darkens its pixels by a fraction only)
     line_min_px: int = 30                # a line component must have this many pixels
     roi: tuple | None = None             # (x0, y0, x1, y1): look only here (e.g. leave out the arm)
-    max_points: int = 120                # line points kept for the overlay
+    max_points: int = 300                # line pixels kept for the overlay
 
 
 @dataclass
 class Detection:
     tip_px: tuple[float, float] | None   # (x, y) pixels, None when nothing was found
     tip_from: str | None                 # "bead" or "line"
-    line_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))   # (N, 2) line pixels, top to bottom
+    line_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))   # (N, 2) line pixels, a sample, unordered
     bead_area_px: int = 0
     line_area_px: int = 0
 
@@ -104,12 +105,10 @@ def detect(image: np.ndarray, settings: DetectSettings | None = None) -> Detecti
             if tip is None and not s.bead:         # looking for a bead and not finding it: no tip
                 low = ys == ys[-1]                 # the lowest row: its middle pixel
                 tip, tip_from = (float(np.mean(xs[low])) + x0, float(ys[-1]) + y0), "line"
-            # the overlay: the line's mean x in evenly spaced rows
-            rows, start = np.unique(ys, return_index=True)
-            sums = np.add.reduceat(xs.astype(float), start)
-            counts = np.diff(np.append(start, len(xs)))
-            take = np.linspace(0, len(rows) - 1, min(s.max_points, len(rows))).round().astype(int)
-            line_px = np.column_stack([sums[take] / counts[take] + x0, rows[take] + y0]).astype(float)
+            # the overlay: an even sample of the line's pixels (a whirling line doubles back on
+            # itself in a side view, so no one ordering of rows or columns traces it)
+            take = np.linspace(0, len(xs) - 1, min(s.max_points, len(xs))).round().astype(int)
+            line_px = np.column_stack([xs[take] + x0, ys[take] + y0]).astype(float)
     return Detection(tip, tip_from, line_px, bead_area, line_area)
 
 
@@ -135,15 +134,55 @@ def _weighted_centre(view: np.ndarray, blob: np.ndarray, stat) -> tuple[float, f
 
 
 def draw(image: np.ndarray, det: Detection) -> np.ndarray:
-    """A copy of the frame with the detection drawn on it (line green, tip a yellow circle)."""
+    """A copy of the frame with the detection drawn on it (line pixels green, tip a yellow circle)."""
     import cv2
     out = image.copy()
-    if len(det.line_px) > 1:
-        cv2.polylines(out, [det.line_px.round().astype(np.int32).reshape(-1, 1, 2)], False, (0, 200, 0), 1,
-                      cv2.LINE_AA)
+    for x, y in det.line_px.round().astype(int):
+        out[y, x] = (0, 200, 0)
     if det.tip_px is not None:
         c = (int(round(det.tip_px[0])), int(round(det.tip_px[1])))
         cv2.circle(out, c, 9, (0, 230, 255), 2, cv2.LINE_AA)
         cv2.putText(out, det.tip_from or "", (c[0] + 12, c[1] + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (0, 230, 255), 1, cv2.LINE_AA)
     return out
+
+
+def register(csub) -> None:
+    p = csub.add_parser("detect", help="find the line and its tip in a camera image (check a setup)")
+    p.add_argument("image", help="a frame from the camera (PNG or JPEG), e.g. saved from `rigd view`")
+    p.add_argument("--no-bead", action="store_true", help="the line has no bead: its lowest point is the tip")
+    p.add_argument("-o", "--output", metavar="OUT.png", help="write the image with the detection drawn on it")
+    p.add_argument("--json", action="store_true", help="the detection as JSON")
+    p.set_defaults(func=cmd_detect)
+
+
+def cmd_detect(args) -> int:
+    import json
+    from pathlib import Path
+
+    import cv2
+
+    from rigd.config import ConfigError
+    from rigd.plots.output import check_output
+    out = check_output(args.output, "-o", (".png", ".jpg", ".jpeg")) if args.output else None
+    path = Path(args.image)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such image file")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ConfigError(f"{path}: not an image OpenCV can read")
+    det = detect(image, DetectSettings(bead=not args.no_bead))
+    if out is not None and not cv2.imwrite(str(out), draw(image, det)):
+        raise ConfigError(f"-o {out}: could not write the image")
+    if args.json:
+        print(json.dumps({"image": str(path), "tip_px": det.tip_px, "tip_from": det.tip_from,
+                          "bead_area_px": det.bead_area_px, "line_area_px": det.line_area_px,
+                          "line_px": det.line_px.round(2).tolist()}, indent=2))
+    elif det.found:
+        print(f"{path}: tip at ({det.tip_px[0]:.2f}, {det.tip_px[1]:.2f}) px from the {det.tip_from} "
+              f"({det.bead_area_px} bead px, {det.line_area_px} line px)" + (f"; drawn in {out}" if out else ""))
+    else:
+        print(f"{path}: no tip found ({det.bead_area_px} bead px, {det.line_area_px} line px): a plain light "
+              "backdrop behind the line, and a red bead at its end, are what detection needs"
+              + (f"; drawn in {out}" if out else ""))
+    return 0 if det.found else 1

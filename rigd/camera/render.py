@@ -424,12 +424,13 @@ def register(csub) -> None:
     p.add_argument("--omega", type=float, required=True, metavar="W", help="arm speed, rad/s")
     p.add_argument("--pose", default="side", metavar="side|FILE.toml",
                    help="camera pose: the thesis's side view (default) or a TOML of CameraPose's fields")
-    p.add_argument("--distance-m", type=float, default=3.0, help="side view: camera to axis, m (default 3)")
+    p.add_argument("--distance-m", type=float, default=3.0, help="side view: camera to axis, m (default %(default)s)")
     p.add_argument("--board", action="store_true",
                    help="hang the default board (7x5, 40 mm) in the plane of the axis, as for the pose image")
     p.add_argument("--no-bead", action="store_true", help="no bead at the tip")
-    p.add_argument("--settle-s", type=float, default=5.0, help="s of settling after a 3 s spin-up (default 5)")
-    p.add_argument("-o", "--output", required=True, metavar="FRAME.png")
+    p.add_argument("--settle-s", type=float, default=5.0, help="s of settling after a 3 s spin-up (default %(default)s)")
+    p.add_argument("--detect", action="store_true", help="draw the detection on the frame (line green, tip yellow)")
+    p.add_argument("-o", "--output", required=True, metavar="FRAME.png", help="the image to write (.png or .jpg)")
     p.set_defaults(func=cmd_render)
 
 
@@ -453,10 +454,18 @@ def cmd_render(args: argparse.Namespace) -> int:
     import cv2
     with Scene(pose, board=board, board_pose=board_pose, bead=not args.no_bead) as scene:
         image = scene.render(line, angle)
+    found = ""
+    if args.detect:
+        from rigd.camera.detect import DetectSettings, detect, draw
+        det = detect(image, DetectSettings(bead=not args.no_bead))
+        image = draw(image, det)
+        true_px = pose.calibration().project([line[-1]])[0]
+        found = (f", tip found ({det.tip_from}) {math.dist(det.tip_px, true_px):.2f} px from the true tip's "
+                 "projection" if det.found else ", no tip found")
     if not cv2.imwrite(str(out), image):
         raise ConfigError(f"-o {out}: could not write the image")
     tip = line[-1]
     print(f"{out}: {pose.width}x{pose.height}, omega {args.omega:g} rad/s at t = {t:.2f} s, "
           f"tip radius {math.hypot(tip[0], tip[1]):.3f} m, camera at "
-          f"({pose.position_m[0]:.3f}, {pose.position_m[1]:.3f}, {pose.position_m[2]:.3f}) m")
+          f"({pose.position_m[0]:.3f}, {pose.position_m[1]:.3f}, {pose.position_m[2]:.3f}) m{found}")
     return 0

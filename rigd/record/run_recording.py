@@ -208,8 +208,7 @@ class RunRecording:
         tip = [] if det.tip_px is None else [det.tip_px]
         self._log(f"{root}/image/tip", rr.Points2D(tip, radii=4.0, colors=[[255, 220, 0]],
                                                     labels=[det.tip_from] if tip else None))
-        self._log(f"{root}/image/line", rr.LineStrips2D([det.line_px] if len(det.line_px) > 1 else [],
-                                                         radii=1.0, colors=[[0, 200, 0]]))
+        self._log(f"{root}/image/line", rr.Points2D(det.line_px, radii=0.7, colors=[[0, 200, 0]]))
         if measured is not None:
             self._log(f"{MEASURED_ROOT}/tip_radius_m", rr.Scalars(measured[0]))
             self._log(f"{MEASURED_ROOT}/verticality_m", rr.Scalars(measured[1]))
