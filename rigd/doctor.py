@@ -14,7 +14,8 @@ from importlib import metadata
 from pathlib import Path
 
 PASS, WARN, FAIL = "pass", "warn", "FAIL"
-REQUIRED = ("rigd", "mujoco", "numpy", "pydantic", "rerun-sdk", "pyserial", "pymavlink", "scipy", "matplotlib", "tqdm")
+REQUIRED = ("rigd", "mujoco", "numpy", "pydantic", "rerun-sdk", "pyserial", "pymavlink", "scipy", "matplotlib", "tqdm",
+            "opencv-python-headless")
 OPTIONAL = {"dask": "dask"}
 MUJOCO_PIN = "4.0.1"
 MIN_FREE_BYTES = 2 * 1024 ** 3
