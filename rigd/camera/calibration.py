@@ -39,6 +39,24 @@ class CameraCalibration(BaseModel):
             raise ValueError("must be 3x3")
         if not all(math.isfinite(x) for row in v for x in row) or v[0][0] <= 0 or v[1][1] <= 0:
             raise ValueError("needs finite entries and positive focal lengths")
+        if list(v[2]) != [0.0, 0.0, 1.0] or v[1][0] != 0.0:
+            raise ValueError("must be a pinhole camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+        return v
+
+    @field_validator("dist_coeffs")
+    @classmethod
+    def _opencv_lengths(cls, v):
+        if len(v) not in (4, 5, 8, 12, 14):          # the lengths OpenCV's models take
+            raise ValueError(f"has {len(v)} coefficients; OpenCV takes 4, 5, 8, 12 or 14")
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("must be finite")
+        return v
+
+    @field_validator("rvec", "tvec")
+    @classmethod
+    def _finite(cls, v):
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("must be finite")
         return v
 
     # ------------------------------------------------------------------ geometry

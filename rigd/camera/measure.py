@@ -109,8 +109,10 @@ def _tip(r: float, z: float, psi: np.ndarray) -> np.ndarray:
     return np.column_stack([r * np.cos(psi), r * np.sin(psi), np.full(len(psi), z)])
 
 
-def fit_circle(samples: list[TipSample], calibrations: dict, guess: tuple[float, float] | None = None) -> TipFit | None:
-    """(r, z, phi) from a hold's detections; None with fewer than 8 usable ones."""
+def fit_circle(samples: list[TipSample], calibrations: dict, guess: tuple | None = None) -> TipFit | None:
+    """(r, z, phi) from a hold's detections; None with fewer than 8 usable ones. `guess`:
+    (r, z) to start the scan of phi from, or (r, z, phi) to start from alone (the running
+    fit's last answer, which a hold's fit almost always agrees with)."""
     from scipy import optimize
     by_cam: dict[str, list[TipSample]] = {}
     for s in samples:
@@ -122,40 +124,53 @@ def fit_circle(samples: list[TipSample], calibrations: dict, guess: tuple[float,
     groups = [(calibrations[c], np.array([s.arm_angle_rad for s in v]), np.array([s.tip_px for s in v], float))
               for c, v in by_cam.items()]
 
-    def residuals(x):
+    def residuals(x, keep=None):
         r, z, phi = x
-        return np.concatenate([(cal.project(_tip(r, z, th + phi)) - px).ravel() for cal, th, px in groups])
+        res = np.concatenate([(cal.project(_tip(r, z, th + phi)) - px).ravel() for cal, th, px in groups])
+        return res if keep is None else res[keep]
 
-    r0, z0 = guess or (0.1, -0.5)
-    # phi is periodic and the cost has local minima: start from the best few of a coarse scan
-    # (each least-squares start costs ~40 ms; a scan point ~0.1 ms)
-    scan = np.linspace(-math.pi, math.pi, 24, endpoint=False)
-    starts = []
-    for rr in (r0, 2 * r0 + 0.2):
-        for zz in (z0, 0.5 * z0):
-            starts += [(float(np.sum(residuals([rr, zz, p]) ** 2)), rr, zz, p) for p in scan]
-    starts.sort(key=lambda s: s[0])
-    best = None
-    for _, rr, zz, phi0 in starts[:3]:
+    def solve(x0, keep=None, loss="linear"):
         try:
-            # soft L1 past 2 px: a stray detection (a bead of another red thing) barely pulls
-            sol = optimize.least_squares(residuals, [rr, zz, phi0], x_scale=[0.1, 0.1, 1.0],
-                                         loss="soft_l1", f_scale=2.0)
+            return optimize.least_squares(residuals, x0, x_scale=[0.1, 0.1, 1.0], loss=loss, f_scale=2.0,
+                                          kwargs={"keep": keep})
         except ValueError:
-            continue
-        if best is None or sol.cost < best.cost:
+            return None
+
+    if guess is not None and len(guess) == 3:
+        starts = [tuple(guess)]
+    else:
+        # phi is periodic and the cost has local minima: start from the best few of a coarse
+        # scan (a least-squares start costs ~10-40 ms; a scan point ~0.1 ms)
+        r0, z0 = guess[:2] if guess else (0.1, -0.5)
+        scan = np.linspace(-math.pi, math.pi, 24, endpoint=False)
+        ranked = sorted((float(np.sum(residuals([rr, zz, p]) ** 2)), rr, zz, p)
+                        for rr in (r0, 2 * r0 + 0.2) for zz in (z0, 0.5 * z0) for p in scan)
+        starts = [x[1:] for x in ranked[:3]]
+    best = None
+    for x0 in starts:
+        # soft L1 past 2 px: a stray detection (another red thing) barely pulls
+        sol = solve(list(x0), loss="soft_l1")
+        if sol is not None and (best is None or sol.cost < best.cost):
             best = sol
     if best is None:
         return None
-    r, z, phi = best.x
+    # the figures and their covariance from plain least squares on the points the robust fit
+    # kept (within 5 px): the robust loss's Jacobian is scaled by it, its s^2 would not be
+    raw = residuals(best.x).reshape(-1, 2)
+    keep = np.repeat(np.hypot(raw[:, 0], raw[:, 1]) <= 5.0, 2)
+    if keep.sum() >= 16:
+        final = solve(best.x, keep) or best
+    else:
+        final, keep = best, None
+    r, z, phi = final.x
     if r < 0:                                  # the same circle, half a turn round
         r, phi = -r, phi + math.pi
     phi = (phi + math.pi) % (2 * math.pi) - math.pi
-    res = best.fun
+    res = final.fun
     dof = max(len(res) - 3, 1)
     s2 = float(res @ res) / dof
     try:
-        cov = s2 * np.linalg.inv(best.jac.T @ best.jac)
+        cov = s2 * np.linalg.inv(final.jac.T @ final.jac)
         sr, sz = math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0))
     except np.linalg.LinAlgError:
         sr = sz = math.inf
@@ -163,32 +178,42 @@ def fit_circle(samples: list[TipSample], calibrations: dict, guess: tuple[float,
                   n, tuple(by_cam))
 
 
+def tips_in_plane(calibration, tip_px, azimuths_rad) -> np.ndarray:
+    """(N, 2) of (tip radius, verticality) where each pixel's ray meets the vertical
+    half-plane through the axis at its azimuth; NaN where the camera sees that plane nearly
+    edge-on, or the ray meets it behind the camera or on the other half."""
+    origin, d = calibration.rays(tip_px)
+    psi = np.asarray(azimuths_rad, float)
+    normal = np.column_stack([-np.sin(psi), np.cos(psi), np.zeros(len(psi))])
+    cos = np.einsum("ij,ij->i", normal, d)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -(normal @ origin) / cos
+    p = origin + s[:, None] * d
+    r = p[:, 0] * np.cos(psi) + p[:, 1] * np.sin(psi)
+    out = np.column_stack([r, -p[:, 2]])
+    out[(np.abs(cos) < MIN_PLANE_COS) | ~(s > 0) | ~(r >= 0)] = np.nan
+    return out
+
+
 def tip_in_plane(calibration, tip_px, azimuth_rad: float) -> tuple[float, float] | None:
-    """(tip radius, verticality) where the pixel's ray meets the vertical half-plane through
-    the axis at this azimuth; None when the camera sees that plane nearly edge-on or the
-    ray meets it behind the camera."""
-    origin, d = calibration.rays([tip_px])
-    d = d[0]
-    normal = np.array([-math.sin(azimuth_rad), math.cos(azimuth_rad), 0.0])
-    cos = float(normal @ d)
-    if abs(cos) < MIN_PLANE_COS:
-        return None
-    s = -float(normal @ origin) / cos
-    if s <= 0:
-        return None
-    p = origin + s * d
-    r = float(p[0] * math.cos(azimuth_rad) + p[1] * math.sin(azimuth_rad))
-    if r < 0:
-        return None                            # the other half of the plane
-    return r, float(-p[2])
+    """tips_in_plane for one pixel: (tip radius, verticality), or None."""
+    hit = tips_in_plane(calibration, [tip_px], [azimuth_rad])[0]
+    return (float(hit[0]), float(hit[1])) if np.isfinite(hit).all() else None
 
 
-def triangulate(calibrations: list, pixels: list) -> np.ndarray:
-    """The point nearest every camera's ray (least squares), rig frame."""
+def triangulate(calibrations: list, pixels: list, turns_rad=None) -> np.ndarray:
+    """The point nearest every camera's ray (least squares), rig frame. `turns_rad`: each
+    ray turned about the axis by this angle first (a frame taken dt before another, in steady
+    whirl at w, sees the tip where it was w dt ago: turning that ray by w dt brings it to the
+    same instant)."""
     a, b = np.zeros((3, 3)), np.zeros(3)
-    for cal, px in zip(calibrations, pixels):
+    for k, (cal, px) in enumerate(zip(calibrations, pixels)):
         o, d = cal.rays([px])
         d = d[0]
+        if turns_rad is not None and turns_rad[k]:
+            c, s = math.cos(turns_rad[k]), math.sin(turns_rad[k])
+            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            o, d = rot @ o, rot @ d
         m = np.eye(3) - np.outer(d, d)
         a += m
         b += m @ o

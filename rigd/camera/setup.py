@@ -50,13 +50,15 @@ def check(specs: dict[str, str], cals: dict[str, str], sim: bool) -> None:
                 raise ConfigError(f"--camera {name}={spec}: a rendered camera draws the simulated rig's tether; "
                                   "it needs --sim (a real rig needs a real camera: /dev/videoN)")
             _render_options(name, spec[len("render:"):])
-        elif sim and (spec.startswith("/dev/") or spec.isdigit()):
+            continue
+        where, _ = _device_options(name, spec)
+        if sim and (where.startswith("/dev/") or where.isdigit()):
             raise ConfigError(f"--camera {name}={spec}: --sim runs on virtual time, which a live camera's frames "
                               "are not on; give a recorded video or image folder (replayed a frame per frame "
                               "time) or render:side")
-        elif spec.startswith("/dev/") and not os.path.exists(spec):
+        elif where.startswith("/dev/") and not os.path.exists(where):
             raise ConfigError(f"--camera {name}={spec}: no such device (`rigd camera list` shows the cameras there are)")
-        elif not spec.startswith("/dev/") and not spec.isdigit() and not Path(spec).exists():
+        elif not where.startswith("/dev/") and not where.isdigit() and not Path(where).exists():
             raise ConfigError(f"--camera {name}={spec}: no such file or folder to replay, and not a device "
                               "(/dev/videoN, N, a video file, an image folder, or render:side)")
     for name, path in cals.items():
@@ -71,22 +73,36 @@ RENDER_OPTIONS = {"fps": (float, 0.1, 1000.0), "width": (int, 16, 8192), "height
 RENDER_SAMPLES = 0            # no multisampling: 3x faster in software GL; the bead's centre moved 0.05 mm
 
 
-def _render_options(name: str, what: str) -> tuple[str, dict]:
-    """render:side|POSE.toml[,fps=N,width=W,height=H,distance_m=D,samples=S] -> (where, options)."""
+DEVICE_OPTIONS = {"fps": (float, 0.1, 1000.0), "width": (int, 16, 8192), "height": (int, 16, 8192)}
+
+
+def _device_options(name: str, spec: str) -> tuple[str, dict]:
+    """DEVICE[,width=W,height=H,fps=N] -> (device, options): the mode to ask a V4L2 camera
+    for (default 640x480 at 30), or a replay's rate (default its own)."""
+    return _options(name, spec, spec, DEVICE_OPTIONS)
+
+
+def _options(name: str, spec: str, what: str, allowed: dict) -> tuple[str, dict]:
     where, *opts = what.split(",")
     options = {}
     for o in opts:
         k, sep, v = o.partition("=")
-        if k not in RENDER_OPTIONS or not sep:
-            raise ConfigError(f"--camera {name}=render:{what}: {o!r}: expected one of "
-                              + ", ".join(f"{k}=..." for k in RENDER_OPTIONS))
-        kind, low, high = RENDER_OPTIONS[k]
+        if k not in allowed or not sep:
+            raise ConfigError(f"--camera {name}={spec}: {o!r}: expected one of "
+                              + ", ".join(f"{k}=..." for k in allowed))
+        kind, low, high = allowed[k]
         try:
             options[k] = kind(v)
         except ValueError:
-            raise ConfigError(f"--camera {name}=render:{what}: {k}={v}: not {'an integer' if kind is int else 'a number'}") from None
+            raise ConfigError(f"--camera {name}={spec}: {k}={v}: not {'an integer' if kind is int else 'a number'}") from None
         if not low <= options[k] <= high:          # NaN fails this too
-            raise ConfigError(f"--camera {name}=render:{what}: {k}={v}: outside {low:g}..{high:g}")
+            raise ConfigError(f"--camera {name}={spec}: {k}={v}: outside {low:g}..{high:g}")
+    return where, options
+
+
+def _render_options(name: str, what: str) -> tuple[str, dict]:
+    """render:side|POSE.toml[,fps=N,width=W,height=H,distance_m=D,samples=S] -> (where, options)."""
+    where, options = _options(name, f"render:{what}", what, RENDER_OPTIONS)
     if where != "side" and not (where.endswith(".toml") and Path(where).is_file()):
         raise ConfigError(f"--camera {name}=render:{what}: expected render:side or render:POSE.toml "
                           f"(an existing file)")
@@ -127,14 +143,27 @@ def build_channels(specs: dict[str, str], cals: dict[str, str], device=None, loa
                 source = RenderedCamera(name, Scene(pose, samples=samples), state)
                 channels.append(CameraChannel(name, source, cal or pose.calibration(name),
                                               truth=lambda twin=twin: twin.observe().polyline_m))
-            elif device is not None:                # virtual time: a replay at its own frame rate
-                from rigd.camera.sources import ReplayCamera
-                channels.append(CameraChannel(name, ReplayCamera(name, spec, realtime=False), cal))
             else:
-                from rigd.camera.sources import open_source
-                channels.append(CameraChannel(name, open_source(name, spec, 640, 480, 30.0), cal))
+                where, opts = _device_options(name, spec)
+                if device is not None:              # virtual time: a replay, a frame per frame time
+                    from rigd.camera.sources import ReplayCamera
+                    source = ReplayCamera(name, where, fps=opts.get("fps"), realtime=False)
+                else:                               # a replay at its own rate unless fps= says
+                    from rigd.camera.sources import open_source
+                    source = open_source(name, where, opts.get("width", 640), opts.get("height", 480),
+                                         opts.get("fps"))
+                channels.append(CameraChannel(name, source, cal))
+            ch = channels[-1]
+            cal = ch.calibration
+            if cal is not None and (cal.width, cal.height) != (ch.source.width, ch.source.height):
+                raise ConfigError(f"--camera-cal {name}={cals.get(name, '(its pose)')}: calibrated at "
+                                  f"{cal.width}x{cal.height}, but camera {name} gives "
+                                  f"{ch.source.width}x{ch.source.height} frames; calibrate it at the size it runs at")
     except Exception:
         for ch in channels:
-            ch.source.close()
+            try:
+                ch.source.close()
+            except Exception:
+                pass
         raise
     return channels

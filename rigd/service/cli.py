@@ -128,10 +128,15 @@ def _attach_cameras(args, recorded, session, settings, specs, cals) -> None:
         # a telemetry frame cannot arrive before it has crossed the wire (48 bytes): the
         # least delay one-way timing cannot see (rigd.camera.clock)
         clock = McuClock(min_delay_s=serial_frame_s(TELEMETRY_FRAME_BYTES, _settings(args).link.baud))
-    cameras = CameraRun(channels, realtime=bool(args.port), folder=recorded.folder.path,
-                        markers=settings.estimator.markers, image_hz=args.camera_image_hz,
-                        on_event=recorded.on_event, mcu_clock=clock)
-    recorded.attach_cameras(cameras, session.link)
+    try:
+        cameras = CameraRun(channels, realtime=bool(args.port), folder=recorded.folder.path,
+                            markers=settings.estimator.markers, image_hz=args.camera_image_hz,
+                            on_event=recorded.on_event, mcu_clock=clock)
+        recorded.attach_cameras(cameras, session.link)
+    except Exception:
+        for ch in channels:
+            ch.source.close()
+        raise
     uncal = [c.name for c in channels if c.calibration is None]
     if uncal:
         print(f"rigd: camera {', '.join(uncal)}: no --camera-cal: detections are recorded, "
@@ -354,6 +359,11 @@ def cmd_run(args) -> int:
             _print_plan(plan)
         return 0
     if not args.sim and not args.port:
+        given = [o for o, v in (("--camera", args.camera), ("--camera-cal", args.camera_cal),
+                                ("--sim-tether", args.sim_tether)) if v]
+        if given:
+            raise ConfigError(f"{given[0]}: a job for the daemon uses the daemon's cameras (`rigd serve "
+                              f"--camera ...`); give --sim or --port to run with cameras in this process")
         from rigd.service.serve_cli import run_on_daemon
         return run_on_daemon(args)
     from rigd.control.loop import ControlLoop

@@ -206,7 +206,8 @@ class RecordedRun:
         """A CameraRun fed from the control loop's ticks, with `link`'s telemetry (the tach's
         edges for the arm's phase, arrival times for the clock mapping)."""
         self.cameras, self._link_for_cameras = cameras, link
-        cameras.timeline = self._rel
+        # the recording's time for a frame, without moving the run's latest time (_rel does)
+        cameras.timeline = lambda t: t - (self._t0 if self._t0 is not None else t)
         cameras.recording = self.recording
         cameras.start()
 
@@ -214,9 +215,7 @@ class RecordedRun:
         """Add the cameras' measurement of a hold that just ended to its statistics."""
         if self.cameras is None or stats.get("kind") != "hold":
             return
-        result = self.cameras.hold_result(t_end - stats.get("duration_s", 0.0), t_end)
-        if result is not None:
-            stats["camera"] = result
+        stats["camera"] = self.cameras.hold_result(t_end - stats.get("duration_s", 0.0), t_end)
 
     def on_event(self, t: float, text: str) -> None:
         t = self._rel(t)

@@ -11,6 +11,7 @@ Confidence intervals: from the Jacobian at the optimum, s^2 (J^T J)^-1, Student 
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,10 @@ from rigd.twin.branch import SteadySolver, refine_at, trace_branch
 COLUMNS = ("verticality_m", "tip_radius_m")
 
 
-MIN_SIGMA_M = 0.5e-3            # a hold's weight is capped: no hold counts as if it were exact
+# A numerical floor on a hold's sigma only (no hold counts as exact); the cameras' own are
+# 0.1-0.3 mm. The weights are relative: the confidence interval is scaled by the scatter
+# (s^2 of the weighted residuals), so a calibration's common error shows there, not here.
+MIN_SIGMA_M = 0.02e-3
 
 
 def read_camera_holds(run_dir: Path) -> dict[str, np.ndarray] | None:
@@ -34,15 +38,21 @@ def read_camera_holds(run_dir: Path) -> dict[str, np.ndarray] | None:
         run = json.loads((run_dir / "run.json").read_text())
     except (OSError, ValueError):
         return None
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
     rows = [(s.get("mean_rad_s") or s.get("setpoint_rad_s"), s["camera"]) for s in run.get("segments") or []
-            if isinstance(s, dict) and isinstance(s.get("camera"), dict) and "tip_radius_m" in s["camera"]]
+            if isinstance(s, dict) and isinstance(s.get("camera"), dict)
+            and all(number(s["camera"].get(c)) for c in COLUMNS)
+            and number(s.get("mean_rad_s") or s.get("setpoint_rad_s"))]
     if not rows:
         return None
     out = {"omega_rad_s": np.array([float(w) for w, _ in rows])}
     for c in COLUMNS:
         out[c] = np.array([float(m[c]) for _, m in rows])
         unc = c.replace("_m", "_unc_m")
-        out[c + "_sigma"] = np.array([max(float(m.get(unc) or 0.0), MIN_SIGMA_M) for _, m in rows])
+        out[c + "_sigma"] = np.array([max(float(m[unc]) if number(m.get(unc)) else 0.0, MIN_SIGMA_M)
+                                      for _, m in rows])
     return out
 
 
@@ -179,11 +189,13 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
         half = np.full(len(keys), np.inf)
     res_m = res
     if weighted:                           # back to metres for the report
-        res_m = np.concatenate([(res_part * data.get(c + "_sigma", 1.0)[np.isfinite(data[c])])
-                                for c, res_part in zip(columns, np.split(res, np.cumsum(
-                                    [np.isfinite(data[c]).sum() for c in columns])[:-1]))])
+        parts = np.split(res, np.cumsum([np.isfinite(data[c]).sum() for c in columns])[:-1])
+        res_m = np.concatenate([part * np.broadcast_to(data.get(c + "_sigma", 1.0), data[c].shape)[np.isfinite(data[c])]
+                                for c, part in zip(columns, parts)])
     return {"params": {k: {"estimate": float(e), "ci95": [float(e - h), float(e + h)], "start": float(s)}
                        for k, e, h, s in zip(keys, est, half, x0)},
             "rms_residual_m": float(np.sqrt(np.mean(res_m ** 2))), "points": int(len(res)),
             "residuals_m": [float(r) for r in res_m], "weighted": weighted,
+            **({"weights": "relative: 1/sigma^2 of each point's stated sigma; the confidence interval is "
+                           "scaled by the weighted residuals' scatter"} if weighted else {}),
             "evaluations": int(sol.nfev), "success": bool(sol.success)}
