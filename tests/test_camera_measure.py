@@ -139,3 +139,53 @@ def test_camera_detect_checks_a_frame_and_refuses_what_is_not_one(tmp_path, caps
     (tmp_path / "not.png").write_text("not an image")
     assert main(["camera", "detect", str(tmp_path / "not.png")]) == 2
     assert capsys.readouterr().err.strip() == f"rigd: error: {tmp_path / 'not.png'}: not an image OpenCV can read"
+
+
+def test_two_cameras_frames_apart_in_time_are_brought_to_one_instant_by_the_whirl():
+    side, front = _camera((0.0, -2.6, -0.6)), _camera((2.4, -1.0, -0.3))
+    r, h, w, dt = 0.45, 0.37, 24.0, 0.003          # 3 ms apart at 24 rad/s: the tip moves 32 mm
+    psi = 0.8
+    now = np.array([r * math.cos(psi), r * math.sin(psi), -h])
+    before = np.array([r * math.cos(psi - w * dt), r * math.sin(psi - w * dt), -h])
+    q = triangulate([side, front], [side.project([now])[0], front.project([before])[0]], [0.0, w * dt])
+    assert q == pytest.approx(now, abs=1e-6)
+    naive = triangulate([side, front], [side.project([now])[0], front.project([before])[0]])
+    assert np.linalg.norm(naive - now) > 0.008               # what pairing them as one instant costs (8.8 mm)
+
+
+def test_a_calibration_file_opencv_could_not_use_is_one_line(tmp_path):
+    from rigd.config import ConfigError
+    good = _camera((0.0, -2.6, -0.6))
+    for field_, value, why in (("dist_coeffs", "[0.0, 0.0, 0.0]", "OpenCV takes 4, 5, 8, 12 or 14"),
+                               ("tvec", "[0.0, nan, 1.0]", "must be finite"),
+                               ("camera_matrix", "[[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 1.0, 1.0]]",
+                                "pinhole camera matrix")):
+        text = good.to_toml()
+        text = "\n".join(f"{field_} = {value}" if line.startswith(field_ + " =") else line for line in text.splitlines())
+        path = tmp_path / f"{field_}.toml"
+        path.write_text(text)
+        with pytest.raises(ConfigError) as err:
+            CameraCalibration.load(path)
+        assert str(path) in str(err.value) and field_ in str(err.value) and why in str(err.value)
+        assert "\n" not in str(err.value)
+
+
+class _Failing:
+    name, width, height, fps = "bad", 640, 480, 10.0
+
+    def read(self):
+        raise RuntimeError("cable pulled")
+
+    def close(self):
+        pass
+
+
+def test_a_camera_that_fails_on_the_tick_ends_itself_not_the_run():
+    from rigd.camera.run import CameraChannel, CameraRun
+    events = []
+    run = CameraRun([CameraChannel("bad", _Failing(), None)], realtime=False,
+                    on_event=lambda t, text: events.append(text))
+    for k in range(5):
+        run.on_tick(0.1 * k, None)                            # never raises
+    assert events == ["camera bad stopped: RuntimeError: cable pulled; the run goes on without it"]
+    assert run.close()["bad"]["error"] == "RuntimeError: cable pulled"
