@@ -189,3 +189,14 @@ def test_a_camera_that_fails_on_the_tick_ends_itself_not_the_run():
         run.on_tick(0.1 * k, None)                            # never raises
     assert events == ["camera bad stopped: RuntimeError: cable pulled; the run goes on without it"]
     assert run.close()["bad"]["error"] == "RuntimeError: cable pulled"
+
+
+def test_a_hold_fitted_through_another_cameras_calibration_is_no_measurement():
+    from rigd.camera.run import _hold_fit
+    rng = np.random.default_rng(5)
+    seen_by, told = _camera((0.0, -2.6, -0.6)), _camera((0.3, -2.2, -0.5))
+    samples = _samples(seen_by, "side", 0.45, 0.37, 0.2, 18.0, 90, 0.2, rng)
+    good = _hold_fit(samples, {"side": seen_by}, None, np.zeros((0, 2)))
+    bad = _hold_fit(samples, {"side": told}, None, np.zeros((0, 2)))
+    assert good["measured"] and good["rms_px"] < 0.4
+    assert bad["measured"] is False and "not this camera's" in bad["reason"] and bad["rms_px"] > 3

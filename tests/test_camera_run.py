@@ -83,14 +83,14 @@ def test_the_run_folder_has_the_cameras_time_series_and_the_recording_shows_it(c
     settled = [(s["camera"]["from_s"], s["camera"]["to_s"]) for s in run["segments"] if s["kind"] == "hold"]
     in_holds = [r for r in plane if any(a <= float(r["t_s"]) <= b for a, b in settled)]
     # the rest: the half-plane seen edge-on, or the speed changing (one camera cannot say)
-    assert len(in_holds) >= 36                                   # measured: 42 of the 90
+    assert len(in_holds) >= 60                                   # measured: 70 of the 90
     err = np.array([[float(r["tip_radius_m"]) - float(r["truth_tip_radius_m"]),
                      float(r["verticality_m"]) - float(r["truth_verticality_m"])] for r in in_holds])
     print(f"per frame: tip radius error rms {np.sqrt(np.mean(err[:, 0] ** 2)) * 1e3:.2f} mm, "
           f"verticality {np.sqrt(np.mean(err[:, 1] ** 2)) * 1e3:.2f} mm over {len(err)} frames")
-    # measured: 2.2 and 0.7 mm (a pixel's error grows as 1 / cos of the half-plane's angle to the view)
+    # measured: 1.1 and 0.4 mm (a pixel's error grows as 1 / cos of the half-plane's angle to the view)
     rms = np.sqrt(np.mean(err ** 2, axis=0))
-    assert rms[0] < 3e-3 and rms[1] < 1.2e-3
+    assert rms[0] < 1.6e-3 and rms[1] < 0.7e-3
     scalars = read_scalars(Path(folder) / "run.rrd")
     assert len(scalars["/rig/measured/tip_radius_m"][0]) == len(plane)
     assert len(scalars["/twin/tip_radius_m"][0]) > 1000           # the twin beside it
@@ -141,7 +141,8 @@ def test_a_camera_that_stops_mid_run_is_an_event_and_the_real_time_run_goes_on(r
     assert run["status"] == "completed"
     cam = run["cameras"]["c"]
     print(f"camera c: {cam}; hold rms error {run['segments'][1]['rms_error_rad_s']:.4f} rad/s")
-    assert cam["frames"] >= 50 and "ended" in cam["error"] and cam["dropped"] == 0
+    assert cam["frames"] == 60 and "ended" in cam["error"] and cam["dropped"] == 0 and 1.5 < cam["stopped_at_s"] < 5
+    assert "rigd: camera c stopped: it ended (end of its source); the run goes on without it" in p.stderr
     events = [text for _, text in read_events(folder / "run.rrd")]
     assert "camera c stopped: it ended (end of its source); the run goes on without it" in events, events
     hold = run["segments"][1]
@@ -192,3 +193,5 @@ def test_the_daemons_cameras_measure_the_holds_of_its_jobs(tmp_path):
         serve.wait(30)
     run = json.loads(next((tmp_path / "runs").iterdir()).joinpath("run.json").read_text())
     assert run["status"] == "completed" and run["cameras"]["side"]["frames"] >= 40
+    # the daemon's run.json holds its jobs' camera holds, which twin fit reads
+    assert [h["setpoint_rad_s"] for h in run["camera_holds"]] == [12.0] and run["camera_holds"][0]["camera"]["measured"]

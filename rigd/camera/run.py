@@ -24,7 +24,7 @@ import numpy as np
 from rigd.camera.detect import Detection, DetectSettings, detect
 from rigd.camera.measure import ArmPhase, TipFit, TipSample, fit_circle, tips_in_plane, triangulate
 
-PHASE_WINDOW_S = 4.0          # the running phase fit for per-frame values: the last 4 s ...
+PHASE_WINDOW_S = 2.0          # the running phase fit for per-frame values: the last 2 s ...
 PHASE_EVERY_S = 1.0           # ... refitted once a second
 PHASE_MAX_SAMPLES = 120       # ... on at most this many of them (a fit's cost grows with them)
 HOLD_MAX_SAMPLES = 600        # a hold's fit: an even sample of at most this many detections
@@ -34,7 +34,9 @@ PAIR_S = 0.004                # two cameras' frames this close in time are trian
                               # earlier ray turned with the whirl by the arm's speed times the gap
 # one camera's per-frame values hold in steady whirl only (the phase is the running fit's):
 STEADY_SPEED_FRAC = 0.01      # ... the arm within 1 % of the speed the fit was made at
-STEADY_RMS_PX = 1.5           # ... and the fit itself good (a changing line fits badly)
+STEADY_RMS_PX = 2.5           # ... and the fit itself good (a changing line fits badly)
+MAX_HOLD_RMS_PX = 3.0         # a hold's fit worse than this is no measurement (a wrong calibration,
+                              # a line that was not steady): its figures are kept, flagged
 CSV_QUEUE = 10_000            # camera.csv rows waiting for the disk; past it rows are dropped, counted
 
 
@@ -51,6 +53,7 @@ class CameraChannel:
     detected: int = 0
     failed_frames: int = 0                      # detection raised on them
     error: str | None = None
+    error_t: float | None = None                # when it stopped (MCU clock, s)
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,7 @@ class CameraRun:
         """On the control thread: the camera is out of the run, and the run says so."""
         if ch.error:
             return
-        ch.error = reason
+        ch.error, ch.error_t = reason, self._t
         for prefix in (f"camera {ch.name} stopped: ", f"camera {ch.name}: ", f"camera {ch.name} "):
             if reason.startswith(prefix):         # the source's own message names it already
                 reason = ("it " if prefix.endswith(" ") and not prefix.endswith(": ") else "") + reason[len(prefix):]
@@ -135,6 +138,7 @@ class CameraRun:
             try:
                 if ch.capture is not None:
                     ch.capture.stop()
+                    self._poll(ch, self._t, None)          # what it had captured still counts
                 else:
                     ch.source.close()
             except Exception:
@@ -155,12 +159,15 @@ class CameraRun:
                 st.update({k: v for k, v in ch.capture.stats().items() if k not in st})
             if ch.error:
                 st["error"] = ch.error
+                st["stopped_at_s"] = round(self.timeline(ch.error_t), 3)
+            if self.csv_dropped:
+                st["csv_rows_dropped"] = self.csv_dropped
             out[ch.name] = st
-        if self.csv_dropped:
-            out["csv_rows_dropped"] = self.csv_dropped
-        if self.mcu_clock is not None:
-            out["clock"] = self.mcu_clock.offset()
         return out
+
+    def clock_summary(self) -> dict | None:
+        """The host-to-MCU clock mapping as it stands (real time only)."""
+        return self.mcu_clock.offset() if self.mcu_clock is not None else None
 
     def _write_csv(self, path: Path) -> None:
         with open(path, "w", newline="") as fh:
@@ -185,7 +192,12 @@ class CameraRun:
             if self.mcu_clock is not None and telemetry_host_s is not None:
                 self.mcu_clock.observe(telemetry_host_s, telemetry.time_us / 1e6)
         while not self._stops.empty():
-            self._stopped(*self._stops.get())
+            ch, reason = self._stops.get()
+            try:
+                self._poll(ch, t_mcu, None)            # what it captured before it stopped counts
+            except Exception:
+                pass
+            self._stopped(ch, reason)
         twin_offset = None
         if twin_angle_rad is not None:
             arm_now = self.phase.angle_at(t_mcu)
@@ -338,8 +350,14 @@ class CameraRun:
         cals = self._calibrations()
         running = self._running
 
+        seen = {c.name: (c.frames, c.detected, c.error, c.error_t) for c in self.channels}
+        timeline = self.timeline
+
         def work():
-            out.update(_hold_fit(window, cals, running, truth))
+            result = _hold_fit(window, cals, running, truth)
+            if result.get("measured") is False and not window:
+                result["reason"] = _why_none(seen, a, timeline) or result["reason"]
+            out.update(result)
             out.pop("pending", None)
         if not self.realtime:
             work()
@@ -359,6 +377,17 @@ def _even(samples: list, n: int) -> list:
     return [samples[i] for i in idx]
 
 
+def _why_none(seen: dict, t0: float, timeline) -> str | None:
+    """Why a hold had no detections: cameras that had stopped, or that saw no tip."""
+    why = []
+    for name, (frames, detected, error, error_t) in seen.items():
+        if error and error_t is not None and error_t <= t0:
+            why.append(f"camera {name} had stopped at {timeline(error_t):.2f} s ({error})")
+        elif frames and not detected:
+            why.append(f"camera {name} found no tip in any of its {frames} frames so far")
+    return "; ".join(why) or None
+
+
 def _hold_fit(window: list[TipSample], cals: dict, running: _Running | None, truth: np.ndarray) -> dict:
     frames = len(window)
     if not cals:
@@ -368,7 +397,10 @@ def _hold_fit(window: list[TipSample], cals: dict, running: _Running | None, tru
     fit = fit_circle(used, cals, guess)
     if fit is None:
         return {"frames": frames, "measured": False, "reason": "fewer than 8 detections with the arm's angle"}
-    out = {**fit.as_dict(), "frames": frames}
+    out = {"measured": fit.rms_px <= MAX_HOLD_RMS_PX, **fit.as_dict(), "frames": frames}
+    if not out["measured"]:
+        out["reason"] = (f"the fit's RMS is {fit.rms_px:.1f} px (over {MAX_HOLD_RMS_PX:g}): a calibration that "
+                         "is not this camera's, or a line that was not in steady whirl")
     if len(used) < frames:
         out["frames_fitted"] = len(used)
     by_cam: dict[str, list[TipSample]] = {}

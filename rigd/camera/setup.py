@@ -13,11 +13,13 @@ board images), so the whole chain is what a real camera's would be.
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 from rigd.config import ConfigError
 
 NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
+RESERVED = {"clock"}                 # run.json's cameras block has a key of that name
 
 
 def parse_pairs(values: list[str], option: str) -> dict[str, str]:
@@ -26,9 +28,9 @@ def parse_pairs(values: list[str], option: str) -> dict[str, str]:
         name, sep, spec = v.partition("=")
         if not sep or not spec:
             raise ConfigError(f"{option} {v}: expected NAME=VALUE (e.g. {option} side=/dev/video0)")
-        if not NAME.match(name):
-            raise ConfigError(f"{option} {v}: the name {name!r} must be a letter then letters, digits, - or _ "
-                              "(it names the camera's entity in the recording)")
+        if not NAME.match(name) or name in RESERVED:
+            raise ConfigError(f"{option} {v}: the name {name!r} must be a letter then up to 31 letters, digits, "
+                              "- or _, and not 'clock' (it names the camera's entity in the recording)")
         if name in out:
             raise ConfigError(f"{option} {v}: camera {name!r} given twice")
         out[name] = spec
@@ -124,46 +126,74 @@ def _render_pose(name: str, what: str, twin_cfg):
     return validate({**CameraPose.load(path).model_dump(), **options}, f"--camera {name}", CameraPose), samples
 
 
-def build_channels(specs: dict[str, str], cals: dict[str, str], device=None, load=None, twin_cfg=None):
-    """The run's CameraChannels; `device` and `load` (the virtual rig and its MuJoCo tether)
-    for rendered cameras."""
+@dataclass
+class Prepared:
+    """A camera opened and checked before anything is written or moves: its source (or, when
+    rendered, its pose: the source needs the virtual rig, made later) and its calibration."""
+    name: str
+    calibration: object | None
+    source: object | None = None
+    pose: object | None = None
+    samples: int = RENDER_SAMPLES
+
+    def close(self) -> None:
+        if self.source is not None:
+            try:
+                self.source.close()
+            except Exception:
+                pass
+
+
+def prepare(specs: dict[str, str], cals: dict[str, str], virtual: bool, tether_cfg=None) -> list[Prepared]:
+    """Open every camera and load every calibration now, so that a camera that cannot be used
+    is one line before the run folder exists (CameraError or ConfigError). `virtual`: a --sim
+    run (replays give a frame per frame time); `tether_cfg`: the rendered line's TwinConfig."""
     from rigd.camera.calibration import CameraCalibration
-    from rigd.camera.run import CameraChannel
-    channels = []
+    out: list[Prepared] = []
     try:
         for name, spec in specs.items():
             cal = CameraCalibration.load(cals[name]) if name in cals else None
             if spec.startswith("render:"):
-                from rigd.camera.render import RenderedCamera, Scene
-                pose, samples = _render_pose(name, spec[len("render:"):], load.twin.cfg)
-                plant, twin = device.plant, load.twin
-
-                def state(plant=plant, twin=twin, device=device):
-                    return device.time_s, plant.angle_rad, twin.observe().polyline_m
-                source = RenderedCamera(name, Scene(pose, samples=samples), state)
-                channels.append(CameraChannel(name, source, cal or pose.calibration(name),
-                                              truth=lambda twin=twin: twin.observe().polyline_m))
+                pose, samples = _render_pose(name, spec[len("render:"):], tether_cfg)
+                out.append(Prepared(name, cal or pose.calibration(name), pose=pose, samples=samples))
+                size = (pose.width, pose.height)
             else:
                 where, opts = _device_options(name, spec)
-                if device is not None:              # virtual time: a replay, a frame per frame time
+                if virtual:
                     from rigd.camera.sources import ReplayCamera
                     source = ReplayCamera(name, where, fps=opts.get("fps"), realtime=False)
                 else:                               # a replay at its own rate unless fps= says
                     from rigd.camera.sources import open_source
                     source = open_source(name, where, opts.get("width", 640), opts.get("height", 480),
                                          opts.get("fps"))
-                channels.append(CameraChannel(name, source, cal))
-            ch = channels[-1]
-            cal = ch.calibration
-            if cal is not None and (cal.width, cal.height) != (ch.source.width, ch.source.height):
-                raise ConfigError(f"--camera-cal {name}={cals.get(name, '(its pose)')}: calibrated at "
-                                  f"{cal.width}x{cal.height}, but camera {name} gives "
-                                  f"{ch.source.width}x{ch.source.height} frames; calibrate it at the size it runs at")
+                out.append(Prepared(name, cal, source=source))
+                size = (source.width, source.height)
+            if cal is not None and (cal.width, cal.height) != size:
+                raise ConfigError(f"--camera-cal {name}={cals.get(name)}: calibrated at {cal.width}x{cal.height}, "
+                                  f"but camera {name} gives {size[0]}x{size[1]} frames; calibrate it at the "
+                                  "size it runs at")
     except Exception:
-        for ch in channels:
-            try:
-                ch.source.close()
-            except Exception:
-                pass
+        for p in out:
+            p.close()
         raise
+    return out
+
+
+def build_channels(prepared: list[Prepared], device=None, load=None):
+    """The run's CameraChannels; `device` and `load` (the virtual rig and its MuJoCo tether)
+    for rendered cameras."""
+    from rigd.camera.run import CameraChannel
+    channels = []
+    for p in prepared:
+        if p.pose is not None:
+            from rigd.camera.render import RenderedCamera, Scene
+            plant, twin = device.plant, load.twin
+
+            def state(plant=plant, twin=twin, device=device):
+                return device.time_s, plant.angle_rad, twin.observe().polyline_m
+            p.source = RenderedCamera(p.name, Scene(p.pose, samples=p.samples), state)
+            channels.append(CameraChannel(p.name, p.source, p.calibration,
+                                          truth=lambda twin=twin: twin.observe().polyline_m))
+        else:
+            channels.append(CameraChannel(p.name, p.source, p.calibration))
     return channels

@@ -86,8 +86,10 @@ def _add_camera_options(p) -> None:
 
 
 def _camera_plan(args):
-    """(camera specs, calibration files), checked before anything moves."""
+    """(the cameras opened and checked, the virtual rig's MuJoCo tether as (preset, overrides)
+    or None), before anything is written or moves; ([], None) without --camera."""
     from rigd.camera import setup
+    from rigd.camera.frames import CameraError
     specs = setup.parse_pairs(getattr(args, "camera", []), "--camera")
     cals = setup.parse_pairs(getattr(args, "camera_cal", []), "--camera-cal")
     setup.check(specs, cals, bool(args.sim))
@@ -97,45 +99,46 @@ def _camera_plan(args):
         raise ConfigError("--sim-tether: the simulated rig's tether; only with --sim")
     if not math.isfinite(args.camera_image_hz) or args.camera_image_hz < 0:
         raise ConfigError(f"--camera-image-hz {args.camera_image_hz}: expected a number >= 0")
-    return specs, cals
+    tether = None
+    if args.sim and (setup.rendered(specs) or args.sim_tether):
+        tether = (args.twin_preset if args.twin_preset != "none" else "spiderwire-58in", list(args.sim_tether))
+    tether_cfg = None
+    if tether:
+        from rigd.twin.presets import load_twin_config
+        try:
+            tether_cfg = load_twin_config(tether[0], overrides=tether[1])
+        except ConfigError as exc:             # say which option it came from
+            raise ConfigError(str(exc).replace("--set ", "--sim-tether ")) from None
+    try:
+        prepared = setup.prepare(specs, cals, bool(args.sim), tether_cfg)
+    except CameraError as exc:                 # missing or busy: before anything moves
+        raise ConfigError(str(exc)) from None
+    return prepared, tether
 
 
-def _sim_tether(args, specs):
-    """(preset, overrides) of the virtual rig's MuJoCo tether, when a rendered camera or
-    --sim-tether asks for one; None keeps the steady table."""
-    from rigd.camera.setup import rendered
-    if not args.sim or not (rendered(specs) or args.sim_tether):
-        return None
-    preset = args.twin_preset if args.twin_preset != "none" else "spiderwire-58in"
-    from rigd.twin.presets import load_twin_config
-    load_twin_config(preset, overrides=list(args.sim_tether))      # a bad key: one line, now
-    return preset, list(args.sim_tether)
-
-
-def _attach_cameras(args, recorded, session, settings, specs, cals) -> None:
+def _attach_cameras(args, recorded, session, settings, prepared) -> None:
     from rigd.camera.run import CameraRun
     from rigd.camera.setup import build_channels
-    from rigd.camera.frames import CameraError
     device = getattr(session, "device", None)
     try:
-        channels = build_channels(specs, cals, device=device,
+        channels = build_channels(prepared, device=device,
                                   load=getattr(getattr(device, "plant", None), "load", None))
-    except CameraError as exc:                  # missing or busy: before anything moves
-        raise ConfigError(str(exc)) from None
-    clock = None
-    if args.port:
-        from rigd.camera.clock import McuClock, serial_frame_s
-        # a telemetry frame cannot arrive before it has crossed the wire (48 bytes): the
-        # least delay one-way timing cannot see (rigd.camera.clock)
-        clock = McuClock(min_delay_s=serial_frame_s(TELEMETRY_FRAME_BYTES, _settings(args).link.baud))
-    try:
+        clock = None
+        if args.port:
+            from rigd.camera.clock import McuClock, serial_frame_s
+            # a telemetry frame cannot arrive before it has crossed the wire (48 bytes): the
+            # least delay one-way timing cannot see (rigd.camera.clock)
+            clock = McuClock(min_delay_s=serial_frame_s(TELEMETRY_FRAME_BYTES, _settings(args).link.baud))
+        def event(t, text):                     # in the recording, and said to the operator
+            recorded.on_event(t, text)
+            print(f"rigd: {text}", file=sys.stderr, flush=True)
         cameras = CameraRun(channels, realtime=bool(args.port), folder=recorded.folder.path,
                             markers=settings.estimator.markers, image_hz=args.camera_image_hz,
-                            on_event=recorded.on_event, mcu_clock=clock)
+                            on_event=event, mcu_clock=clock)
         recorded.attach_cameras(cameras, session.link)
     except Exception:
-        for ch in channels:
-            ch.source.close()
+        for p in prepared:
+            p.close()
         raise
     uncal = [c.name for c in channels if c.calibration is None]
     if uncal:
@@ -352,6 +355,8 @@ def cmd_run(args) -> int:
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
     if args.dry_run:
+        for c in _camera_plan(args)[0]:             # a dry run checks the whole command line
+            c.close()
         plan = dry_run(schedule)
         if args.json:
             print(json.dumps(plan, indent=2))
@@ -375,16 +380,26 @@ def cmd_run(args) -> int:
                           f"{settings.max_speed_rad_s:g}")
     twin_cfg = _twin_config(args)
     _refuse_unrunnable(args, schedule, twin_cfg)
-    cam_specs, cam_cals = _camera_plan(args)
-    tether = _sim_tether(args, cam_specs)
-    recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg, cam_specs)
+    cameras, tether = _camera_plan(args)
+    try:
+        recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg,
+                                      [c.name for c in cameras])
+    except BaseException:
+        for c in cameras:
+            c.close()
+        raise
     if recorded and tether:
         recorded.folder.update(sim_tether={"preset": tether[0], "overrides": tether[1]})
     try:
-        session = _session(args, tlog, tether)
-        if cam_specs:
+        try:
+            session = _session(args, tlog, tether)
+        except BaseException:
+            for c in cameras:
+                c.close()
+            raise
+        if cameras:
             try:
-                _attach_cameras(args, recorded, session, settings, cam_specs, cam_cals)
+                _attach_cameras(args, recorded, session, settings, cameras)
             except Exception:
                 session.close()
                 raise

@@ -54,6 +54,7 @@ class RecordedRun:
                                       cameras=cameras)
         self.cameras = None                 # a rigd.camera.run.CameraRun, once attached
         self._link_for_cameras = None
+        self._camera_holds: list[dict] = []  # the daemon's: its jobs' holds, for run.json
         self.twin = twin
         self._last_twin_t = None
         self._last_rel: float | None = None  # the latest time seen, on that timeline
@@ -216,6 +217,10 @@ class RecordedRun:
         if self.cameras is None or stats.get("kind") != "hold":
             return
         stats["camera"] = self.cameras.hold_result(t_end - stats.get("duration_s", 0.0), t_end)
+        if self.rotating:                   # the daemon: jobs' segments are not in run.json otherwise
+            self._camera_holds.append({k: stats.get(k) for k in ("segment", "setpoint_rad_s", "mean_rad_s")}
+                                      | {"camera": stats["camera"], "at_s": round(self._rel(t_end), 3)})
+            self.folder.update(camera_holds=self._camera_holds)
 
     def on_event(self, t: float, text: str) -> None:
         t = self._rel(t)
@@ -229,7 +234,12 @@ class RecordedRun:
     def close(self, ended: str, **fields) -> None:
         extra = {}
         if self.cameras is not None:
-            extra["cameras"] = self.cameras.close()
+            extra["cameras"] = self.cameras.close()        # waits for the holds' fits
+            clock = self.cameras.clock_summary()
+            if clock:
+                extra["camera_clock"] = clock
+            if self._camera_holds:
+                extra["camera_holds"] = self._camera_holds
         if self.twin is not None:
             extra |= {"twin_lag": self.twin.lag_summary(), "twin_lag_events": self.twin.lag_events,
                      "twin_skipped_posts": self.twin.skipped, "twin_busy_s": round(self.twin.busy_s, 3),

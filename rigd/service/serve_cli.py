@@ -205,7 +205,7 @@ def cmd_serve(args) -> int:
     import threading
 
     from rigd.service.cli import (_attach_cameras, _camera_plan, _loop_settings, _model, _open_record, _session,
-                                  _sim_tether, _twin_config)
+                                  _twin_config)
     from rigd.service.scheduler import RigService
     from rigd.service.servers import (SocketSecurityError, TcpControlServer, UnixControlServer,
                                       prepare_socket_path)
@@ -238,24 +238,34 @@ def cmd_serve(args) -> int:
         raise ConfigError(str(exc)) from None
     model = _model(args)
     settings = _loop_settings(args, model)
-    cam_specs, cam_cals = _camera_plan(args)
-    tether = _sim_tether(args, cam_specs)
-    recorded, tlog = _open_record(args, "serve", {"name": "serve", "segment": "jobs sent over the control "
-                                  "socket (see /rig/events)"}, settings, _twin_config(args), cam_specs)
+    cameras, tether = _camera_plan(args)
+    try:
+        recorded, tlog = _open_record(args, "serve", {"name": "serve", "segment": "jobs sent over the control "
+                                      "socket (see /rig/events)"}, settings, _twin_config(args),
+                                      [c.name for c in cameras])
+    except BaseException:
+        for c in cameras:
+            c.close()
+        raise
     if recorded and recorded.folder.recovered:
         for f in recorded.folder.recovered:
             print(f"rigd serve: marked {f} interrupted (its process had died)", file=sys.stderr, flush=True)
     try:
-        session = _session(args, tlog, tether)
-        if cam_specs:
+        try:
+            session = _session(args, tlog, tether)
+        except BaseException:
+            for c in cameras:
+                c.close()
+            raise
+        if cameras:
             try:
-                _attach_cameras(args, recorded, session, settings, cam_specs, cam_cals)
+                _attach_cameras(args, recorded, session, settings, cameras)
             except Exception:
                 session.close()
                 raise
-    except ConfigError:
+    except ConfigError as exc:
         if recorded:
-            recorded.close("could not open the rig")
+            recorded.close(f"could not start: {exc}")
         raise
     if recorded:
         recorded.link_summary = session.link.summary

@@ -30,7 +30,8 @@ MIN_SIGMA_M = 0.02e-3
 
 
 def read_camera_holds(run_dir: Path) -> dict[str, np.ndarray] | None:
-    """The cameras' measurement of each hold (run.json's segments, rigd.camera.run): the
+    """The cameras' measurement of each hold (run.json's segments, or a daemon's camera_holds;
+    a hold the camera run flagged `measured: false` is left out): the
     hold's mean speed, tip radius and verticality, and their 1-sigma uncertainties as
     `*_sigma` (at least MIN_SIGMA_M). None when the run has none."""
     import json
@@ -41,8 +42,9 @@ def read_camera_holds(run_dir: Path) -> dict[str, np.ndarray] | None:
     def number(v):
         return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
-    rows = [(s.get("mean_rad_s") or s.get("setpoint_rad_s"), s["camera"]) for s in run.get("segments") or []
-            if isinstance(s, dict) and isinstance(s.get("camera"), dict)
+    holds = list(run.get("segments") or []) + list(run.get("camera_holds") or [])   # rigd run's, the daemon's
+    rows = [(s.get("mean_rad_s") or s.get("setpoint_rad_s"), s["camera"]) for s in holds
+            if isinstance(s, dict) and isinstance(s.get("camera"), dict) and s["camera"].get("measured") is not False
             and all(number(s["camera"].get(c)) for c in COLUMNS)
             and number(s.get("mean_rad_s") or s.get("setpoint_rad_s"))]
     if not rows:
