@@ -21,6 +21,8 @@ from rigd.config import ConfigError, validate
 MIN_CORNERS = 6           # fewer ChArUco corners in a view: skipped for the intrinsics
 MIN_VIEWS = 3             # views needed for the intrinsics (use ~10 at varied tilts)
 MAX_RMS_PX = 1.0          # default limit on either reprojection error
+MIN_TILT_SPREAD_DEG = 5.0  # the views' board planes must differ by this much somewhere
+MAX_PRINT_PX = 20_000     # a board image's side: an A0 print at 600 dpi is ~28 000; 20 000 at 400
 # where no board is found, these are tried to tell a wrong board from no board
 _OTHER_DICTS = ("DICT_4X4_50", "DICT_4X4_250", "DICT_5X5_100", "DICT_6X6_250", "DICT_7X7_250",
                 "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11")
@@ -87,6 +89,28 @@ def _rms(err: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(np.asarray(err).reshape(-1, 2) ** 2, axis=1))))
 
 
+def _tilt_spread(obj, img, size) -> float:
+    """The largest angle between two views' board planes, deg, from each view's homography
+    through a rough camera matrix (focal length the image's width, centre in the middle):
+    enough to tell varied tilts from one picture given again."""
+    import cv2
+    w, h_px = size
+    k_inv = np.linalg.inv(np.array([[w, 0, w / 2], [0, w, h_px / 2], [0, 0, 1.0]]))
+    normals = []
+    for o, c in zip(obj, img):
+        h, _ = cv2.findHomography(o[:, :2].reshape(-1, 1, 2), c)
+        if h is None:
+            continue
+        h = k_inv @ h
+        n = np.cross(h[:, 0], h[:, 1])
+        normals.append(n / np.linalg.norm(n))
+    best = 0.0
+    for i in range(len(normals)):
+        for j in range(i + 1, len(normals)):
+            best = max(best, math.degrees(math.acos(min(1.0, abs(float(normals[i] @ normals[j]))))))
+    return best
+
+
 def calibrate_intrinsics(images, board: BoardSpec, max_rms_px: float = MAX_RMS_PX,
                          fix_k3: bool = True):
     """Intrinsics from views of the board. `images`: paths or BGR arrays. Returns
@@ -104,6 +128,11 @@ def calibrate_intrinsics(images, board: BoardSpec, max_rms_px: float = MAX_RMS_P
                           f"(each with {MIN_CORNERS}+ corners; {few or 'none skipped'})")
     obj = [board.object_points(ids).astype(np.float32) for _, _, ids in views]
     img = [c.reshape(-1, 1, 2) for _, c, _ in views]
+    spread = _tilt_spread(obj, img, size)
+    if spread < MIN_TILT_SPREAD_DEG:               # one view many times: the focal length is unfixed
+        raise ConfigError(f"calibrate: the {len(views)} views differ in tilt by {spread:.1f} deg at most "
+                          f"(at least {MIN_TILT_SPREAD_DEG:g} needed): hold the board at varied tilts, "
+                          "not the same picture again")
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     try:
         rms, k, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, size, None, None, flags=flags)
@@ -239,9 +268,14 @@ def cmd_board(args) -> int:
     board = _board(args)
     if not (math.isfinite(args.dpi) and 50 <= args.dpi <= 2400):
         raise ConfigError(f"--dpi {args.dpi:g}: 50 to 2400")
-    if not (math.isfinite(args.margin_mm) and args.margin_mm >= 0):
-        raise ConfigError(f"--margin-mm {args.margin_mm:g}: must be >= 0")
+    if not (math.isfinite(args.margin_mm) and 0 <= args.margin_mm <= 500):
+        raise ConfigError(f"--margin-mm {args.margin_mm:g}: 0 to 500")
     ppm = args.dpi / 0.0254
+    w, h = board.size_m
+    px = max(w, h) + 2 * args.margin_mm / 1e3
+    if px * ppm > MAX_PRINT_PX:
+        raise ConfigError(f"board: {px * 1e3:.0f} mm at {args.dpi:g} dpi is {px * ppm:.0f} pixels a side (at most "
+                          f"{MAX_PRINT_PX}); lower --dpi, or print a smaller board")
     try:
         img = board.image(ppm, args.margin_mm / 1e3)
     except ValueError as exc:
@@ -257,8 +291,17 @@ def cmd_board(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
+    from rigd.camera.setup import NAME
     from rigd.plots.output import check_output
     out = check_output(args.output, "-o", (".toml",))
+    if out.exists():                               # a calibration may be replaced; nothing else
+        try:
+            CameraCalibration.load(out)
+        except ConfigError:
+            raise ConfigError(f"-o {out}: exists and is not a camera calibration; refusing to overwrite it") from None
+    if not NAME.match(args.name):
+        raise ConfigError(f"--name {args.name!r}: a letter then up to 31 letters, digits, - or _ "
+                          "(as --camera NAME=... names it)")
     board = _board(args)
     if not (math.isfinite(args.max_rms_px) and args.max_rms_px > 0):
         raise ConfigError(f"--max-rms-px {args.max_rms_px:g}: must be > 0")

@@ -7,6 +7,7 @@ The pose is OpenCV's: a point x in the rig's frame is x_cam = R x + t in the cam
 (z along the optical axis, x right, y down in the image), R = Rodrigues(rvec)."""
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -114,7 +115,7 @@ class CameraCalibration(BaseModel):
 
         lines = ["# rigd camera calibration (rigd camera calibrate): intrinsics and the pose in the rig's",
                  "# frame (x_cam = R(rvec) x_rig + tvec; metres, pixels)",
-                 f"name = {self.name!r}".replace("'", '"'),
+                 f"name = {json.dumps(self.name)}",        # a TOML basic string is a JSON string
                  f"width = {self.width}", f"height = {self.height}",
                  "camera_matrix = [" + ", ".join("[" + ", ".join(num(x) for x in row) + "]"
                                                  for row in self.camera_matrix) + "]",
@@ -132,7 +133,7 @@ class CameraCalibration(BaseModel):
             lines.append("")
             lines.append("[board]")
             for k, v in self.board.items():
-                lines.append(f"{k} = {v!r}".replace("'", '"') if isinstance(v, str) else f"{k} = {v!r}")
+                lines.append(f"{k} = {json.dumps(v)}")
         return "\n".join(lines) + "\n"
 
     def save(self, path: str | Path) -> None:

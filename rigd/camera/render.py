@@ -417,7 +417,7 @@ def steady_polyline(cfg, omega: float, spinup_s: float = 3.0, settle_s: float = 
 
 def register(csub) -> None:
     p = csub.add_parser("render", help="render the steady twin as a camera would see it (MuJoCo, headless)")
-    p.add_argument("--preset", help="named tether preset (e.g. spiderwire-58in)")
+    p.add_argument("--preset", default="spiderwire-58in", help="named tether preset (default %(default)s)")
     p.add_argument("--config", metavar="FILE.toml", help="twin TOML over the preset")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="SI override of one twin key (repeatable)")
@@ -440,8 +440,10 @@ def cmd_render(args: argparse.Namespace) -> int:
     out = check_output(args.output, "-o", (".png", ".jpg", ".jpeg"))
     if not (math.isfinite(args.omega) and 0 <= args.omega <= 200):
         raise ConfigError(f"--omega {args.omega:g}: speeds are 0 to 200 rad/s")
-    if not (math.isfinite(args.settle_s) and args.settle_s >= 0):
-        raise ConfigError(f"--settle-s {args.settle_s:g}: must be >= 0")
+    if not (math.isfinite(args.settle_s) and 0 <= args.settle_s <= 600):
+        raise ConfigError(f"--settle-s {args.settle_s:g}: 0 to 600 s")
+    if not (math.isfinite(args.distance_m) and 0.1 <= args.distance_m <= 100):
+        raise ConfigError(f"--distance-m {args.distance_m:g}: 0.1 to 100 m")
     cfg = load_twin_config(args.preset, args.config, args.overrides)
     if args.pose == "side":
         pose = side_view(cfg.tow_radius, cfg.tether.length, args.distance_m)

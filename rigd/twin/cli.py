@@ -295,6 +295,11 @@ def cmd_stiffness_study(args) -> int:
 
 def cmd_fit(args) -> int:
     from rigd.twin.fit import fit, read_data
+    if not Path(args.data).exists():
+        raise ConfigError(f"--data {args.data}: no such file or folder")
+    repeated = sorted({k for k in args.param if args.param.count(k) > 1})
+    if repeated:
+        raise ConfigError(f"--param {repeated[0]}: given twice")
     if Path(args.data).is_dir() and not args.preset and not args.config:
         try:                               # a run folder: the twin it ran with, unless told otherwise
             args.preset = json.loads((Path(args.data) / "run.json").read_text()).get("twin_preset")

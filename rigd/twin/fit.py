@@ -71,7 +71,10 @@ def read_run_folder(run_dir: Path, window_s: float = 2.0) -> dict[str, np.ndarra
     cameras = read_camera_holds(run_dir)
     if cameras is not None:
         return cameras
-    t_speed, speed = read_scalars(rrd)["/rig/speed_rad_s"]
+    scalars = read_scalars(rrd)
+    if "/rig/speed_rad_s" not in scalars:
+        raise ConfigError(f"{run_dir}: its recording has no speeds (a run that never started?)")
+    t_speed, speed = scalars["/rig/speed_rad_s"]
     rows: list[dict] = []
     for t, text in read_events(rrd):
         if not text.startswith("mark: "):
