@@ -161,6 +161,49 @@ class ProcessCams:
         return [{"frames": self.n}]
 
 
+class RunCams:
+    """The whole path a run takes (--camera-run): rigd.camera.run.CameraRun with its capture
+    threads, fed each tick with telemetry of an arm at 12 rad/s and the clock mapping, so the
+    tick also drains, maps, fits the running phase (on its worker) and records."""
+
+    class _Tel:
+        def __init__(self, t, count, ticks):
+            self.time_us, self.edge_count, self.last_edge_ticks = int(t * 1e6), count, ticks
+
+    class _Recording:                                      # the recording's queue, not its disk
+        def camera(self, *a):
+            pass
+
+    def __init__(self, videos, process):
+        from rigd.camera.clock import McuClock
+        from rigd.camera.render import side_view
+        from rigd.camera.run import CameraChannel, CameraRun
+        from rigd.camera.sources import ReplayCamera
+        cal = side_view(0.2286, 1.4732).calibration("cam")
+        channels = [CameraChannel(f"cam{i}", ReplayCamera(f"cam{i}", v, realtime=True, loop=True), cal)
+                    for i, v in enumerate(videos)]
+        self.run = CameraRun(channels, realtime=True, recording=self._Recording(), mcu_clock=McuClock())
+        self.run.start()
+        self.t0 = time.monotonic()
+        self.n = 0
+
+    def drain(self):
+        now = time.monotonic()
+        t = now - self.t0
+        count = int(t * 12.0 / (2 * math.pi))              # a marker a turn at 12 rad/s
+        tel = self._Tel(t, count, int(count * 2 * math.pi / 12.0 * 2e6))
+        self.run.on_tick(t, tel, 12.0 * t, now)
+        return 0
+
+    def frames(self):
+        return sum(ch.capture.frames for ch in self.run.channels)
+
+    def stop(self):
+        out = self.run.close()
+        return [dict(v, name=k, skipped=v.get("skipped"), fps=v.get("fps"), process_ms=v.get("process_ms"),
+                     process_errors=v.get("process_errors")) for k, v in out.items()]
+
+
 # ---------------------------------------------------------------- the control loop
 def control_loop(seconds: float, cams=None) -> np.ndarray:
     """PortSession.advance's tick for `seconds`; each tick also drains the camera queues (as
@@ -203,6 +246,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="of the loop with cameras on (and as long off)")
     ap.add_argument("--blocks", type=int, default=10, help="alternating off/on blocks each")
     ap.add_argument("--process", action="store_true", help="a process per camera instead of a thread")
+    ap.add_argument("--camera-run", action="store_true",
+                    help="the cameras as a run has them (rigd.camera.run.CameraRun: drain, clock, running fit)")
     ap.add_argument("--cv-threads", type=int, default=1, help="cv2.setNumThreads (CaptureThread's is 1)")
     ap.add_argument("--nice", type=int, default=10, help="the camera threads' niceness (CaptureThread's is 10)")
     ap.add_argument("--switch-ms", type=float, default=None,
@@ -215,10 +260,11 @@ def main() -> None:
     cv2.setNumThreads(args.cv_threads)
     NICE[0] = args.nice
     process, what = detector()
-    Cams = ProcessCams if args.process else ThreadCams
+    Cams = ProcessCams if args.process else RunCams if args.camera_run else ThreadCams
     print(f"{os.cpu_count()} CPUs (load average {os.getloadavg()[0]:.2f}), "
           f"cv2 {cv2.__version__} with {cv2.getNumThreads()} threads, "
-          f"detection: {what}, cameras in {'processes' if args.process else 'threads'}, "
+          f"detection: {what}, cameras in {'processes' if args.process else 'threads'}"
+          f"{' (the run path: CameraRun)' if args.camera_run else ''}, "
           f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms, cameras at nice {args.nice}")
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
