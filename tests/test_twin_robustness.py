@@ -144,11 +144,14 @@ def _random_case(seed: int):
     return seed, len(times), max(speeds)
 
 
-def test_fifty_random_schedules_run_without_a_restart():
-    done = parallel_map(_random_case, list(range(50)))
-    assert [seed for seed, _, _ in done] == list(range(50))
+RANDOM_SCHEDULES = 24     # 50 ran clean too (44 s); 24 keep the suite inside CI's time
+
+
+def test_random_schedules_run_without_a_restart():
+    done = parallel_map(_random_case, list(range(RANDOM_SCHEDULES)))
+    assert [seed for seed, _, _ in done] == list(range(RANDOM_SCHEDULES))
     assert max(top for _, _, top in done) > 0.9 * MAX_SPEED      # the schedules reach the limit
-    print(f"50 random schedules, {sum(n for _, n, _ in done)} knots, none diverged")
+    print(f"{RANDOM_SCHEDULES} random schedules, {sum(n for _, n, _ in done)} knots, none diverged")
 
 
 def test_a_divergence_is_one_line_that_names_the_cure():

@@ -627,8 +627,9 @@ class RigService:
     # -- samples
     def _camera_hold(self, stats: dict) -> None:
         """A hold's camera measurement into its statistics (the job's reply and run.json)."""
-        if self.recorded is not None:
-            self.recorded.camera_hold(stats, self.loop.time_s)
+        hold = getattr(self.recorded, "camera_hold", None)     # (a test's stand-in may have none)
+        if hold is not None:
+            hold(stats, self.loop.time_s)
 
     def _on_sample(self, sample) -> None:
         if self.recorded is not None:

@@ -21,6 +21,10 @@ from rigd.config import ConfigError, TwinConfig, apply_override, validate
 from rigd.twin.branch import SteadySolver, refine_at, trace_branch
 
 COLUMNS = ("verticality_m", "tip_radius_m")
+# the fit stops when a step moves the parameters by less than this share of their size: 1e-4
+# is a fifth of the finite-difference step and far inside any confidence interval here, and
+# scipy's default (1e-8) took twice the evaluations (each one a branch trace, 1-4 s) to get there
+XTOL = 1e-4
 
 
 # A numerical floor on a hold's sigma only (no hold counts as exact); the cameras' own are
@@ -180,7 +184,7 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
     lower = np.where(x0 >= 0, 0.0, -np.inf)
     with evaluations:
         sol = optimize.least_squares(residuals, x0 / scale, x_scale=1.0, bounds=(lower, np.inf),
-                                     diff_step=1e-3)
+                                     diff_step=1e-3, xtol=XTOL)
     est = sol.x * scale
     weighted = any(c + "_sigma" in data for c in columns)
     res = sol.fun
