@@ -287,8 +287,10 @@ def read_toml(path: Path) -> dict:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:                      # a directory, no permission
+        raise ConfigError(f"{path}: cannot read it: {exc.strerror or exc}") from None
 
 
 def layer_from_toml(data: dict, source: str, model: type[BaseModel] = TwinConfig) -> dict:

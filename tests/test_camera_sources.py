@@ -303,4 +303,4 @@ def test_capture_stop_is_not_an_event():
     time.sleep(0.05)
     cap.stop()
     assert not cap.alive and stops == [] and cap.error is None and src.closed == 1
-    assert cap.frames > 5 and threading.active_count() >= 1
+    assert cap.frames > 5

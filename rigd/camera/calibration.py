@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from rigd.config import ConfigError, validate
+from rigd.config import ConfigError, read_toml, validate
 
 
 class CameraCalibration(BaseModel):
@@ -142,10 +141,6 @@ class CameraCalibration(BaseModel):
     @classmethod
     def load(cls, path: str | Path) -> "CameraCalibration":
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: no such calibration file (rigd camera calibrate writes one)") from None
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"{path}: not a readable calibration TOML: {exc}") from None
-        return validate(data, str(path), cls)
+        if not path.exists():
+            raise ConfigError(f"{path}: no such calibration file (rigd camera calibrate writes one)")
+        return validate(read_toml(path), str(path), cls)

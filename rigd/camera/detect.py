@@ -57,7 +57,7 @@ def _components(mask: np.ndarray):
 
 
 def detect(image: np.ndarray, settings: DetectSettings | None = None) -> Detection:
-    """The line and its tip in one BGR frame (~3 ms at 640x480 on this machine's core)."""
+    """The line and its tip in one BGR frame (~7-9 ms of CPU at 640x480 here: bench/bench_camera.py)."""
     import cv2
     s = settings or DetectSettings()
     h, w = image.shape[:2]

@@ -121,15 +121,8 @@ class CameraPose(BaseModel):
 
     @classmethod
     def load(cls, path: str | Path) -> "CameraPose":
-        import tomllib
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"--pose {path}: no such file") from None
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"--pose {path}: not a readable TOML: {exc}") from None
-        return validate(data, str(path), cls)
+        from rigd.config import read_toml
+        return validate(read_toml(Path(path)), str(path), cls)
 
 
 def side_view(tow_radius_m: float, length_m: float, distance_m: float = 3.0, *,

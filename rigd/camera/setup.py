@@ -42,9 +42,9 @@ def rendered(specs: dict[str, str]) -> bool:
 
 
 def check(specs: dict[str, str], cals: dict[str, str], sim: bool) -> None:
-    """Refuse before anything moves: rendered cameras without --sim, a calibration for a camera
-    that is not there, a calibration file that does not load."""
-    from rigd.camera.calibration import CameraCalibration
+    """Refuse before anything opens: rendered cameras without --sim, a live camera in virtual
+    time, a device or file that is not there, a calibration for a camera that is not there
+    (prepare() loads the calibrations)."""
     import os
     for name, spec in specs.items():
         if spec.startswith("render:"):
@@ -66,7 +66,6 @@ def check(specs: dict[str, str], cals: dict[str, str], sim: bool) -> None:
     for name, path in cals.items():
         if name not in specs:
             raise ConfigError(f"--camera-cal {name}={path}: no --camera {name}=... to calibrate")
-        CameraCalibration.load(path)
 
 
 # each option: (type, low, high), inclusive

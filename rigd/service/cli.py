@@ -116,6 +116,24 @@ def _camera_plan(args):
     return prepared, tether
 
 
+def _session_with_cameras(args, tlog, tether, recorded, settings, cameras):
+    """The session, with the prepared cameras attached to the recording; on a failure the
+    cameras (and the session, if it opened) are closed before the error goes on."""
+    try:
+        session = _session(args, tlog, tether)
+    except BaseException:
+        for c in cameras:
+            c.close()
+        raise
+    if cameras:
+        try:
+            _attach_cameras(args, recorded, session, settings, cameras)
+        except Exception:
+            session.close()
+            raise
+    return session
+
+
 def _attach_cameras(args, recorded, session, settings, prepared) -> None:
     from rigd.camera.run import CameraRun
     from rigd.camera.setup import build_channels
@@ -391,18 +409,7 @@ def cmd_run(args) -> int:
     if recorded and tether:
         recorded.folder.update(sim_tether={"preset": tether[0], "overrides": tether[1]})
     try:
-        try:
-            session = _session(args, tlog, tether)
-        except BaseException:
-            for c in cameras:
-                c.close()
-            raise
-        if cameras:
-            try:
-                _attach_cameras(args, recorded, session, settings, cameras)
-            except Exception:
-                session.close()
-                raise
+        session = _session_with_cameras(args, tlog, tether, recorded, settings, cameras)
     except (ConfigError, KeyboardInterrupt) as exc:
         if recorded:
             recorded.close(f"not started: {exc or 'interrupted'}")

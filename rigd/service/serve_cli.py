@@ -204,7 +204,7 @@ def cmd_serve(args) -> int:
     import signal
     import threading
 
-    from rigd.service.cli import (_attach_cameras, _camera_plan, _loop_settings, _model, _open_record, _session,
+    from rigd.service.cli import (_camera_plan, _loop_settings, _model, _open_record, _session_with_cameras,
                                   _twin_config)
     from rigd.service.scheduler import RigService
     from rigd.service.servers import (SocketSecurityError, TcpControlServer, UnixControlServer,
@@ -251,18 +251,7 @@ def cmd_serve(args) -> int:
         for f in recorded.folder.recovered:
             print(f"rigd serve: marked {f} interrupted (its process had died)", file=sys.stderr, flush=True)
     try:
-        try:
-            session = _session(args, tlog, tether)
-        except BaseException:
-            for c in cameras:
-                c.close()
-            raise
-        if cameras:
-            try:
-                _attach_cameras(args, recorded, session, settings, cameras)
-            except Exception:
-                session.close()
-                raise
+        session = _session_with_cameras(args, tlog, tether, recorded, settings, cameras)
     except ConfigError as exc:
         if recorded:
             recorded.close(f"could not start: {exc}")
