@@ -3,7 +3,6 @@ fake cv2.VideoCapture for the V4L2 paths, small generated videos and image folde
 import argparse
 import json
 import os
-import threading
 import time
 
 import cv2
