@@ -88,7 +88,11 @@ class DrogueConfig(Strict):
     """End mass: a sphere at the lower end of the last link."""
     mass: float = Field(gt=0, description="kg", **_dim("mass"))
     diameter: float = Field(gt=0, description="m", **_dim("length"))
-    cd: float = Field(0.47, ge=0, description="drag coefficient on pi/4 d^2")
+    cd: float = Field(0.47, ge=0, description="drag coefficient on pi/4 d^2 (law constant), or the "
+                      "factor on the correlation's (law schiller-naumann; 1 = as published)")
+    law: Literal["constant", "schiller-naumann"] = Field(
+        "constant", description="constant: cd at every speed; schiller-naumann: a sphere's "
+        "C(Re) = 24/Re (1 + 0.15 Re^0.687) up to Re 1000, 0.44 above, with Re = |v| d / nu")
     inertia: float | None = Field(None, gt=0, description="kg m^2 (default: solid sphere)", **_dim("inertia"))
 
 
@@ -97,9 +101,20 @@ class DragConfig(Strict):
         "crossflow",
         description="adams: isotropic on the COM velocity, applied at the link's lower end "
         "(as the thesis's ADAMS dataset); crossflow: Hoerner cross-flow at the COM")
-    cd: float = Field(1.2, ge=0, description="isotropic (adams) or normal (crossflow) coefficient on D*l")
+    cd: float = Field(1.2, ge=0, description="isotropic (adams) or normal (crossflow) coefficient on D*l "
+                      "(law constant), or the factor on the correlation's (law white; 1 = as published)")
+    law: Literal["constant", "white"] = Field(
+        "constant", description="normal coefficient against Reynolds number: constant (cd at every "
+        "speed) or white (a cylinder's C(Re) = 1 + 10 Re^(-2/3), Re = |v_n| D / nu, White's fit "
+        "for 1 < Re < 2e5; crossflow only)")
     ct: float = Field(0.0, ge=0, description="tangential coefficient on the wetted area pi*D*l (crossflow)")
     fade_in: float = Field(0.0, ge=0, description="s; drag faded in smoothly from t=0", **_dim("time"))
+
+    @model_validator(mode="after")
+    def _law_needs_crossflow(self):
+        if self.law != "constant" and self.model != "crossflow":
+            raise ValueError(f"law {self.law!r} is a cylinder's normal coefficient: it needs model 'crossflow'")
+        return self
 
 
 class EnvironmentConfig(Strict):
@@ -107,6 +122,9 @@ class EnvironmentConfig(Strict):
     gravity: float = Field(9.80665, ge=0, description="m/s^2, acting along -z", **_dim("acceleration"))
     wind: list[float] = Field([0.0, 0.0, 0.0], min_length=3, max_length=3,
                               description="m/s, constant cross-wind (world frame)", **_dim("velocity"))
+    kinematic_viscosity: float = Field(
+        1.516e-5, gt=0, description="m^2/s, the air's (20 C, 1 atm); used by the Reynolds-number "
+        "drag laws only", **_dim("kinematic_viscosity"))
 
 
 class PhysicsConfig(Strict):

@@ -32,6 +32,7 @@ DIMENSIONS: dict[str, tuple[int, int, int, int]] = {
     # a line's bending stiffness EI (N m^2) and internal bending viscosity (N m^2 s)
     "bending_stiffness": (3, 1, -2, 0),
     "bending_damping": (3, 1, -1, 0),
+    "kinematic_viscosity": (2, 0, -1, 0),
 }
 
 

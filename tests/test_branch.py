@@ -141,3 +141,22 @@ def test_fit_data_from_a_run_folder_of_the_live_service(tmp_path):
     np.testing.assert_allclose(data["verticality_m"], vert, atol=1e-5)
     res = fit(load_twin_config("spiderwire-58in"), data, ["drag.cd"])
     assert res["params"]["drag.cd"]["estimate"] == pytest.approx(0.35, rel=0.02)
+
+
+def test_the_residuals_light_forward_pass_gives_mj_forwards_forces_to_the_bit():
+    """The residual skips the mass matrix; the forces it reads must be the full pass's."""
+    import mujoco
+    from rigd.twin.branch import SteadySolver
+    cfg = load_twin_config("russell-anderson-1977-physical", overrides=[
+        "tether.links=6", "drag.law=white", "drogue.law=schiller-naumann", "drag.ct=0.02",
+        "tether.bending_damping=1e-5", "joint.damping=1e-5", "environment.wind=[0.3,0,0]"])
+    s = SteadySolver(cfg)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x, v = rng.normal(0, 0.3, s.n), rng.normal(0, 0.5, s.n)
+        s._set(x, 9.0, v, forces_only=True)
+        light = s.d.qfrc_smooth.copy()
+        s._set(x, 9.0, v)
+        assert np.abs(light).max() > 0
+        np.testing.assert_array_equal(light, s.d.qfrc_smooth)
+    mujoco.mj_forward(s.m, s.d)

@@ -21,6 +21,9 @@ def _forces_after(cfg, seconds=3.0, omega=6.0):
     [],                                                            # adams, drogue, fade done
     ["drag.model=crossflow", "drag.ct=0.05", "environment.wind=[1.5, -0.5, 0.2]"],
     ["drag.model=adams", "environment.wind=[0.0, 2.0, 0.0]", "drag.fade_in=10.0"],
+    # the Reynolds-number laws, on the line (normal coefficient) and on the drogue
+    ["drag.model=crossflow", "drag.law=white", "drag.cd=1.0", "drag.ct=0.02",
+     "drogue.law=schiller-naumann", "drogue.cd=1.0"],
 ])
 def test_compiled_drag_matches_numpy(overrides):
     cfg = load_twin_config("russell-anderson-1977", overrides=overrides)
@@ -82,3 +85,52 @@ def test_steady_load_torque_balances_drag_torque(benchmark_cfg):
     drag_moment_z = sum(np.cross(xi[b], f[b, :3])[2] + f[b, 5] for b in range(twin.model.nbody))
     assert obs.load_torque_Nm > 0
     assert obs.load_torque_Nm == pytest.approx(-drag_moment_z, rel=2e-3)
+
+
+def test_the_reynolds_laws_are_the_published_correlations():
+    # White (Viscous Fluid Flow) for a cylinder, Schiller & Naumann for a sphere, at Re 10, 100
+    white, sphere = drag.LAW_WHITE_CYLINDER, drag.LAW_SCHILLER_NAUMANN
+    assert drag.drag_coefficient(10.0, white) == pytest.approx(1 + 10 / 10 ** (2 / 3), rel=1e-12)
+    assert drag.drag_coefficient(100.0, white) == pytest.approx(1.4642, abs=1e-4)
+    assert drag.drag_coefficient(100.0, sphere) == pytest.approx(1.0917, abs=1e-4)
+    assert drag.drag_coefficient(1000.0, sphere) == 0.44
+    # the published fit steps by 0.35 % where it hands over to the constant 0.44
+    assert drag.drag_coefficient(999.0, sphere) == pytest.approx(0.44, rel=4e-3)
+
+
+def test_a_reynolds_law_scales_one_links_force_by_its_coefficient():
+    """One link moving sideways at a known speed: the compiled force is the constant law's
+    times C(Re)/cd, with Re from the normal speed and the line's diameter."""
+    forces = {}
+    for law in ("constant", "white"):
+        cfg = load_twin_config("russell-anderson-1977-physical", overrides=[
+            "tether.links=1", "drogue=none", f"drag.law={law}", "drag.cd=1.0", "drag.fade_in=0"])
+        twin = Twin(cfg)
+        m, d = twin.model, twin.data
+        mujoco.mj_forward(m, d)
+        d.qvel[:] = 0.0
+        d.qvel[0] = 2.0                         # the arm turns: the hanging link moves sideways
+        mujoco.mj_forward(m, d)
+        b = m.nbody - 1
+        forces[law] = np.linalg.norm(d.xfrc_applied[b, :3])
+        speed = 2.0 * np.linalg.norm(d.xipos[b, :2])
+    re = speed * cfg.tether.diameter / cfg.environment.kinematic_viscosity
+    assert 5 < re < 100                          # the regime where C(Re) departs most from 1
+    assert forces["white"] / forces["constant"] == pytest.approx(
+        drag.drag_coefficient(re, drag.LAW_WHITE_CYLINDER), rel=1e-9)
+
+
+def test_a_law_at_rest_gives_no_force_and_no_nan():
+    cfg = load_twin_config("russell-anderson-1977-physical", overrides=[
+        "drag.law=white", "drogue.law=schiller-naumann", "drag.fade_in=0"])
+    twin = Twin(cfg)
+    mujoco.mj_forward(twin.model, twin.data)
+    assert np.all(np.isfinite(twin.data.xfrc_applied)) and np.abs(twin.data.xfrc_applied).max() == 0.0
+
+
+def test_a_cylinder_law_on_the_isotropic_form_is_refused_in_one_line():
+    from rigd.config import ConfigError
+    with pytest.raises(ConfigError) as err:
+        load_twin_config("russell-anderson-1977", overrides=["drag.law=white"])
+    msg = str(err.value)
+    assert "--set drag.law=white" in msg and "crossflow" in msg and "\n" not in msg

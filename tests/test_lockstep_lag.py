@@ -58,6 +58,7 @@ def test_a_slow_twin_is_seen_lagging_in_run_json_and_the_recording(tmp_path, cfg
     meta = json.loads((rec.folder.path / "run.json").read_text())
     lag = meta["twin_lag"]
     assert lag["max_s"] >= 0.05 and lag["p99_s"] >= 0.03
+    assert twin.lag.quantile(0.5) >= 0.03               # behind most of the time, not on a spike
     assert lag["over_count"] >= 1 and lag["over_s"] > 0 and meta["twin_lag_events"] == lag["over_count"]
     assert meta["twin_skipped_posts"] > 0
     t, v = read_scalars(rec.folder.rrd)["/twin/lag_s"]
@@ -72,9 +73,11 @@ def test_a_twin_that_keeps_up_reads_about_zero(tmp_path, cfg):
     rec.close("completed")
     lag = json.loads((rec.folder.path / "run.json").read_text())["twin_lag"]
     # the 5-link twin steps 10 ms of physics in ~1 ms: done before the next sample comes, so
-    # the median is within a tick; a loaded 2-core CI machine delayed the worker by a second
-    # tick on 1 % of samples (p99 20 ms measured), never near the slow twin's >= 30 ms
-    assert twin.lag.quantile(0.5) <= 0.0105 and lag["p99_s"] <= 0.0205 and lag["over_count"] == 0, lag
+    # the median is within a tick (the slow twin's is >= 30 ms). A loaded 2-core CI machine
+    # delays the worker now and then: p99 20 ms on one CI run, 30 ms on another, so the tail
+    # is bounded at the 95th percentile (two ticks) and by never reaching the 50 ms limit
+    summary = dict(lag, p50_s=twin.lag.quantile(0.5), p95_s=twin.lag.quantile(0.95))
+    assert summary["p50_s"] <= 0.0105 and summary["p95_s"] <= 0.0205 and lag["over_count"] == 0, summary
     assert lag["samples"] == int(1.5 / TICK) - 1
 
 

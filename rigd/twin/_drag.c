@@ -8,10 +8,15 @@
  * Layout of rigd_drag (all doubles), version 1:
  *   [0] version (=1)  [1] record count n  [2] fade-in time (s, 0 = none)  [3..5] wind (m/s)
  *   then n records of RIGD_REC doubles:
- *   body id, kind, k_a, k_b, end offset along the body's local z (m), 3 spare
+ *   body id, kind, k_a, k_b, end offset along the body's local z (m), law, d/nu (s/m), 1 spare
  * kinds: 0 isotropic drag on the COM velocity, applied at the link's lower end (ADAMS);
  *        1 cross-flow: k_a on the normal component, k_b on the tangential one, at the COM;
  *        2 isotropic drag at the COM (sphere / drogue).
+ * laws (k_a's coefficient against Re = speed * d/nu; speed: the normal one for kind 1):
+ *        0 constant; 1 a cylinder, White's C = 1 + 10 Re^(-2/3); 2 a sphere, Schiller and
+ *        Naumann's C = 24/Re (1 + 0.15 Re^0.687) up to Re 1000, 0.44 above. For 1 and 2 the
+ *        k's C is a factor on the correlation. Written as force per speed, so both stay
+ *        finite (and the force continuous) at rest, where C(Re) grows without bound.
  * The k's already include 1/2 rho C A. Forces go to xfrc_applied, which MuJoCo accumulates
  * into qfrc_smooth later in the same step (the passive stage runs before the acceleration
  * stage), so nothing here needs MuJoCo functions: only its struct layout.
@@ -40,6 +45,17 @@ static double smoothstep(double x, double x1) {
 
 int rigd_abi_version(void) { return mjVERSION_HEADER; }
 
+/* speed * C(Re): the drag force per k and per unit velocity, Re = speed * d_over_nu */
+static double speed_times_c(double speed, int law, double d_over_nu) {
+  if (law == 1) return speed + 10.0 * cbrt(speed) * pow(d_over_nu, -2.0 / 3.0);
+  if (law == 2) {
+    double re = speed * d_over_nu;
+    if (re >= 1000.0) return 0.44 * speed;
+    return 24.0 / d_over_nu * (1.0 + 0.15 * pow(re, 0.687));
+  }
+  return speed;
+}
+
 void rigd_passive(const mjModel* m, mjData* d) {
   int id = find_params(m);
   if (id < 0) return;
@@ -52,6 +68,7 @@ void rigd_passive(const mjModel* m, mjData* d) {
     const mjtNum* rec = p + RIGD_HDR + RIGD_REC * r;
     int b = (int)rec[0];
     int kind = (int)rec[1];
+    int law = (int)rec[5];
     const mjtNum* xi = d->xipos + 3 * b;
     const mjtNum* root = d->subtree_com + 3 * m->body_rootid[b];
     const mjtNum* w = d->cvel + 6 * b;      /* angular velocity */
@@ -67,11 +84,11 @@ void rigd_passive(const mjModel* m, mjData* d) {
       double t[3] = {R[2], R[5], R[8]};
       double vt = v[0] * t[0] + v[1] * t[1] + v[2] * t[2];
       double vn[3] = {v[0] - vt * t[0], v[1] - vt * t[1], v[2] - vt * t[2]};
-      double sn = rec[2] * sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]);
+      double sn = rec[2] * speed_times_c(sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), law, rec[6]);
       double st = rec[3] * fabs(vt);
       for (int k = 0; k < 3; k++) f[k] = -(sn * vn[k] + st * vt * t[k]);
     } else {
-      double s = rec[2] * sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+      double s = rec[2] * speed_times_c(sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), law, rec[6]);
       for (int k = 0; k < 3; k++) f[k] = -s * v[k];
       if (kind == 0) {
         /* point of application: body origin + R * (0,0,offset), relative to the COM */

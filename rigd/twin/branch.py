@@ -89,7 +89,12 @@ class SteadySolver:
         link_weight = cfg.link_mass * cfg.environment.gravity * cfg.link_length
         self.scale = 1.0 / max(link_weight, 1e-12)          # residuals in units of a link's weight moment
 
-    def _set(self, x: np.ndarray, omega: float, v: np.ndarray | None = None) -> None:
+    def _set(self, x: np.ndarray, omega: float, v: np.ndarray | None = None, forces_only: bool = False) -> None:
+        """The state (x, omega[, v]) computed through. `forces_only`: just what qfrc_smooth
+        needs (kinematics, velocities, passive forces with the drag, bias, and the drag's
+        mapping to the joints), without the mass matrix and its factorization, which are
+        over half of mj_forward for a 29-link line and which a residual never reads: the
+        same qfrc_smooth to the bit (tests), in about half the time."""
         m, d = self.m, self.d
         if m.nq == m.nv:                 # hinges only: the tangent offset is the coordinate offset
             qpos = self.base.copy()
@@ -106,10 +111,17 @@ class SteadySolver:
             d.qvel[self.tdofs] = v
         d.qfrc_applied[:] = 0.0
         d.time = 0.0
-        mujoco.mj_forward(m, d)
+        if forces_only:
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_fwdVelocity(m, d)
+            # forms qfrc_smooth (and a qacc from the last factorization, which nothing reads)
+            mujoco.mj_fwdAcceleration(m, d)
+        else:
+            mujoco.mj_forward(m, d)
 
     def residual(self, x: np.ndarray, omega: float) -> np.ndarray:
-        self._set(x, omega)
+        self._set(x, omega, forces_only=True)
         return self.d.qfrc_smooth[1:] * self.scale       # the tether's dofs follow the arm's
 
     def jacobian(self, x: np.ndarray, omega: float, h: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
@@ -123,10 +135,15 @@ class SteadySolver:
         return r0, jx, jw
 
     def growth_rate(self, x: np.ndarray, omega: float, h: float = 1e-7) -> float:
-        """Largest real part of the eigenvalues of the tether's linearized dynamics
-        M q'' = f(q, q'). At an equilibrium f = 0, so d(M^-1 f) = M^-1 df: the stiffness
-        is the residual's own Jacobian, the damping its derivative in the velocities (the
-        position stage is reused for those), and M is factored once."""
+        """Largest real part of the eigenvalues of the tether's linearized dynamics."""
+        return float(self.leading_eigenvalue(x, omega, h).real)
+
+    def leading_eigenvalue(self, x: np.ndarray, omega: float, h: float = 1e-7) -> complex:
+        """The eigenvalue of largest real part of the tether's linearized dynamics
+        M q'' = f(q, q') (its imaginary part: the mode's angular frequency in the arm's frame).
+        At an equilibrium f = 0, so d(M^-1 f) = M^-1 df: the stiffness is the residual's own
+        Jacobian, the damping its derivative in the velocities (the position stage is reused
+        for those), and M is factored once."""
         m, d, n, t = self.m, self.d, self.n, self.tdofs
         _, jx, _ = self.jacobian(x, omega, h)
         self._set(x, omega)
@@ -142,7 +159,8 @@ class SteadySolver:
         d.qvel[t] = 0.0
         mk = np.linalg.solve(full[np.ix_(t, t)], np.hstack([jx / self.scale, jv]))
         a = np.block([[np.zeros((n, n)), np.eye(n)], [mk[:, :n], mk[:, n:]]])
-        return float(np.max(np.linalg.eigvals(a).real))
+        eig = np.linalg.eigvals(a)
+        return complex(eig[np.argmax(eig.real)])
 
     def observe(self, x: np.ndarray, omega: float):
         self._set(x, omega)

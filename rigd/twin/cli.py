@@ -97,6 +97,18 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_converge)
 
+    p = tsub.add_parser("stability", help="one speed's steady whirl and its stability, as configured and "
+                                          "with each candidate change (the branch solver's eigenvalues)")
+    _add_config_args(p)
+    p.add_argument("--omega", type=_positive, required=True, metavar="W", help="rad/s")
+    p.add_argument("--branch", choices=["first", "narrow"], default="narrow",
+                   help="narrow (default): the smallest tip radius at that speed (past the jump); "
+                        "first: where sweeping up from rest first meets it")
+    p.add_argument("--candidate", action="append", default=[], metavar="'KEY=V [KEY=V ...]'",
+                   help="SI overrides tried together, over the configuration (repeatable: one row each)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_stability)
+
     p = tsub.add_parser("experiment", help="Table A.1: the published experiment, ADAMS and the benchmark "
                                            "presets, with errors (markdown)")
     p.add_argument("--json", action="store_true")
@@ -204,6 +216,28 @@ def cmd_converge(args) -> int:
         order = f"{c.order:6.2f}" if c.order is not None else f"{'-':>6}"
         print(f"{c.omega_rad_s:12.4f} " + " ".join(f"{r:11.6f}" for r in c.tip_radius_m)
               + f" {order} {c.tip_radius_extrapolated_m:11.6f} {c.tip_radius_error_m:+11.2e}")
+    return 0
+
+
+def cmd_stability(args) -> int:
+    from rigd.twin.stability import candidates, with_overrides
+    if args.omega > MAX_OMEGA:
+        raise ConfigError(f"--omega {args.omega:g}: above {MAX_OMEGA:g} rad/s")
+    cfg = _load(args)
+    changes = [c.split() for c in args.candidate]
+    for c in changes:                   # every candidate checked before the first is solved
+        if not c:
+            raise ConfigError("--candidate: empty (give KEY=VALUE, several separated by spaces)")
+        with_overrides(cfg, c)
+    rows = candidates(cfg, args.omega, changes, args.branch)
+    if args.json:
+        print(json.dumps([asdict(r) for r in rows], indent=2))
+        return 0
+    print(f"{'growth 1/s':>11} {'period s':>9} {'tip radius m':>13} {'verticality m':>14}  candidate")
+    for r in rows:
+        period = f"{r.mode_period_s:.3f}" if r.mode_period_s is not None else "-"
+        print(f"{r.growth_rate_1_s:+11.4f} {period:>9} {r.tip_radius_m:13.5f} {r.verticality_m:14.5f}  "
+              f"{r.candidate}{'' if r.stable else '  (unstable)'}")
     return 0
 
 

@@ -11,7 +11,8 @@ import mujoco
 import numpy as np
 
 from rigd.twin import _drag
-from rigd.twin.mjcf import DRAG_FIELD, DRAG_HEADER, DRAG_RECORD, KIND_ADAMS, KIND_CROSSFLOW
+from rigd.twin.mjcf import (DRAG_FIELD, DRAG_HEADER, DRAG_RECORD, KIND_ADAMS, KIND_CROSSFLOW,
+                            LAW_SCHILLER_NAUMANN, LAW_WHITE_CYLINDER)
 
 _lib = ctypes.CDLL(_drag.__file__)
 _lib.rigd_abi_version.restype = ctypes.c_int
@@ -39,6 +40,15 @@ def uninstall() -> None:
     mujoco.set_mjcb_passive(None)
 
 
+def drag_coefficient(re: float, law: int) -> float:
+    """C(Re) of a drag law (the C side's, written here from the correlations as published)."""
+    if law == LAW_WHITE_CYLINDER:
+        return 1.0 + 10.0 * re ** (-2.0 / 3.0)
+    if law == LAW_SCHILLER_NAUMANN:
+        return 24.0 / re * (1.0 + 0.15 * re ** 0.687) if re < 1000.0 else 0.44
+    return 1.0
+
+
 def drag_wrench_numpy(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     """The same forces as the C callback, as an (nbody, 6) force:torque array at each COM.
 
@@ -53,7 +63,10 @@ def drag_wrench_numpy(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     out = np.zeros((model.nbody, 6))
     for r in range(n):
         rec = p[DRAG_HEADER + DRAG_RECORD * r: DRAG_HEADER + DRAG_RECORD * (r + 1)]
-        b, kind = int(rec[0]), int(rec[1])
+        b, kind, law, d_over_nu = int(rec[0]), int(rec[1]), int(rec[5]), rec[6]
+
+        def c(speed):
+            return drag_coefficient(speed * d_over_nu, law) if speed > 0 else 0.0
         vel = np.zeros(6)
         mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_XBODY, b, vel, 0)
         # mj_objectVelocity gives the body frame origin's velocity; move it to the COM
@@ -65,9 +78,11 @@ def drag_wrench_numpy(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
             t = R[:, 2]
             vt = v @ t
             vn = v - vt * t
-            f = -(rec[2] * np.linalg.norm(vn) * vn + rec[3] * abs(vt) * vt * t)
+            sn = np.linalg.norm(vn)
+            f = -(rec[2] * c(sn) * sn * vn + rec[3] * abs(vt) * vt * t)
         else:
-            f = -rec[2] * np.linalg.norm(v) * v
+            s = np.linalg.norm(v)
+            f = -rec[2] * c(s) * s * v
             if kind == KIND_ADAMS:
                 arm = data.xpos[b] + R[:, 2] * rec[4] - data.xipos[b]
         out[b, :3] = fade * f

@@ -18,6 +18,8 @@ DRAG_VERSION = 1
 DRAG_HEADER = 6
 DRAG_RECORD = 8
 KIND_ADAMS, KIND_CROSSFLOW, KIND_SPHERE = 0, 1, 2
+# how a record's coefficient depends on the Reynolds number (see _drag.c)
+LAW_CONSTANT, LAW_WHITE_CYLINDER, LAW_SCHILLER_NAUMANN = 0, 1, 2
 ARM_BODY = "arm"
 ARM_JOINT = "arm"
 # export only (for_export=True, `rigd twin export`): what MuJoCo's own viewer needs to drive
@@ -56,7 +58,9 @@ def drag_records(cfg: TwinConfig, body_ids: dict[str, int]) -> list[float]:
     """The rigd_drag field's contents: the k's include 1/2 rho C A, so the C side is generic."""
     rho = cfg.environment.air_density
     l, dia = cfg.link_length, cfg.tether.diameter
+    nu = cfg.environment.kinematic_viscosity
     records: list[list[float]] = []
+    law = {"constant": LAW_CONSTANT, "white": LAW_WHITE_CYLINDER}[cfg.drag.law]
     if cfg.drag.model != "none":
         for i in range(cfg.tether.links):
             bid = body_ids[link_name(i)]
@@ -66,10 +70,12 @@ def drag_records(cfg: TwinConfig, body_ids: dict[str, int]) -> list[float]:
             else:
                 kn = 0.5 * rho * cfg.drag.cd * dia * l
                 kt = 0.5 * rho * cfg.drag.ct * math.pi * dia * l
-                records.append([bid, KIND_CROSSFLOW, kn, kt, 0.0, 0, 0, 0])
+                records.append([bid, KIND_CROSSFLOW, kn, kt, 0.0, law, dia / nu, 0])
     if cfg.drogue is not None and cfg.drogue.cd > 0:
         area = math.pi / 4 * cfg.drogue.diameter ** 2
-        records.append([body_ids["drogue"], KIND_SPHERE, 0.5 * rho * cfg.drogue.cd * area, 0, 0, 0, 0, 0])
+        law = {"constant": LAW_CONSTANT, "schiller-naumann": LAW_SCHILLER_NAUMANN}[cfg.drogue.law]
+        records.append([body_ids["drogue"], KIND_SPHERE, 0.5 * rho * cfg.drogue.cd * area, 0, 0,
+                        law, cfg.drogue.diameter / nu, 0])
     header = [DRAG_VERSION, len(records), cfg.drag.fade_in, *cfg.environment.wind]
     return header + [x for rec in records for x in rec]
 

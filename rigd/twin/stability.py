@@ -1,0 +1,59 @@
+"""Is a steady whirl stable, and what changes that? One speed, one branch, and a list of
+candidate changes to the configuration, each solved directly (rigd.twin.branch): the
+equilibrium's tip radius and verticality, and the leading eigenvalue of the linearized
+dynamics about it (its real part the growth rate, its imaginary part the frequency, in the
+arm's frame, of the mode that grows or decays slowest).
+
+This is how the 12.777 rad/s question (issue 17: the experiment saw a steady narrow whirl
+where the cross-flow model's is unstable) is asked of each physical candidate in turn.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from rigd.config import TwinConfig, apply_override, validate
+from rigd.twin.errors import SolverFailed
+
+
+@dataclass
+class StabilityRow:
+    candidate: str                      # the overrides, or "as configured"
+    omega_rad_s: float
+    tip_radius_m: float
+    verticality_m: float
+    growth_rate_1_s: float              # > 0: unstable
+    mode_period_s: float | None         # 2 pi / frequency of the leading mode (None: not oscillatory)
+    stable: bool
+
+
+def with_overrides(cfg: TwinConfig, assignments: list[str]) -> TwinConfig:
+    data = cfg.model_dump()
+    for a in assignments:
+        data = apply_override(data, a)
+    return validate(data, "--candidate " + " ".join(assignments))
+
+
+def steady_stability(cfg: TwinConfig, omega: float, branch: str = "narrow", label: str = "as configured") -> StabilityRow:
+    """The equilibrium at `omega` on the branch from rest (narrow: the one of smallest tip
+    radius, past the jump; first: where sweeping up first meets the speed) and its stability."""
+    from rigd.twin.branch import SteadySolver, refine_at, trace_branch
+    solver, raw = SteadySolver(cfg), []
+    top = omega * (1.6 if branch == "narrow" else 1.05) + 0.1
+    trace_branch(cfg, 0.0, top, solver=solver, raw=raw, stability=False)
+    found = refine_at(solver, raw, omega, first_only=branch == "first")
+    if not found:
+        raise SolverFailed(f"no steady whirl found at {omega:g} rad/s on the branch from rest")
+    obs = [solver.observe(y[:-1], omega) for y in found]
+    k = min(range(len(obs)), key=lambda i: obs[i].tip_radius_m) if branch == "narrow" else 0
+    lam = solver.leading_eigenvalue(found[k][:-1], omega)
+    period = 2 * math.pi / abs(lam.imag) if abs(lam.imag) > 1e-9 else None
+    return StabilityRow(label, omega, obs[k].tip_radius_m, obs[k].verticality_m, lam.real, period, lam.real < 1e-6)
+
+
+def candidates(cfg: TwinConfig, omega: float, changes: list[list[str]], branch: str = "narrow") -> list[StabilityRow]:
+    """The configuration as it is, then each list of overrides applied to it alone."""
+    rows = [steady_stability(cfg, omega, branch)]
+    for assignments in changes:
+        rows.append(steady_stability(with_overrides(cfg, assignments), omega, branch, " ".join(assignments)))
+    return rows
