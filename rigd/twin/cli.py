@@ -182,7 +182,8 @@ def _range(text: str) -> tuple[float, float]:
 def cmd_branch(args) -> int:
     from rigd.twin.branch import trace_branch
     cfg = _load(args)
-    points, folds = trace_branch(cfg, *args.omega, ds=args.ds)
+    raw: list = []
+    points, folds = trace_branch(cfg, *args.omega, ds=args.ds, raw=raw)
     out = {"points": [{k: getattr(p, k) for k in ("omega_rad_s", "tip_radius_m", "verticality_m", "stable")}
                       for p in points], "folds": folds}
     if args.json:
@@ -191,7 +192,7 @@ def cmd_branch(args) -> int:
         for f in folds:
             print(f"fold at {f['omega_rad_s']:.4f} rad/s, tip radius {f['tip_radius_m']:.4f} m")
         print(f"{len(points)} points from {points[0].omega_rad_s:.3f} to {points[-1].omega_rad_s:.3f} rad/s")
-    if points[-1].omega_rad_s < args.omega[1] - 1e-6:
+    if raw[-1][-1] < args.omega[1] - 1e-6:       # the trace itself ended short (not just its last kept point)
         print(f"rigd: the trace stopped at {points[-1].omega_rad_s:.3f} rad/s, short of {args.omega[1]:g}: "
               f"{len(points)} points is its limit (a larger --ds goes further)", file=sys.stderr)
     return 0
