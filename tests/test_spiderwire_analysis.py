@@ -95,17 +95,6 @@ def _synthetic(**truth):
     return {"omega_rad_s": SPEEDS, "verticality_m": model_curves(cfg, SPEEDS)["verticality_m"]}
 
 
-def test_fit_recovers_cd_from_the_preset_start():
-    """Truth cd 0.37 (the jump then lies inside the data, between 14 and 16 rad/s); the fit
-    starts from the preset's 0.25, on the far side of the jump."""
-    res = fit(spiderwire(), _synthetic(**{"drag.cd": 0.37}), ["drag.cd"])
-    cd = res["params"]["drag.cd"]
-    print(f"\ncd {cd['estimate']:.9f} in {res['evaluations']} evaluations, rms {res['rms_residual_m']:.2e} m")
-    assert cd["start"] == 0.25
-    assert cd["estimate"] == pytest.approx(0.37, rel=1e-5)           # measured 2e-8
-    assert res["rms_residual_m"] < 1e-5
-
-
 def test_fit_recovers_the_bending_stiffness():
     """EI's scale is 1e-7 N m^2 (fitted in units of its start). Doubling it moves verticality by
     2-6 mm here, so noise-free verticality identifies it. cd is held at its truth, to keep the
