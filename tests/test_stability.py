@@ -102,8 +102,8 @@ def test_the_growth_rate_is_what_the_time_domain_shows():
 
 def test_with_bending_stiffness_the_swing_decays_at_a_small_step_and_grows_at_1_ms():
     """EI 1e-5 N m^2: the solver finds the equilibrium stable; the time domain agrees at
-    0.25 ms, while the default 1 ms step (joint springs are explicit in MuJoCo's implicit
-    integrator) makes the same nudge grow: the swing the README's 90 s spin-up saw."""
+    0.25 ms (and RK4 at 0.5 ms), while the default 1 ms step makes the same nudge grow: an
+    artefact of the step, and the swing the README's earlier 90 s spin-up saw."""
     swings = {}
     for dt in (1e-3, 2.5e-4):
         cfg = load_twin_config(PRESET, overrides=["tether.links=10", "tether.bending_stiffness=1e-5",
