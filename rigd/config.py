@@ -88,11 +88,18 @@ class DrogueConfig(Strict):
     """End mass: a sphere at the lower end of the last link."""
     mass: float = Field(gt=0, description="kg", **_dim("mass"))
     diameter: float = Field(gt=0, description="m", **_dim("length"))
-    cd: float = Field(0.47, ge=0, description="drag coefficient on pi/4 d^2 (law constant), or the "
-                      "factor on the correlation's (law schiller-naumann; 1 = as published)")
+    cd: float = Field(0.47, ge=0, description="drag coefficient on pi/4 d^2 (the constant law's)")
     law: Literal["constant", "schiller-naumann"] = Field(
         "constant", description="constant: cd at every speed; schiller-naumann: a sphere's "
-        "C(Re) = 24/Re (1 + 0.15 Re^0.687) up to Re 1000, 0.44 above, with Re = |v| d / nu")
+        "C(Re) = 24/Re (1 + 0.15 Re^0.687) up to Re 1000, 0.44 above, with Re = |v| d / nu, "
+        "times law_factor (cd is then not used)")
+    law_factor: float = Field(1.0, gt=0, description="factor on a Reynolds law's coefficient (1: as published)")
+
+    @model_validator(mode="after")
+    def _factor_needs_a_law(self):
+        if self.law == "constant" and self.law_factor != 1.0:
+            raise ValueError("law_factor scales a Reynolds law: with law 'constant' set cd instead")
+        return self
     inertia: float | None = Field(None, gt=0, description="kg m^2 (default: solid sphere)", **_dim("inertia"))
 
 
@@ -102,11 +109,12 @@ class DragConfig(Strict):
         description="adams: isotropic on the COM velocity, applied at the link's lower end "
         "(as the thesis's ADAMS dataset); crossflow: Hoerner cross-flow at the COM")
     cd: float = Field(1.2, ge=0, description="isotropic (adams) or normal (crossflow) coefficient on D*l "
-                      "(law constant), or the factor on the correlation's (law white; 1 = as published)")
+                      "(the constant law's)")
     law: Literal["constant", "white"] = Field(
         "constant", description="normal coefficient against Reynolds number: constant (cd at every "
         "speed) or white (a cylinder's C(Re) = 1 + 10 Re^(-2/3), Re = |v_n| D / nu, White's fit "
-        "for 1 < Re < 2e5; crossflow only)")
+        "for 1 < Re < 2e5, times law_factor; cd is then not used; crossflow only)")
+    law_factor: float = Field(1.0, gt=0, description="factor on a Reynolds law's coefficient (1: as published)")
     ct: float = Field(0.0, ge=0, description="tangential coefficient on the wetted area pi*D*l (crossflow)")
     fade_in: float = Field(0.0, ge=0, description="s; drag faded in smoothly from t=0", **_dim("time"))
 
@@ -114,6 +122,8 @@ class DragConfig(Strict):
     def _law_needs_crossflow(self):
         if self.law != "constant" and self.model != "crossflow":
             raise ValueError(f"law {self.law!r} is a cylinder's normal coefficient: it needs model 'crossflow'")
+        if self.law == "constant" and self.law_factor != 1.0:
+            raise ValueError("law_factor scales a Reynolds law: with law 'constant' set cd instead")
         return self
 
 
@@ -341,9 +351,11 @@ def _parse_value(text: str) -> Any:
         return text  # a bare word such as crossflow or none
 
 
-def apply_override(data: dict, assignment: str, model: type[BaseModel] = TwinConfig) -> dict:
-    """Apply one `a.b.c=value` (SI) to `data`, checking the key path exists in the schema."""
-    source = f"--set {assignment}"
+def apply_override(data: dict, assignment: str, model: type[BaseModel] = TwinConfig,
+                   option: str = "--set") -> dict:
+    """Apply one `a.b.c=value` (SI) to `data`, checking the key path exists in the schema;
+    errors name `option` (the command-line option it came from)."""
+    source = f"{option} {assignment}"
     if "=" not in assignment:
         raise ConfigError(f"{source}: expected KEY=VALUE, e.g. drag.cd=0.3")
     key, text = (s.strip() for s in assignment.split("=", 1))

@@ -22,8 +22,10 @@ def _forces_after(cfg, seconds=3.0, omega=6.0):
     ["drag.model=crossflow", "drag.ct=0.05", "environment.wind=[1.5, -0.5, 0.2]"],
     ["drag.model=adams", "environment.wind=[0.0, 2.0, 0.0]", "drag.fade_in=10.0"],
     # the Reynolds-number laws, on the line (normal coefficient) and on the drogue
-    ["drag.model=crossflow", "drag.law=white", "drag.cd=1.0", "drag.ct=0.02",
-     "drogue.law=schiller-naumann", "drogue.cd=1.0"],
+    ["drag.model=crossflow", "drag.law=white", "drag.law_factor=0.9", "drag.ct=0.02",
+     "drogue.law=schiller-naumann"],
+    # the drogue past Re 1000, where Schiller-Naumann hands over to 0.44
+    ["drag.model=crossflow", "drogue.law=schiller-naumann", "environment.kinematic_viscosity=1e-6"],
 ])
 def test_compiled_drag_matches_numpy(overrides):
     cfg = load_twin_config("russell-anderson-1977", overrides=overrides)
@@ -104,7 +106,7 @@ def test_a_reynolds_law_scales_one_links_force_by_its_coefficient():
     forces = {}
     for law in ("constant", "white"):
         cfg = load_twin_config("russell-anderson-1977-physical", overrides=[
-            "tether.links=1", "drogue=none", f"drag.law={law}", "drag.cd=1.0", "drag.fade_in=0"])
+            "tether.links=1", "drogue=none", f"drag.law={law}", "drag.cd=1.0", "drag.fade_in=0"])   # cd 1: C(Re) alone
         twin = Twin(cfg)
         m, d = twin.model, twin.data
         mujoco.mj_forward(m, d)
@@ -134,3 +136,19 @@ def test_a_cylinder_law_on_the_isotropic_form_is_refused_in_one_line():
         load_twin_config("russell-anderson-1977", overrides=["drag.law=white"])
     msg = str(err.value)
     assert "--set drag.law=white" in msg and "crossflow" in msg and "\n" not in msg
+
+
+def test_a_law_factor_without_a_law_is_refused():
+    from rigd.config import ConfigError
+    with pytest.raises(ConfigError, match="law_factor scales a Reynolds law"):
+        load_twin_config("russell-anderson-1977-physical", overrides=["drag.law_factor=0.8"])
+
+
+def test_a_build_from_older_sources_is_refused(monkeypatch):
+    """A compiled callback without the record layout this rigd writes would read the
+    records another way: installing it must fail, naming the fix."""
+    class OldBuild:                                     # the ABI check passes, no layout symbol
+        rigd_abi_version = staticmethod(mujoco.mj_version)
+    monkeypatch.setattr(drag, "_lib", OldBuild())
+    with pytest.raises(RuntimeError, match="older sources.*reinstall rigd"):
+        drag.check_abi()

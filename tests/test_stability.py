@@ -1,11 +1,13 @@
 """The 12.777 rad/s question (issue 17): the experiment saw a steady narrow whirl where the
-physical preset's is unstable. One case per finding, on the preset at 10 links (its growth
-rates are within 0.002 1/s of 20 links' here), through `rigd twin stability`, with the
-figures measured; and the eigenvalue checked against the time domain."""
+physical preset's is unstable. One case per finding, on the preset at 10 links (as
+configured its growth rate is within 0.002 1/s of 20 links'; the candidates' within 0.04),
+through `rigd twin stability`, with the figures measured; and the eigenvalue checked
+against MuJoCo's integrator and the time domain."""
 import json
 import subprocess
 import sys
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -36,7 +38,7 @@ def rows():
     return dict(zip(["as is", "first joint", "interior joints", "bending damping", "white", "schiller-naumann",
                      "EI"],
                     stability(f"joint.damping={first}", f"joint.damping={interior}", "tether.bending_damping=4e-6",
-                              "drag.law=white drag.cd=1.0", "drogue.law=schiller-naumann drogue.cd=1.0",
+                              "drag.law=white", "drogue.law=schiller-naumann",
                               "tether.bending_stiffness=1e-5")))
 
 
@@ -79,31 +81,56 @@ def tip_swing(s, x, nudge: float, windows_s=(5.0, 10.0, 15.0)) -> list[float]:
     peak-to-peak over each 5 s window ending at `windows_s`."""
     s._set(x + nudge * np.random.default_rng(0).normal(size=s.n), OMEGA)
     s.twin.data.time = 0.0
-    out, start = [], 0.0
+    out = []
     motion = ConstantSpeed(OMEGA, 0.0)
     for end in windows_s:
         vals = []
         s.twin.follow(motion, end, on_chunk=lambda tw: vals.append(tw.observe().tip_radius_m))
         out.append(max(vals) - min(vals))
-        start = end
     return out
 
 
-def test_the_growth_rate_is_what_the_time_domain_shows():
-    """The nudged equilibrium's swing grows at twice the leading eigenvalue's real part (the
-    tip radius is second order in that mode: measured 0.19-0.20 1/s against 2 x 0.0958)."""
-    cfg = load_twin_config(PRESET, overrides=["tether.links=10"])
-    s, x = narrow_equilibrium(cfg)
-    sigma = s.growth_rate(x, OMEGA)
+def one_step_rate(s, x) -> float:
+    """The growth rate of MuJoCo's own one-step map about the equilibrium: log|mu| / dt of
+    its leading eigenvalue (the arm is free there, with its large inertia: a neutral mode)."""
+    m, d = s.m, s.d
+    s._set(x, OMEGA)
+    a = np.zeros((2 * m.nv + m.na, 2 * m.nv + m.na))
+    mujoco.mjd_transitionFD(m, d, 1e-6, True, a, None, None, None)
+    return float(np.max(np.log(np.abs(np.linalg.eigvals(a))))) / m.opt.timestep
+
+
+def test_the_growth_rate_is_the_integrators_at_zero_step():
+    """The eigenvalue is of the continuous dynamics; the integrator adds its own error, which
+    shrinks with the step: at 1 ms the one-step map grows at about twice sigma (0.194 against
+    0.096 1/s), at 0.25 ms 0.121, and the two extrapolated to a zero step land on sigma
+    (measured within 1 %)."""
+    rates, sigma = {}, None
+    for dt in (1e-3, 2.5e-4):
+        s, x = narrow_equilibrium(load_twin_config(PRESET, overrides=["tether.links=10", f"physics.timestep={dt}"]))
+        sigma = s.growth_rate(x, OMEGA)
+        rates[dt] = one_step_rate(s, x)
+    at_zero = rates[2.5e-4] - (rates[1e-3] - rates[2.5e-4]) * 2.5e-4 / 7.5e-4
+    print(f"sigma {sigma:.4f}, one-step map {rates}, extrapolated {at_zero:.4f} 1/s")
+    assert rates[1e-3] > rates[2.5e-4] > sigma > 0
+    assert at_zero == pytest.approx(sigma, rel=0.03)
+
+
+def test_the_time_domain_grows_at_its_one_step_maps_rate():
+    """From the nudged equilibrium at the default 1 ms, the tip radius's swing grows as the
+    integrator's linearization says (0.19 1/s measured, both)."""
+    s, x = narrow_equilibrium(load_twin_config(PRESET, overrides=["tether.links=10"]))
+    expected = one_step_rate(s, x)
     swing = tip_swing(s, x, 1e-4)
     rate = np.log(swing[2] / swing[1]) / 5.0
-    assert rate == pytest.approx(2 * sigma, rel=0.1), (rate, sigma)
+    assert rate == pytest.approx(expected, rel=0.08), (rate, expected)
 
 
 def test_with_bending_stiffness_the_swing_decays_at_a_small_step_and_grows_at_1_ms():
     """EI 1e-5 N m^2: the solver finds the equilibrium stable; the time domain agrees at
-    0.25 ms (and RK4 at 0.5 ms), while the default 1 ms step makes the same nudge grow: an
-    artefact of the step, and the swing the README's earlier 90 s spin-up saw."""
+    0.25 ms (and RK4 at 0.5 ms), while the default 1 ms step, whose error feeds this mode
+    about 0.1 1/s (the case above), makes the same nudge grow: the swing the README's earlier
+    90 s spin-up saw."""
     swings = {}
     for dt in (1e-3, 2.5e-4):
         cfg = load_twin_config(PRESET, overrides=["tether.links=10", "tether.bending_stiffness=1e-5",
@@ -113,3 +140,12 @@ def test_with_bending_stiffness_the_swing_decays_at_a_small_step_and_grows_at_1_
         swings[dt] = tip_swing(s, x, 1e-4, windows_s=(5.0, 10.0))
     assert swings[2.5e-4][1] < 0.7 * swings[2.5e-4][0]          # measured 0.56
     assert swings[1e-3][1] > 1.05 * swings[1e-3][0]             # measured ~1.1 per 5 s
+
+
+def test_candidates_split_at_keys_and_errors_name_the_candidate():
+    from rigd.twin.stability import split_candidate
+    assert split_candidate(" environment.wind=[1, 0, 0]  drag.ct=0.1 ") == ["environment.wind=[1, 0, 0]", "drag.ct=0.1"]
+    p = subprocess.run([sys.executable, "-m", "rigd.cli", "twin", "stability", "--preset", PRESET, "--omega", "12",
+                        "--candidate", "drag.cdd=1"], capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0 and "Traceback" not in p.stderr
+    assert p.stderr.count("\n") == 1 and "--candidate drag.cdd=1: unknown key 'drag.cdd'" in p.stderr, p.stderr

@@ -5,8 +5,8 @@
  * so all per-model data lives in the model itself: a custom numeric field "rigd_drag".
  * A model without that field is left untouched, so other models in the process are safe.
  *
- * Layout of rigd_drag (all doubles), version 1:
- *   [0] version (=1)  [1] record count n  [2] fade-in time (s, 0 = none)  [3..5] wind (m/s)
+ * Layout of rigd_drag (all doubles), version 2 (rigd_drag_layout; rigd checks it at install):
+ *   [0] version (=2)  [1] record count n  [2] fade-in time (s, 0 = none)  [3..5] wind (m/s)
  *   then n records of RIGD_REC doubles:
  *   body id, kind, k_a, k_b, end offset along the body's local z (m), law, d/nu (s/m), 1 spare
  * kinds: 0 isotropic drag on the COM velocity, applied at the link's lower end (ADAMS);
@@ -15,7 +15,7 @@
  * laws (k_a's coefficient against Re = speed * d/nu; speed: the normal one for kind 1):
  *        0 constant; 1 a cylinder, White's C = 1 + 10 Re^(-2/3); 2 a sphere, Schiller and
  *        Naumann's C = 24/Re (1 + 0.15 Re^0.687) up to Re 1000, 0.44 above. For 1 and 2 the
- *        k's C is a factor on the correlation. Written as force per speed, so both stay
+ *        k's "C" is a factor on the correlation. Written as force per speed, so both stay
  *        finite (and the force continuous) at rest, where C(Re) grows without bound.
  * The k's already include 1/2 rho C A. Forces go to xfrc_applied, which MuJoCo accumulates
  * into qfrc_smooth later in the same step (the passive stage runs before the acceleration
@@ -43,7 +43,10 @@ static double smoothstep(double x, double x1) {
   return s * s * (3.0 - 2.0 * s);
 }
 
+#define RIGD_LAYOUT 2
+
 int rigd_abi_version(void) { return mjVERSION_HEADER; }
+int rigd_drag_layout(void) { return RIGD_LAYOUT; }
 
 /* speed * C(Re): the drag force per k and per unit velocity, Re = speed * d_over_nu */
 static double speed_times_c(double speed, int law, double d_over_nu) {
@@ -60,7 +63,9 @@ void rigd_passive(const mjModel* m, mjData* d) {
   int id = find_params(m);
   if (id < 0) return;
   const mjtNum* p = m->numeric_data + m->numeric_adr[id];
-  if ((int)p[0] != 1) return;
+  /* version 1 (an MJCF exported by an older rigd) had zeros where law and d/nu now are: the
+   * constant law, read the same way */
+  if ((int)p[0] != RIGD_LAYOUT && (int)p[0] != 1) return;
   int n = (int)p[1];
   double fade = smoothstep(d->time, p[2]);
   const mjtNum* wind = p + 3;

@@ -221,11 +221,11 @@ def cmd_converge(args) -> int:
 
 
 def cmd_stability(args) -> int:
-    from rigd.twin.stability import candidates, with_overrides
+    from rigd.twin.stability import candidates, split_candidate, with_overrides
     if args.omega > MAX_OMEGA:
         raise ConfigError(f"--omega {args.omega:g}: above {MAX_OMEGA:g} rad/s")
     cfg = _load(args)
-    changes = [c.split() for c in args.candidate]
+    changes = [split_candidate(c) for c in args.candidate]
     for c in changes:                   # every candidate checked before the first is solved
         if not c:
             raise ConfigError("--candidate: empty (give KEY=VALUE, several separated by spaces)")

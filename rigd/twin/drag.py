@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 
 from rigd.twin import _drag
-from rigd.twin.mjcf import (DRAG_FIELD, DRAG_HEADER, DRAG_RECORD, KIND_ADAMS, KIND_CROSSFLOW,
+from rigd.twin.mjcf import (DRAG_FIELD, DRAG_HEADER, DRAG_RECORD, DRAG_VERSION, KIND_ADAMS, KIND_CROSSFLOW,
                             LAW_SCHILLER_NAUMANN, LAW_WHITE_CYLINDER)
 
 _lib = ctypes.CDLL(_drag.__file__)
@@ -28,6 +28,13 @@ def check_abi() -> None:
         raise RuntimeError(
             f"rigd's drag callback was compiled against MuJoCo {built} but MuJoCo {running} is "
             "installed; reinstall rigd (pip install -e .) so it is rebuilt")
+    # a build from older sources would read the records another way (or skip them)
+    layout = getattr(_lib, "rigd_drag_layout", None)
+    if layout is None or layout() != DRAG_VERSION:
+        raise RuntimeError(
+            f"rigd's drag callback was compiled from older sources (record layout "
+            f"{layout() if layout else 1}, this rigd writes {DRAG_VERSION}); reinstall rigd "
+            "(pip install -e .) so it is rebuilt")
 
 
 def install() -> None:

@@ -14,7 +14,7 @@ import xml.etree.ElementTree as ET
 from rigd.config import TwinConfig
 
 DRAG_FIELD = "rigd_drag"
-DRAG_VERSION = 1
+DRAG_VERSION = 2          # the record layout (version 2: law and d/nu); the C side checks it
 DRAG_HEADER = 6
 DRAG_RECORD = 8
 KIND_ADAMS, KIND_CROSSFLOW, KIND_SPHERE = 0, 1, 2
@@ -68,14 +68,15 @@ def drag_records(cfg: TwinConfig, body_ids: dict[str, int]) -> list[float]:
                 k = 0.5 * rho * cfg.drag.cd * dia * l
                 records.append([bid, KIND_ADAMS, k, 0.0, -l, 0, 0, 0])
             else:
-                kn = 0.5 * rho * cfg.drag.cd * dia * l
+                kn = 0.5 * rho * (cfg.drag.law_factor if law != LAW_CONSTANT else cfg.drag.cd) * dia * l
                 kt = 0.5 * rho * cfg.drag.ct * math.pi * dia * l
                 records.append([bid, KIND_CROSSFLOW, kn, kt, 0.0, law, dia / nu, 0])
-    if cfg.drogue is not None and cfg.drogue.cd > 0:
-        area = math.pi / 4 * cfg.drogue.diameter ** 2
-        law = {"constant": LAW_CONSTANT, "schiller-naumann": LAW_SCHILLER_NAUMANN}[cfg.drogue.law]
-        records.append([body_ids["drogue"], KIND_SPHERE, 0.5 * rho * cfg.drogue.cd * area, 0, 0,
-                        law, cfg.drogue.diameter / nu, 0])
+    drogue = cfg.drogue
+    if drogue is not None and (drogue.cd > 0 or drogue.law != "constant"):
+        area = math.pi / 4 * drogue.diameter ** 2
+        law = {"constant": LAW_CONSTANT, "schiller-naumann": LAW_SCHILLER_NAUMANN}[drogue.law]
+        c = drogue.law_factor if law != LAW_CONSTANT else drogue.cd
+        records.append([body_ids["drogue"], KIND_SPHERE, 0.5 * rho * c * area, 0, 0, law, drogue.diameter / nu, 0])
     header = [DRAG_VERSION, len(records), cfg.drag.fade_in, *cfg.environment.wind]
     return header + [x for rec in records for x in rec]
 

@@ -10,6 +10,7 @@ where the cross-flow model's is unstable) is asked of each physical candidate in
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 from rigd.config import TwinConfig, apply_override, validate
@@ -27,10 +28,16 @@ class StabilityRow:
     stable: bool
 
 
+def split_candidate(text: str) -> list[str]:
+    """'KEY=V KEY=V' into assignments; a value may hold spaces (a list: wind=[1, 0, 0]), so
+    it splits only where the next KEY= begins."""
+    return [a for a in re.split(r"\s+(?=[A-Za-z_][\w.]*\s*=)", text.strip()) if a]
+
+
 def with_overrides(cfg: TwinConfig, assignments: list[str]) -> TwinConfig:
     data = cfg.model_dump()
     for a in assignments:
-        data = apply_override(data, a)
+        data = apply_override(data, a, option="--candidate")
     return validate(data, "--candidate " + " ".join(assignments))
 
 
@@ -55,5 +62,9 @@ def candidates(cfg: TwinConfig, omega: float, changes: list[list[str]], branch: 
     """The configuration as it is, then each list of overrides applied to it alone."""
     rows = [steady_stability(cfg, omega, branch)]
     for assignments in changes:
-        rows.append(steady_stability(with_overrides(cfg, assignments), omega, branch, " ".join(assignments)))
+        label = " ".join(assignments)
+        try:
+            rows.append(steady_stability(with_overrides(cfg, assignments), omega, branch, label))
+        except SolverFailed as exc:
+            raise SolverFailed(f"--candidate '{label}': {exc}") from None
     return rows
