@@ -409,7 +409,7 @@ def _fields_at(model: type[BaseModel] | None, loc: tuple) -> dict | None:
 
 
 def format_validation_error(exc: ValidationError, source: str, model: type[BaseModel] | None = None) -> str:
-    """One line per problem, naming the source and the dotted key. A misspelt key gets its
+    """One line: each problem, naming the source and the dotted key, "; " between. A misspelt key gets its
     "did you mean" and only that line: the required field it stands for is then reported
     missing by pydantic too, which is the same mistake twice."""
     errors = exc.errors()
@@ -435,7 +435,7 @@ def format_validation_error(exc: ValidationError, source: str, model: type[BaseM
             if fields and not guess:
                 msg += f" (known here: {', '.join(fields)})"
         lines.append(f"{source}: {loc or '(top level)'}: {msg}")
-    return "\n".join(lines)
+    return "; ".join(lines)
 
 
 def validate(data: dict, source: str, model: type[BaseModel] = TwinConfig):

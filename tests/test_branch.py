@@ -150,7 +150,7 @@ def test_the_residuals_light_forward_pass_gives_mj_forwards_forces_to_the_bit():
     from rigd.twin.branch import SteadySolver
     cfg = load_twin_config("russell-anderson-1977-physical", overrides=[
         "tether.links=6", "drag.law=white", "drogue.law=schiller-naumann", "drag.ct=0.02",
-        "tether.bending_damping=1e-5", "joint.damping=1e-5", "environment.wind=[0.3,0,0]"])
+        "tether.bending_damping=1e-5", "joint.damping=1e-5", "environment.wind=[0,0,0.3]"])
     s = SteadySolver(cfg)
     rng = np.random.default_rng(3)
     for _ in range(5):

@@ -149,3 +149,38 @@ def test_candidates_split_at_keys_and_errors_name_the_candidate():
                         "--candidate", "drag.cdd=1"], capture_output=True, text=True, timeout=60)
     assert p.returncode != 0 and "Traceback" not in p.stderr
     assert p.stderr.count("\n") == 1 and "--candidate drag.cdd=1: unknown key 'drag.cdd'" in p.stderr, p.stderr
+
+
+def rigd_twin(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "rigd.cli", "twin", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_a_twin_that_blows_up_in_its_first_chunk_is_a_one_line_error_not_a_hang():
+    # MuJoCo resets its clock to 0 on a blow-up: from t = 0 the old check never saw it
+    p = rigd_twin("run", "--preset", "russell-anderson-1977", "--set", "tether.links=5", "--set", "drag.cd=1e11",
+                  "--profile", "ramp:0=0,0.1=5", "--duration", "0.05", timeout=30)
+    assert p.returncode != 0 and "diverged" in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_overrides_apply_in_any_order_and_several_problems_are_one_line():
+    p = rigd_twin("config", "--preset", "russell-anderson-1977", "--set", "drag.law=white",
+                  "--set", "drag.model=crossflow", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["drag"]["law"] == "white"
+    p = rigd_twin("config", "--preset", "spiderwire-58in", "--set", "drogue.law=schiller-naumann")
+    assert p.returncode != 0 and p.stderr.count("\n") == 1
+    assert "drogue.mass" in p.stderr and "drogue.diameter" in p.stderr, p.stderr
+
+
+def test_a_horizontal_wind_has_no_steady_whirl_and_a_fit_of_an_idle_parameter_is_refused(tmp_path):
+    p = rigd_twin("stability", "--preset", PRESET, "--set", "tether.links=5", "--omega", "5",
+                  "--candidate", "environment.wind=[1, 0, 0]")
+    assert p.returncode != 0 and "horizontal wind" in p.stderr and p.stderr.count("\n") == 1, p.stderr
+    data = tmp_path / "d.csv"
+    data.write_text("omega_rad_s,tip_radius_m\n3,0.45\n5,0.52\n")
+    p = rigd_twin("fit", "--preset", PRESET, "--set", "tether.links=5", "--set", "drag.law=white",
+                  "--data", str(data), "--param", "drag.cd", "--json", timeout=120)
+    assert p.returncode != 0 and "--param drag.cd: the model's curves do not depend on it" in p.stderr, p.stderr
+    p = rigd_twin("branch", "--preset", PRESET, "--omega", "0:10", "--ds", "100")
+    assert p.returncode == 2 and "at most 2" in p.stderr

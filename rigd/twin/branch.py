@@ -25,7 +25,7 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
-from rigd.config import TwinConfig
+from rigd.config import ConfigError, TwinConfig
 from rigd.twin.engine import Twin
 from rigd.twin.errors import SolverFailed
 
@@ -78,6 +78,10 @@ def one_blas_thread():
 
 class SteadySolver:
     def __init__(self, cfg: TwinConfig):
+        if any(cfg.environment.wind[:2]):
+            # in the arm's frame a horizontal wind turns once a revolution: no equilibrium there
+            raise ConfigError(f"environment.wind={cfg.environment.wind}: a steady whirl exists only without a "
+                              "horizontal wind (use `rigd twin steady` or `rigd twin run` to integrate one)")
         cfg = cfg.model_copy(deep=True)
         cfg.joint.kind = "hinge2"
         cfg.drag.fade_in = 0.0

@@ -15,7 +15,8 @@ from rigd.twin.motion import ConstantSpeed, parse_profile
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", help="named tether preset (russell-anderson-1977, spiderwire-58in)")
+    p.add_argument("--preset", help="named tether preset (russell-anderson-1977, russell-anderson-1977-physical, "
+                                    "spiderwire-58in)")
     p.add_argument("--config", metavar="FILE.toml", help="TOML over the preset (may set `preset`)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="SI override of one key, e.g. drag.cd=0.3 (repeatable)")
@@ -82,7 +83,7 @@ def add_parser(sub) -> None:
     p = tsub.add_parser("branch", help="steady whirl solved directly, traced through the folds")
     _add_config_args(p)
     p.add_argument("--omega", type=_range, required=True, metavar="START:STOP", help="rad/s")
-    p.add_argument("--ds", type=_positive, default=0.12, help="largest continuation step")
+    p.add_argument("--ds", type=_ds, default=0.12, help="largest continuation step (default 0.12, at most 2)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_branch)
 
@@ -176,7 +177,19 @@ def _range(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"expected START:STOP, got {text!r}") from None
     if not 0 <= a < b:
         raise argparse.ArgumentTypeError(f"need 0 <= START < STOP, got {text!r}")
+    if b > MAX_OMEGA:
+        raise argparse.ArgumentTypeError(f"STOP above {MAX_OMEGA:g} rad/s, got {text!r}")
     return a, b
+
+
+MAX_DS = 2.0           # continuation step: wider jumps over folds onto another branch
+
+
+def _ds(text: str) -> float:
+    v = _positive(text)
+    if v > MAX_DS:
+        raise argparse.ArgumentTypeError(f"at most {MAX_DS:g} (a larger step can jump to another branch), got {text!r}")
+    return v
 
 
 def cmd_branch(args) -> int:
@@ -234,11 +247,13 @@ def cmd_stability(args) -> int:
     if args.json:
         print(json.dumps([asdict(r) for r in rows], indent=2))
         return 0
+    print(f"{args.branch} branch at {args.omega:g} rad/s")
     print(f"{'growth 1/s':>11} {'period s':>9} {'tip radius m':>13} {'verticality m':>14}  candidate")
     for r in rows:
         period = f"{r.mode_period_s:.3f}" if r.mode_period_s is not None else "-"
         print(f"{r.growth_rate_1_s:+11.4f} {period:>9} {r.tip_radius_m:13.5f} {r.verticality_m:14.5f}  "
-              f"{r.candidate}{'' if r.stable else '  (unstable)'}")
+              f"{r.candidate}{'' if r.stable else '  (unstable)'}"
+              f"{'  (the only steady whirl at this speed)' if args.branch == 'narrow' and r.solutions == 1 else ''}")
     return 0
 
 

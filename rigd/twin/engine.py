@@ -155,7 +155,9 @@ class Twin:
         d.qfrc_applied[self._arm_dof] = self._arm_inertia * alpha
         t0 = d.time
         mujoco.mj_step(self.model, d, nsteps)
-        if d.time < t0:  # MuJoCo resets the data when the integration blows up
+        # MuJoCo resets the data (its clock to 0) when the integration blows up and goes on
+        # stepping from there: the clock ends short of where the steps would have taken it
+        if d.time < t0 + (nsteps - 0.5) * self.dt:
             raise TwinUnstable(f"the twin's integration diverged between t = {t0:.3f} and "
                                f"{t0 + nsteps * self.dt:.3f} s; "
                                f"try {' or '.join(stability_advice(self.cfg))}")

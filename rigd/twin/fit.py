@@ -186,6 +186,12 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
         sol = optimize.least_squares(residuals, x0 / scale, x_scale=1.0, bounds=(lower, np.inf),
                                      diff_step=1e-3, xtol=XTOL)
     est = sol.x * scale
+    # a parameter the curves do not depend on (a cd under a Reynolds law, a viscosity under
+    # constant ones) is not fitted: say so instead of an interval of -inf..inf
+    idle = [k for k, col in zip(keys, sol.jac.T) if not np.any(col)]
+    if idle:
+        raise ConfigError(f"--param {idle[0]}: the model's curves do not depend on it in this configuration "
+                          "(e.g. drag.cd under drag.law=white: fit drag.law_factor), so it cannot be fitted")
     weighted = any(c + "_sigma" in data for c in columns)
     res = sol.fun
     dof = max(len(res) - len(keys), 1)

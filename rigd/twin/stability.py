@@ -26,6 +26,7 @@ class StabilityRow:
     growth_rate_1_s: float              # > 0: unstable
     mode_period_s: float | None         # 2 pi / frequency of the leading mode (None: not oscillatory)
     stable: bool
+    solutions: int                      # steady whirls at this speed on the branch from rest (3 inside the jump)
 
 
 def split_candidate(text: str) -> list[str]:
@@ -55,7 +56,8 @@ def steady_stability(cfg: TwinConfig, omega: float, branch: str = "narrow", labe
     k = min(range(len(obs)), key=lambda i: obs[i].tip_radius_m) if branch == "narrow" else 0
     lam = solver.leading_eigenvalue(found[k][:-1], omega)
     period = 2 * math.pi / abs(lam.imag) if abs(lam.imag) > 1e-9 else None
-    return StabilityRow(label, omega, obs[k].tip_radius_m, obs[k].verticality_m, lam.real, period, lam.real < 1e-6)
+    return StabilityRow(label, omega, obs[k].tip_radius_m, obs[k].verticality_m, lam.real, period, lam.real < 1e-6,
+                        len(found))
 
 
 def candidates(cfg: TwinConfig, omega: float, changes: list[list[str]], branch: str = "narrow") -> list[StabilityRow]:

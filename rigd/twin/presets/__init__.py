@@ -44,7 +44,10 @@ def load_twin_config(preset: str | None = None, config_file: str | Path | None =
         validate(data, source)
     if preset is None and config_file is None:
         raise ConfigError("give --preset NAME or --config FILE.toml")
+    # every --set applied before the one validation, so their order does not matter (a law
+    # and the model it needs, a drogue's mass and diameter, links and a per-joint list)
     for assignment in overrides:
         data = apply_override(data, assignment)
-        validate(data, f"--set {assignment}")
+    if overrides:
+        source = " ".join(f"--set {a}" for a in overrides)
     return validate(data, source)
