@@ -300,6 +300,10 @@ def _convert_units(raw: dict, model: type[BaseModel], factors: dict[str, str], w
     return out
 
 
+def _optional(annotation) -> bool:
+    return type(None) in getattr(annotation, "__args__", ())
+
+
 def _nested_model(annotation) -> type[BaseModel] | None:
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return annotation
@@ -373,12 +377,17 @@ def apply_override(data: dict, assignment: str, model: type[BaseModel] = TwinCon
         if i == len(parts) - 1:
             value = _parse_value(text)
             if isinstance(value, str) and value.lower() == "none" and _nested_model(field.annotation):
+                if not _optional(field.annotation):
+                    raise ConfigError(f"{source}: '{key}' is a table that must be there (set its keys instead)")
                 node[part] = None
             else:
                 node[part] = value
         else:
-            if not isinstance(node.get(part), dict):
-                node[part] = {}
+            here = node.get(part)
+            if here is not None and not isinstance(here, dict):
+                raise ConfigError(f"{source}: '{'.'.join(parts[:i + 1])}' was set to {here!r}, not a table")
+            if here is None:
+                node[part] = {}           # an absent optional table (a drogue) begins here
             node = node[part]
             cls = _nested_model(field.annotation)
     return out

@@ -184,3 +184,43 @@ def test_a_horizontal_wind_has_no_steady_whirl_and_a_fit_of_an_idle_parameter_is
     assert p.returncode != 0 and "--param drag.cd: the model's curves do not depend on it" in p.stderr, p.stderr
     p = rigd_twin("branch", "--preset", PRESET, "--omega", "0:10", "--ds", "100")
     assert p.returncode == 2 and "at most 2" in p.stderr
+
+
+def test_a_blow_up_in_the_very_first_step_is_caught():
+    from rigd.twin.engine import Twin
+    from rigd.twin.errors import TwinUnstable
+    twin = Twin(load_twin_config("russell-anderson-1977", overrides=["tether.links=5"]))
+    twin.data.qvel[1:] = 1e6                         # MuJoCo resets on step 1: the clock ends at one dt
+    with pytest.raises(TwinUnstable, match="diverged"):
+        twin._chunk(0.0, 5.0, 5.0, 1)
+
+
+def test_a_replaced_table_is_not_silently_rebuilt_and_a_bad_set_is_named():
+    from rigd.config import ConfigError
+    with pytest.raises(ConfigError, match="'drag' was set to 5, not a table"):
+        load_twin_config(PRESET, overrides=["drag=5", "drag.cd=1.2"])
+    with pytest.raises(ConfigError, match="'drag' is a table that must be there"):
+        load_twin_config(PRESET, overrides=["drag=none"])
+    assert load_twin_config(PRESET, overrides=["drogue=none"]).drogue is None     # optional: may go
+    with pytest.raises(ConfigError) as err:
+        load_twin_config(PRESET, overrides=["tether.links=10", "drag.ct=0.1", "physics.timestep=-1"])
+    assert str(err.value).startswith("--set physics.timestep=-1: physics.timestep:"), err.value
+
+
+def test_inside_the_jump_both_branches_count_three_whirls_and_window_times_are_not_speeds():
+    from rigd.twin.cli import _omega_range, _range
+    from rigd.twin.stability import steady_stability
+    cfg = load_twin_config(PRESET, overrides=["tether.links=5"])
+    first, narrow = (steady_stability(cfg, 8.0, b) for b in ("first", "narrow"))
+    assert first.solutions == narrow.solutions == 3 and narrow.tip_radius_m < 0.5 * first.tip_radius_m
+    assert _range("250:260") == (250.0, 260.0)       # --window-s is in seconds
+    with pytest.raises(Exception, match="above 200"):
+        _omega_range("0:250")
+
+
+def test_a_fit_that_cannot_start_names_why(tmp_path):
+    data = tmp_path / "d.csv"
+    data.write_text("omega_rad_s,tip_radius_m\n3,0.45\n5,0.52\n")
+    p = rigd_twin("fit", "--preset", PRESET, "--set", "tether.links=5", "--set", "environment.wind=[1,0,0]",
+                  "--data", str(data), "--param", "drag.cd")
+    assert p.returncode != 0 and "horizontal wind" in p.stderr and "Traceback" not in p.stderr, p.stderr

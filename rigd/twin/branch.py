@@ -76,12 +76,17 @@ def one_blas_thread():
         put(before)
 
 
+def check_steady(cfg: TwinConfig) -> None:
+    """A steady whirl (an equilibrium in the arm's frame) exists for this configuration."""
+    if any(cfg.environment.wind[:2]):
+        # in the arm's frame a horizontal wind turns once a revolution: no equilibrium there
+        raise ConfigError(f"environment.wind={cfg.environment.wind}: a steady whirl exists only without a "
+                          "horizontal wind (use `rigd twin steady` or `rigd twin run` to integrate one)")
+
+
 class SteadySolver:
     def __init__(self, cfg: TwinConfig):
-        if any(cfg.environment.wind[:2]):
-            # in the arm's frame a horizontal wind turns once a revolution: no equilibrium there
-            raise ConfigError(f"environment.wind={cfg.environment.wind}: a steady whirl exists only without a "
-                              "horizontal wind (use `rigd twin steady` or `rigd twin run` to integrate one)")
+        check_steady(cfg)
         cfg = cfg.model_copy(deep=True)
         cfg.joint.kind = "hinge2"
         cfg.drag.fade_in = 0.0

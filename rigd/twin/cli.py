@@ -82,7 +82,7 @@ def add_parser(sub) -> None:
 
     p = tsub.add_parser("branch", help="steady whirl solved directly, traced through the folds")
     _add_config_args(p)
-    p.add_argument("--omega", type=_range, required=True, metavar="START:STOP", help="rad/s")
+    p.add_argument("--omega", type=_omega_range, required=True, metavar="START:STOP", help="rad/s")
     p.add_argument("--ds", type=_ds, default=0.12, help="largest continuation step (default 0.12, at most 2)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_branch)
@@ -118,7 +118,7 @@ def add_parser(sub) -> None:
     p = tsub.add_parser("sweep", help="the steady branch for each value of a config key")
     _add_config_args(p)
     p.add_argument("--param", required=True, metavar="KEY=V1,V2,...", help="e.g. tow_radius=0.18,0.23,0.28")
-    p.add_argument("--omega", type=_range, required=True, metavar="START:STOP")
+    p.add_argument("--omega", type=_omega_range, required=True, metavar="START:STOP")
     p.add_argument("--workers", type=int, help="processes or Dask workers (default: all cores)")
     p.add_argument("--dask", metavar="ADDRESS|local", help="run on a Dask cluster (local: start one here)")
     p.add_argument("--csv", help="table: value, omega, tip radius, verticality, stable")
@@ -134,7 +134,7 @@ def add_parser(sub) -> None:
     p.add_argument("--omega-stop", type=float, default=15.0,
                    help="rad/s; traced again to twice this while fewer than two folds show")
     p.add_argument("--omega-max", type=float, default=500.0, help="rad/s, the furthest a branch is traced")
-    p.add_argument("--ds", type=float, default=0.12, help="largest continuation step at --omega-stop")
+    p.add_argument("--ds", type=_ds, default=0.12, help="largest continuation step at --omega-stop (at most 2)")
     p.add_argument("--no-stability", action="store_true", help="skip the eigenvalues (faster; no dashes)")
     p.add_argument("--png", help="plot: fold speeds against stiffness")
     p.add_argument("--branches", nargs="?", const="all", metavar="K1,K2,...",
@@ -177,6 +177,11 @@ def _range(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"expected START:STOP, got {text!r}") from None
     if not 0 <= a < b:
         raise argparse.ArgumentTypeError(f"need 0 <= START < STOP, got {text!r}")
+    return a, b
+
+
+def _omega_range(text: str) -> tuple[float, float]:
+    a, b = _range(text)
     if b > MAX_OMEGA:
         raise argparse.ArgumentTypeError(f"STOP above {MAX_OMEGA:g} rad/s, got {text!r}")
     return a, b

@@ -39,6 +39,14 @@ def stability_advice(cfg: TwinConfig) -> list[str]:
     return advice
 
 
+_BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+
+
+def _bad_state_warnings(d) -> int:
+    """How many times MuJoCo has found a non-finite or huge state and reset the data."""
+    return sum(int(d.warning[int(w)].number) for w in _BAD_STATE)
+
+
 def _mujoco_warning(text: str) -> None:
     # MuJoCo prints its own warning when a step blows up; TwinUnstable says it in one line
     log.debug("MuJoCo: %s", text)
@@ -154,10 +162,12 @@ class Twin:
         alpha = (omega1 - omega0) / (nsteps * self.dt)
         d.qfrc_applied[self._arm_dof] = self._arm_inertia * alpha
         t0 = d.time
+        bad_before = _bad_state_warnings(d)
         mujoco.mj_step(self.model, d, nsteps)
         # MuJoCo resets the data (its clock to 0) when the integration blows up and goes on
-        # stepping from there: the clock ends short of where the steps would have taken it
-        if d.time < t0 + (nsteps - 0.5) * self.dt:
+        # stepping from there, counting a warning: a reset in the first step from t = 0 leaves
+        # no trace in the clock, so the counters decide
+        if _bad_state_warnings(d) > bad_before or d.time < t0 + (nsteps - 0.5) * self.dt:
             raise TwinUnstable(f"the twin's integration diverged between t = {t0:.3f} and "
                                f"{t0 + nsteps * self.dt:.3f} s; "
                                f"try {' or '.join(stability_advice(self.cfg))}")

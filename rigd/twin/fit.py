@@ -181,6 +181,10 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
         return np.concatenate([((curves[c] - data[c]) / data.get(c + "_sigma", 1.0))[np.isfinite(data[c])]
                                for c in columns])
 
+    # the start evaluated outside the optimizer's safety net: a configuration the model cannot
+    # solve at all (a horizontal wind, a solver failure) is the user's error, named as such,
+    # not a flat residual that makes every parameter look idle
+    model_curves(_with(base, keys, x0), w)
     lower = np.where(x0 >= 0, 0.0, -np.inf)
     with evaluations:
         sol = optimize.least_squares(residuals, x0 / scale, x_scale=1.0, bounds=(lower, np.inf),

@@ -26,7 +26,7 @@ class StabilityRow:
     growth_rate_1_s: float              # > 0: unstable
     mode_period_s: float | None         # 2 pi / frequency of the leading mode (None: not oscillatory)
     stable: bool
-    solutions: int                      # steady whirls at this speed on the branch from rest (3 inside the jump)
+    solutions: int                      # steady whirls at this speed on the branch from rest, traced to 1.6 omega (3 inside the jump)
 
 
 def split_candidate(text: str) -> list[str]:
@@ -47,9 +47,9 @@ def steady_stability(cfg: TwinConfig, omega: float, branch: str = "narrow", labe
     radius, past the jump; first: where sweeping up first meets the speed) and its stability."""
     from rigd.twin.branch import SteadySolver, refine_at, trace_branch
     solver, raw = SteadySolver(cfg), []
-    top = omega * (1.6 if branch == "narrow" else 1.05) + 0.1
+    top = 1.6 * omega + 0.1             # past the upper fold: every crossing of omega is found
     trace_branch(cfg, 0.0, top, solver=solver, raw=raw, stability=False)
-    found = refine_at(solver, raw, omega, first_only=branch == "first")
+    found = refine_at(solver, raw, omega, first_only=False)      # every crossing: the first is sweeping up
     if not found:
         raise SolverFailed(f"no steady whirl found at {omega:g} rad/s on the branch from rest")
     obs = [solver.observe(y[:-1], omega) for y in found]

@@ -29,8 +29,9 @@ def _branch_job(args) -> dict:
 def sweep(cfg: TwinConfig, key: str, values: list[float], omega_start: float, omega_stop: float,
           workers: int | None = None, dask: str | None = None) -> list[dict]:
     base = cfg.model_dump()
+    from rigd.twin.branch import check_steady
     for v in values:                                   # every value validated before any work
-        validate(apply_override(base, f"{key}={v!r}"), f"--param {key}={v}", TwinConfig)
+        check_steady(validate(apply_override(base, f"{key}={v!r}"), f"--param {key}={v}", TwinConfig))
     jobs = [(base, key, float(v), omega_start, omega_stop) for v in values]
     if dask:
         from distributed import Client, LocalCluster
