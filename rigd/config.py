@@ -84,6 +84,11 @@ class JointConfig(Strict):
         return v
 
 
+def _check_law_factor(law: str, factor: float) -> None:
+    if law == "constant" and factor != 1.0:
+        raise ValueError("law_factor scales a Reynolds law: with law 'constant' set cd instead")
+
+
 class DrogueConfig(Strict):
     """End mass: a sphere at the lower end of the last link."""
     mass: float = Field(gt=0, description="kg", **_dim("mass"))
@@ -94,13 +99,12 @@ class DrogueConfig(Strict):
         "C(Re) = 24/Re (1 + 0.15 Re^0.687) up to Re 1000, 0.44 above, with Re = |v| d / nu, "
         "times law_factor (cd is then not used)")
     law_factor: float = Field(1.0, gt=0, description="factor on a Reynolds law's coefficient (1: as published)")
+    inertia: float | None = Field(None, gt=0, description="kg m^2 (default: solid sphere)", **_dim("inertia"))
 
     @model_validator(mode="after")
     def _factor_needs_a_law(self):
-        if self.law == "constant" and self.law_factor != 1.0:
-            raise ValueError("law_factor scales a Reynolds law: with law 'constant' set cd instead")
+        _check_law_factor(self.law, self.law_factor)
         return self
-    inertia: float | None = Field(None, gt=0, description="kg m^2 (default: solid sphere)", **_dim("inertia"))
 
 
 class DragConfig(Strict):
@@ -122,8 +126,7 @@ class DragConfig(Strict):
     def _law_needs_crossflow(self):
         if self.law != "constant" and self.model != "crossflow":
             raise ValueError(f"law {self.law!r} is a cylinder's normal coefficient: it needs model 'crossflow'")
-        if self.law == "constant" and self.law_factor != 1.0:
-            raise ValueError("law_factor scales a Reynolds law: with law 'constant' set cd instead")
+        _check_law_factor(self.law, self.law_factor)
         return self
 
 
@@ -402,6 +405,23 @@ def did_you_mean(word: str, known) -> str | None:
         norm = {k.lower().replace("-", "_"): k for k in known}
         close = [norm[w]] if (w := str(word).lower().replace("-", "_")) in norm else []
     return close[0] if close else None
+
+
+def apply_overrides(data: dict, assignments: list[str], model: type[BaseModel] = TwinConfig,
+                    option: str = "--set"):
+    """Every `KEY=VALUE` applied, then one validation, so their order does not matter (a law
+    and the model it needs, a drogue's mass and diameter, links and a per-joint list); a
+    problem names the assignments whose key is on its path (all of them if none is)."""
+    for a in assignments:
+        data = apply_override(data, a, model, option)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        locs = [".".join(str(p) for p in e["loc"]) for e in exc.errors()]
+        keys = {a: a.split("=", 1)[0].strip() for a in assignments}
+        culprits = [a for a, k in keys.items() if any(k.startswith(loc) or loc.startswith(k) for loc in locs)]
+        raise ConfigError(format_validation_error(exc, " ".join(f"{option} {a}" for a in culprits or assignments),
+                                                  model)) from None
 
 
 def _fields_at(model: type[BaseModel] | None, loc: tuple) -> dict | None:

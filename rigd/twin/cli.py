@@ -239,15 +239,13 @@ def cmd_converge(args) -> int:
 
 
 def cmd_stability(args) -> int:
-    from rigd.twin.stability import candidates, split_candidate, with_overrides
+    from rigd.twin.stability import candidates, split_candidate
     if args.omega > MAX_OMEGA:
         raise ConfigError(f"--omega {args.omega:g}: above {MAX_OMEGA:g} rad/s")
     cfg = _load(args)
     changes = [split_candidate(c) for c in args.candidate]
-    for c in changes:                   # every candidate checked before the first is solved
-        if not c:
-            raise ConfigError("--candidate: empty (give KEY=VALUE, several separated by spaces)")
-        with_overrides(cfg, c)
+    if not all(changes):
+        raise ConfigError("--candidate: empty (give KEY=VALUE, several separated by spaces)")
     rows = candidates(cfg, args.omega, changes, args.branch)
     if args.json:
         print(json.dumps([asdict(r) for r in rows], indent=2))

@@ -171,20 +171,27 @@ def fit(cfg: TwinConfig, data: dict[str, np.ndarray], keys: list[str]) -> dict:
     from rigd.progress import bar
     evaluations = bar(desc="fit", unit="eval")
 
+    started = False
+
     def residuals(z):
+        # the first evaluation is the start, outside the safety net: a configuration the model
+        # cannot solve at all (a horizontal wind, a solver failure) is the user's error, named
+        # as such, not a flat residual that makes every parameter look idle
+        nonlocal started
         evaluations.update(1)
         try:
             curves = model_curves(_with(base, keys, z * scale), w)
-        except (RuntimeError, ValueError, ConfigError):
+        except (RuntimeError, ValueError, ConfigError) as exc:
+            if isinstance(exc, ConfigError) and not started:
+                raise
+            if not started:
+                raise ConfigError(f"the fit's start ({', '.join(keys)} as configured) cannot be solved: {exc}") from None
             return np.full(sum(np.isfinite(data[c]).sum() for c in columns), 1e3)
+        started = True
         # residuals in units of each point's sigma where the data states one (cameras)
         return np.concatenate([((curves[c] - data[c]) / data.get(c + "_sigma", 1.0))[np.isfinite(data[c])]
                                for c in columns])
 
-    # the start evaluated outside the optimizer's safety net: a configuration the model cannot
-    # solve at all (a horizontal wind, a solver failure) is the user's error, named as such,
-    # not a flat residual that makes every parameter look idle
-    model_curves(_with(base, keys, x0), w)
     lower = np.where(x0 >= 0, 0.0, -np.inf)
     with evaluations:
         sol = optimize.least_squares(residuals, x0 / scale, x_scale=1.0, bounds=(lower, np.inf),

@@ -13,7 +13,7 @@ import math
 import re
 from dataclasses import dataclass
 
-from rigd.config import TwinConfig, apply_override, validate
+from rigd.config import TwinConfig, apply_overrides
 from rigd.twin.errors import SolverFailed
 
 
@@ -36,10 +36,7 @@ def split_candidate(text: str) -> list[str]:
 
 
 def with_overrides(cfg: TwinConfig, assignments: list[str]) -> TwinConfig:
-    data = cfg.model_dump()
-    for a in assignments:
-        data = apply_override(data, a, option="--candidate")
-    return validate(data, "--candidate " + " ".join(assignments))
+    return apply_overrides(cfg.model_dump(), assignments, option="--candidate")
 
 
 def steady_stability(cfg: TwinConfig, omega: float, branch: str = "narrow", label: str = "as configured") -> StabilityRow:
@@ -61,12 +58,13 @@ def steady_stability(cfg: TwinConfig, omega: float, branch: str = "narrow", labe
 
 
 def candidates(cfg: TwinConfig, omega: float, changes: list[list[str]], branch: str = "narrow") -> list[StabilityRow]:
-    """The configuration as it is, then each list of overrides applied to it alone."""
+    """The configuration as it is, then each list of overrides applied to it alone (every
+    one checked before the first is solved)."""
+    variants = [(" ".join(a), with_overrides(cfg, a)) for a in changes]
     rows = [steady_stability(cfg, omega, branch)]
-    for assignments in changes:
-        label = " ".join(assignments)
+    for label, variant in variants:
         try:
-            rows.append(steady_stability(with_overrides(cfg, assignments), omega, branch, label))
+            rows.append(steady_stability(variant, omega, branch, label))
         except SolverFailed as exc:
             raise SolverFailed(f"--candidate '{label}': {exc}") from None
     return rows

@@ -4,10 +4,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-from pydantic import ValidationError
-
-from rigd.config import (ConfigError, TwinConfig, apply_override, deep_merge, format_validation_error,
-                         layer_from_toml, read_toml, validate)
+from rigd.config import ConfigError, apply_overrides, deep_merge, layer_from_toml, read_toml, validate
 
 
 def preset_names() -> list[str]:
@@ -46,18 +43,4 @@ def load_twin_config(preset: str | None = None, config_file: str | Path | None =
         validate(data, source)
     if preset is None and config_file is None:
         raise ConfigError("give --preset NAME or --config FILE.toml")
-    # every --set applied before the one validation, so their order does not matter (a law
-    # and the model it needs, a drogue's mass and diameter, links and a per-joint list)
-    for assignment in overrides:
-        data = apply_override(data, assignment)
-    if not overrides:
-        return validate(data, source)
-    try:
-        return TwinConfig.model_validate(data)
-    except ValidationError as exc:
-        # name the --set options a problem is about (their key on the problem's path)
-        locs = [".".join(str(p) for p in e["loc"]) for e in exc.errors()]
-        keys = {a: a.split("=", 1)[0].strip() for a in overrides}
-        culprits = [a for a, k in keys.items() if any(k.startswith(loc) or loc.startswith(k) for loc in locs)]
-        raise ConfigError(format_validation_error(exc, " ".join(f"--set {a}" for a in culprits or overrides),
-                                                  TwinConfig)) from None
+    return apply_overrides(data, list(overrides)) if overrides else validate(data, source)
