@@ -231,3 +231,26 @@ def test_serve_reports_a_speedup_it_did_not_reach(tmp_path):
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert "warning: --speedup 1e+06 asked" in err, err
+
+
+def _paced_session(speedup):
+    from rigd.service.runner import SimSession
+    from rigd.sim_command import make_device
+    device, _ = make_device(False, [])
+    return SimSession(device, speedup)
+
+
+def test_a_speedup_not_reached_is_judged_on_the_device_clock_not_on_wall_time():
+    """A fast machine runs a 3 s session in well under the 2 s of wall time the old check
+    waited for before judging, and said nothing of a 1e6x it never reached."""
+    from rigd.service.pace import shortfall
+    session = _paced_session(1e6)
+    for _ in range(300):                          # 3 s of device time, as fast as the CPU goes
+        session.advance(0.01)
+    line = shortfall(session, 1e6)
+    assert line is not None and "--speedup 1e+06 asked" in line, line
+    session = _paced_session(50.0)                # reached: the session sleeps to keep the pace
+    for _ in range(300):
+        session.advance(0.01)
+    assert session.caught_up is not None
+    assert shortfall(session, 50.0) is None

@@ -3,37 +3,39 @@
 The speedup is applied in rigd.service.runner.SimSession.advance: it sleeps when the
 device's clock runs ahead of N x the wall clock, and can do nothing when the CPU is behind
 (the simulated device, the control loop, the recording and the lockstep twin share it).
-`shortfall()` measures the achieved rate over the session's life and gives a one-line
-warning when it is below 90 % of the asked rate."""
+
+Not judged after a fixed share of wall time (a fast machine runs a whole schedule in the
+second a slow one spends starting up): a session that was never ahead of the asked pace
+did not reach it, whatever its length; one that caught up with its start-up backlog is
+judged by its rate from then on (the pace is anchored, so a late wake-up does not add up),
+once it has run MIN_DEVICE_S of its own clock since. `shortfall()` gives the one-line
+warning."""
 from __future__ import annotations
 
 import time
 
-THRESHOLD = 0.9
+from rigd.service.runner import SimSession
+
+THRESHOLD = 0.9            # of the asked rate
+MIN_DEVICE_S = 1.0         # device seconds; shorter is not judged
 
 
-def achieved(session) -> tuple[float, float] | None:
-    """(device seconds, wall seconds) since the SimSession started; None for a real rig."""
-    device = getattr(session, "device", None)
-    wall0, sim0 = getattr(session, "_wall0", None), getattr(session, "_sim0", None)
-    if device is None or wall0 is None or sim0 is None:
+def shortfall(session, asked: float | None) -> str | None:
+    """The warning, or None when the asked speedup was reached (or none was asked, or the
+    session is not a simulated one)."""
+    if not asked or not isinstance(session, SimSession):
         return None
-    return device.time_s - sim0, time.monotonic() - wall0
-
-
-def shortfall(session, asked: float | None, min_wall_s: float = 2.0) -> str | None:
-    """The warning, or None when the asked speedup was reached (or none was asked). Runs of
-    under `min_wall_s` are not judged: their start (arming, a fresh loop) has no time to be
-    caught up, and the pace is anchored at the session's start."""
-    if not asked:
+    now = time.monotonic()
+    sim_s = session.device.time_s - session._sim0
+    if sim_s < MIN_DEVICE_S:
         return None
-    got = achieved(session)
-    if got is None:
-        return None
-    sim_s, wall_s = got
-    if wall_s < min_wall_s or sim_s <= 0:
-        return None
-    rate = sim_s / wall_s
+    if session.caught_up is None:
+        rate = sim_s / max(now - session._wall0, 1e-9)
+    else:
+        since = session.device.time_s - session.caught_up[0]
+        if since < MIN_DEVICE_S:
+            return None
+        rate = since / max(now - session.caught_up[1], 1e-9)
     if rate >= THRESHOLD * asked:
         return None
     return (f"warning: --speedup {asked:g} asked, {rate:.1f}x reached ({100 * rate / asked:.0f} %): this "

@@ -59,6 +59,9 @@ class SimSession:
         self.speedup = speedup
         self._wall0 = time.monotonic()
         self._sim0 = device.time_s
+        # for rigd.service.pace: the first time the session was ahead of N x the wall clock
+        # (its start-up backlog caught up), as (device s, wall s)
+        self.caught_up: tuple[float, float] | None = None
 
     def advance(self, dt: float) -> None:
         self.device.step(dt)
@@ -66,6 +69,8 @@ class SimSession:
         if self.speedup:
             ahead = (self.device.time_s - self._sim0) / self.speedup - (time.monotonic() - self._wall0)
             if ahead > 0:
+                if self.caught_up is None:
+                    self.caught_up = (self.device.time_s, time.monotonic())
                 time.sleep(ahead)
 
     def clock(self) -> float:
