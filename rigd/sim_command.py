@@ -50,7 +50,7 @@ def make_device(fil: bool, faults=(), elf=None, firmware_version=None, seed: int
     overrides): the load is that MuJoCo tether in lockstep with the arm (what a rendered
     camera sees: `device.plant.load.twin`) instead of the steady table."""
     device, parsed = _make_device(fil, faults, elf, firmware_version, seed, tether)
-    if parsed.estop or parsed.reset:
+    if parsed.estop or parsed.reset or parsed.mute:
         from sim.faults import FaultDriven
         device = FaultDriven(device, parsed)
     return device, parsed

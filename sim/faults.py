@@ -4,10 +4,19 @@
   drop=RATE               fraction of bytes (both directions) lost
   unplug=AT_S:FOR_S       the device vanishes (pty closed, link removed) and comes back
   tach-dropout=AT_S:FOR_S no tach edges
+  tach-chatter=AT_S:FOR_S:RATE_HZ
+                          spurious extra tach edges, RATE_HZ a second evenly spaced from AT_S
+                          (a laser tach on a shiny arm), besides the real ones. rigd rides
+                          through up to 2 spurious edges in 8 marker intervals and trips "tach
+                          chatter" at 3: at 15 rad/s with one marker (2.39 edges/s) 0.5 Hz rode
+                          through 55 s (true speed -2.4/+0.7 %), 0.75 Hz tripped within 3 s
   stall=AT_S:FOR_S        locked rotor
   sag=AT_S:FOR_S:VOLTS    supply at VOLTS
   estop=AT_S:FOR_S        the e-stop input is open (switch pressed, wire broken) meanwhile
   reset=AT_S              the MCU resets (as by USB DTR) once, at AT_S
+  mute=AT_S:FOR_S         the rig neither hears the host nor sends
+                          anything meanwhile, while its clock, watchdog and motor run on (a hung
+                          USB bridge; what a rig frozen mid-run looks like from the host)
   misreport=PARAM         virtual rig only: every RIG_PARAM_VALUE for PARAM reports the value
                           in force + 1 (PARAM: watchdog_ms, telemetry_hz, min_edge_us,
                           max_duty, pwm_hz, markers_per_rev, overspeed_us)
@@ -19,6 +28,7 @@ The device-level faults (estop, reset) are applied by whatever drives the device
 """
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass, field
 
@@ -28,7 +38,7 @@ from rigd.link import rigd_mavlink as mav
 PARAM_NAMES = {name: getattr(mav, "RIG_PARAM_" + name.upper())
                for name in ("watchdog_ms", "telemetry_hz", "min_edge_us", "max_duty", "pwm_hz",
                             "markers_per_rev", "overspeed_us")}
-KINDS = ("garbage", "drop", "unplug", "tach-dropout", "stall", "sag", "estop", "reset", "misreport")
+KINDS = ("garbage", "drop", "unplug", "tach-dropout", "tach-chatter", "stall", "sag", "estop", "reset", "misreport", "mute")
 
 
 @dataclass(frozen=True)
@@ -47,11 +57,13 @@ class Faults:
     drop: float = 0.0
     unplug: list[Window] = field(default_factory=list)
     tach_dropout: list[Window] = field(default_factory=list)
+    tach_chatter: list[Window] = field(default_factory=list)     # value: spurious edges a second
     stall: list[Window] = field(default_factory=list)
     sag: list[Window] = field(default_factory=list)
     estop: list[Window] = field(default_factory=list)
     reset: list[float] = field(default_factory=list)
     misreport: set[int] = field(default_factory=set)     # RIG_PARAM ids
+    mute: list[Window] = field(default_factory=list)
     seed: int = 1
 
     def __post_init__(self):
@@ -70,9 +82,10 @@ class Faults:
                     if not 0 <= rate <= 1:
                         raise ValueError("RATE must be within 0..1")
                     setattr(f, name, rate)
-                elif name in ("unplug", "tach-dropout", "stall", "sag", "estop"):
-                    want = 3 if name == "sag" else 2
-                    form = "AT_S:FOR_S" + (":VOLTS" if name == "sag" else "")
+                elif name in ("unplug", "tach-dropout", "tach-chatter", "stall", "sag", "estop", "mute"):
+                    third = {"sag": ":VOLTS", "tach-chatter": ":RATE_HZ"}.get(name, "")
+                    want = 3 if third else 2
+                    form = "AT_S:FOR_S" + third
                     try:
                         parts = [float(x) for x in arg.split(":")]
                     except ValueError:
@@ -81,6 +94,8 @@ class Faults:
                         raise ValueError(f"expected {form}")
                     if not (parts[0] >= 0 and parts[1] > 0):
                         raise ValueError("AT_S must be >= 0 and FOR_S > 0")
+                    if name == "tach-chatter" and not 0 < parts[2] <= 1000:
+                        raise ValueError("RATE_HZ must be within 0..1000 (exclusive of 0)")
                     getattr(f, name.replace("-", "_")).append(Window(*parts))
                 elif name == "reset":
                     try:
@@ -122,8 +137,22 @@ class Faults:
     def tach_lost(self, t: float) -> bool:
         return any(w.active(t) for w in self.tach_dropout)
 
+    def chatter_edges(self, t0: float, t1: float) -> list[float]:
+        """Times of the spurious tach edges in [t0, t1), in order."""
+        out = []
+        for w in self.tach_chatter:
+            lo, hi = max(t0, w.at_s), min(t1, w.at_s + w.for_s)
+            k = math.ceil((lo - w.at_s) * w.value - 1e-9)
+            while (t := w.at_s + k / w.value) < hi:
+                out.append(t)
+                k += 1
+        return sorted(out)
+
     def stalled(self, t: float) -> bool:
         return any(w.active(t) for w in self.stall)
+
+    def muted(self, t: float) -> bool:
+        return any(w.active(t) for w in self.mute)
 
     def estop_open(self, t: float) -> bool:
         return any(w.active(t) for w in self.estop)
@@ -165,7 +194,13 @@ class FaultDriven:
     def slice(self) -> None:
         self.faults.apply_to_device(self.device, self.slices * self.SLICE_S)
         self.device.slice()
+        if self.faults.muted(self.slices * self.SLICE_S):
+            self.device.read()                    # what it sent meanwhile never arrives
         self.slices += 1
+
+    def write(self, data: bytes) -> None:
+        if not self.faults.muted(self.slices * self.SLICE_S):
+            self.device.write(data)
 
     def step(self, dt: float) -> None:
         for _ in range(max(1, int(round(dt / self.SLICE_S)))):

@@ -154,6 +154,19 @@ class _Recorded:
     def on_sample(self, sample):
         self.twin.post(sample.t, sample.angle, sample.estimate)
 
+    # the rest of RecordedRun's interface to the service: nothing recorded here
+    def enable_rotation(self, link=None, clock=None, budget_mb=None):
+        pass
+
+    def new_segment(self, label):
+        return False
+
+    def maybe_rotate(self):
+        return False
+
+    def camera_hold(self, stats, t_end):
+        pass
+
 
 def test_status_has_no_twin_when_the_daemon_runs_none():
     rig = local_rig()

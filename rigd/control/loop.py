@@ -20,7 +20,7 @@ from rigd.config import LinkConfig
 from rigd.config import control_default as _default  # one source of defaults
 from rigd.control.estimator import EstimatorSettings, SpeedEstimator
 from rigd.control.model import MotorModel
-from rigd.control.regulator import Regulator, RegulatorSettings
+from rigd.control.regulator import NonFiniteInput, Regulator, RegulatorSettings
 from rigd.control.safety import (STATE_NAMES, SafetyChain, TickFacts, fault_names, mcu_limits,
                                  seq_at_or_after)
 from rigd.link import rigd_mavlink as mav
@@ -31,7 +31,8 @@ from rigd.schedule.events import done_text
 
 _LINK = LinkConfig.model_fields
 PARAM_NAMES = {mav.RIG_PARAM_MARKERS_PER_REV: "MARKERS_PER_REV", mav.RIG_PARAM_OVERSPEED_US: "OVERSPEED_US",
-               mav.RIG_PARAM_MAX_DUTY: "MAX_DUTY", mav.RIG_PARAM_WATCHDOG_MS: "WATCHDOG_MS"}
+               mav.RIG_PARAM_MAX_DUTY: "MAX_DUTY", mav.RIG_PARAM_WATCHDOG_MS: "WATCHDOG_MS",
+               mav.RIG_PARAM_TACH_LOSS_MS: "TACH_LOSS_MS", mav.RIG_PARAM_BREAKAWAY_DUTY: "BREAKAWAY_DUTY"}
 RESULT_NAMES = {mav.RIG_RESULT_DENIED_ESTOP: "e-stop latched (clear it first)",
                 mav.RIG_RESULT_DENIED_DISARMED: "not armed", mav.RIG_RESULT_BAD_ARGUMENT: "bad argument",
                 mav.RIG_RESULT_UNKNOWN: "unknown to the firmware",
@@ -40,7 +41,9 @@ RESULT_NAMES = {mav.RIG_RESULT_DENIED_ESTOP: "e-stop latched (clear it first)",
 
 
 class RunAborted(RuntimeError):
-    """A safety trip or a lost link stopped the run; the motor was commanded to stop."""
+    """A safety trip or a lost link stopped the run; the motor was commanded to stop. The
+    message is the cause only: what the rig said of the stop is the loop's `last_stop`
+    (rigd.service.ending puts the two together)."""
 
 
 class Preempted(RuntimeError):
@@ -94,7 +97,7 @@ class LoopSettings:
 
     def mcu_limits(self) -> dict[int, int]:
         return mcu_limits(self.estimator.markers, self.max_speed_rad_s, self.regulator.max_duty,
-                          self.watchdog_ms)
+                          self.watchdog_ms, self.model)
 
 
 @dataclass
@@ -105,6 +108,8 @@ class Sample:
     duty: float
     true: float | None        # the plant's speed when simulated
     angle: float = 0.0        # observer arm angle, rad
+    tach_blind: bool = False  # edges overdue or refused: the duty is the model's, held
+    spurious: int = 0         # spurious tach edges set aside since the arm (chatter)
 
 
 _CONFIRM_STEP_S = 0.005       # confirmed commands are resent this often
@@ -134,13 +139,18 @@ class ControlLoop:
         self._duty_at_edge = 0.0
         self._last_duty = 0.0
         self._frozen_duty: float | None = None
+        self._blind = False               # the last tick was tach-blind (for its event)
+        self._twin_ff_bad = False         # a non-finite twin load was reported (once)
         self._stop_pending = False        # a stop the rig has not confirmed: retried while idle
+        self._pending_cmd = mav.RIG_CMD_DISARM    # ... as this command (an e-stop stays an e-stop)
+        self.last_stop: Confirmation | None = None    # what the rig said of the latest stop or e-stop
         self._pending_seq: int | None = None
         self._last_clock: float | None = None
         self._idle_ticks = 0
         self.preempt = None               # set (from any thread) to a reason: the segment ends
         self.escalate = False             # set (from a signal handler): a stop becomes an e-stop
         self.load_torque = None           # callable -> predicted load, N m (the lockstep twin)
+        self._escalated = False           # the stop under way became an e-stop
         if settings.twin_feedforward and settings.model.duty_per_nm is None:
             raise ValueError("control.twin_feedforward needs the motor model's duty_per_nm")
 
@@ -226,19 +236,50 @@ class ControlLoop:
     def stop(self, cause: str = "stopped") -> Confirmation:
         """Command the motor off and disarm, confirmed by the rig (always safe to call).
         If `escalate` is set meanwhile (a second Ctrl-C), it becomes an e-stop."""
+        if self.escalate:
+            return self.estop(f"{cause}; e-stop (a second signal)")
+        if self._stop_pending and self._pending_cmd == mav.RIG_CMD_ESTOP:
+            return self.estop(cause)              # an e-stop not yet confirmed stays an e-stop
         conf, _ = self._confirmed(mav.RIG_CMD_DISARM, "stop",
                                   lambda t: t.state != mav.RIG_STATE_ARMED and t.duty == 0)
-        self.armed = False
-        self._stop_pending = not conf.confirmed
+        self._stopped(conf, mav.RIG_CMD_ESTOP if self._escalated else mav.RIG_CMD_DISARM)
         self.event(cause if conf.confirmed else f"{cause}; {conf.text}")
         return conf
 
     def estop(self, cause: str = "e-stop requested") -> Confirmation:
         conf, _ = self._confirmed(mav.RIG_CMD_ESTOP, "e-stop", lambda t: t.state == mav.RIG_STATE_ESTOP)
-        self.armed = False
-        self._stop_pending = not conf.confirmed
+        self._stopped(conf, mav.RIG_CMD_ESTOP)
         self.event(f"{cause}: {conf.text}")
         return conf
+
+    def _stopped(self, conf: Confirmation, command: int) -> None:
+        self.armed = False
+        self.last_stop = conf
+        self._stop_pending = not conf.confirmed
+        self._pending_cmd = command if not conf.confirmed else mav.RIG_CMD_DISARM
+        self._pending_seq = None
+        self._escalated = False
+
+    @property
+    def stop_confirmed(self) -> bool:
+        """True unless the latest stop or e-stop is still waiting for the rig's word."""
+        return not self._stop_pending
+
+    def finish(self, cause: str) -> Confirmation | None:
+        """The stop that ends a job, confirmed by the rig: armed, it stops now; after a stop
+        the rig did not confirm (a trip's, a signal's), it is sent again for one more
+        confirmation window, as the command it was (an e-stop stays one); else the latest
+        stop's confirmation stands. None when this loop never commanded the motor."""
+        if self.armed:
+            return self.stop(cause)
+        if self._stop_pending:
+            command = self._pending_cmd
+            what, confirms = (("e-stop", lambda t: t.state == mav.RIG_STATE_ESTOP) if command == mav.RIG_CMD_ESTOP
+                              else ("stop", lambda t: t.state != mav.RIG_STATE_ARMED and t.duty == 0))
+            conf, _ = self._confirmed(command, what, confirms)
+            self._stopped(conf, command)
+            self.event(f"{cause}: {conf.text}")
+        return self.last_stop
 
     def clear_estop(self) -> Confirmation:
         conf, _ = self._confirmed(mav.RIG_CMD_CLEAR_ESTOP, "clear e-stop",
@@ -258,6 +299,7 @@ class ControlLoop:
                 pass
             self.session.advance(_CONFIRM_STEP_S)
             if self.escalate and command == mav.RIG_CMD_DISARM:
+                self._escalated = True
                 return self._confirmed(mav.RIG_CMD_ESTOP, "e-stop", lambda t: t.state == mav.RIG_STATE_ESTOP)
             ms = (self.session.clock() - t0) * 1e3
             for seq in seqs:
@@ -291,14 +333,19 @@ class ControlLoop:
         if not self._stop_pending:
             return
         tel = self.link.telemetry
-        if (self._pending_seq is not None and tel is not None and tel.state != mav.RIG_STATE_ARMED
-                and tel.duty == 0 and (self.link.acks.get(self._pending_seq) == mav.RIG_RESULT_OK
-                                       or tel.last_cmd_seq == self._pending_seq)):
+        estop = self._pending_cmd == mav.RIG_CMD_ESTOP
+        in_state = tel is not None and (tel.state == mav.RIG_STATE_ESTOP if estop else
+                                        tel.state != mav.RIG_STATE_ARMED and tel.duty == 0)
+        if (self._pending_seq is not None and in_state
+                and (self.link.acks.get(self._pending_seq) == mav.RIG_RESULT_OK
+                     or tel.last_cmd_seq == self._pending_seq)):
             self._stop_pending, self._pending_seq = False, None
-            self.event("stop confirmed by the rig after reconnecting")
+            self.last_stop = Confirmation(True, None, f"{'e-stop' if estop else 'stop'} confirmed by the rig "
+                                          "after it answered again")
+            self.event(self.last_stop.text)
         elif self._idle_ticks % 10 == 0:
             try:
-                self._pending_seq = self.link.send_command(mav.RIG_CMD_DISARM)
+                self._pending_seq = self.link.send_command(self._pending_cmd)
             except LinkError:
                 pass
 
@@ -315,10 +362,9 @@ class ControlLoop:
 
     # ---------------------------------------------------------------- ticking
     def _trip(self, cause: str) -> None:
-        conf = self.stop(f"trip: {cause}")
+        self.stop(f"trip: {cause}")
         self.tripped = cause
-        tail = "motor stopped" if conf.confirmed else conf.text
-        raise RunAborted(f"{cause}; {tail}")
+        raise RunAborted(cause)
 
     def _sense(self) -> None:
         """Take the latest telemetry into the estimate and ask the safety chain."""
@@ -329,12 +375,11 @@ class ControlLoop:
         if self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks):
             self.edges.append((self.est.t, self.est.measured))
             self._n_edges += 1
-            if self._frozen_duty is None:  # a held duty is not what the edge agreed with
-                self._duty_at_edge = self.reg.duty
         now = self.session.clock()
         dt, self._last_clock = (now - self._last_clock if self._last_clock is not None else self.s.tick_s), now
         cause = self.safety.check(TickFacts(tel, fresh, dt, self.est.rejected_in_row,
-                                            self.est.fast_in_row, self.est.omega))
+                                            self.est.fast_in_row, self.est.omega, self.est.chatter,
+                                            self.est.spurious_in_row))
         if cause:
             self._trip(cause)
 
@@ -346,6 +391,8 @@ class ControlLoop:
         self.session.advance(self.s.tick_s)
 
     def _send_duty(self, duty: float) -> None:
+        if not (math.isfinite(duty) and 0.0 <= duty <= self.s.regulator.max_duty):
+            self._trip(f"duty {duty} outside 0..{self.s.regulator.max_duty} (control.max_duty): not sent")
         try:
             self.link.send_command(mav.RIG_CMD_SET_DUTY, int(round(duty * 65535)))
         except LinkError:
@@ -361,23 +408,34 @@ class ControlLoop:
         load_ff = 0.0
         if self.s.twin_feedforward and self.load_torque is not None:
             torque = self.load_torque()
-            load_ff = (torque or 0.0) * self.s.model.duty_per_nm
+            if torque is not None and not math.isfinite(torque):
+                # a twin gone wrong must not reach the duty: the tach's own loop goes on
+                if not self._twin_ff_bad:
+                    self.event(f"twin feedforward ignored: predicted load {torque} N m is not finite")
+                self._twin_ff_bad = True
+            else:
+                load_ff = (torque or 0.0) * self.s.model.duty_per_nm
         # until the tach has confirmed the model, speed up gently: with one marker a wrong
         # model shows only at the second edge, and by then a brisk start is far too fast
         slew = self.s.verify_slew_rad_s2 if self.est.edges_seen < self.s.verify_edges else None
-        duty = self.reg.step(sp, self.est.omega, self.est.disturbance + load_ff, dt, slew)
-        if self.safety.tach_overdue or self.est.rejected_in_row:
-            # edges overdue (the estimate falls for want of them, not the speed) or refused
-            # (tach and model disagree): hold the duty where it was until they agree again;
-            # the tach-loss or rejected-edge trip follows otherwise
-            if self._frozen_duty is None:
-                self._frozen_duty = min(self._last_duty, self._duty_at_edge if self.est.edges_seen else self._last_duty)
-            duty = self.reg.duty = min(duty, self._frozen_duty)
-        else:
-            self._frozen_duty = None
-        self._last_duty = duty
+        # edges overdue (the estimate falls for want of them, not the speed) or refused (tach
+        # and model disagree): blind. The model's duty for the setpoint, no integration, until
+        # an edge agrees again; the tach-loss or rejected-edge trip follows otherwise. (The
+        # old freeze let the integral wind up behind it: +12 % when the edges came back.)
+        blind = self.safety.tach_overdue or self.est.rejected_in_row > 0
+        try:
+            if blind:
+                duty = self.reg.hold(sp, self.est.disturbance + load_ff, dt, slew)
+            else:
+                duty = self.reg.step(sp, self.est.omega, self.est.disturbance + load_ff, dt, slew)
+        except NonFiniteInput as exc:
+            self._trip(str(exc))
+        if blind and not self._blind:
+            self.event(f"tach blind at {self.est.omega:.2f} rad/s: duty held at {duty:.4f}")
+        self._blind = blind
         self._send_duty(duty)
-        sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle)
+        sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle,
+                        blind, self.est.spurious)
         self.samples.append(sample)
         self._n_samples += 1
         if self.on_sample:
@@ -446,10 +504,24 @@ def segment_stats(index, path, seg, samples, edges, start_sp, band, t_start, t_e
            "duration_s": round(max(t_end - t_start, 0.0), 6), "samples": len(samples), "edges": len(edges)}
     if samples and samples[0].t > t_start + 1.0:      # longer than the loop's history
         out["stats_from_s"] = round(samples[0].t - t_start, 6)
+    out.update(_tach_quality(samples, t_end))
     out.update(_settling([(t - t0, w) for t, w in edges], sp, start_sp, band, ""))
     if samples and samples[0].true is not None:
         out.update(_settling([(s.t - t0, s.true) for s in samples], sp, start_sp, band, "true_"))
     return out
+
+
+def _tach_quality(samples, t_end) -> dict:
+    """Tach-blind time (ticks whose duty was the model's, held: edges overdue or refused), its
+    separate spans, and the spurious edges set aside, over the segment's samples."""
+    blind_s, spans, was = 0.0, 0, False
+    for i, s in enumerate(samples):
+        if s.tach_blind:
+            blind_s += (samples[i + 1].t if i + 1 < len(samples) else t_end) - s.t
+            spans += not was
+        was = s.tach_blind
+    spurious = samples[-1].spurious - samples[0].spurious if samples else 0
+    return {"tach_blind_s": round(blind_s, 6), "tach_blind_spans": spans, "spurious_edges": spurious}
 
 
 def _settling(series, sp, start_sp, band, prefix) -> dict:

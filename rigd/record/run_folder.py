@@ -170,8 +170,8 @@ class RunFolder:
         self._write()
 
     def close(self, ended: str, **fields) -> None:
-        self.meta.update(status="completed" if ended == "completed" else "aborted", ended=ended,
-                         end_wall=time.time(), **fields)
+        fields.setdefault("status", "completed" if ended == "completed" else "aborted")
+        self.meta.update(ended=ended, end_wall=time.time(), **fields)
         self._write()
         self.release()
 

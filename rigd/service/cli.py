@@ -5,7 +5,6 @@ import json
 import math
 import signal
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 from rigd.config import ConfigError
@@ -439,39 +438,30 @@ def cmd_run(args) -> int:
         if recorded:
             print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr, flush=True)
         outcome = _run(schedule, session, settings, loop, signals, **hooks)
-        if signals.estop_requested:               # a second Ctrl-C: latch the e-stop
-            conf = loop.estop("e-stop by a second SIGINT")
-            print(f"rigd: {conf.text}", file=sys.stderr)
-            outcome.ended += f"; {conf.text} (a second SIGINT)"
+        _latch_second_sigint(loop, signals, outcome)
         if recorded:
             recorded.link_stats(loop.time_s, session.link.summary())
             recorded.close(outcome.ended, firmware_version=session.link.firmware_version,
-                           segments=outcome.segments, exit_code=outcome.code,
+                           segments=outcome.segments, **outcome.fields(),
                            rejected_edges=sum(s.get("rejected_edges") or 0 for s in outcome.segments),
                            **({"held": outcome.held} if outcome.held else {}))
-            if outcome.status == "interrupted":
-                recorded.folder.update(status="interrupted")
-        if signals.estop_requested and not loop_estopped(loop):   # a second Ctrl-C meanwhile
-            conf = loop.estop("e-stop by a second SIGINT")
-            print(f"rigd: {conf.text}", file=sys.stderr)
+        _latch_second_sigint(loop, signals, outcome)   # a second Ctrl-C while it closed
         from rigd.service.pace import report
         report(session, args.speedup if args.sim else None)    # a --speedup not reached says so
         session.close()
-    if outcome.code:
+    if outcome.exit_code:
         print(f"rigd: run {outcome.status}: {outcome.ended}", file=sys.stderr)
     folder = str(recorded.folder.path) if recorded else None
     if args.json:
-        out = {"run_folder": folder, "status": outcome.status, "ended": outcome.ended,
-               "exit_code": outcome.code, "segments": outcome.segments}
+        out = {"run_folder": folder, **outcome.fields(), "ended": outcome.ended, "segments": outcome.segments}
         if outcome.held:
             out["held"] = outcome.held
         print(json.dumps(out, indent=2))
     else:
         print_table(outcome.segments)
-        print(outcome.status + ("" if outcome.ended == outcome.status else f": {outcome.ended}")
-              + (f"; {outcome.held}" if outcome.held else "")
+        print(outcome.line + (f"; {outcome.held}" if outcome.held else "")
               + (f"; run folder {folder}" if folder else ""))
-    return outcome.code
+    return outcome.exit_code
 
 
 def _f(v, fmt: str) -> str:
@@ -532,36 +522,36 @@ def print_table(segments: list[dict], file=None) -> None:
               f"{_f(s.get('rms_error_rad_s'), '13.3g'):>13} {_f(s.get('settle_s'), '8.2f'):>8}{flag}", file=out)
 
 
-EXIT_COMPLETED, EXIT_ABORTED, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
-
-
 def loop_estopped(loop) -> bool:
     from rigd.link import rigd_mavlink as mav
     tel = loop.link.telemetry
     return tel is not None and tel.state == mav.RIG_STATE_ESTOP
 
 
-@dataclass
-class Outcome:
-    status: str          # completed, aborted, interrupted
-    ended: str           # the cause, in words
-    code: int            # the process's exit code
-    segments: list
-    held: str | None = None   # end = "hold": how long it held and what ended it
+def _latch_second_sigint(loop, signals, outcome) -> None:
+    """A second Ctrl-C latches the e-stop on the rig; the ending then says what the rig
+    said of that e-stop."""
+    done = outcome.stop is not None and outcome.stop.confirmed and outcome.stop.text.startswith("e-stop")
+    if signals.estop_requested and not (done and loop_estopped(loop)):
+        conf = loop.estop("e-stop by a second SIGINT")
+        print(f"rigd: {conf.text}", file=sys.stderr)
+        outcome.stop = conf
+        if "a second SIGINT" not in outcome.cause:
+            outcome.cause += "; e-stop by a second SIGINT"
 
 
-def _run(schedule, session, settings, loop, signals, on_segment=None, **hooks) -> Outcome:
+def _run(schedule, session, settings, loop, signals, on_segment=None, **hooks):
+    """The schedule run to its Ending (rigd.service.ending): run_schedule ends every job."""
     from rigd.control.loop import Preempted
     from rigd.service.runner import RunAborted, run_schedule
     try:
         result = run_schedule(schedule, session, settings, loop, on_segment, **hooks)
-    except RunAborted as exc:
-        return Outcome("aborted", str(exc), EXIT_ABORTED, getattr(exc, "segments", []))
-    except Preempted as exc:
-        code = {signal.SIGTERM: EXIT_SIGTERM, signal.SIGHUP: 129}.get(signals.signal, EXIT_SIGINT)
-        return Outcome("interrupted", f"interrupted by {exc}", code, getattr(exc, "segments", []))
-    result.pop("loop")
-    return Outcome("completed", "completed", EXIT_COMPLETED, result["segments"], result.get("held"))
+    except (RunAborted, Preempted) as exc:
+        ending = exc.ending
+    else:
+        ending = result["ending"]
+    ending.signum = signals.signal
+    return ending
 
 
 class StopOnSignals:
@@ -577,7 +567,7 @@ class StopOnSignals:
             self.estop_requested = self.loop.escalate = True
             return
         self.signal = signum
-        self.loop.preempt = f"{signal.Signals(signum).name}: motor stopped"
+        self.loop.preempt = signal.Signals(signum).name       # what the motor did: the ending says
 
     def __enter__(self):
         self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
@@ -591,6 +581,7 @@ class StopOnSignals:
 def cmd_identify(args) -> int:
     from rigd.control.loop import Preempted
     from rigd.service.identify import IdentifyLoop, identify
+    from rigd.service.ending import conclude
     from rigd.service.runner import RunAborted
     from rigd.sim_command import sim_motor_model
     if not args.sim and not args.port:
@@ -603,14 +594,13 @@ def cmd_identify(args) -> int:
         with StopOnSignals(loop) as signals:      # as `rigd run`: a signal stops, twice e-stops
             try:
                 model, report = identify(session, settings, loop)
-            except RunAborted as exc:
-                print(f"rigd: identify aborted: {exc}", file=sys.stderr)
-                return EXIT_ABORTED
-            except Preempted as exc:
-                if signals.estop_requested:
-                    print(f"rigd: {loop.estop('e-stop by a second SIGINT').text}", file=sys.stderr)
-                print(f"rigd: identify interrupted by {exc}", file=sys.stderr)
-                return EXIT_SIGTERM if signals.signal == signal.SIGTERM else EXIT_SIGINT
+            except (RunAborted, Preempted) as exc:
+                interrupted = isinstance(exc, Preempted)
+                ending = conclude(loop, "interrupted" if interrupted else "aborted",
+                                  f"interrupted by {exc}" if interrupted else str(exc), signum=signals.signal)
+                _latch_second_sigint(loop, signals, ending)
+                print(f"rigd: identify {ending.status}: {ending.ended}", file=sys.stderr)
+                return ending.exit_code
     finally:
         session.close()
     Path(args.output).write_text(model.to_toml(model.suggested_gains()))

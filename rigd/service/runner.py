@@ -286,14 +286,16 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
     then stops (a standalone run has no one to hand the motor to). `on_segment(stats)` as each
     segment ends; `resume()`: True once the operator resumes a pause; `twin`: the lockstep twin
     for abort conditions on it. A RunAborted (ScheduleAborted: an abort condition) or
-    Preempted carries the segments that finished in `.segments`; the motor is stopped
-    (confirmed) however it ends."""
+    Preempted carries the segments that finished in `.segments`. However it ends, the motor
+    is stopped and the rig asked to confirm it (rigd.service.ending.conclude): the result's
+    "ending", or the exception's `.ending`, says how it ended and what the rig said."""
+    from rigd.service.ending import conclude
     where = schedule.needs_twin()
     if where and twin is None:
         raise ValueError(f"{where}: the twin's tip radius or verticality needs the lockstep twin")
     settings.max_speed_rad_s = min(settings.max_speed_rad_s, schedule.max_speed_rad_s)
     loop = loop or ControlLoop(session, settings)
-    segments, ended = [], "completed"
+    segments = []
     primitives = schedule.primitives()        # expanded before arming: it takes time
     watch = Watch(schedule.abort, twin) if (schedule.abort is not None or any(
         s.abort is not None for _, s in primitives) or where) else None
@@ -313,12 +315,15 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
                 held = f"held {sp:g} rad/s for {loop.time_s - t0:.1f} s after the schedule (end = hold), until {exc}"
                 loop.preempt = None
     except (RunAborted, Preempted) as exc:
-        ended = str(exc)
         if not hasattr(exc, "segments"):
             exc.segments = segments
+        interrupted = isinstance(exc, Preempted)
+        exc.ending = conclude(loop, "interrupted" if interrupted else "aborted",
+                              f"interrupted by {exc}" if interrupted else str(exc), segments=exc.segments)
         raise
-    finally:
-        if loop.armed:
-            loop.stop(ended)
-    return {"name": schedule.name, "ended": ended, "segments": segments, "held": held,
-            "link": loop.link.summary(), "rejected_edges": loop.est.rejected, "loop": loop}
+    except BaseException as exc:               # a bug or KeyboardInterrupt: stop, then let it go
+        conclude(loop, "aborted", f"{type(exc).__name__}: {exc}")
+        raise
+    ending = conclude(loop, "completed", "completed", segments=segments, held=held)
+    return {"name": schedule.name, "ended": ending.ended, "segments": segments, "held": held,
+            "ending": ending, "link": loop.link.summary(), "rejected_edges": loop.est.rejected, "loop": loop}

@@ -34,6 +34,7 @@ from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
 from rigd.link import rigd_mavlink as mav
 from rigd.schedule.model import ScheduleError, Segment, load_text
 from rigd.service import protocol as P
+from rigd.service.ending import conclude
 from rigd.service.runner import ScheduleAborted, Watch, execute
 
 _SEGMENT = TypeAdapter(Segment)
@@ -65,14 +66,20 @@ def describe_exception(exc: BaseException) -> str:
 
 
 def confirmation(result, what: str) -> dict:
-    """A loop Confirmation (or None from an older loop) as reply fields."""
-    if result is None:
-        return {"ok": True, "confirmed": None, "text": f"{what} sent (the loop does not confirm)"}
-    confirmed = bool(getattr(result, "confirmed", False))
-    out = {"ok": confirmed, "confirmed": confirmed, "ms": getattr(result, "ms", None),
-           "text": getattr(result, "text", str(result))}
-    if not confirmed:
-        out["error"] = out["text"]
+    """A loop Confirmation as reply fields: ok only when the rig confirmed it."""
+    out = {"ok": result.confirmed, "confirmed": result.confirmed, "ms": result.ms, "text": result.text}
+    if not result.confirmed:
+        out["error"] = result.text
+    return out
+
+
+def ending_fields(ending) -> dict:
+    """A job's Ending (rigd.service.ending) as reply fields: a stop the rig did not confirm
+    makes the reply ok: false, whatever the job did before it."""
+    out = {**ending.fields(), "ended": ending.ended, "stopped": ending.motor}
+    if ending.stop_confirmed is False:
+        out["ok"] = False
+        out["error"] = ending.ended
     return out
 
 
@@ -106,7 +113,7 @@ class RigService:
                                 on_event=recorded.on_event if recorded else None)
         if recorded is not None and getattr(recorded, "twin", None) is not None:
             self.loop.load_torque = recorded.twin.load_torque
-        if recorded is not None and threaded and hasattr(recorded, "enable_rotation"):
+        if recorded is not None and threaded:
             # a daemon runs for days: segmented recordings under a disk budget (recorded.py)
             recorded.enable_rotation(link=session.link, clock=session.clock)
         self._subscribers: list[queue.Queue] = []
@@ -128,6 +135,7 @@ class RigService:
         self.paused: str | None = None    # what a schedule waiting at a pause says, for status
         self._resume = threading.Event()
         self.holding_after: str | None = None     # which job left the motor held, for status
+        self.ending = None                # how the service ended (run() returned): rigd.service.ending
 
     # ---------------------------------------------------------------- any thread
     def handle(self, obj, alive: Callable[[], bool] | None = None) -> dict:
@@ -258,23 +266,11 @@ class RigService:
     def status(self) -> dict:
         loop = self.loop
         tel = loop.link.telemetry
-        health = {}
-        if hasattr(loop, "health"):
-            try:
-                health = dict(loop.health() or {})
-            except Exception as exc:
-                health = {"error": describe_exception(exc)}
-        state = health.get("rig_state", enum_name("RIG_STATE", tel.state) if tel else None)
-        if isinstance(state, int):
-            state = enum_name("RIG_STATE", state)
-        elif isinstance(state, str):
-            state = state.lower()
-        faults = health.get("faults", fault_names(tel.faults) if tel else [])
-        if isinstance(faults, int):
-            faults = fault_names(faults)
-        faults = [str(f).lower() for f in faults or []]
-        connected = health.get("connected", self._connected)
-        tripped = self.last_trip or health.get("tripped")
+        health = loop.health()
+        state = enum_name("RIG_STATE", tel.state) if tel else None
+        faults = fault_names(tel.faults) if tel else []
+        connected = health["connected"]
+        tripped = self.last_trip or health["tripped"]
         current = self.current
         with self._lock:
             queued = len(self._jobs)
@@ -287,6 +283,7 @@ class RigService:
                 "duty": loop.reg.duty if loop.armed or tel is None else tel.duty / 65535,
                 "speed_is_stale": not loop.armed,
                 "true_speed_rad_s": self.session.true_speed(),
+                "stop_confirmed": loop.stop_confirmed, "last_stop": loop.last_stop.text if loop.last_stop else None,
                 "time_s": loop.time_s, "job": current.req.cmd if current else None, "queued": queued,
                 "paused": self.paused,
                 "holding_rad_s": self.hold_speed if loop.armed and current is None else None,
@@ -347,7 +344,8 @@ class RigService:
                 self._execute(work)
             else:
                 self._tick_between_jobs()
-        self._stop_motor("service stopped")
+        cause = f"service stopped after a trip: {self.last_trip}" if self.last_trip else "service stopped"
+        self.ending = conclude(self.loop, "aborted" if self.last_trip else "completed", cause)
         with self._lock:
             pending = list(self._urgent) + list(self._jobs)
             self._urgent.clear()
@@ -365,7 +363,7 @@ class RigService:
             if work.req.cmd in P.JOBS:
                 self.loop.preempt = None           # only a stop that comes after this counts
                 self.current = work
-        if work.req.cmd in MOTION_JOBS and self.recorded is not None and hasattr(self.recorded, "new_segment"):
+        if work.req.cmd in MOTION_JOBS and self.recorded is not None:
             self.recorded.new_segment(work.req.cmd)   # a recording segment per job (recorded.py)
         return work
 
@@ -375,16 +373,13 @@ class RigService:
             if loop.armed:
                 loop.tick(self.hold_speed)
             else:
-                if hasattr(loop, "idle"):
-                    loop.idle()
-                else:
-                    self.session.advance(loop.s.tick_s)
+                loop.idle()
                 self._publish_idle()
         except RunAborted as exc:
             self._trip(str(exc))
         except Exception as exc:                    # never die silently with the motor running
             self._trip(describe_exception(exc))
-        if self.recorded is not None and not loop.armed and hasattr(self.recorded, "maybe_rotate"):
+        if self.recorded is not None and not loop.armed:
             self.recorded.maybe_rotate()            # hourly between jobs (armed: on_sample does)
         self._watch_link()
 
@@ -439,13 +434,7 @@ class RigService:
         return confirmation(result, "e-stop")
 
     def _do_clear_estop(self, req) -> dict:
-        loop = self.loop
-        if hasattr(loop, "clear_estop"):
-            out = confirmation(loop.clear_estop(), "clear_estop")
-        else:
-            loop.link.send_command(mav.RIG_CMD_CLEAR_ESTOP)
-            self.session.advance(loop.s.tick_s)
-            out = confirmation(None, "clear_estop")
+        out = confirmation(self.loop.clear_estop(), "clear_estop")
         if out["ok"]:
             self.estopped = False
             self.last_trip = self.last_trip or "e-stop cleared"   # nothing moves until arm
@@ -459,13 +448,11 @@ class RigService:
         if self.loop.armed and not self.last_trip:
             return {"ok": True, "confirmed": True, "text": "already armed"}
         try:
-            result = self.loop.start()
+            self.loop.start()                       # raises unless the rig confirmed the arm
         except RunAborted as exc:
             return P.error(f"arm: {exc}", confirmed=False, text=f"arm refused: {exc}")
         self.last_trip = None
         self.hold_speed = 0.0
-        if result is not None and hasattr(result, "confirmed"):
-            return confirmation(result, "arm")
         return {"ok": True, "confirmed": True, "text": "armed (confirmed by the rig)"}
 
     # -- jobs
@@ -553,10 +540,8 @@ class RigService:
         if end == "stop":
             self.hold_speed = 0.0
             self.holding_after = None
-            conf = self._stop_motor(f"{what} completed (end = stop)")
-            reply["stopped"] = conf.text if conf is not None else "not armed"
-            reply["holding_rad_s"] = None
-            reply["text"] = f"{what} completed; motor stopped ({reply['stopped']})"
+            ending = conclude(self.loop, "completed", f"{what} completed (end = stop)")
+            reply.update(ending_fields(ending), holding_rad_s=None, text=ending.ended)
         else:
             self.holding_after = what
             reply["text"] = (f"{what} completed; holding {self.hold_speed:g} rad/s until the next job or "
@@ -575,20 +560,20 @@ class RigService:
             self.hold_speed = end_sp
         except Preempted as exc:
             self._serve_urgent()                    # the stop or e-stop itself, before this reply
-            return P.error(f"preempted: {exc}", segments=getattr(exc, "segments", stats), status="interrupted")
+            ending = conclude(self.loop, "interrupted", f"preempted: {exc}")
+            return P.error(f"preempted: {exc}", segments=getattr(exc, "segments", stats),
+                           **ending_fields(ending))
         except ScheduleAborted as exc:              # an abort condition: motor stopped, not a trip
             self.hold_speed = 0.0
-            self._stop_motor(str(exc))
-            return P.error(f"aborted: {exc}", segments=getattr(exc, "segments", stats), status="aborted",
-                           ended=str(exc))
-        except RunAborted as exc:
-            self._trip(str(exc))
-            return P.error(str(exc), segments=getattr(exc, "segments", stats), status="aborted")
-        except Exception as exc:
-            traceback.print_exc()
-            cause = describe_exception(exc)
+            ending = conclude(self.loop, "aborted", f"aborted: {exc}")
+            return P.error(ending.ended, segments=getattr(exc, "segments", stats), **ending_fields(ending))
+        except Exception as exc:                    # a trip (RunAborted) or a bug: both trip
+            if not isinstance(exc, RunAborted):
+                traceback.print_exc()
+            cause = str(exc) if isinstance(exc, RunAborted) else f"{name}: {describe_exception(exc)}"
             self._trip(cause)
-            return P.error(f"{name}: {cause}", segments=getattr(exc, "segments", stats), status="aborted")
+            ending = conclude(self.loop, "aborted", cause)
+            return P.error(ending.ended, segments=getattr(exc, "segments", stats), **ending_fields(ending))
         return {"ok": True, "segments": stats, "holding_rad_s": self.hold_speed}
 
     def _serve_urgent(self) -> None:
@@ -616,10 +601,9 @@ class RigService:
             print(f"rigd serve: trip at {self.loop.time_s:.3f} s: {cause}", file=sys.stderr, flush=True)
 
     def _stop_motor(self, cause: str):
-        if not self.loop.armed:
-            return None
+        """Stop (confirmed, see ControlLoop.finish); None when nothing was driven."""
         try:
-            return self.loop.stop(cause)
+            return self.loop.finish(cause)
         except Exception:                          # the firmware's watchdog covers a dead link
             self.loop.armed = False
             return None
@@ -627,9 +611,8 @@ class RigService:
     # -- samples
     def _camera_hold(self, stats: dict) -> None:
         """A hold's camera measurement into its statistics (the job's reply and run.json)."""
-        hold = getattr(self.recorded, "camera_hold", None)     # (a test's stand-in may have none)
-        if hold is not None:
-            hold(stats, self.loop.time_s)
+        if self.recorded is not None:
+            self.recorded.camera_hold(stats, self.loop.time_s)
 
     def _on_sample(self, sample) -> None:
         if self.recorded is not None:

@@ -177,17 +177,39 @@ def _default_socket():
     return default_socket()
 
 
-def _server_token(args, socket_dir: Path) -> tuple[str, str]:
-    """(token, where it came from)."""
-    from rigd.service.servers import read_token_file, write_token_file
+def _server_token(args, socket_dir: Path) -> tuple[str, str, Path | None]:
+    """(token, where it came from, the file to write it to once the listeners are ours, or
+    None). Reads only: a daemon refused for a busy port must not rewrite the running one's."""
+    import secrets
+
+    from rigd.service.servers import read_token_file
     if args.token_file:
-        return read_token_file(args.token_file), args.token_file
+        return read_token_file(args.token_file), args.token_file, None
     if os.environ.get("RIGD_TOKEN"):
         if len(os.environ["RIGD_TOKEN"]) < 16:
             raise ConfigError("RIGD_TOKEN: shorter than 16 characters")
-        return os.environ["RIGD_TOKEN"], "$RIGD_TOKEN"
+        return os.environ["RIGD_TOKEN"], "$RIGD_TOKEN", None
     path = socket_dir / "rigd.token"
-    return write_token_file(path), str(path)
+    return secrets.token_urlsafe(32), str(path), path
+
+
+def _listen(sock_path: Path, tcp: int | None, token) -> list:
+    """The control listeners, bound before the daemon does anything else: the bind is what
+    refuses a second daemon (its socket, its port), so a refused one has written no token,
+    made no run folder and not opened the rig (opening an Arduino's port resets it). Their
+    service is attached once it exists; they serve nothing before."""
+    from rigd.service.servers import TcpControlServer, UnixControlServer
+    servers, where = [], f"127.0.0.1:{tcp}"
+    try:
+        if tcp is not None:                     # first: a busy port leaves no socket file behind
+            servers.append(TcpControlServer(tcp, None, token[0]))
+        where = str(sock_path)
+        servers.append(UnixControlServer(sock_path, None))
+    except (RuntimeError, OSError) as exc:
+        for s in servers:
+            s.server_close()
+        raise ConfigError(f"{where}: {exc.strerror}" if getattr(exc, "strerror", None) else str(exc)) from None
+    return servers
 
 
 def default_config_file() -> Path | None:
@@ -201,14 +223,7 @@ def default_config_file() -> Path | None:
 
 
 def cmd_serve(args) -> int:
-    import signal
-    import threading
-
-    from rigd.service.cli import (_camera_plan, _loop_settings, _model, _open_record, _session_with_cameras,
-                                  _twin_config)
-    from rigd.service.scheduler import RigService
-    from rigd.service.servers import (SocketSecurityError, TcpControlServer, UnixControlServer,
-                                      prepare_socket_path)
+    from rigd.service.servers import SocketSecurityError, prepare_socket_path
     if args.token:
         raise ConfigError("--token: a token on the command line is visible to every user of this machine "
                           "(ps, /proc/PID/cmdline); put it in a file only you can read (--token-file) or in "
@@ -236,6 +251,25 @@ def cmd_serve(args) -> int:
         token = _server_token(args, sock_path.parent) if args.tcp is not None else None
     except SocketSecurityError as exc:
         raise ConfigError(str(exc)) from None
+    servers = _listen(sock_path, args.tcp, token)
+    try:
+        return _serve(args, sock_path, servers, token, viewer)
+    except BaseException:
+        for s in servers:
+            s.server_close()
+        raise
+
+
+def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
+    """`rigd serve` once its listeners are bound (see _listen)."""
+    import threading
+
+    from rigd.service.cli import (_camera_plan, _loop_settings, _model, _open_record, _session_with_cameras,
+                                  _twin_config)
+    from rigd.service.scheduler import RigService
+    from rigd.service.servers import write_token_file
+    if token is not None and token[2] is not None:
+        write_token_file(token[2], token[0])
     model = _model(args)
     settings = _loop_settings(args, model)
     cameras, tether = _camera_plan(args)
@@ -268,25 +302,20 @@ def cmd_serve(args) -> int:
         if args.viewer:
             import subprocess
             subprocess.Popen([viewer, recorded.recording.url])
-    servers = []
-    try:
-        servers.append(UnixControlServer(sock_path, service))
-        if args.tcp is not None:
-            servers.append(TcpControlServer(args.tcp, service, token[0]))
-    except (RuntimeError, OSError) as exc:
-        for s in servers:
-            s.server_close()
-        session.close()
-        if recorded:
-            recorded.close(f"could not listen: {exc}")
-        raise ConfigError(str(exc)) from None
     if args.tcp is not None:
         print(f"rigd serve: tcp 127.0.0.1:{args.tcp}, token from {token[1]}", file=sys.stderr, flush=True)
     for s in servers:
+        s.service = service
         threading.Thread(target=s.serve_forever, daemon=True).start()
-    # the first signal ends a running job and stops the motor; a second makes it an e-stop
-    signal.signal(signal.SIGTERM, lambda *_: service.shutdown())
-    signal.signal(signal.SIGINT, lambda *_: service.shutdown())
+    # the first signal ends a running job and stops the motor; a second makes it an e-stop.
+    # SIGHUP too: a closed terminal must not kill the daemon with the motor running
+    signalled: list[int] = []
+
+    def on_signal(signum, frame):
+        signalled.append(signum)
+        service.shutdown()
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, on_signal)
     print(f"rigd serve: control socket {sock_path}", file=sys.stderr, flush=True)
     try:
         service.run()
@@ -299,9 +328,27 @@ def cmd_serve(args) -> int:
             s.server_close()
         if recorded:
             recorded.link_stats(service.loop.time_s, session.link.summary())
-            recorded.close(service.last_trip or "completed", firmware_version=session.link.firmware_version)
+            ending = service.ending
+            recorded.close(ending.ended if ending else "the daemon failed before it stopped the motor",
+                           firmware_version=session.link.firmware_version,
+                           **(ending.fields() if ending else {"status": "aborted", "stop_confirmed": None}))
         session.close()
+    if service.ending is not None and service.ending.stop_confirmed is False:
+        print(f"rigd serve: {service.ending.ended}", file=sys.stderr, flush=True)
+        return service.ending.exit_code
+    if signalled and signalled[0] == signal.SIGHUP:
+        return _hung_up(recorded)
     return 0
+
+
+def _hung_up(recorded) -> int:
+    """SIGHUP (its terminal closed) ended the daemon: the motor was stopped as for SIGTERM,
+    and the run says it was cut short; exit 129."""
+    if recorded:
+        recorded.folder.update(status="interrupted", exit_code=129,
+                               ended=f"interrupted by SIGHUP (the terminal closed); {recorded.folder.meta.get('ended')}")
+    print("rigd serve: interrupted by SIGHUP (the terminal closed)", file=sys.stderr, flush=True)
+    return 129
 
 
 def _print_reply(args, reply: dict) -> None:

@@ -1,0 +1,77 @@
+"""How a job ended, in the one form every path reports: `rigd run` (its exit code, stdout,
+run.json), the daemon's reply and its run.json.
+
+The motor's words come from the rig's confirmation of the final stop (ControlLoop.finish),
+never from the path that ended the job: "motor stopped" only after the rig's own telemetry
+or ack confirmed it; otherwise the stop is NOT confirmed, the person is told to cut power,
+and the exit code says so above every other outcome.
+
+  status       cause (examples)                    stop confirmed   exit code
+  completed    completed                            yes              0
+  aborted      a trip, an abort condition, storage  yes              3
+  interrupted  SIGINT / SIGTERM / SIGHUP            yes              130 / 143 / 129
+  any          any                                  NO               4 (cut power)
+"""
+from __future__ import annotations
+
+import signal
+from dataclasses import dataclass, field
+
+from rigd.control.loop import Confirmation
+
+EXIT_COMPLETED, EXIT_ABORTED, EXIT_STOP_UNCONFIRMED = 0, 3, 4
+EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
+NOT_ARMED = "the motor was not driven by this job"
+
+
+@dataclass
+class Ending:
+    status: str                        # completed | aborted | interrupted
+    cause: str                         # what ended it, in words (nothing about the motor)
+    stop: Confirmation | None          # the rig's word on the final stop; None: never driven
+    segments: list = field(default_factory=list)
+    held: str | None = None            # end = "hold": how long it held and what ended it
+    signum: int | None = None          # the signal that interrupted it
+
+    @property
+    def stop_confirmed(self) -> bool | None:
+        return None if self.stop is None else self.stop.confirmed
+
+    @property
+    def motor(self) -> str:
+        """The motor's part of the story, from the rig's confirmation."""
+        if self.stop is None:
+            return NOT_ARMED
+        if self.stop.confirmed:
+            return f"motor stopped ({self.stop.text})"
+        return self.stop.text           # "... NOT confirmed: the rig does not answer; cut power"
+
+    @property
+    def ended(self) -> str:
+        return f"{self.cause}; {self.motor}"
+
+    @property
+    def line(self) -> str:
+        """The run's last line: "completed; motor stopped (...)", "aborted: ...; ..."."""
+        return self.ended if self.cause == self.status else f"{self.status}: {self.ended}"
+
+    @property
+    def exit_code(self) -> int:
+        if self.stop is not None and not self.stop.confirmed:
+            return EXIT_STOP_UNCONFIRMED
+        if self.status == "completed":
+            return EXIT_COMPLETED
+        if self.status == "interrupted":
+            return EXIT_SIGNAL.get(self.signum, 130)
+        return EXIT_ABORTED
+
+    def fields(self) -> dict:
+        """What run.json and a reply carry of it, beside `ended`."""
+        return {"status": self.status, "stop_confirmed": self.stop_confirmed,
+                "stop": self.stop.text if self.stop is not None else NOT_ARMED, "exit_code": self.exit_code}
+
+
+def conclude(loop, status: str, cause: str, **extra) -> Ending:
+    """End a job: the final stop (confirmed by the rig, see ControlLoop.finish), then its
+    Ending. Safe to call on any path, however the job ended."""
+    return Ending(status, cause, loop.finish(cause), **extra)
