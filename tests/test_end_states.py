@@ -21,7 +21,7 @@ from rigd.service.runner import SimSession
 from rigd.service.scheduler import RigService
 from rigd.sim_command import make_device, sim_motor_model
 from sim.faults import Window
-from test_realtime_run import rig, run_port, wait_driven  # noqa: F401  (the pty rig fixture)
+from test_realtime_run import model_file, rig, run_port, wait_driven  # noqa: F401  (the pty rig fixture)
 
 HOLD = 'name = "short"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 6\nduration_s = 3\n'
 LONG = 'name = "long"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 12\nduration_s = 60\n'
@@ -195,3 +195,76 @@ def test_sigint_on_a_rig_that_answers_is_motor_stopped_with_its_figure(rig, tmp_
     assert "interrupted by SIGINT; motor stopped (stop confirmed by the rig in" in err
     run = only_run_json(tmp_path)
     assert run["status"] == "interrupted" and run["stop_confirmed"] is True and run["exit_code"] == 130
+
+
+# ------------------------------------------------------------------ issue 21.2: the e-stop outlives a restart
+def _serve(tmp_path, port, sock, env):
+    proc = subprocess.Popen([sys.executable, "-m", "rigd.cli", "serve", "--port", port, "--no-record",
+                             "--socket", sock, "--model", model_file(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT, env=env)
+    deadline = time.monotonic() + 60
+    while not sock.exists() or proc.poll() is not None:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1]
+        time.sleep(0.05)
+    return proc
+
+
+def _client(sock, env, *args):
+    return subprocess.run([sys.executable, "-m", "rigd.cli", *map(str, args), "--socket", sock],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT, env=env)
+
+
+def test_an_estop_outlives_a_daemon_restart_and_an_mcu_reset(rig, tmp_path):
+    """Before: `rigd estop`, SIGTERM, the MCU resets (as an Arduino does when its port is
+    opened), a new `rigd serve`: the next hold armed itself and ran the motor to 8 rad/s."""
+    import os
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
+    tmp_path.chmod(0o700)
+    sock = tmp_path / "rigd.sock"
+    r = rig(False)
+    first = _serve(tmp_path, r.link, sock, env)
+    try:
+        assert _client(sock, env, "estop").returncode == 0
+        assert r.device.state == mav.RIG_STATE_ESTOP
+    finally:
+        first.send_signal(signal.SIGTERM)
+        first.communicate(timeout=30)
+    r.device.reset()                                        # the rig forgets its own latch
+    assert r.device.state != mav.RIG_STATE_ESTOP
+    second = _serve(tmp_path, r.link, sock, env)
+    try:
+        deadline = time.monotonic() + 10                    # re-asserted before anything else
+        while r.device.state != mav.RIG_STATE_ESTOP:
+            assert time.monotonic() < deadline, "the latch was not re-asserted on the rig"
+            time.sleep(0.02)
+        hold = _client(sock, env, "call", "hold", "speed_rad_s=8", "duration_s=2")
+        assert hold.returncode != 0 and "e-stop latched" in hold.stderr, hold.stderr
+        assert max(w for _, _, w, _ in r.samples) < 0.05    # the motor never turned
+        assert _client(sock, env, "arm").returncode != 0    # clear-estop first
+        assert _client(sock, env, "clear-estop").returncode == 0
+        assert _client(sock, env, "arm").returncode == 0
+        assert _client(sock, env, "call", "hold", "speed_rad_s=6", "duration_s=1").returncode == 0
+    finally:
+        second.send_signal(signal.SIGTERM)
+        out, err = second.communicate(timeout=30)
+    assert "re-asserted on the rig: e-stop confirmed by the rig" in err, err
+    assert not any((tmp_path / "state").rglob("*.json"))  # cleared: the next daemon starts free
+
+
+def test_rigd_run_port_refuses_a_latched_rig_until_clear_estop_port(rig, tmp_path):
+    import os
+    from rigd.service.estop_latch import HostEstopLatch
+    os.environ["XDG_STATE_HOME"] = str(tmp_path / "state")     # run_port's children inherit it
+    try:
+        r = rig(False)
+        assert HostEstopLatch.for_port(str(r.link)).set("a test's e-stop") is None
+        p = run_port(tmp_path, r, HOLD)
+        assert p.returncode == 2 and "e-stop latched on the host" in p.stderr and "Traceback" not in p.stderr
+        assert max(w for _, _, w, _ in r.samples) < 0.05
+        c = subprocess.run([sys.executable, "-m", "rigd.cli", "clear-estop", "--port", str(r.link)],
+                           capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert c.returncode == 0 and "latch cleared" in c.stdout, c.stderr
+        p = run_port(tmp_path, r, HOLD)
+        assert p.returncode == 0, p.stderr
+    finally:
+        del os.environ["XDG_STATE_HOME"]

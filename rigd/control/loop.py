@@ -155,7 +155,7 @@ class ControlLoop:
             raise ValueError("control.twin_feedforward needs the motor model's duty_per_nm")
 
     # ---------------------------------------------------------------- life cycle
-    def _wait_telemetry(self) -> None:
+    def wait_telemetry(self) -> None:
         dt = self.s.tick_s
         t0 = self.session.clock()
         while self.link.telemetry is None:
@@ -207,7 +207,7 @@ class ControlLoop:
 
     def start(self) -> None:
         """Push and verify the limits, arm (confirmed), and reset the estimate."""
-        self._wait_telemetry()
+        self.wait_telemetry()
         self.push_limits()
         if self.preempt:                   # a Ctrl-C while connecting: do not arm at all
             raise Preempted(self.preempt)

@@ -397,6 +397,7 @@ def cmd_run(args) -> int:
                           f"{settings.max_speed_rad_s:g}")
     twin_cfg = _twin_config(args)
     _refuse_unrunnable(args, schedule, twin_cfg)
+    latch = _refuse_latched(args)
     cameras, tether = _camera_plan(args)
     try:
         recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg,
@@ -438,14 +439,14 @@ def cmd_run(args) -> int:
         if recorded:
             print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr, flush=True)
         outcome = _run(schedule, session, settings, loop, signals, **hooks)
-        _latch_second_sigint(loop, signals, outcome)
+        _latch_second_sigint(loop, signals, outcome, latch)
         if recorded:
             recorded.link_stats(loop.time_s, session.link.summary())
             recorded.close(outcome.ended, firmware_version=session.link.firmware_version,
                            segments=outcome.segments, **outcome.fields(),
                            rejected_edges=sum(s.get("rejected_edges") or 0 for s in outcome.segments),
                            **({"held": outcome.held} if outcome.held else {}))
-        _latch_second_sigint(loop, signals, outcome)   # a second Ctrl-C while it closed
+        _latch_second_sigint(loop, signals, outcome, latch)   # a second Ctrl-C while it closed
         from rigd.service.pace import report
         report(session, args.speedup if args.sim else None)    # a --speedup not reached says so
         session.close()
@@ -528,9 +529,24 @@ def loop_estopped(loop) -> bool:
     return tel is not None and tel.state == mav.RIG_STATE_ESTOP
 
 
-def _latch_second_sigint(loop, signals, outcome) -> None:
-    """A second Ctrl-C latches the e-stop on the rig; the ending then says what the rig
-    said of that e-stop."""
+def _refuse_latched(args):
+    """`rigd run --port` on a rig whose e-stop the host keeps latched (rigd.service.estop_latch):
+    refused before the port opens; the latch, or None for --sim."""
+    if not args.port:
+        return None
+    from rigd.service.estop_latch import HostEstopLatch
+    latch = HostEstopLatch.for_port(args.port)
+    if latch.latched:
+        raise ConfigError(f"--port {args.port}: {latch.describe()}: nothing moves until `rigd clear-estop "
+                          f"--port {args.port}` (then run again)")
+    return latch
+
+
+def _latch_second_sigint(loop, signals, outcome, latch=None) -> None:
+    """A second Ctrl-C latches the e-stop on the rig, and on the host's disk (`latch`); the
+    ending then says what the rig said of that e-stop."""
+    if signals.estop_requested and latch is not None:
+        latch.set("e-stop by a second SIGINT of rigd run")
     done = outcome.stop is not None and outcome.stop.confirmed and outcome.stop.text.startswith("e-stop")
     if signals.estop_requested and not (done and loop_estopped(loop)):
         conf = loop.estop("e-stop by a second SIGINT")

@@ -103,7 +103,7 @@ class RigService:
     urgent_wait_s = 10.0             # stop/estop/arm: the loop confirms or gives up well before
 
     def __init__(self, session, settings: LoopSettings, recorded=None, threaded: bool = True,
-                 on_sample: Callable | None = None, twin_preset: str | None = None):
+                 on_sample: Callable | None = None, twin_preset: str | None = None, latch=None):
         self.session = session
         self.recorded = recorded          # a RecordedRun: run folder, Rerun stream, twin
         self.twin_preset = twin_preset    # the twin's preset name for status (else found from its config)
@@ -123,7 +123,8 @@ class RigService:
         self.current: Work | None = None
         self.hold_speed = 0.0             # what the loop holds between jobs while armed
         self.last_trip: str | None = None
-        self.estopped = False
+        self.latch = latch                # a HostEstopLatch: the e-stop outlives this process
+        self.estopped = latch is not None and latch.latched
         self._stop = threading.Event()
         self._n = 0                       # segments run, for their index in replies
         self._frames = 0
@@ -164,7 +165,7 @@ class RigService:
         if req.cmd in P.PREEMPTING:                   # on the host side at once, whatever follows
             self.hold_speed = 0.0
             if req.cmd == "estop":
-                self.estopped = True
+                self._latch("e-stop requested")
         with self._lock:
             if urgent:
                 self._urgent.append(work)
@@ -336,14 +337,35 @@ class RigService:
             self.loop.preempt = "the daemon is shutting down"
 
     # ---------------------------------------------------------------- loop thread
+    def _latch(self, cause: str) -> str | None:
+        self.estopped = True
+        return self.latch.set(cause) if self.latch is not None else None
+
+    def reassert_estop(self) -> None:
+        """A latch found on disk (a restart, an MCU reset): the rig is e-stopped again before
+        anything else, whatever it says of itself."""
+        if self.latch is None or not self.latch.latched:
+            return
+        words = self.latch.describe()
+        try:
+            conf = self.loop.estop(f"{words}: re-asserted on the rig")
+        except Exception as exc:                    # the rig is not there yet: idle retries it
+            conf = None
+            print(f"rigd serve: {words}: re-asserting it failed ({describe_exception(exc)})", file=sys.stderr)
+        if conf is not None:
+            print(f"rigd serve: {words}: re-asserted on the rig: {conf.text}", file=sys.stderr, flush=True)
+
     def run(self) -> None:
         """The loop thread: serve work, else hold the setpoint (armed) or idle."""
+        self.reassert_estop()
         while not self._stop.is_set():
             work = self._next()
             if work is not None:
                 self._execute(work)
             else:
                 self._tick_between_jobs()
+        if self.loop.escalate:                      # a second signal: an e-stop, kept
+            self._latch("e-stop by a second signal to the daemon")
         cause = f"service stopped after a trip: {self.last_trip}" if self.last_trip else "service stopped"
         self.ending = conclude(self.loop, "aborted" if self.last_trip else "completed", cause)
         with self._lock:
@@ -425,17 +447,23 @@ class RigService:
     def _do_estop(self, req) -> dict:
         self.hold_speed = 0.0
         self.loop.preempt = None
-        self.estopped = True                        # latched on the host side whatever the rig says
+        unkept = self._latch("e-stop requested")   # on the host whatever the rig says, on disk
         try:
             result = self.loop.estop()
         except Exception as exc:
             return P.error(f"e-stop NOT confirmed: {describe_exception(exc)}; cut power", confirmed=False,
                            text=f"e-stop NOT confirmed: {describe_exception(exc)}; cut power")
-        return confirmation(result, "e-stop")
+        out = confirmation(result, "e-stop")
+        if unkept:
+            out["text"] += f" ({unkept})"
+        return out
 
     def _do_clear_estop(self, req) -> dict:
         out = confirmation(self.loop.clear_estop(), "clear_estop")
         if out["ok"]:
+            unremoved = self.latch.clear() if self.latch is not None else None
+            if unremoved:                           # still latched: the next start would re-assert it
+                return P.error(f"clear_estop: {unremoved}", confirmed=True, text=f"clear_estop: {unremoved}")
             self.estopped = False
             self.last_trip = self.last_trip or "e-stop cleared"   # nothing moves until arm
             out["text"] = out["text"] + "; now arm"

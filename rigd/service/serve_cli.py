@@ -140,6 +140,9 @@ def add_daemon_parsers(sub) -> None:
         q = sub.add_parser(name, help=help_, description=help_)
         _add_client_args(q, "print the daemon's whole reply as JSON" if cmd != "status" else
                          "the daemon's status reply as JSON (speeds rad/s, times s)")
+        if cmd == "clear_estop":
+            q.add_argument("--port", metavar="PATH", help="no daemon: clear the rig's e-stop on this serial "
+                           "port directly, and the host's latch for it (after `rigd run --port`)")
         q.set_defaults(func=cmd_status if cmd == "status" else cmd_client, client_cmd=cmd)
     q = sub.add_parser("set-speed", help="hold the motor at a speed until `rigd stop` (or for --duration)",
                        description="Hold the motor at SPEED (rad/s, or rpm with --rpm) through the daemon: "
@@ -295,7 +298,9 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
     if recorded:
         recorded.budget_mb = args.record_budget_mb
     twin_preset = None if getattr(args, "twin_preset", "none") == "none" else args.twin_preset
-    service = RigService(session, settings, recorded, twin_preset=twin_preset)
+    from rigd.service.estop_latch import HostEstopLatch
+    latch = HostEstopLatch.for_port(args.port) if args.port else None     # --sim: a new rig each time
+    service = RigService(session, settings, recorded, twin_preset=twin_preset, latch=latch)
     service.job_wait_s = args.job_wait
     if recorded and recorded.recording.url:
         print(f"rigd serve: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
@@ -337,17 +342,18 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
         print(f"rigd serve: {service.ending.ended}", file=sys.stderr, flush=True)
         return service.ending.exit_code
     if signalled and signalled[0] == signal.SIGHUP:
-        return _hung_up(recorded)
+        return _hung_up(recorded, service.ending)
     return 0
 
 
-def _hung_up(recorded) -> int:
+def _hung_up(recorded, ending) -> int:
     """SIGHUP (its terminal closed) ended the daemon: the motor was stopped as for SIGTERM,
     and the run says it was cut short; exit 129."""
+    motor = ending.motor if ending is not None else "the daemon failed before it stopped the motor"
+    ended = f"interrupted by SIGHUP (the terminal closed); {motor}"
     if recorded:
-        recorded.folder.update(status="interrupted", exit_code=129,
-                               ended=f"interrupted by SIGHUP (the terminal closed); {recorded.folder.meta.get('ended')}")
-    print("rigd serve: interrupted by SIGHUP (the terminal closed)", file=sys.stderr, flush=True)
+        recorded.folder.update(status="interrupted", exit_code=129, ended=ended)
+    print(f"rigd serve: {ended}", file=sys.stderr, flush=True)
     return 129
 
 
@@ -391,7 +397,39 @@ def _call(args, cmd: str, **fields) -> dict:
         client.close()
 
 
+def _clear_estop_on_port(port: str) -> dict:
+    """clear-estop with no daemon: the rig's (confirmed), then the host's latch for the port."""
+    from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
+    from rigd.link.link import LinkError
+    from rigd.service.estop_latch import HostEstopLatch
+    from rigd.service.runner import PortSession
+    from rigd.sim_command import sim_motor_model
+    try:
+        session = PortSession(port)
+    except (LinkError, OSError, ValueError) as exc:
+        raise ConfigError(f"--port {port}: cannot open it: {exc}") from None
+    try:
+        loop = ControlLoop(session, LoopSettings(model=sim_motor_model()))   # no motion: any model
+        try:
+            loop.wait_telemetry()
+        except RunAborted as exc:
+            return {"ok": False, "error": f"clear_estop: {exc}"}
+        conf = loop.clear_estop()
+    finally:
+        session.close()
+    if not conf.confirmed:
+        return {"ok": False, "confirmed": False, "error": conf.text, "text": conf.text}
+    unremoved = HostEstopLatch.for_port(port).clear()
+    if unremoved:
+        return {"ok": False, "confirmed": True, "error": unremoved}
+    return {"ok": True, "confirmed": True, "text": f"{conf.text}; the host's latch cleared; now arm (a run arms itself)"}
+
+
 def cmd_client(args) -> int:
+    if getattr(args, "port", None):
+        reply = _clear_estop_on_port(args.port)
+        _print_reply(args, reply)
+        return 0 if reply.get("ok") else EXIT_REFUSED
     reply = _call(args, args.client_cmd)
     _print_reply(args, reply)
     return 0 if reply.get("ok") else EXIT_REFUSED
