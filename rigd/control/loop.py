@@ -174,6 +174,8 @@ class ControlLoop:
             if now - t0 > 1.0:
                 name = PARAM_NAMES[next(iter(pending))]
                 raise RunAborted(f"the rig did not answer setting parameter {name} within 1 s: arm refused")
+            if self.armed:                 # a new limit while holding: the watchdog wants its duty
+                self._send_duty(self._last_duty)
             for p, v in pending.items():
                 if now - last_sent.get(p, -1.0) >= 0.05:
                     try:
@@ -420,8 +422,8 @@ class ControlLoop:
         slew = self.s.verify_slew_rad_s2 if self.est.edges_seen < self.s.verify_edges else None
         # edges overdue (the estimate falls for want of them, not the speed) or refused (tach
         # and model disagree): blind. The model's duty for the setpoint, no integration, until
-        # an edge agrees again; the tach-loss or rejected-edge trip follows otherwise. (The
-        # old freeze let the integral wind up behind it: +12 % when the edges came back.)
+        # an edge agrees again; the tach-loss or rejected-edge trip follows otherwise (a
+        # held duty with PI still integrating behind it wound up: part of issue 21's +12 %)
         blind = self.safety.tach_overdue or self.est.rejected_in_row > 0
         try:
             if blind:
@@ -433,6 +435,7 @@ class ControlLoop:
         if blind and not self._blind:
             self.event(f"tach blind at {self.est.omega:.2f} rad/s: duty held at {duty:.4f}")
         self._blind = blind
+        self._last_duty = duty             # resent while limits are pushed mid-hold
         self._send_duty(duty)
         sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle,
                         blind, self.est.spurious)

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import re
 import tomllib
 from pathlib import Path
@@ -61,6 +62,9 @@ MAX_SPEED = 60.0     # rad/s; a schedule may lower it, never raise it
 MAX_SEGMENT_S = 7 * 86400.0     # one segment: a week at most
 MAX_TOTAL_S = 7 * 86400.0       # a whole schedule, repeats expanded, at its longest
 MAX_PRIMITIVES = 100_000        # segments once repeats are expanded (counted, not expanded)
+# the TOML text of a schedule: MAX_PRIMITIVES explicit segments of the usual form are ~6 MB;
+# the daemon's request line (rigd.service.protocol.MAX_LINE) is sized from this
+MAX_TEXT_BYTES = 8 * 1024 * 1024
 MIN_SEGMENT_S = 0.01            # one control tick: every timed segment commands the motor
 RPM = 2 * math.pi / 60          # rad/s per rpm
 
@@ -625,7 +629,15 @@ def parse(data: dict, source: str) -> Schedule:
     return schedule
 
 
+def check_text_size(size: int, source) -> None:
+    """ScheduleError when `size` bytes of TOML are more than a schedule may be."""
+    if size > MAX_TEXT_BYTES:
+        raise ScheduleError(f"{source}: {size / 2**20:.1f} MB of TOML; a schedule is at most "
+                            f"{MAX_TEXT_BYTES // 2**20} MB (use repeat for long patterns)")
+
+
 def load_text(text: str, source: str = "schedule") -> Schedule:
+    check_text_size(len(text.encode("utf-8", "surrogatepass")), source)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -637,9 +649,16 @@ def load_schedule(path: str | Path) -> Schedule:
     path = Path(path)
     try:
         with open(path, "rb") as fh:
+            check_text_size(os.fstat(fh.fileno()).st_size, path)
             data = tomllib.load(fh)
     except FileNotFoundError:
         raise ScheduleError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ScheduleError(f"{path}: a directory, not a schedule file") from None
+    except UnicodeDecodeError as exc:
+        raise ScheduleError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise ScheduleError(f"{path}: cannot read it ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScheduleError(f"{path}: not valid TOML: {exc}") from None
     return parse(data, str(path))

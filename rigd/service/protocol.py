@@ -36,7 +36,12 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-MAX_LINE = 64 * 1024            # bytes per request line, every connection
+from rigd.schedule.model import MAX_TEXT_BYTES
+
+# bytes per request line: a `run` carries the schedule's whole TOML, JSON-escaped (each
+# newline and quote two bytes), so the limit follows the schedule's own; the client refuses a
+# schedule over MAX_TEXT_BYTES in one line before it sends anything
+MAX_LINE = 2 * MAX_TEXT_BYTES + 64 * 1024
 MAX_DURATION_S = 24 * 3600.0    # one scripted segment; longer runs are schedules of holds
 MAX_TELEMETRY = 360_000         # lines per telemetry request (an hour at 100 Hz)
 

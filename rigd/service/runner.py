@@ -238,15 +238,16 @@ def _pause(loop, index: int, path: str, seg: Pause, resume, on_pause, watch) -> 
 
 
 def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segment=None,
-            on_pause=None) -> tuple[list[dict], float]:
+            on_pause=None, rest=None) -> tuple[list[dict], float]:
     """Run expanded segments on an armed loop: pauses wait for `resume()` to say so, ramps
     by rate get their duration from the setpoint they start at, the watch's abort conditions
     are checked every tick. Each segment's figures gain `elapsed_s` (since the first) and
     `remaining_s` (the nominal time of the rest: [shortest, longest] where settles make it
     a range; pauses count 0). A RunAborted (ScheduleAborted) or Preempted carries the
     segments that finished in `.segments`. Returns (segments, the nominal setpoint at the end:
-    a ramp's `to`, not its last tick's setpoint)."""
-    rest = remaining(primitives)
+    a ramp's `to`, not its last tick's setpoint). `rest`: remaining(primitives), when the
+    caller worked it out off the loop thread."""
+    rest = rest if rest is not None else remaining(primitives)
     segments: list[dict] = []
     t0 = loop.time_s
     undo = _watching(loop, watch) if watch is not None else None

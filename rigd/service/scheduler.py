@@ -34,6 +34,7 @@ from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
 from rigd.link import rigd_mavlink as mav
 from rigd.schedule.model import ScheduleError, Segment, load_text
 from rigd.service import protocol as P
+from rigd.schedule.profile import remaining
 from rigd.service.ending import conclude
 from rigd.service.runner import ScheduleAborted, Watch, execute
 
@@ -91,6 +92,7 @@ class Work:
         self.state = "queued"            # queued -> running -> done | cancelled
         self.reply: dict | None = None
         self.done = threading.Event()
+        self.prepared = None             # a run's schedule, parsed and checked off the loop thread
 
     def finish(self, reply: dict) -> None:
         if self.state != "cancelled":
@@ -158,6 +160,13 @@ class RigService:
 
     def request(self, req, alive: Callable[[], bool] | None = None) -> dict:
         work = Work(req)
+        if req.cmd == "run":
+            # parsing and expanding a big schedule takes seconds: on the caller's thread, so
+            # the loop holds its speed meanwhile; a bad one is answered without queueing
+            try:
+                work.prepared = self._prepare_run(req)
+            except P.BadRequest as exc:
+                return P.error(str(exc))
         if not self.threaded:
             self._execute(work)
             return work.reply
@@ -423,7 +432,8 @@ class RigService:
     def _execute(self, work: Work) -> None:
         cmd = work.req.cmd
         try:
-            reply = getattr(self, "_do_" + cmd)(work.req)
+            handler = getattr(self, "_do_" + cmd)
+            reply = handler(work.req) if work.prepared is None else handler(work.req, work.prepared)
         except P.BadRequest as exc:                 # a bad value: refused, nothing moved, no trip
             reply = P.error(str(exc))
         except Exception as exc:                    # every reply is sent
@@ -525,11 +535,13 @@ class RigService:
 
     _do_hold = _do_ramp = _do_settle = _segment_job
 
-    def _do_run(self, req) -> dict:
+    def _prepare_run(self, req) -> tuple:
+        """(schedule, primitives, speed limit, watch) of a run request, or BadRequest in one
+        line. Any thread: it reads the loop's settings, changes nothing."""
         try:
             schedule = load_text(req.schedule, "run: schedule")
         except ScheduleError as exc:
-            return P.error("; ".join(str(exc).splitlines()))
+            raise P.BadRequest("; ".join(str(exc).splitlines())) from None
         limit = min(self.loop.s.max_speed_rad_s, schedule.max_speed_rad_s)
         primitives = schedule.primitives()
         for path, seg in primitives:
@@ -539,20 +551,25 @@ class RigService:
                     P.check_speed("run", f"segment {path} ({seg.kind}): {f}", v, limit)
         if schedule.has_pause() and not self.threaded:
             path = next(p for p, s in primitives if s.kind == "pause")
-            return P.error(f"run: schedule: segment {path} (pause): the in-process rig runs a job on the "
-                           "caller's thread, so nothing could resume it; use `rigd serve` and `rigd resume`")
-        twin = getattr(self.recorded, "twin", None) if self.recorded is not None else None
+            raise P.BadRequest(f"run: schedule: segment {path} (pause): the in-process rig runs a job on the "
+                               "caller's thread, so nothing could resume it; use `rigd serve` and `rigd resume`")
+        twin = self.recorded.twin if self.recorded is not None else None
         where = schedule.needs_twin()
         if where and twin is None:
-            return P.error(f"run: schedule: {where}: tip radius and verticality come from the lockstep twin, "
-                           "and this daemon runs none (rigd serve --twin-preset PRESET, with a recording)")
-        loop, own = self.loop, self.loop.s.max_speed_rad_s
+            raise P.BadRequest(f"run: schedule: {where}: tip radius and verticality come from the lockstep "
+                               "twin, and this daemon runs none (rigd serve --twin-preset PRESET, with a "
+                               "recording)")
         watch = Watch(schedule.abort, twin) if (schedule.abort is not None or where or any(
             s.abort is not None for _, s in primitives)) else None
+        return schedule, primitives, limit, watch, remaining(primitives)
+
+    def _do_run(self, req, prepared=None) -> dict:
+        schedule, primitives, limit, watch, rest = prepared or self._prepare_run(req)
+        loop, own = self.loop, self.loop.s.max_speed_rad_s
         try:
             if limit < own:
                 loop.set_speed_limit(limit)         # its trips and the MCU's, for this schedule
-            reply = self._run(schedule.name, primitives, watch=watch)
+            reply = self._run(schedule.name, primitives, watch=watch, rest=rest)
         finally:
             self.paused = None
             if loop.s.max_speed_rad_s != own:
@@ -576,7 +593,7 @@ class RigService:
                              "stop (end = hold)")
         return reply
 
-    def _run(self, name: str, segments, watch=None) -> dict:
+    def _run(self, name: str, segments, watch=None, rest=None) -> dict:
         refused = self._ready(name)
         if refused:
             return refused
@@ -584,7 +601,7 @@ class RigService:
         self.holding_after = None
         try:
             stats, end_sp = execute(self.loop, segments, watch, resume=self._resumed, on_pause=self._on_pause,
-                                    on_segment=self._camera_hold)
+                                    on_segment=self._camera_hold, rest=rest)
             self.hold_speed = end_sp
         except Preempted as exc:
             self._serve_urgent()                    # the stop or e-stop itself, before this reply

@@ -48,6 +48,14 @@ def run_on_daemon(args) -> int:
     if local:
         raise ConfigError(f"{', '.join(local)}: the daemon runs with its own settings and model; give them "
                           "to `rigd serve`, or run here with --sim or --port PATH")
+    from rigd.schedule.model import ScheduleError, check_text_size
+    try:
+        text = Path(args.schedule).read_text()
+        check_text_size(len(text.encode()), args.schedule)     # the daemon's request limit follows it
+    except ScheduleError as exc:
+        raise ConfigError(str(exc)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{args.schedule}: cannot read it ({getattr(exc, 'strerror', None) or exc})") from None
     client = _connect(args)
     got: list[int] = []
 
@@ -58,7 +66,7 @@ def run_on_daemon(args) -> int:
     # ignored, and SIGTERM or a closed terminal must stop the motor too
     old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
-        reply = client.call("run", schedule=Path(args.schedule).read_text())
+        reply = client.call("run", schedule=text)
     except KeyboardInterrupt:
         for sig, handler in old.items():
             signal.signal(sig, handler)
