@@ -21,8 +21,12 @@ The state machine (the same spec as the firmware, issue 10):
   watchdog    ARMED and no command for watchdog_ms: FAILSAFE (bit set), the duty falls from
               its value at expiry by 65535 per 100 ms of elapsed time (computed from the
               elapsed time, never by catching up step by step), then stays 0 until ARM.
-  overspeed   an accepted edge period below overspeed_us (0 = off) while ARMED, or in
-              FAILSAFE with duty > 0: FAILSAFE, OVERSPEED bit, duty 0 at once.
+  overspeed   two accepted edge periods in a row below overspeed_us (0 = off) while ARMED,
+              or in FAILSAFE with duty > 0: FAILSAFE, OVERSPEED bit, duty 0 at once (two: one
+              spurious edge splits a period, and below half the limit one half is long).
+  tach loss   ARMED, duty above breakaway_duty and no tach edge for tach_loss_ms (0 = off)
+              since the later of the last edge and the duty rising above it: FAILSAFE,
+              TACH_LOSS bit, duty 0 at once. ARM clears OVERSPEED and TACH_LOSS.
   e-stop in   `set_estop_input(open)`: open (debounced: effective from the next 1 ms slice)
               latches ESTOP as the command does; the ESTOP_INPUT bit follows the input.
   reset()     the MCU restarts as after a USB DTR reset (reset_cause 2); the plant goes on.
@@ -55,6 +59,8 @@ class Params:
     pwm_hz: int = 62500
     markers: int = 1
     overspeed_us: int = 10000
+    tach_loss_ms: int = 2000
+    breakaway_duty: int = 13107
 
 
 class VirtualRig:
@@ -88,6 +94,8 @@ class VirtualRig:
         self.last_edge_ticks = 0
         self.edge_count = 0
         self.period_ticks = 0
+        self.previous_period_ticks = 0        # the period before (0: none yet)
+        self.driven_since = None              # ticks: duty above breakaway since (None: not)
         self.rejected = 0
         self.bad_frames = 0
         self.next_telemetry = 0
@@ -131,11 +139,12 @@ class VirtualRig:
         duty = self.duty / 65535 if driven else 0.0
         edges = self.plant.step(SLICE_S, duty, self.direction, supply_v=f.supply(t0, 12.0),
                                 stalled=f.stalled(t0))
-        for t in edges:
-            if not f.tach_lost(t):
-                self._edge(int(t * TICKS_PER_S) - self._epoch)
+        edges = [t for t in edges if not f.tach_lost(t)] + f.chatter_edges(t0, t0 + SLICE_S)
+        for t in sorted(edges):
+            self._edge(int(t * TICKS_PER_S) - self._epoch)
         self.ticks += int(SLICE_S * TICKS_PER_S)
         now = self.ticks
+        self._check_tach_loss(now)
         rx, self._rx_queue = self._rx_queue[:UART_BYTES_PER_SLICE], self._rx_queue[UART_BYTES_PER_SLICE:]
         self._rx_frame += rx
         for frame in split_frames(self._rx_frame, FIRMWARE_MAX_PAYLOAD):   # as the firmware frames
@@ -153,15 +162,27 @@ class VirtualRig:
             if dt < self.p.min_edge_us * 2:
                 self.rejected = (self.rejected + 1) & 0xFFFF
                 return
-            self.period_ticks = min(dt, 0xFFFFFFFF)
+            self.previous_period_ticks, self.period_ticks = self.period_ticks, min(dt, 0xFFFFFFFF)
             driven = self.state == mav.RIG_STATE_ARMED or \
                 (self.state == mav.RIG_STATE_FAILSAFE and self.duty > 0)
-            if driven and self.p.overspeed_us and self.period_ticks < self.p.overspeed_us * 2:
+            if driven and self.p.overspeed_us and self.previous_period_ticks and \
+                    max(self.period_ticks, self.previous_period_ticks) < self.p.overspeed_us * 2:
                 self.faults_bits |= mav.RIG_FAULT_OVERSPEED
                 self._stop(mav.RIG_STATE_FAILSAFE)
         self.have_edge = True
         self.last_edge_ticks = ticks
         self.edge_count += 1
+
+    def _check_tach_loss(self, now: int) -> None:
+        if self.state != mav.RIG_STATE_ARMED or not self.p.tach_loss_ms or self.duty <= self.p.breakaway_duty:
+            self.driven_since = None
+            return
+        if self.driven_since is None:
+            self.driven_since = now
+        quiet_from = max(self.driven_since, self.last_edge_ticks if self.have_edge else 0)
+        if now - quiet_from > self.p.tach_loss_ms * TICKS_PER_MS:
+            self.faults_bits |= mav.RIG_FAULT_TACH_LOSS
+            self._stop(mav.RIG_STATE_FAILSAFE)
 
     def _stop(self, state: int) -> None:
         """Duty 0 at once (no ramp: a FAILSAFE ramp does not bring it back), in `state`."""
@@ -206,7 +227,7 @@ class VirtualRig:
         if c.command == R.RIG_CMD_ARM:
             if S == R.RIG_STATE_ESTOP:
                 return R.RIG_RESULT_DENIED_ESTOP
-            self.faults_bits &= ~(R.RIG_FAULT_FAILSAFE | R.RIG_FAULT_OVERSPEED)
+            self.faults_bits &= ~(R.RIG_FAULT_FAILSAFE | R.RIG_FAULT_OVERSPEED | R.RIG_FAULT_TACH_LOSS)
             self._stop(R.RIG_STATE_ARMED)
             return R.RIG_RESULT_OK
         if c.command == R.RIG_CMD_DISARM:
@@ -230,7 +251,9 @@ class VirtualRig:
                mav.RIG_PARAM_MIN_EDGE_US: ("min_edge_us", 0, 60000),
                mav.RIG_PARAM_MAX_DUTY: ("max_duty", 0, 65535),
                mav.RIG_PARAM_MARKERS_PER_REV: ("markers", 1, 64),
-               mav.RIG_PARAM_OVERSPEED_US: ("overspeed_us", 0, 2_000_000)}
+               mav.RIG_PARAM_OVERSPEED_US: ("overspeed_us", 0, 2_000_000),
+               mav.RIG_PARAM_TACH_LOSS_MS: ("tach_loss_ms", 0, 10000),
+               mav.RIG_PARAM_BREAKAWAY_DUTY: ("breakaway_duty", 0, 65535)}
 
     def _param_reply(self, p: int, result: int):
         v = self._param_value(p)

@@ -237,6 +237,13 @@ def test_estimator_rejects_outliers_and_bounds_speed_when_edges_stop():
         est.update(k, int(t * 2e6), int(p * 2e6))
     est.predict(t + 0.01, MODEL.steady_duty(w))
     assert not est.update(10, int((t + 0.01) * 2e6), int(0.01 * 2e6))   # a reflection 10 ms later
+    t += p
+    est.predict(t, MODEL.steady_duty(w))                                 # the next real edge, a pitch on
+    assert est.update(11, int(t * 2e6), int((p - 0.01) * 2e6))
+    assert (est.spurious, est.rejected) == (1, 0) and est.measured == pytest.approx(w, rel=1e-3)
+    t += 1.6 * p
+    est.predict(t, MODEL.steady_duty(w))
+    assert not est.update(12, int(t * 2e6), int(1.6 * p * 2e6))           # late: refused
     assert est.rejected == 1
     est.predict(t + 5.0, MODEL.steady_duty(w))                           # edges stop: a jam
     assert est.omega <= 2 * math.pi / 4.99 * 1.05

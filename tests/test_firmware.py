@@ -408,3 +408,28 @@ def test_missing_elf_says_how_to_build_it(tmp_path):
                         "--elf", str(tmp_path / "none.elf")], capture_output=True, text=True)
     assert r.returncode == 2
     assert "make -C firmware" in r.stderr
+
+
+def test_the_firmware_trips_on_duty_without_tach_edges_on_its_own(direct):
+    """Issue 21: the ELF, no host check involved: duty above break-away and no tach edge for
+    TACH_LOSS_MS (2000 by default) is FAILSAFE with TACH_LOSS, duty 0, on the MCU's clock."""
+    rig = direct()                                        # a plant that never makes an edge
+    assert rig.param(mav.RIG_PARAM_TACH_LOSS_MS) == (2000, mav.RIG_RESULT_OK)
+    assert rig.param(mav.RIG_PARAM_BREAKAWAY_DUTY, 11440) == (11440, mav.RIG_RESULT_OK)
+    assert rig.command(mav.RIG_CMD_ARM) == mav.RIG_RESULT_OK
+    assert rig.command(mav.RIG_CMD_SET_DUTY, 30000) == mav.RIG_RESULT_OK
+    t0 = rig.until(lambda t: t.duty == 30000, 0.05, "duty applied").time_us
+    tel = None
+    for _ in range(30):                                   # keepalives every 100 ms
+        assert rig.command(mav.RIG_CMD_KEEPALIVE) == mav.RIG_RESULT_OK
+        rig.step(0.1)
+        if rig.tel.state == mav.RIG_STATE_FAILSAFE:
+            tel = rig.tel
+            break
+    assert tel is not None and tel.faults & mav.RIG_FAULT_TACH_LOSS and tel.duty == 0
+    assert not tel.faults & mav.RIG_FAULT_FAILSAFE          # not the command watchdog
+    trip = next(t for t in rig.telemetry if t.state == mav.RIG_STATE_FAILSAFE)
+    print(f"firmware tach-loss trip {(trip.time_us - t0) / 1e6:.3f} s after the duty")
+    assert 2.0 <= (trip.time_us - t0) / 1e6 <= 2.015
+    assert rig.command(mav.RIG_CMD_ARM) == mav.RIG_RESULT_OK  # ARM clears it
+    assert not rig.until(lambda t: t.state == mav.RIG_STATE_ARMED, 0.05, "armed").faults & mav.RIG_FAULT_TACH_LOSS

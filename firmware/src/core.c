@@ -49,6 +49,7 @@ static void apply_output(rig_core_t *c) {
 static void stop_motor(rig_core_t *c, uint8_t new_state) {
   c->duty = 0;
   c->duty_at_expiry = 0;
+  c->driven = 0;                  /* the tach-loss bound starts again with the next duty */
   c->state = new_state;
   apply_output(c);
 }
@@ -77,6 +78,8 @@ void core_init(rig_core_t *c, uint8_t reset_cause) {
   c->pwm_hz = DEF_PWM_HZ;
   c->markers = DEF_MARKERS;
   c->overspeed_us = DEF_OVERSPEED_US;
+  c->tach_loss_ms = DEF_TACH_LOSS_MS;
+  c->breakaway_duty = DEF_BREAKAWAY_DUTY;
   c->state = RIG_STATE_DISARMED;   /* powers up disarmed */
   c->reset_cause = reset_cause & 0x0F;
   if (reset_cause & RIG_RESET_WATCHDOG) c->faults |= RIG_FAULT_WDT_RESET;
@@ -94,8 +97,12 @@ void core_on_edge(rig_core_t *c, uint64_t ticks) {
       c->rejected_edges++;                    /* glitch: too close to the last edge */
       return;
     }
+    c->previous_period_ticks = c->period_ticks;
     c->period_ticks = dt > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)dt;
-    if (c->overspeed_us && c->period_ticks < c->overspeed_us * TICKS_PER_US)
+    /* two periods in a row: one spurious edge (chatter) splits a period in two, and below
+     * half the limit one of the halves is long */
+    uint32_t limit = c->overspeed_us * TICKS_PER_US;
+    if (c->overspeed_us && c->previous_period_ticks && c->period_ticks < limit && c->previous_period_ticks < limit)
       c->edge_flags |= EDGE_OVERSPEED;
   }
   c->edge_flags |= EDGE_SEEN;
@@ -113,6 +120,28 @@ static void check_trips(rig_core_t *c) {
   CRITICAL_END
   if (over && (c->state == RIG_STATE_ARMED || (c->state == RIG_STATE_FAILSAFE && c->duty != 0))) {
     c->faults |= RIG_FAULT_OVERSPEED;
+    stop_motor(c, RIG_STATE_FAILSAFE);
+  }
+}
+
+/* ARMED with the duty above break-away and no tach edge for tach_loss_ms since the later of
+ * the last edge and the duty rising above it: the tach is lost or the arm stalled, whatever
+ * the host says. FAILSAFE, TACH_LOSS, duty 0 at once. */
+static void check_tach_loss(rig_core_t *c, uint64_t now) {
+  if (c->state != RIG_STATE_ARMED || !c->tach_loss_ms || c->duty <= c->breakaway_duty) {
+    c->driven = 0;
+    return;
+  }
+  if (!c->driven) { c->driven = 1; c->driven_since = now; }
+  uint64_t quiet_from = c->driven_since, last_edge;
+  uint8_t seen;
+  CRITICAL_BEGIN
+  last_edge = c->last_edge_ticks;
+  seen = c->edge_flags & EDGE_SEEN;
+  CRITICAL_END
+  if (seen && last_edge > quiet_from) quiet_from = last_edge;
+  if (now > quiet_from && now - quiet_from > (uint64_t)c->tach_loss_ms * TICKS_PER_MS) {
+    c->faults |= RIG_FAULT_TACH_LOSS;
     stop_motor(c, RIG_STATE_FAILSAFE);
   }
 }
@@ -168,7 +197,7 @@ static uint8_t run_command(rig_core_t *c, const mavlink_rig_command_t *cmd) {
       return RIG_RESULT_OK;
     case RIG_CMD_ARM:                           /* the only way out of FAILSAFE */
       if (c->state == RIG_STATE_ESTOP) return RIG_RESULT_DENIED_ESTOP;
-      c->faults &= (uint8_t)~(RIG_FAULT_FAILSAFE | RIG_FAULT_OVERSPEED);
+      c->faults &= (uint8_t)~(RIG_FAULT_FAILSAFE | RIG_FAULT_OVERSPEED | RIG_FAULT_TACH_LOSS);
       stop_motor(c, RIG_STATE_ARMED);
       return RIG_RESULT_OK;
     case RIG_CMD_DISARM:                        /* FAILSAFE and ESTOP stay as they are */
@@ -199,6 +228,8 @@ static int32_t param_value(const rig_core_t *c, uint8_t p) {
     case RIG_PARAM_MARKERS_PER_REV: return c->markers;
     case RIG_PARAM_OVERSPEED_US: return c->overspeed_us;
     case RIG_PARAM_STACK_FREE: return hal_stack_free();
+    case RIG_PARAM_TACH_LOSS_MS: return c->tach_loss_ms;
+    case RIG_PARAM_BREAKAWAY_DUTY: return c->breakaway_duty;
     default: return -1;
   }
 }
@@ -233,6 +264,12 @@ static uint8_t param_set(rig_core_t *c, uint8_t p, int32_t v) {
       return RIG_RESULT_OK;
     case RIG_PARAM_STACK_FREE:
       return RIG_RESULT_BAD_ARGUMENT;           /* read-only */
+    case RIG_PARAM_TACH_LOSS_MS:
+      if (v < 0 || v > TACH_LOSS_MS_MAX) return RIG_RESULT_BAD_ARGUMENT;
+      c->tach_loss_ms = (uint16_t)v; return RIG_RESULT_OK;
+    case RIG_PARAM_BREAKAWAY_DUTY:
+      if (v < 0 || v > 65535) return RIG_RESULT_BAD_ARGUMENT;
+      c->breakaway_duty = (uint16_t)v; return RIG_RESULT_OK;
     default:
       return RIG_RESULT_UNKNOWN;
   }
@@ -302,6 +339,7 @@ static void send_telemetry(rig_core_t *c, uint64_t now) {
 void core_poll(rig_core_t *c, uint64_t now, uint8_t estop_raw_open) {
   estop_input(c, estop_raw_open, now);
   check_trips(c);
+  check_tach_loss(c, now);
   check_watchdog(c, now);
   uint32_t period = (1000000u / c->telemetry_hz) * TICKS_PER_US;
   if (now >= c->next_telemetry_ticks) {

@@ -22,6 +22,7 @@ uint16_t hal_stack_free(void);
 typedef struct {
   /* parameters (min_edge_us and overspeed_us are read by the capture ISR) */
   uint16_t watchdog_ms, telemetry_hz, max_duty, markers;
+  uint16_t tach_loss_ms, breakaway_duty;   /* the tach-loss trip (0 ms = off) */
   volatile uint16_t min_edge_us;
   volatile uint32_t overspeed_us;   /* up to 2 s: one marker at a few rad/s */
   int32_t pwm_hz;
@@ -35,9 +36,13 @@ typedef struct {
   /* e-stop input: debounced level (1 = open = stop) and the raw level's last change */
   uint8_t estop_open, estop_raw;
   uint64_t estop_raw_since;
+  /* tach loss: duty above breakaway_duty since driven_since (driven = 1) */
+  uint8_t driven;
+  uint64_t driven_since;
   /* tach (written by the capture ISR) */
   volatile uint64_t last_edge_ticks;
   volatile uint32_t edge_count, period_ticks;
+  volatile uint32_t previous_period_ticks;    /* the one before (0: none yet) */
   volatile uint16_t rejected_edges;
   volatile uint8_t edge_flags;    /* bit0: an edge was seen; bit1: an overspeed period seen */
   /* link */
@@ -51,8 +56,8 @@ void core_init(rig_core_t *c, uint8_t reset_cause);
 void core_on_edge(rig_core_t *c, uint64_t ticks);
 /* One received byte. */
 void core_on_byte(rig_core_t *c, uint8_t byte, uint64_t now);
-/* Housekeeping, every main-loop pass: e-stop input (raw level, 1 = open), overspeed,
- * command watchdog and failsafe ramp, telemetry and heartbeat. Bounded work per call
+/* Housekeeping, every main-loop pass: e-stop input (raw level, 1 = open), overspeed, tach
+ * loss, command watchdog and failsafe ramp, telemetry and heartbeat. Bounded work per call
  * however long since the last one. */
 void core_poll(rig_core_t *c, uint64_t now, uint8_t estop_raw_open);
 

@@ -20,6 +20,9 @@
 #define DEF_MARKERS 1
 #define DEF_OVERSPEED_US 10000      /* one marker: 628 rad/s; rigd pushes its own at every arm */
 #define OVERSPEED_US_MAX 2000000L   /* 2 s: one marker at 3.1 rad/s */
+#define DEF_TACH_LOSS_MS 2000       /* duty above break-away and no edge this long: FAILSAFE */
+#define DEF_BREAKAWAY_DUTY 13107u   /* 0.2; rigd pushes its model's at every arm */
+#define TACH_LOSS_MS_MAX 10000
 
 /* reset_cause bits (MCUSR): telemetry reports them as found at boot */
 #define RIG_RESET_POWER_ON 1

@@ -224,6 +224,7 @@ static void test_command_after_expiry_finds_failsafe_without_a_poll(void) {
 
 static void test_watchdog_expiry_after_hours_of_uptime(void) {
   fresh();
+  param_set(RIG_PARAM_TACH_LOSS_MS, 0, 0);               /* no tach here: its trip is off */
   command(RIG_CMD_ARM, 0, 0);
   command(RIG_CMD_SET_DUTY, 65535, 0);
   uint64_t t = 0;
@@ -382,7 +383,7 @@ static void test_tach_extend_across_timer_wrap(void) {
   CHECK(core.period_ticks == (uint32_t)(((10ull << 16) | 0x10) - ((7ull << 16) | 0xFFF0)));
 }
 
-static void test_overspeed_trips_to_failsafe_at_once(void) {
+static void test_overspeed_trips_to_failsafe_on_two_short_periods(void) {
   fresh();
   core_on_edge(&core, 0); core_on_edge(&core, MS(5));   /* 5 ms < 10 ms limit, disarmed */
   poll(MS(6));
@@ -392,24 +393,27 @@ static void test_overspeed_trips_to_failsafe_at_once(void) {
   core_on_edge(&core, MS(20));                            /* 15 ms: fine */
   poll(MS(20));
   CHECK(out_duty == 50000 && core.state == RIG_STATE_ARMED);
-  core_on_edge(&core, MS(26));                            /* 6 ms: too fast */
+  core_on_edge(&core, MS(26));                            /* 6 ms: one short (a spurious edge?) */
   poll(MS(26));
+  CHECK(out_duty == 50000 && core.state == RIG_STATE_ARMED);
+  core_on_edge(&core, MS(32));                            /* 6 ms again: too fast */
+  poll(MS(32));
   CHECK((core.faults & RIG_FAULT_OVERSPEED) && out_duty == 0 && !out_en && core.state == RIG_STATE_FAILSAFE);
   CHECK(!(core.faults & RIG_FAULT_FAILSAFE));
-  CHECK(result_of(RIG_CMD_SET_DUTY, 50000, 0, MS(27)) == RIG_RESULT_DENIED_FAILSAFE);
-  CHECK(result_of(RIG_CMD_ARM, 0, 0, MS(28)) == RIG_RESULT_OK && !(core.faults & RIG_FAULT_OVERSPEED));
+  CHECK(result_of(RIG_CMD_SET_DUTY, 50000, 0, MS(33)) == RIG_RESULT_DENIED_FAILSAFE);
+  CHECK(result_of(RIG_CMD_ARM, 0, 0, MS(34)) == RIG_RESULT_OK && !(core.faults & RIG_FAULT_OVERSPEED));
   /* an edge before a command is judged before the command: SET_DUTY finds FAILSAFE */
-  command(RIG_CMD_SET_DUTY, 50000, MS(29));
-  core_on_edge(&core, MS(31));
-  CHECK(result_of(RIG_CMD_SET_DUTY, 60000, 0, MS(31)) == RIG_RESULT_DENIED_FAILSAFE && out_duty == 0);
+  command(RIG_CMD_SET_DUTY, 50000, MS(35));
+  core_on_edge(&core, MS(37));
+  CHECK(result_of(RIG_CMD_SET_DUTY, 60000, 0, MS(37)) == RIG_RESULT_DENIED_FAILSAFE && out_duty == 0);
   /* while the failsafe ramp still drives: duty 0 at once */
   fresh();
   command(RIG_CMD_ARM, 0, 0);
   command(RIG_CMD_SET_DUTY, 50000, 0);
   poll(MS(260));
   CHECK(out_duty > 0 && core.state == RIG_STATE_FAILSAFE);
-  core_on_edge(&core, MS(261)); core_on_edge(&core, MS(262));
-  poll(MS(262));
+  core_on_edge(&core, MS(261)); core_on_edge(&core, MS(262)); core_on_edge(&core, MS(263));
+  poll(MS(263));
   CHECK(out_duty == 0 && !out_en && (core.faults & RIG_FAULT_OVERSPEED) && core.state == RIG_STATE_FAILSAFE);
   /* a long limit (one marker at a few rad/s): 32-bit, up to 2 s */
   fresh();
@@ -417,8 +421,9 @@ static void test_overspeed_trips_to_failsafe_at_once(void) {
   CHECK(core.overspeed_us == DEF_OVERSPEED_US);
   param_set(RIG_PARAM_OVERSPEED_US, 2000000, 0);
   command(RIG_CMD_ARM, 0, 0);
-  core_on_edge(&core, MS(10)); core_on_edge(&core, MS(1510));     /* 1.5 s < 2 s */
-  poll(MS(1510));
+  core_on_edge(&core, MS(10)); core_on_edge(&core, MS(1510));     /* 1.5 s < 2 s ... */
+  core_on_edge(&core, MS(3010));                                  /* ... twice */
+  poll(MS(3010));
   CHECK(core.overspeed_us == 2000000 && (core.faults & RIG_FAULT_OVERSPEED) && core.state == RIG_STATE_FAILSAFE);
   /* overspeed off (0) */
   fresh();
@@ -427,6 +432,37 @@ static void test_overspeed_trips_to_failsafe_at_once(void) {
   core_on_edge(&core, MS(1)); core_on_edge(&core, MS(2));
   poll(MS(2));
   CHECK(core.state == RIG_STATE_ARMED && !(core.faults & RIG_FAULT_OVERSPEED));
+}
+
+static void test_tach_loss_trips_on_duty_without_edges(void) {
+  fresh();
+  CHECK(core.tach_loss_ms == DEF_TACH_LOSS_MS && core.breakaway_duty == DEF_BREAKAWAY_DUTY);
+  param_set(RIG_PARAM_TACH_LOSS_MS, TACH_LOSS_MS_MAX + 1, 0);
+  CHECK(core.tach_loss_ms == DEF_TACH_LOSS_MS);
+  command(RIG_CMD_ARM, 0, 0);
+  command(RIG_CMD_SET_DUTY, 30000, 0);                   /* above break-away, no edge */
+  uint64_t t = 0;
+  for (; t <= MS(2000); t += MS(100)) { command(RIG_CMD_KEEPALIVE, 0, t); poll(t); }
+  CHECK(core.state == RIG_STATE_ARMED && out_duty == 30000);
+  command(RIG_CMD_KEEPALIVE, 0, MS(2001)); poll(MS(2001));
+  CHECK(core.state == RIG_STATE_FAILSAFE && (core.faults & RIG_FAULT_TACH_LOSS) && out_duty == 0 && !out_en);
+  CHECK(result_of(RIG_CMD_ARM, 0, 0, MS(2002)) == RIG_RESULT_OK && !(core.faults & RIG_FAULT_TACH_LOSS));
+  /* an edge restarts the bound; at or below break-away it never trips */
+  command(RIG_CMD_SET_DUTY, 30000, MS(2003));
+  for (t = MS(2003); t <= MS(3500); t += MS(100)) { command(RIG_CMD_KEEPALIVE, 0, t); poll(t); }
+  core_on_edge(&core, MS(3500));
+  for (; t <= MS(5400); t += MS(100)) { command(RIG_CMD_KEEPALIVE, 0, t); poll(t); }
+  CHECK(core.state == RIG_STATE_ARMED);
+  command(RIG_CMD_KEEPALIVE, 0, MS(5503)); poll(MS(5503));          /* 2003 ms after the edge */
+  CHECK(core.state == RIG_STATE_FAILSAFE && (core.faults & RIG_FAULT_TACH_LOSS));
+  command(RIG_CMD_ARM, 0, MS(5601));
+  command(RIG_CMD_SET_DUTY, DEF_BREAKAWAY_DUTY, MS(5601));
+  for (t = MS(5601); t <= MS(9000); t += MS(100)) { command(RIG_CMD_KEEPALIVE, 0, t); poll(t); }
+  CHECK(core.state == RIG_STATE_ARMED);
+  param_set(RIG_PARAM_TACH_LOSS_MS, 0, t);                /* off */
+  command(RIG_CMD_SET_DUTY, 60000, t);
+  for (uint64_t k = t; k <= t + MS(4000); k += MS(100)) { command(RIG_CMD_KEEPALIVE, 0, k); poll(k); }
+  CHECK(core.state == RIG_STATE_ARMED);
 }
 
 static void test_garbage_and_bad_frames_are_counted_and_survived(void) {
@@ -496,7 +532,8 @@ int main(void) {
   test_estop_input_debounced_latched_and_live();
   test_tach_periods_and_glitch_filter();
   test_tach_extend_across_timer_wrap();
-  test_overspeed_trips_to_failsafe_at_once();
+  test_overspeed_trips_to_failsafe_on_two_short_periods();
+  test_tach_loss_trips_on_duty_without_edges();
   test_garbage_and_bad_frames_are_counted_and_survived();
   test_params_validate_and_telemetry_rate_follows();
   printf("%d passed, %d failed\n", passed, failed);

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from rigd.control.estimator import CHATTER_LIMIT, CHATTER_WINDOW
 from rigd.control.model import MotorModel
 from rigd.link import rigd_mavlink as mav
 
@@ -23,12 +24,15 @@ HOST_OVERSPEED = 1.05      # host trip, times control.max_speed_rad_s (raw edge 
 MCU_OVERSPEED = 1.10       # the firmware's own trip, pushed as RIG_PARAM_OVERSPEED_US
 FIRST_EDGE_PITCHES = 1.5   # after arming the first edge is due within one pitch of turning
 TACH_LOSS_MIN_S = 0.1      # never trip on fewer than ten telemetry frames
+MCU_TACH_LOSS_S = 2.0      # the firmware's own tach-loss bound (RIG_PARAM_TACH_LOSS_MS) ...
+MCU_TACH_PITCHES = 2.0     # ... above the duty at which the model turns this many pitches in it
 
 STATE_NAMES = {mav.RIG_STATE_DISARMED: "DISARMED", mav.RIG_STATE_ARMED: "ARMED",
                mav.RIG_STATE_ESTOP: "ESTOP", mav.RIG_STATE_FAILSAFE: "FAILSAFE"}
 FAULT_NAMES = {mav.RIG_FAULT_FAILSAFE: "FAILSAFE", mav.RIG_FAULT_ESTOP: "ESTOP",
                mav.RIG_FAULT_OVERSPEED: "OVERSPEED", mav.RIG_FAULT_WDT_RESET: "WDT_RESET",
-               mav.RIG_FAULT_TX_OVERFLOW: "TX_OVERFLOW", mav.RIG_FAULT_ESTOP_INPUT: "ESTOP_INPUT"}
+               mav.RIG_FAULT_TX_OVERFLOW: "TX_OVERFLOW", mav.RIG_FAULT_ESTOP_INPUT: "ESTOP_INPUT",
+               mav.RIG_FAULT_TACH_LOSS: "TACH_LOSS"}
 RESET_CAUSES = {1: "power-on", 2: "external reset (reset pin or USB DTR)", 4: "brown-out",
                 8: "hardware watchdog"}
 
@@ -47,13 +51,24 @@ def seq_at_or_after(seq: int, ref: int) -> bool:
     return (seq - ref) & 0xFFFF < 0x8000
 
 
-def mcu_limits(markers: int, max_speed_rad_s: float, max_duty: float, watchdog_ms: int) -> dict[int, int]:
+def mcu_breakaway_duty(model: MotorModel, markers: int) -> float:
+    """The duty above which the firmware's tach-loss trip counts: at it the model, from rest,
+    turns MCU_TACH_PITCHES marker pitches within MCU_TACH_LOSS_S (the speed lags by tau)."""
+    pitch = 2 * math.pi / markers
+    return model.steady_duty(MCU_TACH_PITCHES * pitch / max(MCU_TACH_LOSS_S - model.tau_s, 0.1 * MCU_TACH_LOSS_S))
+
+
+def mcu_limits(markers: int, max_speed_rad_s: float, max_duty: float, watchdog_ms: int,
+               model: MotorModel) -> dict[int, int]:
     """The firmware parameters that matter for safety, as rigd pushes and verifies them."""
     pitch = 2 * math.pi / markers
+    breakaway = min(mcu_breakaway_duty(model, markers), max_duty, 1.0)
     return {mav.RIG_PARAM_MARKERS_PER_REV: markers,
             mav.RIG_PARAM_OVERSPEED_US: int(1e6 * pitch / (MCU_OVERSPEED * max_speed_rad_s)),
             mav.RIG_PARAM_MAX_DUTY: int(round(max_duty * 65535)),
-            mav.RIG_PARAM_WATCHDOG_MS: int(watchdog_ms)}
+            mav.RIG_PARAM_WATCHDOG_MS: int(watchdog_ms),
+            mav.RIG_PARAM_TACH_LOSS_MS: int(round(MCU_TACH_LOSS_S * 1e3)),
+            mav.RIG_PARAM_BREAKAWAY_DUTY: int(round(breakaway * 65535))}
 
 
 @dataclass
@@ -65,6 +80,8 @@ class TickFacts:
     rejected_in_row: int        # edges in a row the estimator's outlier gate refused
     fast_in_row: int            # of those, in a row, faster than the model said
     model_speed: float          # the estimator's observer speed, rad/s (for messages)
+    chatter: int = 0            # spurious edges the estimator set aside, last few marker intervals
+    spurious_in_row: int = 0    # of those, since the last edge it took
 
 
 class Check:
@@ -101,7 +118,10 @@ class RigReportsTrip(Check):
             return "e-stop latched on the rig"
         if tel.state == mav.RIG_STATE_FAILSAFE:
             if tel.faults & mav.RIG_FAULT_OVERSPEED:
-                return "the rig's own overspeed trip fired (edge period below its limit)"
+                return "the rig's own overspeed trip fired (two edge periods below its limit)"
+            if tel.faults & mav.RIG_FAULT_TACH_LOSS:
+                return ("the rig's own tach-loss trip fired (TACH_LOSS: duty above break-away and no tach "
+                        "edge for its bound): tach unplugged, or the arm stalled?")
             return "the rig's command watchdog expired (FAILSAFE): it heard no command in time"
         if tel.state != mav.RIG_STATE_ARMED:
             return f"the rig disarmed itself (state {STATE_NAMES.get(tel.state, tel.state)})"
@@ -128,7 +148,9 @@ class McuReset(Check):
 
 
 class Overspeed(Check):
-    """The raw speed of the last edge interval, marker pitch over period, above the limit.
+    """The raw speed of the last two edge intervals, marker pitch over the longer period, above
+    the limit: one spurious edge (chatter) splits a revolution in two, and below half the limit
+    at least one half is longer than the limit's period. A true overspeed trips one edge later.
     (Not extrapolated to the edge: after a duty step the acceleration decays within the
     interval and the extrapolation tripped identify's legitimate stairs.)"""
     key = "control.max_speed_rad_s"
@@ -142,15 +164,20 @@ class Overspeed(Check):
 
     def arm(self, tel, arm_seq):
         self.edges = tel.edge_count
+        self.previous = None              # the period before the latest, ticks (None: unknown)
 
     def check(self, f):
         tel = f.tel
         if tel.edge_count == self.edges or not tel.edge_period_ticks:
             return None
+        one = tel.edge_count - self.edges == 1
         self.edges = tel.edge_count
-        raw = self.pitch / (tel.edge_period_ticks / TICKS_PER_S)
+        previous, self.previous = self.previous if one else None, tel.edge_period_ticks
+        if previous is None:
+            return None
+        raw = self.pitch / (max(previous, tel.edge_period_ticks) / TICKS_PER_S)
         if raw > self.limit:
-            return (f"overspeed: {raw:.2f} rad/s from the raw edge period, above {self.limit:.2f} "
+            return (f"overspeed: {raw:.2f} rad/s from the raw edge periods, above {self.limit:.2f} "
                     f"({HOST_OVERSPEED:.2f} x {self.key} {self.max_speed:g})")
         return None
 
@@ -168,6 +195,7 @@ class TachLoss(Check):
 
     def arm(self, tel, arm_seq):
         self.edges, self.first = tel.edge_count, True
+        self.previous = 0                 # the period before the latest, ticks
         self.speed, self.angle, self.quiet_s = 0.0, 0.0, 0.0
         self.t_us = tel.time_us
         self.overdue = False
@@ -179,7 +207,9 @@ class TachLoss(Check):
         if tel.edge_count != self.edges:
             self.edges, self.first = tel.edge_count, False
             since = max(tel.time_us - tel.last_edge_ticks / 2, 0) / 1e6
-            period = tel.edge_period_ticks / TICKS_PER_S
+            # the longer of the last two periods: a spurious edge's short one is not a speed
+            period = max(tel.edge_period_ticks, self.previous) / TICKS_PER_S
+            self.previous = tel.edge_period_ticks
             self.speed = self.pitch / period if period else 0.0
             self.angle, self.quiet_s = self.speed * since, since
             self.overdue = False
@@ -206,7 +236,9 @@ class TachLoss(Check):
 class RejectedEdges(Check):
     """The estimator's outlier gate refused edge after edge: the tach and the motor model
     disagree, and coasting on the model would be blind. Two in a row faster than the model
-    trip at once: that is the direction a wrong model runs away in."""
+    trip at once: that is the direction a wrong model runs away in. So does tach chatter
+    above its rate: CHATTER_LIMIT spurious edges over CHATTER_WINDOW marker intervals (or two
+    within one), for a spurious edge looks exactly like a motor twice as fast as the model."""
     key = "control.max_rejected_edges"
     FAST = 2
 
@@ -214,6 +246,11 @@ class RejectedEdges(Check):
         self.limit, self.pitch = limit, 2 * math.pi / markers
 
     def check(self, f):
+        if f.chatter >= CHATTER_LIMIT or f.spurious_in_row >= 2:
+            return (f"tach chatter: {f.chatter} spurious tach edges in the last {CHATTER_WINDOW} marker "
+                    f"intervals ({f.spurious_in_row} since the last good edge; at most {CHATTER_LIMIT - 1} "
+                    f"ride through): a reflection or a loose tach wire, or the motor far faster than the "
+                    f"model (model {f.model_speed:.2f} rad/s)")
         if f.rejected_in_row >= self.limit or f.fast_in_row >= self.FAST:
             raw = self.pitch / (f.tel.edge_period_ticks / TICKS_PER_S) if f.tel.edge_period_ticks else 0.0
             which = "faster than the model" if f.fast_in_row >= self.FAST else "rejected"

@@ -56,6 +56,13 @@ class LinkStats:
         return (len(t) - 1) / ((t[-1] - t[0]) / 1e6)
 
 
+def _check_duty(command: int, duty) -> None:
+    """A SET_DUTY whose duty is not a whole number within 0..65535 is refused, never sent:
+    a NaN or a negative duty must not reach the wire as whatever it happens to pack to."""
+    if command == mav.RIG_CMD_SET_DUTY and not (isinstance(duty, int) and 0 <= duty <= 0xFFFF):
+        raise ValueError(f"SET_DUTY refused: duty {duty!r} is not a whole number within 0..65535")
+
+
 class RigLink:
     def __init__(self, cfg: LinkConfig, on_telemetry: Callable | None = None,
                  writer: Callable[[bytes], None] | None = None, tlog_clock: Callable[[], float] | None = None):
@@ -215,6 +222,7 @@ class RigLink:
 
     def send_command(self, command: int, duty: int = 0, direction: int = 0) -> int:
         """Send without waiting (the control loop's path); the ack lands in `acks`."""
+        _check_duty(command, duty)
         self._seq = (self._seq + 1) & 0xFFFF
         self.stats.commands += 1
         with self._lock:                    # an ack kept from 65536 commands ago is not this one's
@@ -328,6 +336,7 @@ class RigLink:
 
     def command(self, command: int, duty: int = 0, direction: int = 0) -> int:
         """Send a RIG_COMMAND and wait for its ack (retrying); returns the RIG_RESULT."""
+        _check_duty(command, duty)
         self._seq = (self._seq + 1) & 0xFFFF
         seq = self._seq
         self.stats.commands += 1

@@ -89,6 +89,7 @@ class FirmwareInTheLoop:
         self.estop_changed_cycle = 0     # MCU cycle of the last set_estop_input change
         self.resets = 0
         self._lock = threading.RLock()
+        self._last_fed = float("-inf")   # plant time of the last tach edge fed, s
         for _ in range(LEAD_SLICES):
             self._plant_slice()
 
@@ -168,9 +169,10 @@ class FirmwareInTheLoop:
         f = self.faults
         edges = self.plant.step(SLICE_S, self.duty, self.direction, supply_v=f.supply(t0, 12.0),
                                 stalled=f.stalled(t0))
-        for t in edges:
-            if not f.tach_lost(t):
+        for t in sorted([t for t in edges if not f.tach_lost(t)] + f.chatter_edges(t0, t0 + SLICE_S)):
+            if t - self._last_fed > 2 * self.pulse_s:         # pin events must not overlap
                 self.schedule_edge(t)
+                self._last_fed = t
 
     def schedule_edge(self, t_s: float) -> None:
         """A tach pulse whose rising edge is at plant time t_s, placed mid-tick of Timer1

@@ -38,10 +38,11 @@
     <enum name="RIG_FAULT" bitmask="true">
       <entry value="1" name="RIG_FAULT_FAILSAFE"><description>Command watchdog expired: duty ramped to zero.</description></entry>
       <entry value="2" name="RIG_FAULT_ESTOP"><description>E-stop latched.</description></entry>
-      <entry value="4" name="RIG_FAULT_OVERSPEED"><description>Edge period fell below the overspeed limit while armed.</description></entry>
+      <entry value="4" name="RIG_FAULT_OVERSPEED"><description>The two latest edge periods both fell below the overspeed limit while armed (one spurious edge cannot trip it below half the limit).</description></entry>
       <entry value="8" name="RIG_FAULT_WDT_RESET"><description>The last reset was by the hardware watchdog.</description></entry>
       <entry value="16" name="RIG_FAULT_TX_OVERFLOW"><description>A telemetry frame was dropped for lack of UART buffer.</description></entry>
       <entry value="32" name="RIG_FAULT_ESTOP_INPUT"><description>The e-stop input is open now (switch pressed or wire broken), debounced.</description></entry>
+      <entry value="64" name="RIG_FAULT_TACH_LOSS"><description>The MCU's own tach-loss trip: duty above BREAKAWAY_DUTY with no tach edge for TACH_LOSS_MS while armed.</description></entry>
     </enum>
     <enum name="RIG_PARAM">
       <entry value="0" name="RIG_PARAM_WATCHDOG_MS"><description>Command watchdog timeout, ms (default 250; 20..5000).</description></entry>
@@ -50,8 +51,10 @@
       <entry value="3" name="RIG_PARAM_MAX_DUTY"><description>Duty clamp, 0..65535 (default 65535).</description></entry>
       <entry value="4" name="RIG_PARAM_PWM_HZ"><description>PWM frequency, Hz: 62500, 7812, 1953, 976 or 488 (default 62500).</description></entry>
       <entry value="5" name="RIG_PARAM_MARKERS_PER_REV"><description>Tach markers per revolution, informational for the host (default 1).</description></entry>
-      <entry value="6" name="RIG_PARAM_OVERSPEED_US"><description>Overspeed trip: edge period below this while armed, us (default 10000; 0 = off; up to 2000000). rigd pushes 1.1 x its max speed at every arm.</description></entry>
+      <entry value="6" name="RIG_PARAM_OVERSPEED_US"><description>Overspeed trip: the two latest edge periods both below this while armed, us (default 10000; 0 = off; up to 2000000). rigd pushes 1.1 x its max speed at every arm.</description></entry>
       <entry value="7" name="RIG_PARAM_STACK_FREE"><description>Read-only: bytes of stack never touched since reset (high-water mark).</description></entry>
+      <entry value="8" name="RIG_PARAM_TACH_LOSS_MS"><description>Tach-loss trip: duty above BREAKAWAY_DUTY and no tach edge for this long while armed: FAILSAFE, TACH_LOSS, duty 0 at once, ms (default 2000; 0 = off; up to 10000).</description></entry>
+      <entry value="9" name="RIG_PARAM_BREAKAWAY_DUTY"><description>The duty (0..65535) above which the arm must turn, for the tach-loss trip (default 13107, 0.2). rigd pushes its model's duty for two marker pitches within TACH_LOSS_MS at every arm.</description></entry>
     </enum>
   </enums>
   <messages>
