@@ -145,7 +145,7 @@ def no_traceback(proc):
 
 # ------------------------------------------------------------------ issue 10: trips
 @pytest.mark.parametrize("fil", [False, True], ids=["virtual", "fil"])
-def test_tach_absent_from_the_start_trips_within_1_s(rig, tmp_path, fil):
+def test_tach_absent_from_the_start_trips_within_2_s(rig, tmp_path, fil):
     r = rig(fil, ["tach-dropout=0:1000"])
     p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=5))
     no_traceback(p)

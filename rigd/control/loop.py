@@ -387,6 +387,8 @@ class ControlLoop:
 
     def drive(self, duty: float) -> None:
         """One open-loop tick at `duty` (identify), under the same safety chain."""
+        if not math.isfinite(duty):                # min/max would turn NaN into full duty
+            self._trip(f"duty {duty} is not a number: refused")
         self._sense()
         self.reg.duty = duty = max(0.0, min(self.s.regulator.max_duty, duty))
         self._send_duty(duty)
