@@ -11,6 +11,7 @@ import time
 import pytest
 
 from rigd.service import servers
+from rigd.service.protocol import MAX_LINE
 from rigd.service.servers import (Client, SocketSecurityError, TcpControlServer, UnixControlServer,
                                   default_socket, prepare_socket_path)
 
@@ -94,10 +95,10 @@ def unix(tmp_path):
 def test_a_line_over_64_kb_is_refused_and_the_connection_closed(unix):
     path, service = unix
     c = Client(path)
-    c.file.write(b'{"cmd": "mark", "text": "' + b"x" * 70_000 + b'"}\n')
+    c.file.write(b'{"cmd": "mark", "text": "' + b"x" * (MAX_LINE + 1000) + b'"}\n')
     c.file.flush()
     reply = json.loads(c.file.readline())
-    assert not reply["ok"] and "longer than 64 KB" in reply["error"]
+    assert not reply["ok"] and f"longer than {MAX_LINE // 1024} KB" in reply["error"]
     assert c.file.readline() == b""                  # closed
     assert not any(isinstance(o, dict) and o.get("cmd") == "mark" for o in service.seen)
     c.close()
@@ -142,7 +143,7 @@ def test_an_unauthenticated_peer_cannot_make_the_daemon_read_a_huge_line(tcp):
     assert sent < 20_000_000                         # kernel buffers, not the daemon, took the rest
 
 
-def test_bad_tokens_back_off_doubling_per_peer(tcp):
+def test_bad_tokens_back_off_doubling_each_on_its_own_connection(tcp):
     port = tcp.server_address[1]
     times = []
     for _ in range(3):
@@ -151,16 +152,19 @@ def test_bad_tokens_back_off_doubling_per_peer(tcp):
             Client(tcp=port, token="guess")
         times.append(time.monotonic() - t0)
     assert times[0] >= 0.045 and times[1] >= 0.095 and times[2] >= 0.195
-    # parallel guesses from the same peer are serialized, not multiplied
-    t0 = time.monotonic()
-    ts = [threading.Thread(target=lambda: pytest.raises(SocketSecurityError, Client, tcp=port, token="g"))
+    # parallel guesses each wait their own delay on their own connection (0.4 s and 0.8 s,
+    # not 1.2 s one after the other), and the right token meanwhile is answered at once
+    done = []
+    ts = [threading.Thread(target=lambda: done.append(pytest.raises(SocketSecurityError, Client, tcp=port,
+                                                                    token="g")))
           for _ in range(2)]
+    t0 = time.monotonic()
     for t in ts:
         t.start()
+    assert Client(tcp=port, token="t" * 32).call("status")["ok"]
     for t in ts:
         t.join(30)
-    assert time.monotonic() - t0 >= 0.4 + 0.8 - 0.05
-    assert Client(tcp=port, token="t" * 32).call("status")["ok"]      # the right token still works
+    assert len(done) == 2 and time.monotonic() - t0 >= 0.8 - 0.05
 
 
 def test_the_token_never_comes_from_argv_and_its_file_must_be_private(tmp_path):

@@ -8,19 +8,28 @@ refuses a socket (or a peer) that is not the user's own, so a squatter cannot po
 daemon.
 
 TCP (optional): 127.0.0.1 only. The first line of a connection must be {"token": "..."}
-(read with a 1 KB limit and a 5 s deadline, before anything else); it is compared with
-hmac.compare_digest. A bad token is answered after a delay that doubles per failure from the
-same peer (1 s, 2 s, ... 30 s; guesses from a peer are serialized) and the connection closed.
+(at most 1 KB, before anything else, within AUTH_TIMEOUT_S of the accept: one deadline for
+the whole line, so a byte now and then does not keep a connection alive); it is compared with
+hmac.compare_digest. Connections not yet past the token have a pool of their own
+(MAX_UNAUTHENTICATED): when it is full, a new one takes the place of one refused for a bad
+token, else of the oldest that has not sent a whole line, else it is refused; authenticated
+connections are never dropped for them. A bad token is answered after a delay that doubles
+per failure in a row on the listener (1 s, 2 s, ... 30 s, starting over after 30 s without
+one), waited on that connection's own thread: nothing a correct token needs is held meanwhile.
 
-Every connection: a request line is at most 64 KB (longer: an error reply and the connection
-closed), at most MAX_CONNECTIONS at once (more: an error reply and closed).
+Every connection: a request line is at most protocol.MAX_LINE (longer: an error reply and the
+connection closed), at most MAX_CONNECTIONS authenticated (TCP) or of the user's own (Unix, a pool of
+its own) at once; beyond that a connection is still answered one stop, estop or status
+(then closed), anything else an error reply and closed.
 """
 from __future__ import annotations
 
+import errno
 import hmac
 import json
 import os
 import secrets
+import select
 import socket
 import socketserver
 import stat
@@ -33,8 +42,11 @@ from pathlib import Path
 from rigd.service import protocol as P
 
 MAX_CONNECTIONS = 32
+MAX_UNAUTHENTICATED = 16
 AUTH_LINE = 1024
-AUTH_TIMEOUT_S = 5.0
+AUTH_TIMEOUT_S = 5.0                # the login deadline, counted from accept
+URGENT = frozenset({"stop", "estop", "status"})     # served even when the pool is full
+LISTEN_BACKLOG = 128                # a flood must not fill the kernel's queue before the owner
 
 
 class SocketSecurityError(PermissionError):
@@ -125,9 +137,9 @@ def read_token_file(path: str | Path) -> str:
     return text
 
 
-def write_token_file(path: Path) -> str:
-    """A fresh random token in a new 0600 file (for a TCP listener given no token)."""
-    token = secrets.token_urlsafe(32)
+def write_token_file(path: Path, token: str | None = None) -> str:
+    """`token` (else a fresh random one) in a new 0600 file (for a TCP listener given no token)."""
+    token = token or secrets.token_urlsafe(32)
     path.unlink(missing_ok=True)
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "w") as fh:
@@ -136,23 +148,44 @@ def write_token_file(path: Path) -> str:
 
 
 class _Backoff:
-    """Per peer: failed token checks are serialized and each waits longer (doubling)."""
+    """The delay before a bad token is answered: doubling per failure in a row on one listener
+    (every loopback client has the same address, so there is no peer to key it on), starting
+    over after max_s without a failure. Only the counter is locked: the wait itself is the
+    failing connection's (a correct token is never behind it)."""
 
     def __init__(self, base_s: float, max_s: float = 30.0):
         self.base_s, self.max_s = base_s, max_s
         self._lock = threading.Lock()
-        self._peers: dict[str, list] = {}        # host -> [lock, next delay]
+        self._next = base_s
+        self._last = -float("inf")
 
-    def check(self, host: str, ok: bool) -> bool:
+    def failed(self) -> float:
         with self._lock:
-            entry = self._peers.setdefault(host, [threading.Lock(), self.base_s])
-        with entry[0]:                           # one guess at a time from this peer
-            if ok:
-                entry[1] = self.base_s
-                return True
-            time.sleep(entry[1])
-            entry[1] = min(2 * entry[1], self.max_s)
-            return False
+            now = time.monotonic()
+            if now - self._last > self.max_s:
+                self._next = self.base_s
+            delay, self._last = self._next, now
+            self._next = min(2 * self._next, self.max_s)
+            return delay
+
+
+class _Login:
+    """A TCP connection between its accept and its token's verdict."""
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self.accepted = time.monotonic()
+        self.state = "waiting"                   # waiting (for its line) | checking | refused
+        self.dropped = False
+        self.wake = threading.Event()            # a dropped connection's backoff ends at once
+
+
+def _send_nowait(sock: socket.socket, obj) -> None:
+    """A last word to a connection being dropped, never waiting on it."""
+    try:
+        sock.send((json.dumps(obj) + "\n").encode(), socket.MSG_DONTWAIT)
+    except OSError:
+        pass
 
 
 # ---------------------------------------------------------------- the connection handler
@@ -170,39 +203,59 @@ class _Handler(socketserver.BaseRequestHandler):
 
     def handle(self):
         server = self.server
-        if not server.slots.acquire(blocking=False):
-            self._reply(P.error(f"too many connections (at most {MAX_CONNECTIONS}): try again later"))
-            return
         try:
             if not server.admit(self):
                 return
-            while True:
-                line = self.rfile.readline(P.MAX_LINE + 1)
-                if not line:
-                    return
-                if len(line) > P.MAX_LINE:
-                    self._reply(P.error(f"request longer than {P.MAX_LINE // 1024} KB: closing the connection"))
-                    return
-                if not line.strip():
-                    continue
-                try:
-                    obj = json.loads(line)
-                except (json.JSONDecodeError, UnicodeDecodeError):
-                    self._reply(P.error("not JSON"))
-                    continue
-                if isinstance(obj, dict) and obj.get("cmd") == "telemetry":
-                    try:
-                        req = P.parse(obj)
-                    except P.BadRequest as exc:
-                        self._reply(P.error(str(exc)))
-                        continue
-                    self._stream(req.count)
-                    continue
-                self._reply(server.service.handle(obj, alive=self._alive))
+            if not server.slots.acquire(blocking=False):
+                self._urgent_only()
+                return
+            try:
+                self._serve()
+            finally:
+                server.slots.release()
         except OSError:
             return                                   # the client went away; nothing to answer
-        finally:
-            server.slots.release()
+
+    def _urgent_only(self) -> None:
+        """The pool is full: one stop, e-stop or status is still served (a full pool must never
+        keep the owner from stopping the motor), anything else refused; then closed."""
+        self.request.settimeout(AUTH_TIMEOUT_S)
+        try:
+            obj = json.loads(self.rfile.readline(P.MAX_LINE + 1))
+        except (OSError, ValueError):
+            obj = None
+        self.request.settimeout(None)
+        if isinstance(obj, dict) and obj.get("cmd") in URGENT:
+            self._reply(self.server.service.handle(obj, alive=self._alive))
+        else:
+            self._reply(P.error(f"too many connections (at most {MAX_CONNECTIONS}): only stop, estop and "
+                                "status are served now; try again later"))
+
+    def _serve(self) -> None:
+        server = self.server
+        while True:
+            line = self.rfile.readline(P.MAX_LINE + 1)
+            if not line:
+                return
+            if len(line) > P.MAX_LINE:
+                self._reply(P.error(f"request longer than {P.MAX_LINE // 1024} KB: closing the connection"))
+                return
+            if not line.strip():
+                continue
+            try:
+                obj = json.loads(line)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                self._reply(P.error("not JSON"))
+                continue
+            if isinstance(obj, dict) and obj.get("cmd") == "telemetry":
+                try:
+                    req = P.parse(obj)
+                except P.BadRequest as exc:
+                    self._reply(P.error(str(exc)))
+                    continue
+                self._stream(req.count)
+                continue
+            self._reply(server.service.handle(obj, alive=self._alive))
 
     def _alive(self) -> bool:
         """False once the client closed its end (checked while its job waits to start)."""
@@ -233,6 +286,7 @@ class _Handler(socketserver.BaseRequestHandler):
 
 class _Server(socketserver.ThreadingMixIn):
     daemon_threads = True
+    request_queue_size = LISTEN_BACKLOG
 
     def _init(self, service):
         self.service = service
@@ -277,34 +331,147 @@ class TcpControlServer(_Server, socketserver.TCPServer):
     def __init__(self, port: int, service, token: str, backoff_s: float = 1.0):
         if not token:
             raise ValueError("a TCP listener needs a token")
-        super().__init__(("127.0.0.1", port), _Handler)   # loopback only
+        try:
+            super().__init__(("127.0.0.1", port), _Handler)   # loopback only
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise RuntimeError(f"127.0.0.1:{port}: in use (another rigd daemon, or another program): "
+                                   "choose another --tcp port") from None
+            raise
         self._init(service)
         self.token = token
         self.backoff = _Backoff(backoff_s)
+        self._logins: dict[socket.socket, _Login] = {}   # accepted, not yet past the token; oldest first
+        self._logins_lock = threading.Lock()
 
-    def admit(self, handler) -> bool:
-        """The token first, before anything else is read."""
-        sock = handler.request
-        sock.settimeout(AUTH_TIMEOUT_S)
+    # -- on accept (the serving thread): a place in the pool of logins, or refused
+    def verify_request(self, request, client_address) -> bool:
+        login = _Login(request)
+        request.setblocking(False)              # its token is read by poll, to one deadline
+        with self._logins_lock:
+            if len(self._logins) >= MAX_UNAUTHENTICATED:
+                victim = self._victim()
+                if victim is None:
+                    _send_nowait(request, P.error(f"too many connections waiting to log in (at most "
+                                                  f"{MAX_UNAUTHENTICATED}): try again later"))
+                    return False
+                self._drop(victim)
+            self._logins[request] = login
+        return True
+
+    def _victim(self) -> _Login | None:
+        """Whose place a new connection takes: one refused for a bad token, else the oldest
+        that has not sent a whole line (a client with its token sent is never dropped)."""
+        refused = [lg for lg in self._logins.values() if lg.state == "refused"]
+        if refused:
+            return refused[0]
+        for lg in self._logins.values():
+            if lg.state == "waiting":
+                try:
+                    pending = lg.sock.recv(AUTH_LINE, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    pending = b""
+                except OSError:
+                    return lg
+                if b"\n" not in pending:
+                    return lg
+        return None
+
+    def _drop(self, login: _Login) -> None:
+        del self._logins[login.sock]
+        login.dropped = True
+        login.wake.set()
+        if login.state == "waiting":
+            _send_nowait(login.sock, P.error("dropped: too many connections waiting to log in; send the token "
+                                             "as soon as you connect"))
         try:
-            line = handler.rfile.readline(AUTH_LINE)
-        except (OSError, socket.timeout):
-            return False
-        finally:
-            sock.settimeout(None)
-        given = b""
-        try:
-            obj = json.loads(line) if line.endswith(b"\n") else None
-            if isinstance(obj, dict) and isinstance(obj.get("token"), str):
-                given = obj["token"].encode()
-        except (json.JSONDecodeError, UnicodeDecodeError):
+            login.sock.shutdown(socket.SHUT_RDWR)   # its thread sees the end at once
+        except OSError:
             pass
-        ok = hmac.compare_digest(given, self.token.encode())
-        if not self.backoff.check(handler.client_address[0], ok):
+
+    def shutdown_request(self, request):
+        with self._logins_lock:                 # however its thread ended, its place is free
+            self._logins.pop(request, None)
+        super().shutdown_request(request)
+
+    # -- on the connection's thread
+    def admit(self, handler) -> bool:
+        """The token first, before anything else is read, within AUTH_TIMEOUT_S of the accept."""
+        sock = handler.request
+        with self._logins_lock:
+            login = self._logins.get(sock)
+        if login is None:                       # dropped before its thread began
+            return False
+        try:
+            line = self._token_line(login)
+            if login.dropped:
+                return False
+            if line is None:
+                with self._logins_lock:
+                    login.state = "checking"
+                sock.settimeout(1.0)
+                handler._reply(P.error(f"no token within {AUTH_TIMEOUT_S:g} s of connecting: closing"))
+                return False
+            if hmac.compare_digest(_given_token(line), self.token.encode()):
+                with self._logins_lock:
+                    self._logins.pop(sock, None)
+                sock.settimeout(None)
+                handler._reply({"ok": True})
+                return True
+            with self._logins_lock:
+                login.state = "refused"         # evicted first if the pool fills meanwhile
+            login.wake.wait(self.backoff.failed())
+            with self._logins_lock:
+                if login.dropped:
+                    return False
+                self._logins.pop(sock, None)
+            sock.settimeout(1.0)
             handler._reply(P.error("bad or missing token (the first line must be {\"token\": ...})"))
             return False
-        handler._reply({"ok": True})
-        return True
+        finally:
+            with self._logins_lock:
+                self._logins.pop(sock, None)
+
+    def _token_line(self, login: _Login) -> bytes | None:
+        """The first line, consumed exactly up to its newline (what follows is the protocol's);
+        at most AUTH_LINE bytes (a longer one is returned cut, and fails the check); None at
+        the deadline or if the connection closed or was dropped. Leaves the login "checking"."""
+        sock, buf = login.sock, b""
+        deadline = login.accepted + AUTH_TIMEOUT_S
+        poller = select.poll()
+        poller.register(sock, select.POLLIN)
+        while len(buf) < AUTH_LINE:
+            left = deadline - time.monotonic()
+            if left <= 0 or login.dropped:
+                return None
+            if not poller.poll(int(left * 1000) + 1):
+                continue
+            try:
+                peek = sock.recv(AUTH_LINE - len(buf), socket.MSG_PEEK)
+            except BlockingIOError:
+                continue
+            if not peek:
+                return None
+            end = peek.find(b"\n")
+            if end < 0:
+                buf += sock.recv(len(peek))     # no line yet: nothing of the protocol's is taken
+                continue
+            with self._logins_lock:             # the line and the state together: _victim peeks
+                if login.dropped:
+                    return None
+                login.state = "checking"
+                return buf + sock.recv(end + 1)
+        with self._logins_lock:
+            login.state = "checking"
+        return buf
+
+
+def _given_token(line: bytes) -> bytes:
+    try:
+        obj = json.loads(line) if line.endswith(b"\n") else None
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return b""
+    return obj["token"].encode() if isinstance(obj, dict) and isinstance(obj.get("token"), str) else b""
 
 
 # ---------------------------------------------------------------- the client side
