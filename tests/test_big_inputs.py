@@ -110,3 +110,30 @@ def test_the_documented_segment_limit_is_reachable_on_the_daemon(tmp_path):
         reply = json.loads(c.makefile().readline())
         c.close()
     assert reply["status"] == "interrupted" and reply["stop_confirmed"] is True, reply
+
+
+def test_a_stalled_serial_write_is_a_link_fault_not_a_hang():
+    """Before: no write timeout; a port nobody drains blocked the control tick in write()."""
+    import os
+    import threading
+    import serial
+    from rigd.link.ports import WRITE_TIMEOUT_S, open_exclusive
+    master, slave = os.openpty()                  # nobody reads the master: writes back up
+    port = open_exclusive(os.ttyname(slave))
+    outcome = []
+
+    def flood():
+        try:
+            for _ in range(100_000):
+                port.write(b"x" * 1024)
+            outcome.append("never stalled")
+        except serial.SerialTimeoutException:
+            outcome.append("timed out")
+    t = threading.Thread(target=flood, daemon=True)
+    t.start()
+    t.join(30)
+    port.close()
+    os.close(master)
+    os.close(slave)
+    assert outcome == ["timed out"], outcome or "write() blocked for 30 s"
+    assert WRITE_TIMEOUT_S <= 0.05

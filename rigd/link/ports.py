@@ -165,10 +165,15 @@ def group_hint(device: str) -> str:
     return f"the port belongs to group {group}: sudo usermod -aG {group} {user}, then log out and in"
 
 
+WRITE_TIMEOUT_S = 0.05     # a 48-byte frame takes 2 ms at 250000 baud: longer is a stalled link
+
+
 def open_exclusive(device: str, baud: int = 250000, timeout: float = 0.05):
-    """An exclusive pyserial port (URLs such as socket:// open as pyserial allows)."""
+    """An exclusive pyserial port (URLs such as socket:// open as pyserial allows). Writes
+    time out (SerialTimeoutException, a SerialException): a USB bridge that stops draining
+    is a link fault for the caller, never a control tick blocked in write()."""
     kw = {} if "://" in device else {"exclusive": True}
-    return serial.serial_for_url(device, baudrate=baud, timeout=timeout, **kw)
+    return serial.serial_for_url(device, baudrate=baud, timeout=timeout, write_timeout=WRITE_TIMEOUT_S, **kw)
 
 
 def probe(port: Port, timeout_s: float = 3.0, baud: int = 250000) -> Port:
