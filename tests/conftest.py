@@ -1,8 +1,15 @@
+import os
+import tempfile
+
 import pytest
 
 from rigd.twin.presets import load_twin_config
 
 INCH = 0.0254
+
+# the host's e-stop latch (rigd.service.estop_latch) lives under $XDG_STATE_HOME: the suite's
+# own, so that a test's e-stop never reaches the user's rig nor another test run
+os.environ["XDG_STATE_HOME"] = tempfile.mkdtemp(prefix="rigd-test-state-")
 
 
 @pytest.fixture(scope="session")

@@ -183,6 +183,8 @@ def test_a_double_sigint_while_the_rig_is_frozen_says_the_estop_is_not_confirmed
     assert proc.returncode == 4, err
     assert "e-stop NOT confirmed" in err and "motor stopped" not in out + err
     assert only_run_json(tmp_path)["stop_confirmed"] is False
+    from rigd.service.estop_latch import HostEstopLatch
+    assert HostEstopLatch.for_port(str(r.link)).latched     # kept on the host for the next run
 
 
 def test_sigint_on_a_rig_that_answers_is_motor_stopped_with_its_figure(rig, tmp_path):
@@ -251,20 +253,54 @@ def test_an_estop_outlives_a_daemon_restart_and_an_mcu_reset(rig, tmp_path):
     assert not any((tmp_path / "state").rglob("*.json"))  # cleared: the next daemon starts free
 
 
-def test_rigd_run_port_refuses_a_latched_rig_until_clear_estop_port(rig, tmp_path):
-    import os
+def test_rigd_run_port_refuses_a_latched_rig_until_clear_estop_port(rig, tmp_path, monkeypatch):
     from rigd.service.estop_latch import HostEstopLatch
-    os.environ["XDG_STATE_HOME"] = str(tmp_path / "state")     # run_port's children inherit it
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))   # run_port's children inherit it
+    r = rig(False)
+    assert HostEstopLatch.for_port(str(r.link)).set("a test's e-stop") is None
+    p = run_port(tmp_path, r, HOLD)
+    assert p.returncode == 2 and "e-stop latched on the host" in p.stderr and "Traceback" not in p.stderr
+    assert max(w for _, _, w, _ in r.samples) < 0.05
+    c = subprocess.run([sys.executable, "-m", "rigd.cli", "clear-estop", "--port", str(r.link)],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert c.returncode == 0 and "latch cleared" in c.stdout, c.stderr
+    p = run_port(tmp_path, r, HOLD)
+    assert p.returncode == 0, p.stderr
+
+
+def test_a_daemon_job_on_a_rig_that_goes_quiet_trips_link_lost_for_real(rig, tmp_path):
+    """A real link loss (the rig goes quiet for 3 s mid-hold), not a monkeypatched segment:
+    the job answers "link lost" with the stop NOT confirmed (nothing answers); once the rig is
+    back the pending stop is confirmed, and nothing moves until an explicit arm."""
+    import os
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
+    tmp_path.chmod(0o700)
+    sock = tmp_path / "rigd.sock"
+    r = rig(False, [f"mute={NEVER}:1"])
+    daemon = _serve(tmp_path, r.link, sock, env)
     try:
-        r = rig(False)
-        assert HostEstopLatch.for_port(str(r.link)).set("a test's e-stop") is None
-        p = run_port(tmp_path, r, HOLD)
-        assert p.returncode == 2 and "e-stop latched on the host" in p.stderr and "Traceback" not in p.stderr
-        assert max(w for _, _, w, _ in r.samples) < 0.05
-        c = subprocess.run([sys.executable, "-m", "rigd.cli", "clear-estop", "--port", str(r.link)],
-                           capture_output=True, text=True, timeout=60, cwd=ROOT)
-        assert c.returncode == 0 and "latch cleared" in c.stdout, c.stderr
-        p = run_port(tmp_path, r, HOLD)
-        assert p.returncode == 0, p.stderr
+        job = subprocess.Popen([sys.executable, "-m", "rigd.cli", "call", "hold", "speed_rad_s=10",
+                                "duration_s=30", "--json", "--socket", sock], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+        wait_driven(r, job, 2.0)
+        mute_now(r.device, r.faults, for_s=3.0)           # the trip's stop and one retry: 1.5 s
+        out, _ = job.communicate(timeout=60)
+        reply = json.loads(out)
+        assert reply["ok"] is False and reply["error"].startswith("link lost: no telemetry for"), reply
+        assert reply["stop_confirmed"] is False and "cut power" in reply["error"], reply
+        deadline = time.monotonic() + 20                    # the rig answers again
+        while True:
+            st = json.loads(_client(sock, env, "status", "--json").stdout)
+            if st["stop_confirmed"]:
+                break
+            assert time.monotonic() < deadline, st
+            time.sleep(0.2)
+        assert st["tripped"].startswith("link lost") and not st["armed"]
+        assert "confirmed by the rig after it answered again" in st["last_stop"]
+        assert r.device.state != mav.RIG_STATE_ARMED and r.samples[-1][3] == 0.0
+        assert _client(sock, env, "call", "hold", "speed_rad_s=5", "duration_s=1").returncode != 0
+        assert _client(sock, env, "arm").returncode == 0
+        assert _client(sock, env, "call", "hold", "speed_rad_s=5", "duration_s=1").returncode == 0
     finally:
-        del os.environ["XDG_STATE_HOME"]
+        daemon.send_signal(signal.SIGTERM)
+        daemon.communicate(timeout=30)

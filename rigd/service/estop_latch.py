@@ -27,8 +27,12 @@ class HostEstopLatch:
 
     @classmethod
     def for_port(cls, port: str) -> "HostEstopLatch":
-        """The latch of the rig on `port` (its resolved path: a by-id link and its tty are one rig)."""
+        """The latch of the rig on `port`: its resolved path (a by-id link and its tty are one
+        rig), except a pseudo-terminal's (/dev/pts/N is handed to whatever opens one next: a
+        simulated rig is the link's own path)."""
         real = os.path.realpath(port)
+        if real.startswith("/dev/pts/"):
+            real = os.path.abspath(port)
         return cls(state_dir() / (re.sub(r"[^A-Za-z0-9._-]+", "_", real).strip("_") + ".json"))
 
     def read(self) -> dict | None:

@@ -615,9 +615,9 @@ class RigService:
         except Exception as exc:                    # a trip (RunAborted) or a bug: both trip
             if not isinstance(exc, RunAborted):
                 traceback.print_exc()
-            cause = str(exc) if isinstance(exc, RunAborted) else f"{name}: {describe_exception(exc)}"
+            cause = str(exc) if isinstance(exc, RunAborted) else describe_exception(exc)
             self._trip(cause)
-            ending = conclude(self.loop, "aborted", cause)
+            ending = conclude(self.loop, "aborted", cause if isinstance(exc, RunAborted) else f"{name}: {cause}")
             return P.error(ending.ended, segments=getattr(exc, "segments", stats), **ending_fields(ending))
         return {"ok": True, "segments": stats, "holding_rad_s": self.hold_speed}
 
@@ -646,9 +646,10 @@ class RigService:
             print(f"rigd serve: trip at {self.loop.time_s:.3f} s: {cause}", file=sys.stderr, flush=True)
 
     def _stop_motor(self, cause: str):
-        """Stop (confirmed, see ControlLoop.finish); None when nothing was driven."""
+        """Stop (confirmed) if armed; else the latest stop's confirmation (the job's ending
+        retries one the rig did not confirm: ControlLoop.finish)."""
         try:
-            return self.loop.finish(cause)
+            return self.loop.stop(cause) if self.loop.armed else self.loop.last_stop
         except Exception:                          # the firmware's watchdog covers a dead link
             self.loop.armed = False
             return None
