@@ -92,7 +92,7 @@ def unix(tmp_path):
     server.server_close()
 
 
-def test_a_line_over_64_kb_is_refused_and_the_connection_closed(unix):
+def test_a_line_over_the_limit_is_refused_and_the_connection_closed(unix):
     path, service = unix
     c = Client(path)
     c.file.write(b'{"cmd": "mark", "text": "' + b"x" * (MAX_LINE + 1000) + b'"}\n')
