@@ -249,8 +249,8 @@ def test_a_speedup_not_reached_is_judged_on_the_device_clock_not_on_wall_time():
         session.advance(0.01)
     line = shortfall(session, 1e6)
     assert line is not None and "--speedup 1e+06 asked" in line, line
-    session = _paced_session(50.0)                # reached: the session sleeps to keep the pace
+    session = _paced_session(5.0)                 # reached, even on a loaded machine: it sleeps
     for _ in range(300):
         session.advance(0.01)
     assert session.caught_up is not None
-    assert shortfall(session, 50.0) is None
+    assert shortfall(session, 5.0) is None

@@ -2,41 +2,20 @@
 from __future__ import annotations
 
 import json
-import math
 import signal
 import sys
 from pathlib import Path
 
 from rigd.config import ConfigError
-
-
-def _speedup(text: str):
-    if text == "max":
-        return None
-    try:
-        v = float(text)
-        assert v > 0
-        return v
-    except (ValueError, AssertionError):
-        raise ConfigError(f"--speedup {text}: expected a positive number or max") from None
-
-
-def _add_target(p) -> None:
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--sim", action="store_true", help="an in-process simulated rig, in virtual time")
-    g.add_argument("--port", help="the rig's serial port (or a `rigd sim` pty), in real time")
-    p.add_argument("--fil", action="store_true", help="with --sim: the real firmware in simavr")
-    p.add_argument("--speedup", default="max", help="with --sim: N times real time, or max (default)")
-    p.add_argument("--fault", action="append", default=[], help="with --sim: as `rigd sim --fault`")
-    p.add_argument("--config", help="rigd settings TOML ([link], [control]); unknown keys rejected")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one setting, e.g. control.kp=0.05 (repeatable)")
+from rigd.service.lines import print_plan, print_segment, print_table
+from rigd.service.target import (add_camera_options, add_target_options, camera_plan, loop_settings, motor_model,
+                                 open_record, open_session, session_with_cameras, twin_config)
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("run", help="run a speed schedule")
     p.add_argument("schedule", help="schedule TOML")
-    _add_target(p)
+    add_target_options(p)
     p.add_argument("--model", help="identified motor model (rigd identify); default: the sim motor's")
     p.add_argument("--dry-run", action="store_true", help="print the setpoint profile; move nothing")
     p.add_argument("--json", action="store_true")
@@ -47,7 +26,7 @@ def add_parser(sub) -> None:
     p.add_argument("--serve-port", type=int, help="serve the Rerun stream on this port for a viewer")
     from rigd.service.serve_cli import SOCKET_HELP
     p.add_argument("--socket", metavar="PATH", help="without --sim/--port: " + SOCKET_HELP)
-    _add_camera_options(p)
+    add_camera_options(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("view", help="open a run folder's recording in the Rerun viewer")
@@ -64,145 +43,9 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("identify", help="staircase test: identify the duty-to-speed model")
-    _add_target(p)
+    add_target_options(p)
     p.add_argument("-o", "--output", required=True, help="motor.toml to write")
     p.set_defaults(func=cmd_identify)
-
-
-def _add_camera_options(p) -> None:
-    p.add_argument("--camera", action="append", default=[], metavar="NAME=DEVICE",
-                   help="record a camera with the run and measure the tether with it: DEVICE is /dev/videoN, "
-                        "a video file or image folder (replayed), or render:side|render:POSE.toml (--sim: "
-                        "the simulated tether drawn by MuJoCo); repeat for two cameras")
-    p.add_argument("--camera-cal", action="append", default=[], metavar="NAME=FILE",
-                   help="the camera's calibration (rigd camera calibrate); a rendered camera without one "
-                        "uses the exact pose it is drawn from")
-    p.add_argument("--camera-image-hz", type=float, default=2.0,
-                   help="camera images per second into the recording (JPEG); every frame is measured")
-    p.add_argument("--sim-tether", action="append", default=[], metavar="KEY=VALUE",
-                   help="with --sim: the simulated rig's tether is a MuJoCo line (the twin's preset) with "
-                        "this change (e.g. drag.cd=0.3): what a fit of the twin to the cameras should find")
-
-
-def _camera_plan(args):
-    """(the cameras opened and checked, the virtual rig's MuJoCo tether as (preset, overrides)
-    or None), before anything is written or moves; ([], None) without --camera."""
-    from rigd.camera import setup
-    from rigd.camera.frames import CameraError
-    specs = setup.parse_pairs(getattr(args, "camera", []), "--camera")
-    cals = setup.parse_pairs(getattr(args, "camera_cal", []), "--camera-cal")
-    setup.check(specs, cals, bool(args.sim))
-    if specs and args.no_record:
-        raise ConfigError("--camera: the cameras' measurements go to the run folder; drop --no-record")
-    if getattr(args, "sim_tether", []) and not args.sim:
-        raise ConfigError("--sim-tether: the simulated rig's tether; only with --sim")
-    if not math.isfinite(args.camera_image_hz) or args.camera_image_hz < 0:
-        raise ConfigError(f"--camera-image-hz {args.camera_image_hz}: expected a number >= 0")
-    tether = None
-    if args.sim and (setup.rendered(specs) or args.sim_tether):
-        tether = (args.twin_preset if args.twin_preset != "none" else "spiderwire-58in", list(args.sim_tether))
-    tether_cfg = None
-    if tether:
-        from rigd.twin.presets import load_twin_config
-        try:
-            tether_cfg = load_twin_config(tether[0], overrides=tether[1])
-        except ConfigError as exc:             # say which option it came from
-            raise ConfigError(str(exc).replace("--set ", "--sim-tether ")) from None
-    try:
-        prepared = setup.prepare(specs, cals, bool(args.sim), tether_cfg)
-    except CameraError as exc:                 # missing or busy: before anything moves
-        raise ConfigError(str(exc)) from None
-    return prepared, tether
-
-
-def _session_with_cameras(args, tlog, tether, recorded, settings, cameras):
-    """The session, with the prepared cameras attached to the recording; on a failure the
-    cameras (and the session, if it opened) are closed before the error goes on."""
-    try:
-        session = _session(args, tlog, tether)
-    except BaseException:
-        for c in cameras:
-            c.close()
-        raise
-    if cameras:
-        try:
-            _attach_cameras(args, recorded, session, settings, cameras)
-        except Exception:
-            session.close()
-            raise
-    return session
-
-
-def _attach_cameras(args, recorded, session, settings, prepared) -> None:
-    from rigd.camera.run import CameraRun
-    from rigd.camera.setup import build_channels
-    device = getattr(session, "device", None)
-    try:
-        channels = build_channels(prepared, device=device,
-                                  load=getattr(getattr(device, "plant", None), "load", None))
-        clock = None
-        if args.port:
-            from rigd.camera.clock import McuClock, serial_frame_s
-            # a telemetry frame cannot arrive before it has crossed the wire (48 bytes): the
-            # least delay one-way timing cannot see (rigd.camera.clock)
-            clock = McuClock(min_delay_s=serial_frame_s(TELEMETRY_FRAME_BYTES, _settings(args).link.baud))
-        def event(t, text):                     # in the recording, and said to the operator
-            recorded.on_event(t, text)
-            print(f"rigd: {text}", file=sys.stderr, flush=True)
-        cameras = CameraRun(channels, realtime=bool(args.port), folder=recorded.folder.path,
-                            markers=settings.estimator.markers, image_hz=args.camera_image_hz,
-                            on_event=event, mcu_clock=clock)
-        recorded.attach_cameras(cameras, session.link)
-    except Exception:
-        for p in prepared:
-            p.close()
-        raise
-    uncal = [c.name for c in channels if c.calibration is None]
-    if uncal:
-        print(f"rigd: camera {', '.join(uncal)}: no --camera-cal: detections are recorded, "
-              "tip radius and verticality are not measured", file=sys.stderr)
-
-
-TELEMETRY_FRAME_BYTES = 48           # RIG_TELEMETRY on the wire, MAVLink 2 (header, payload, CRC)
-
-
-def _settings(args):
-    from rigd.config import load_rigd_config
-    return load_rigd_config(args.config, args.overrides)
-
-
-def _loop_settings(args, model):
-    from rigd.control.loop import LoopSettings
-    cfg = _settings(args)
-    control = cfg.control
-    if control.twin_feedforward and model.duty_per_nm is None:
-        raise ConfigError("control.twin_feedforward: the motor model has no duty_per_nm (add it to "
-                          "motor.toml from the motor's data: R / (k V))")
-    return LoopSettings.from_config(control, model, cfg.link)
-
-
-def _twin_config(args):
-    if getattr(args, "no_record", True) or getattr(args, "twin_preset", "none") == "none":
-        return None
-    from rigd.twin.presets import load_twin_config
-    return load_twin_config(args.twin_preset)
-
-
-def _open_record(args, name: str, schedule: dict, settings, twin_cfg, cameras=()):
-    """The run folder, recording and lockstep twin (None when --no-record)."""
-    if args.no_record:
-        return None, None
-    from rigd.record.run_folder import DEFAULT_ROOT, RunFolder
-    from rigd.service.recorded import RecordedRun
-    from rigd.twin.lockstep import LockstepTwin
-    meta = {"schedule": schedule, "target": "port " + args.port if args.port else
-            ("sim (firmware in simavr)" if args.fil else "sim (virtual rig)"),
-            "config": _settings(args).model_dump(), "motor_model": settings.model.model_dump(),
-            "twin": twin_cfg.model_dump() if twin_cfg else None,
-            "twin_preset": getattr(args, "twin_preset", None) if twin_cfg else None}
-    folder = RunFolder(args.runs_dir or DEFAULT_ROOT, name, meta)
-    twin = LockstepTwin(twin_cfg, threaded=bool(args.port)) if twin_cfg else None
-    return RecordedRun(folder, twin, args.serve_port, cameras=tuple(cameras)), folder.tlog
 
 
 def cmd_view(args) -> int:
@@ -260,76 +103,6 @@ def cmd_export(args) -> int:
     return 0
 
 
-def _session(args, tlog=None, tether=None):
-    from rigd.service.runner import PortSession, SimSession
-    if args.port:
-        from rigd.link.link import LinkError
-        if args.port == "auto":
-            from rigd.link.ports import resolve
-            args.port = resolve("auto")
-        link_cfg = _settings(args).link.model_copy(update={"port": args.port, "tlog": str(tlog) if tlog else None})
-        try:
-            return PortSession(args.port, link_cfg)
-        except LinkError as exc:
-            raise ConfigError(str(exc)) from None
-        except (OSError, ValueError) as exc:     # pyserial's SerialException is an OSError
-            hint = "" if "rigd link list" in str(exc) else " (`rigd link list` shows the ports there are)"
-            raise ConfigError(f"--port {args.port}: cannot open it as a serial port: {exc}{hint}") from None
-    port_only = [f for f in args.fault if f.partition("=")[0] in ("garbage", "drop", "unplug")]
-    if port_only:
-        raise ConfigError(f"--fault {port_only[0]}: a fault of the serial line; --sim has none (run "
-                          "`rigd sim --realtime --link PTY --fault ...` and `--port PTY`)")
-    from rigd.sim_command import make_device
-    device, _ = make_device(args.fil, args.fault, tether=tether)
-    return SimSession(device, _speedup(args.speedup), tlog=tlog)
-
-
-def _model(args):
-    from pydantic import ValidationError
-
-    from rigd.control.model import MotorModel
-    if args.model:
-        try:
-            return MotorModel.load(args.model)
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            where = ".".join(str(p) for p in err["loc"]) or "(top level)"
-            raise ConfigError(f"--model {args.model}: {where}: {err['msg']}") from None
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"--model {args.model}: {exc}") from None
-    from rigd.sim_command import sim_motor_model
-    if args.port:
-        raise ConfigError("--model FILE is needed with --port: run `rigd identify --port PATH -o motor.toml`")
-    return sim_motor_model()
-
-
-def _print_plan(plan: dict) -> None:
-    rpm = 60 / (2 * 3.141592653589793)
-    print(f"{plan['name']}: {len(plan['segments'])} segments, end = {plan['end']}"
-          + (f", abort {plan['abort']}" if plan.get("abort") else ""))
-    print(f"{'#':>4} {'segment':>9} {'kind':<10} {'start s':>9} {'from rad/s':>11} {'to rad/s':>9} "
-          f"{'to rpm':>8} {'duration s':>12}  note")
-    for r in plan["segments"]:
-        d = r["duration_s"]
-        dur = f"{d[0]:g}..{d[1]:g}" if isinstance(d, list) else (f"{d:g}" if isinstance(d, (int, float)) else d)
-        extra = []
-        if r.get("text"):
-            extra.append(repr(r["text"]))
-        if r.get("stop"):
-            extra.append("motor stopped")
-        if r.get("rate_rad_s2"):
-            extra.append(f"rate {r['rate_rad_s2']:g} rad/s^2 ({r['rate_rad_s2'] * rpm:.4g} rpm/s)")
-        if r.get("abort"):
-            extra.append(f"abort {r['abort']}")
-        print(f"{r['index'] + 1:4d} {r['segment']:>9} {r['kind']:<10} {r['start_s']:9.2f} {r['from_rad_s']:11.4f} "
-              f"{r['to_rad_s']:9.4f} {r['to_rpm']:8.2f} {dur:>12}  {'; '.join(extra)}")
-    t = plan["total_s"]
-    total = f"{t[0]:g} to {t[1]:g} s ({t[0] / 60:.1f} to {t[1] / 60:.1f} min)" if isinstance(t, list) else \
-        f"{t:g} s ({t / 60:.1f} min)"
-    pauses = f", plus {plan['pauses']} operator pause(s)" if plan.get("pauses") else ""
-    print(f"total {total}{pauses}")
-
-
 def _refuse_unrunnable(args, schedule, twin_cfg) -> None:
     """What a standalone run could never do, refused before anything moves."""
     if schedule.has_pause() and not sys.stdin.isatty():
@@ -372,13 +145,13 @@ def cmd_run(args) -> int:
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
     if args.dry_run:
-        for c in _camera_plan(args)[0]:             # a dry run checks the whole command line
+        for c in camera_plan(args)[0]:             # a dry run checks the whole command line
             c.close()
         plan = dry_run(schedule)
         if args.json:
             print(json.dumps(plan, indent=2))
         else:
-            _print_plan(plan)
+            print_plan(plan)
         return 0
     if not args.sim and not args.port:
         given = [o for o, v in (("--camera", args.camera), ("--camera-cal", args.camera_cal),
@@ -389,18 +162,18 @@ def cmd_run(args) -> int:
         from rigd.service.serve_cli import run_on_daemon
         return run_on_daemon(args)
     from rigd.control.loop import ControlLoop
-    model = _model(args)
-    settings = _loop_settings(args, model)        # validated before anything moves
+    model = motor_model(args)
+    settings = loop_settings(args, model)        # validated before anything moves
     over = schedule.first_speed_above(settings.max_speed_rad_s)
     if over:
         raise ConfigError(f"{args.schedule}: {over} exceeds control.max_speed_rad_s "
                           f"{settings.max_speed_rad_s:g}")
-    twin_cfg = _twin_config(args)
+    twin_cfg = twin_config(args)
     _refuse_unrunnable(args, schedule, twin_cfg)
     latch = _refuse_latched(args)
-    cameras, tether = _camera_plan(args)
+    cameras, tether = camera_plan(args)
     try:
-        recorded, tlog = _open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg,
+        recorded, tlog = open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg,
                                       [c.name for c in cameras])
     except BaseException:
         for c in cameras:
@@ -409,7 +182,7 @@ def cmd_run(args) -> int:
     if recorded and tether:
         recorded.folder.update(sim_tether={"preset": tether[0], "overrides": tether[1]})
     try:
-        session = _session_with_cameras(args, tlog, tether, recorded, settings, cameras)
+        session = session_with_cameras(args, tlog, tether, recorded, settings, cameras)
     except (ConfigError, KeyboardInterrupt) as exc:
         if recorded:
             recorded.close(f"not started: {exc or 'interrupted'}")
@@ -426,7 +199,7 @@ def cmd_run(args) -> int:
     n = len(schedule.primitives())
     hooks = {
         "on_segment": lambda stats: (recorded and recorded.camera_hold(stats, loop.time_s),
-                                     _print_segment(stats, n)),
+                                     print_segment(stats, n)),
         "resume": keys,
         "twin": recorded.twin if recorded else None,
         "on_pause": lambda what: (keys and keys.arm(), print(
@@ -463,64 +236,6 @@ def cmd_run(args) -> int:
         print(outcome.line + (f"; {outcome.held}" if outcome.held else "")
               + (f"; run folder {folder}" if folder else ""))
     return outcome.exit_code
-
-
-def _f(v, fmt: str) -> str:
-    return "-" if v is None else format(v, fmt)
-
-
-def _hms(s: float) -> str:
-    s = max(float(s), 0.0)
-    return f"{s:.1f} s" if s < 120 else f"{int(s // 60)} min {s % 60:04.1f} s"
-
-
-def _remaining(r) -> str:
-    if r is None:
-        return "?"
-    if isinstance(r, list):
-        return _hms(r[0]) if abs(r[1] - r[0]) < 0.05 else f"{_hms(r[0])} to {_hms(r[1])}"
-    return _hms(r)
-
-
-def _print_segment(stats: dict, total: int | None = None, file=None) -> None:
-    """One progress line as a segment ends (stderr): what it was, how it went, and the
-    schedule's elapsed and remaining time."""
-    rpm = 60 / (2 * 3.141592653589793)
-    n = f"[{stats.get('index', 0) + 1}/{total}] " if total else ""
-    head = f"rigd: {n}segment {stats.get('segment')} {stats.get('kind')}"
-    kind = stats.get("kind")
-    if kind == "mark":
-        body = f" {stats.get('text')!r}"
-    elif kind == "pause":
-        body = f" resumed after {stats.get('duration_s', 0):.1f} s" + (" (motor was stopped)" if stats.get("stop") else "")
-    else:
-        sp = stats.get("setpoint_rad_s") or 0.0
-        body = (f" {sp:g} rad/s ({sp * rpm:.1f} rpm), {stats.get('duration_s', 0):.2f} s: mean "
-                f"{_f(stats.get('mean_rad_s'), '.4f')} rad/s, RMS error {_f(stats.get('rms_error_rad_s'), '.2g')} rad/s, "
-                f"settled after {_f(stats.get('settle_s'), '.2f')} s")
-        if "settled" in stats:
-            body += "" if stats["settled"] else " (NOT settled within timeout_s)"
-    tail = ""
-    if "elapsed_s" in stats:
-        tail = f" | elapsed {_hms(stats['elapsed_s'])}, remaining {_remaining(stats.get('remaining_s'))}"
-    print(head + body + tail, file=file or sys.stderr, flush=True)
-
-
-def print_table(segments: list[dict], file=None) -> None:
-    """The per-segment results as a table (after a run)."""
-    out = file or sys.stdout
-    print(f"{'#':>4} {'segment':>9} {'kind':<10} {'setpoint rad/s':>14} {'rpm':>7} {'duration s':>10} "
-          f"{'mean rad/s':>11} {'RMS err rad/s':>13} {'settle s':>8}", file=out)
-    rpm = 60 / (2 * 3.141592653589793)
-    for s in segments:
-        if s.get("kind") == "mark":
-            print(f"{s['index'] + 1:4d} {s['segment']:>9} {'mark':<10} {s.get('text', '')!r}", file=out)
-            continue
-        sp = s.get("setpoint_rad_s") or 0.0
-        flag = " not settled" if s.get("settled") is False else ""
-        print(f"{s['index'] + 1:4d} {s['segment']:>9} {s['kind']:<10} {sp:14.4f} {sp * rpm:7.2f} "
-              f"{s.get('duration_s', 0):10.2f} {_f(s.get('mean_rad_s'), '11.4f'):>11} "
-              f"{_f(s.get('rms_error_rad_s'), '13.3g'):>13} {_f(s.get('settle_s'), '8.2f'):>8}{flag}", file=out)
 
 
 def loop_estopped(loop) -> bool:
@@ -603,8 +318,8 @@ def cmd_identify(args) -> int:
     if not args.sim and not args.port:
         raise ConfigError("give --sim or --port PATH")
     # the loop's life cycle needs a model; identify's own safety checks do not use it
-    settings = _loop_settings(args, sim_motor_model())
-    session = _session(args)
+    settings = loop_settings(args, sim_motor_model())
+    session = open_session(args)
     loop = IdentifyLoop(session, settings)
     try:
         with StopOnSignals(loop) as signals:      # as `rigd run`: a signal stops, twice e-stops

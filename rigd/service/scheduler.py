@@ -23,7 +23,6 @@ import queue
 import sys
 import threading
 import time
-import tomllib
 import traceback
 from collections import deque
 from typing import Callable

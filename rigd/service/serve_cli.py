@@ -85,9 +85,9 @@ def run_on_daemon(args) -> int:
     if args.json:
         print(json.dumps(reply, indent=2))
     else:
-        from rigd.service.cli import _print_segment
+        from rigd.service.lines import print_segment
         for seg in reply.get("segments") or []:
-            _print_segment(seg)
+            print_segment(seg)
     if not reply.get("ok"):
         print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
         return EXIT_RUN_FAILED
@@ -111,8 +111,8 @@ def _add_client_args(q, json_help: str = "print the daemon's whole reply as JSON
 
 def add_daemon_parsers(sub) -> None:
     p = sub.add_parser("serve", help="the daemon: closed-loop control and the control socket")
-    from rigd.service.cli import _add_target
-    _add_target(p)
+    from rigd.service.target import add_target_options
+    add_target_options(p)
     p.set_defaults(speedup="1")
     for action in p._actions:
         if action.dest == "speedup":
@@ -136,8 +136,8 @@ def add_daemon_parsers(sub) -> None:
     p.add_argument("--viewer", action="store_true", help="also start a Rerun viewer attached to it")
     p.add_argument("--job-wait", type=float, default=120.0, metavar="S",
                    help="a job not started within this many seconds is cancelled, s")
-    from rigd.service.cli import _add_camera_options
-    _add_camera_options(p)
+    from rigd.service.target import add_camera_options
+    add_camera_options(p)
     p.set_defaults(func=cmd_serve)
     for name, cmd, help_ in (("status", "status", "the daemon's state: rig, speed, trip, job, twin, link"),
                              ("stop", "stop", "stop the motor (preempts); prints the rig's confirmation"),
@@ -275,18 +275,18 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
     """`rigd serve` once its listeners are bound (see _listen)."""
     import threading
 
-    from rigd.service.cli import (_camera_plan, _loop_settings, _model, _open_record, _session_with_cameras,
-                                  _twin_config)
+    from rigd.service.target import (camera_plan, loop_settings, motor_model, open_record, session_with_cameras,
+                                     twin_config)
     from rigd.service.scheduler import RigService
     from rigd.service.servers import write_token_file
     if token is not None and token[2] is not None:
         write_token_file(token[2], token[0])
-    model = _model(args)
-    settings = _loop_settings(args, model)
-    cameras, tether = _camera_plan(args)
+    model = motor_model(args)
+    settings = loop_settings(args, model)
+    cameras, tether = camera_plan(args)
     try:
-        recorded, tlog = _open_record(args, "serve", {"name": "serve", "segment": "jobs sent over the control "
-                                      "socket (see /rig/events)"}, settings, _twin_config(args),
+        recorded, tlog = open_record(args, "serve", {"name": "serve", "segment": "jobs sent over the control "
+                                      "socket (see /rig/events)"}, settings, twin_config(args),
                                       [c.name for c in cameras])
     except BaseException:
         for c in cameras:
@@ -296,7 +296,7 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
         for f in recorded.folder.recovered:
             print(f"rigd serve: marked {f} interrupted (its process had died)", file=sys.stderr, flush=True)
     try:
-        session = _session_with_cameras(args, tlog, tether, recorded, settings, cameras)
+        session = session_with_cameras(args, tlog, tether, recorded, settings, cameras)
     except ConfigError as exc:
         if recorded:
             recorded.close(f"could not start: {exc}")
