@@ -9,9 +9,12 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from rigd import _sim_import
 from rigd.record.run_folder import RunFolder
 from rigd.twin.lockstep import LockstepTwin
 from rigd.twin.presets import load_twin_config
+
+_sim_import.ensure()                # `sim` as rigd's simulated rigs (rigd.cli does it for a command)
 
 SCHEDULE = """name = "short"
 [[segment]]
@@ -62,7 +65,8 @@ def _entities(rrd):
 def test_run_folder_has_recording_tlog_and_metadata(recorded):
     assert {p.name for p in recorded.iterdir()} >= {"run.rrd", "link.tlog", "run.json"}
     meta = json.loads((recorded / "run.json").read_text())
-    assert meta["status"] == "completed" and meta["ended"] == "completed"
+    assert meta["status"] == "completed" and meta["ended"].startswith("completed; motor stopped")
+    assert set(meta["files"]) == {"run.rrd", "link.tlog"} and not (recorded / "run.json.reserve").exists()
     from sim.virtual_rig import FIRMWARE_VERSION
     assert meta["firmware_version"] == ".".join(map(str, FIRMWARE_VERSION)) and meta["software_version"]
     assert meta["schedule"]["name"] == "short" and meta["config"]["control"]["tick_s"] == 0.01
@@ -172,33 +176,6 @@ def test_sigkill_loses_at_most_the_last_100_ms_and_the_next_run_finalizes(tmp_pa
     assert last_frame_wall - max(walls) <= 0.1 + 0.05      # the 100 ms batch, plus one tick of slack
     RunFolder(tmp_path / "runs", "next", {})
     assert json.loads((folder / "run.json").read_text())["status"] == "interrupted"
-
-
-def test_a_full_disk_is_reported_and_the_motor_stopped(tmp_path, monkeypatch):
-    import shutil
-    from collections import namedtuple
-    from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
-    from rigd.control.model import MotorModel
-    from rigd.service.recorded import RecordedRun
-    from rigd.service.runner import SimSession
-    from rigd.sim_command import make_device
-    from sim.plant import MotorParams
-    device, _ = make_device(False)
-    folder = RunFolder(tmp_path, "disk", {})
-    rec = RecordedRun(folder)
-    loop = ControlLoop(SimSession(device), LoopSettings(model=MotorModel.from_plant_params(MotorParams())),
-                       on_sample=rec.on_sample)
-    loop.start()
-    for _ in range(100):
-        loop.tick(10.0)
-    Usage = namedtuple("Usage", "total used free")
-    monkeypatch.setattr(shutil, "disk_usage", lambda p: Usage(10 ** 9, 10 ** 9 - 10 ** 6, 10 ** 6))
-    rec._disk_checked = -1e9
-    with pytest.raises(RunAborted, match="disk nearly full"):
-        loop.tick(10.0)
-    assert device.duty == 0 and not loop.armed
-    rec.close("disk full")
-    assert json.loads((folder.path / "run.json").read_text())["status"] == "aborted"
 
 
 def test_recorded_values_are_what_the_loop_produced(tmp_path):

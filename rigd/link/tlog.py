@@ -12,6 +12,8 @@ time the wall clock is wrong: 400 s of device time pass in 25 s of it. There the
 tlog spans the run's device time and its dates are still the day's."""
 from __future__ import annotations
 
+import errno
+import os
 import struct
 import threading
 import time
@@ -26,6 +28,17 @@ def simulated_clock(sim_time_s: Callable[[], float]) -> Callable[[], float]:
     return lambda: wall0 + (sim_time_s() - sim0)
 
 
+# the open writers by absolute path, so that the run that owns a path can ask after its link
+# log (rigd.service.recorded): a writer that failed stays here, so its error is never lost
+_WRITERS: dict[str, "TlogWriter"] = {}
+_CHECK_S = 1.0                    # how often (on its clock) a writer checks that its file is still at its path
+
+
+def writer_at(path: str | Path) -> "TlogWriter | None":
+    """The writer of the .tlog at `path` in this process (one that failed included), or None."""
+    return _WRITERS.get(os.path.abspath(path))
+
+
 class TlogWriter:
     def __init__(self, path: str | Path, clock: Callable[[], float] | None = None):
         """`clock()`: seconds since the epoch for each frame (default the wall clock)."""
@@ -34,16 +47,77 @@ class TlogWriter:
         self._fh = open(self.path, "ab", buffering=0)   # unbuffered: nothing lost on a crash
         self._lock = threading.Lock()
         self.frames = 0
+        # what stopped it: (the OSError, what it was doing), for the run to name (rigd.record.storage)
+        self.error: tuple[OSError, str] | None = None
+        self._next_check = self.clock() + _CHECK_S
+        self._key = os.path.abspath(self.path)
+        _WRITERS[self._key] = self
 
     def write(self, frame: bytes, t: float | None = None) -> None:
-        stamp = int(round((self.clock() if t is None else t) * 1e6))
+        """Raises OSError when the frame cannot land in the file at `path` (the disk full,
+        the file deleted or replaced under it): `error` says why."""
+        now = self.clock() if t is None else t
+        stamp = int(round(now * 1e6))
         with self._lock:
-            self._fh.write(struct.pack(">Q", stamp) + frame)
+            try:
+                # on the writer's clock (a simulated run's is device time); a clock set back
+                # by more than a check's period starts the count again
+                if not self._next_check - 2 * _CHECK_S <= now < self._next_check:
+                    self._next_check = now + _CHECK_S
+                    self._check_file()
+                self._fh.write(struct.pack(">Q", stamp) + frame)
+            except OSError as exc:
+                self._failed(exc, f"writing {self.path.name}")
+                raise
             self.frames += 1
 
-    def close(self) -> None:
+    def _check_file(self) -> None:
+        # writes to a deleted file succeed and are lost: compare the open file with the path's
+        try:
+            same = os.stat(self.path).st_ino == os.fstat(self._fh.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:
+            raise FileNotFoundError(errno.ENOENT, f"{self.path.name} was deleted under the link log")
+
+    def _failed(self, exc: OSError, what: str) -> None:
+        if self.error is None:
+            self.error = (exc, what)
+
+    def rotate(self, archive: str | Path) -> None:
+        """Rename the file to `archive` and go on in a fresh one at `path`, under the lock (no
+        frame split or lost). OSError (with `error` set) if either step fails; the writer then
+        goes on in the file it had."""
+        archive = Path(archive)
         with self._lock:
-            self._fh.close()
+            try:
+                if self._fh.closed:         # its link closed it, or dropped it after a fault
+                    raise OSError(errno.EBADF, f"{self.path.name} is closed: nothing to rotate")
+                self._check_file()
+                os.replace(self.path, archive)
+            except OSError as exc:
+                self._failed(exc, f"renaming {self.path.name} to {archive.name}")
+                raise
+            try:
+                fresh = open(self.path, "ab", buffering=0)
+            except OSError as exc:
+                self._failed(exc, f"opening a fresh {self.path.name}")
+                raise
+            old, self._fh = self._fh, fresh
+        try:
+            old.close()
+        except OSError:
+            pass                          # its frames are written; nothing buffered to lose
+
+    def close(self) -> None:
+        """Never raises (nothing is buffered: every frame went out as it came)."""
+        with self._lock:
+            try:
+                self._fh.close()
+            except OSError as exc:
+                self._failed(exc, f"closing {self.path.name}")
+        if self.error is None and _WRITERS.get(self._key) is self:
+            del _WRITERS[self._key]
 
 
 def register_with_pymavlink() -> str:

@@ -7,19 +7,81 @@ the end only, so they are left out)."""
 from __future__ import annotations
 
 import csv
+import os
+import shutil
+import struct
 import sys
+import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
 from rerun.chunk import RrdReader
 
 BASE = "/rig/speed_rad_s"
+# an .rrd: a 12-byte stream header ("RRF2", version, options), then messages, each a 16-byte
+# header (kind, payload length: little-endian u64s) and its payload; kind 0 ends the stream
+# (a footer follows it)
+_STREAM_HEADER, _MESSAGE_HEADER, _END = 12, 16, 0
+
+
+def complete_length(path: Path) -> int | None:
+    """The bytes of `path` up to its last complete message, or None when the file is whole
+    (ends with its end message, or with a complete message: a killed writer's)."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        if fh.read(4) != b"RRF2":
+            return None                            # not ours to cut: the reader says what it is
+        offset = _STREAM_HEADER
+        while offset + _MESSAGE_HEADER <= size:
+            fh.seek(offset)
+            kind, length = struct.unpack("<QQ", fh.read(_MESSAGE_HEADER))
+            if kind == _END:
+                return None
+            if offset + _MESSAGE_HEADER + length > size:
+                break
+            offset += _MESSAGE_HEADER + length
+    return None if offset == size else offset
+
+
+def _stream(path: Path):
+    """The chunks of one .rrd. A file cut mid-message (the disk filled under its writer) is
+    read up to its last complete message, from a copy of that much in the temp folder: the
+    reader refuses the whole file otherwise."""
+    cut = complete_length(path)
+    with warnings.catch_warnings():                 # a killed or cut run has no footer: expected
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        if cut is None:
+            yield from RrdReader(str(path)).stream()
+            return
+        with tempfile.TemporaryDirectory(prefix="rigd-cut-rrd-") as tmp:
+            whole = Path(tmp) / path.name
+            with open(path, "rb") as src, open(whole, "wb") as dst:
+                shutil.copyfileobj(_Limited(src, cut), dst)
+            try:
+                chunks = RrdReader(str(whole)).stream()
+            except ValueError:          # cut before its recording began: nothing to read
+                raise RuntimeError(f"cut at {cut} bytes, before its recording began") from None
+            yield from chunks
+
+
+class _Limited:
+    """The first `n` bytes of a file, for copyfileobj."""
+
+    def __init__(self, fh, n: int):
+        self.fh, self.left = fh, n
+
+    def read(self, size: int = -1) -> bytes:
+        size = self.left if size < 0 else min(size, self.left)
+        data = self.fh.read(size)
+        self.left -= len(data)
+        return data
 
 
 def _chunks(rrd):
     """Chunks of one .rrd, or of several in order (a daemon's segments)."""
     for path in ([rrd] if isinstance(rrd, (str, Path)) else rrd):
-        yield from RrdReader(str(path)).stream()    # also reads a killed run (no footer)
+        yield from _stream(Path(path))              # also reads a killed or cut run (no footer)
 
 
 def _times(batch) -> np.ndarray:

@@ -15,6 +15,13 @@ run.rrd + link.tlog; a rotation renames them to run.NNNN.rrd + link.NNNN.tlog (N
 up from 0001) and starts fresh ones. `recording_files()` lists a folder's .rrd in time
 order; `enforce_budget()` removes the oldest archived pairs first until the folder's
 recordings fit the budget (the live segment is never removed).
+
+Storage faults (rigd.record.storage): run.json is always replaced whole (written beside it,
+then os.replace). A write that fails during the run is latched in `faults` (the run trips at
+its next tick), never raised. Room for the final state is kept from the start: run.json.reserve,
+preallocated, is overwritten in place with the final run.json and renamed over it, so a disk
+that another writer filled still takes the run's last word. close() never raises; what it
+could not write is in `final_error`. The final run.json lists the files that exist (`files`).
 """
 from __future__ import annotations
 
@@ -22,15 +29,53 @@ import fcntl
 import json
 import os
 import re
+import threading
 import time
 from pathlib import Path
 
 from rigd import __version__
+from rigd.record.storage import FaultLatch, describe
 
 DEFAULT_ROOT = Path(os.environ.get("XDG_DATA_HOME", Path.home() / ".local" / "share")) / "rigd" / "runs"
 
 
 LOCK_NAME = "run.lock"
+RESERVE_NAME = "run.json.reserve"
+RESERVE_BYTES = 1 << 20      # a daemon's final run.json with hundreds of segments is ~100 kB
+
+
+def _replace_json(folder: Path, data: dict, final: bool = False) -> None:
+    """run.json replaced whole (never half-written). `final`: through the reserve, which
+    needs no new space (its blocks are allocated), else a plain temporary file."""
+    text = json.dumps(data, indent=2, default=str).encode()
+    reserve = folder / RESERVE_NAME
+    try:
+        room = reserve.stat().st_size if final else 0
+    except FileNotFoundError:
+        room = 0
+    if len(text) <= room:
+        with open(reserve, "r+b") as fh:          # in place: no truncation before the write
+            fh.write(text)
+            fh.truncate()
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(reserve, folder / "run.json")
+        return
+    if final:
+        try:
+            reserve.unlink()                      # too small to hold it: its room helps the write
+        except FileNotFoundError:
+            pass
+    tmp = folder / "run.json.tmp"
+    try:
+        tmp.write_bytes(text)
+        tmp.replace(folder / "run.json")
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
 
 
 def _try_lock(path: Path):
@@ -74,9 +119,7 @@ def finalize_unfinished(root: Path) -> list[Path]:
             data["status"] = "interrupted"
             data["ended"] = "the process stopped without closing the run (killed?)"
             data["finalized_at"] = time.time()
-            tmp = meta.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(data, indent=2))
-            tmp.replace(meta)
+            _replace_json(meta.parent, data, final=True)     # its reserve, where it left one
             fixed.append(meta.parent)
         finally:
             if held is not None:
@@ -148,9 +191,15 @@ class RunFolder:
         path.mkdir()
         self.path = path
         self._lock = _try_lock(path / LOCK_NAME)     # held for the life of the run
+        self.faults = FaultLatch()          # the run's first storage fault (any of its files)
+        self.final_error: str | None = None  # why the final run.json could not be written
+        self._write_lock = threading.Lock()  # the loop and the recording thread both update it
         self.meta = {"status": "running", "name": name, "software_version": __version__,
                      "start_wall": time.time(), **meta}
-        self._write()
+        # at the start a failure raises: nothing has moved yet
+        _replace_json(self.path, self.meta)
+        with open(self.path / RESERVE_NAME, "wb") as fh:
+            os.posix_fallocate(fh.fileno(), 0, RESERVE_BYTES)
 
     @property
     def rrd(self) -> Path:
@@ -160,19 +209,43 @@ class RunFolder:
     def tlog(self) -> Path:
         return self.path / "link.tlog"
 
-    def _write(self) -> None:
-        tmp = self.path / "run.json.tmp"
-        tmp.write_text(json.dumps(self.meta, indent=2, default=str))
-        tmp.replace(self.path / "run.json")        # atomic: never a half-written file
+    def _write(self, final: bool = False) -> None:
+        with self._write_lock:
+            _replace_json(self.path, self.meta, final)
 
     def update(self, **fields) -> None:
+        """Never raises: a failed write is latched in `faults` (the run trips on it)."""
         self.meta.update(fields)
-        self._write()
+        try:
+            self._write()
+        except OSError as exc:
+            self.faults.report(describe(exc, "writing run.json"))
+
+    def files(self) -> dict[str, int]:
+        """The run's recordings that exist, name -> bytes."""
+        out = {}
+        for p in sorted(self.path.iterdir()):
+            if p.suffix in (".rrd", ".tlog", ".rbl"):
+                try:
+                    out[p.name] = p.stat().st_size
+                except FileNotFoundError:
+                    pass
+        return out
 
     def close(self, ended: str, **fields) -> None:
+        """The final run.json, through the reserve; never raises (see the module docstring)."""
         fields.setdefault("status", "completed" if ended == "completed" else "aborted")
+        if self.faults.cause is not None:
+            fields.setdefault("storage_fault", self.faults.cause)
+        try:
+            fields["files"] = self.files()
+        except OSError as exc:
+            fields["files"] = f"not listed: {describe(exc, 'listing the run folder')}"
         self.meta.update(ended=ended, end_wall=time.time(), **fields)
-        self._write()
+        try:
+            self._write(final=True)
+        except OSError as exc:
+            self.final_error = describe(exc, "writing the final run.json")
         self.release()
 
     def release(self) -> None:

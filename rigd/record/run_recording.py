@@ -7,9 +7,18 @@ replaces, so a long-lived daemon writes segments) and the served stream (one for
 of the process, so an attached viewer is never cut off). The served stream's buffer for
 late viewers is bounded by `serve_memory_limit` (Rerun drops the oldest data past it; the
 files keep everything).
+
+Storage faults (rigd.record.storage) are latched in `faults`, never raised to the caller: an
+OSError or a Rerun file writer that gave up (on a full disk its flush raises "File-writer
+thread shut down prematurely"), run.rrd deleted under it, less than `min_free_bytes` free, or
+the recording thread dead. `stalled()` names a thread that has not come round for STALL_S
+(Rerun's flush can hang when the disk fills: every wait on it is bounded). Nothing the
+control thread calls waits on the recording thread.
 """
 from __future__ import annotations
 
+import atexit
+import errno
 import os
 import queue
 import threading
@@ -21,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from rigd.record.storage import FaultLatch, describe, free_bytes, writer_failed
+
 RIG_SCALARS = ("speed_rad_s", "setpoint_rad_s", "duty", "arm_angle_rad", "speed_error_rad_s")
 # the plant's own speed, only where the run has the plant's truth (an in-process simulated rig,
 # `--sim`: a rig on a port, even `rigd sim`'s, sends none), and its error against the setpoint
@@ -30,14 +41,22 @@ TWIN_SCALARS = ("tip_radius_m", "verticality_m", "load_torque_Nm")
 # and its radius as a scalar for the samples that have one
 _NO_POINTS = np.zeros((0, 3))
 SERVE_MEMORY_LIMIT = "64MB"      # the live view's backlog for late viewers (~20 min with the 5-link twin)
+FLUSH_TIMEOUT_S = 5.0            # a flush of run.rrd takes milliseconds; this long is a stalled disk
+STALL_S = 10.0                   # the recording thread comes round every flush_s; this long is a fault
+CLOSE_WAIT_S = 10.0              # close() waits this long for the thread to write the footer
+FAULTED_CLOSE_WAIT_S = 2.0       # ... and this long after a storage fault (the footer may never land)
 
 
 class RunRecording:
     def __init__(self, rrd_path: Path, application_id: str = "rigd", serve_port: int | None = None,
                  flush_s: float = 0.1, shape_hz: float = 25.0, serve_memory_limit: str = SERVE_MEMORY_LIMIT,
-                 cameras: tuple[str, ...] = ()):
-        """`cameras`: the names of the run's cameras (a view each in the blueprint)."""
+                 cameras: tuple[str, ...] = (), faults: FaultLatch | None = None, min_free_bytes: int = 0):
+        """`cameras`: the names of the run's cameras (a view each in the blueprint); `faults`:
+        where storage faults are latched (the run folder's); `min_free_bytes`: less free space
+        than this on run.rrd's disk is a fault (checked once a second)."""
         self.application_id = application_id
+        self.faults = faults if faults is not None else FaultLatch()
+        self.min_free_bytes = min_free_bytes
         self.cameras = tuple(cameras)
         self.recording_id = str(uuid.uuid4())
         self.rrd_path = Path(rrd_path)
@@ -65,6 +84,9 @@ class RunRecording:
         self._thread = threading.Thread(target=self._run, name="rigd-record", daemon=True)
         self.dropped = 0
         self.rotations = 0
+        self.beat = time.monotonic()        # the recording thread's last round
+        self._broken = False                # its own file failed: nothing more is written
+        self._checked = -1e9
         self._geometry: tuple[float, float] | None = None   # (tow radius, line length), from the twin
         self._thread.start()
 
@@ -75,7 +97,21 @@ class RunRecording:
         return rec
 
     # ---- called from the control thread: cheap, never blocks
+    @property
+    def fault(self) -> str | None:
+        return self.faults.cause
+
+    def stalled(self) -> str | None:
+        """A recording thread that has not come round for STALL_S, in words (else None)."""
+        late = time.monotonic() - self.beat
+        if late > STALL_S and not self._stop.is_set():
+            return (f"storage: the recording has not reached {self.rrd_path.name} for {late:.0f} s "
+                    "(the disk stalled?)")
+        return None
+
     def _put(self, item) -> None:
+        if self._broken:
+            return                          # nothing more lands: the run is ending on it
         try:
             self._q.put_nowait(item)
         except queue.Full:
@@ -113,8 +149,13 @@ class RunRecording:
         """Close the current file (it gets its footer), rename it to `archive`, and go on in
         a fresh file at the same path; everything queued before this call lands in the old
         one. `then()` runs on the recording thread afterwards (budget, run.json). Never
-        dropped, even when the queue is full (the control thread may wait for room)."""
-        self._q.put(("rotate", 0.0, 0.0, (Path(archive), then)))
+        lost: a queue too full to take it (the disk has stalled for minutes) is a fault, as the
+        control thread never waits for room."""
+        try:
+            self._q.put_nowait(("rotate", 0.0, 0.0, (Path(archive), then)))
+        except queue.Full:
+            self.faults.report(f"storage: the recording is {self._q.qsize()} items behind, "
+                               f"{self.rrd_path.name} could not be rotated (the disk stalled?)")
 
     # ---- the recording thread
     def _log(self, entity: str, value) -> None:
@@ -122,6 +163,46 @@ class RunRecording:
             s.log(entity, value)
 
     def _run(self) -> None:
+        try:
+            self._record()
+        except BaseException as exc:        # a dead recording thread is a fault, whatever killed it
+            self._broken = True
+            if isinstance(exc, OSError):
+                self.faults.report(describe(exc, f"writing {self.rrd_path.name}"))
+            elif isinstance(exc, RuntimeError):     # Rerun's writer gave up (it does not say why)
+                self.faults.report(writer_failed(self.rrd_path, exc))
+            else:
+                self.faults.report(f"recording: the recording thread died ({type(exc).__name__}: {exc})")
+            self._stop.wait()               # a live viewer keeps its stream until close()
+        finally:
+            self._finish()
+
+    def _finish(self) -> None:
+        """Flush and close each stream (the file gets its footer), bounded: on the thread,
+        never on the caller's."""
+        for s in self._streams:
+            try:
+                if not (self._broken and s is self.rec):
+                    s.flush(timeout_sec=FLUSH_TIMEOUT_S)
+                s.disconnect()
+            except RuntimeError as exc:
+                if s is self.rec:
+                    self.faults.report(writer_failed(self.rrd_path, exc))
+
+    def _check(self) -> None:
+        """Once a second, on this thread: run.rrd still there, and room left on its disk."""
+        now = time.monotonic()
+        if now - self._checked < 1.0:
+            return
+        self._checked = now
+        if not self.rrd_path.exists():
+            raise FileNotFoundError(errno.ENOENT, f"{self.rrd_path.name} was deleted under the recording")
+        free = free_bytes(self.rrd_path.parent)
+        if free is not None and free < self.min_free_bytes:
+            self.faults.report(f"storage: disk nearly full ({free / 2 ** 20:.0f} MB free at "
+                               f"{self.rrd_path.parent}): stopped before the recording fails")
+
+    def _record(self) -> None:
         rig_t, rig_wall, rig_v = [], [], []
         true_t, true_wall, true_v = [], [], []
         twin_t, twin_wall, twin_v = [], [], []
@@ -141,6 +222,8 @@ class RunRecording:
                     lst.clear()
 
         while True:
+            self.beat = time.monotonic()
+            self._check()
             deadline = time.monotonic() + self._flush_s
             stopping = self._stop.is_set()
             while time.monotonic() < deadline or stopping:
@@ -195,8 +278,7 @@ class RunRecording:
                     send()
                     self._rotate(*payload)
             send()
-            for s in self._streams:
-                s.flush()
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)     # a full disk shows here
             if stopping:
                 return
 
@@ -258,14 +340,21 @@ class RunRecording:
         # a default blueprint per set_sinks, leaks ~0.4-1 MB each in rerun-sdk 0.41 (so
         # only the first segment carries the blueprint; blueprint.rbl in the folder has it).
         # The open file is renamed first; the replaced sink closes it with its footer.
-        self.rec.flush()
-        os.replace(self.rrd_path, archive)
+        self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        try:
+            os.replace(self.rrd_path, archive)
+        except OSError as exc:
+            self._broken = True
+            self.faults.report(describe(exc, f"renaming {self.rrd_path.name} to {archive.name}"))
+            raise
         self.rec.set_sinks(rr.FileSink(str(self.rrd_path)))
         self.rotations += 1
         if then is not None:
             try:
                 then()
-            except Exception as exc:         # housekeeping must never stop the recording
+            except OSError as exc:           # removing old segments: the budget cannot hold
+                self.faults.report(describe(exc, "removing old segments"))
+            except Exception as exc:         # other housekeeping must never stop the recording
                 self._set_time(0.0, time.time())
                 self.rec.log("/rig/events", rr.TextLog(f"recording housekeeping failed: {exc}"))
 
@@ -285,11 +374,18 @@ class RunRecording:
                 s.send_columns(f"{root}/{name}", indexes=index, columns=cols)
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(10)
+        """Never raises: the thread writes what is queued and closes the streams (the .rrd
+        gets its footer); one that does not finish within CLOSE_WAIT_S is a fault."""
         # No second blueprint at close (to carry the run's end as the time selection): in
         # rerun 0.41's web viewer a file with two blueprint stores opened on the welcome page
         # (tests/test_viewer_browser.py), so the file keeps the one it was opened with (paused).
-        for s in self._streams:
-            s.flush()
-            s.disconnect()        # closes the file sink: the .rrd gets its footer
+        self._stop.set()
+        wait = CLOSE_WAIT_S if self.faults.cause is None else FAULTED_CLOSE_WAIT_S
+        self._thread.join(wait)
+        if self._thread.is_alive():
+            self.faults.report(f"storage: the recording did not finish writing {self.rrd_path.name} "
+                               f"within {wait:g} s")
+            # stuck inside Rerun (its disconnect can hang for good once the disk has filled):
+            # Rerun's own shutdown at exit would wait on the same stream, and the process
+            # would never end
+            atexit.unregister(rr.rerun_shutdown)

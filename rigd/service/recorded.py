@@ -8,18 +8,22 @@ is at least `MIN_SEGMENT_S` old), and otherwise whenever the live one is `segmen
 archived segments are removed, whole (.rrd and .tlog together), until the folder's
 recordings fit `budget_mb`; the live segment is never removed. run.json lists the segments
 kept, how many were removed, and the policy.
+
+Storage faults (rigd.record.storage) of any of the run's files, from any thread (the
+recording's, the link's .tlog, run.json, rotation), are latched in the run folder's `faults`;
+`on_sample` raises the first as a RunAborted at the next control tick, so the loop stops the
+motor on it. Nothing here raises an OSError, and close() never raises.
 """
 from __future__ import annotations
 
-import os
-import shutil
 import time
-from pathlib import Path
 
 from rigd.control.loop import RunAborted
+from rigd.link.tlog import writer_at
 from rigd.record.hold_curves import HoldCurves
 from rigd.record.run_folder import RunFolder, enforce_budget, recordings_bytes, segment_paths
 from rigd.record.run_recording import SERVE_MEMORY_LIMIT, RunRecording
+from rigd.record.storage import describe
 
 MIN_FREE_BYTES = 64 * 2 ** 20        # below this the recording cannot be trusted to land
 DEFAULT_BUDGET_MB = 4096             # the daemon's recordings: about a day with the 5-link twin
@@ -27,31 +31,17 @@ SEGMENT_S = 3600.0
 MIN_SEGMENT_S = 60.0                 # a burst of short jobs shares a segment
 
 
-def rotate_tlog(link, archive: Path) -> bool:
-    """Rename the link's live .tlog to `archive` and go on in a fresh file at its path,
-    under the writer's lock (no frame is split or lost). False when it writes none."""
-    rotate = getattr(link, "rotate_tlog", None)
-    if rotate is not None:                      # a link that offers it publicly
-        rotate(archive)
-        return True
-    writer = getattr(link, "_tlog", None)       # rigd.link.tlog.TlogWriter
-    if writer is None:
-        return False
-    with writer._lock:
-        writer._fh.close()
-        os.replace(writer.path, archive)
-        writer._fh = open(writer.path, "ab", buffering=0)
-    return True
-
-
 class RecordedRun:
     def __init__(self, folder: RunFolder, twin=None, serve_port: int | None = None, link_summary=None,
-                 serve_memory_limit: str = SERVE_MEMORY_LIMIT, cameras: tuple[str, ...] = ()):
+                 serve_memory_limit: str = SERVE_MEMORY_LIMIT, cameras: tuple[str, ...] = (),
+                 min_free_bytes: int = MIN_FREE_BYTES):
         """`link_summary()` (the link's statistics) is logged once a second if given;
-        `cameras`: the names of the cameras that `attach_cameras` will bring."""
+        `cameras`: the names of the cameras that `attach_cameras` will bring; less than
+        `min_free_bytes` free on the run's disk is a storage fault."""
         self.folder = folder
         self.recording = RunRecording(folder.rrd, serve_port=serve_port, serve_memory_limit=serve_memory_limit,
-                                      cameras=cameras)
+                                      cameras=cameras, faults=folder.faults, min_free_bytes=min_free_bytes)
+        self._tlog = None                   # the link's TlogWriter of folder.tlog, once it has one
         self.cameras = None                 # a rigd.camera.run.CameraRun, once attached
         self._link_for_cameras = None
         self._camera_holds: list[dict] = []  # the daemon's: its jobs' holds, for run.json
@@ -59,7 +49,6 @@ class RecordedRun:
         self._last_twin_t = None
         self._last_rel: float | None = None  # the latest time seen, on that timeline
         self._t0: float | None = None       # timeline "time": seconds since run start, MCU clock
-        self._disk_checked = -1e9
         self.link_summary = link_summary
         self._link_logged = -1e9
         self.curves = HoldCurves()          # a point per hold, for the live curves view
@@ -67,7 +56,6 @@ class RecordedRun:
         self.rotating = False
         self.budget_mb = DEFAULT_BUDGET_MB
         self.segment_s = SEGMENT_S
-        self._link = None
         self._clock = time.monotonic
         self._seg_index = 0                 # archived segments so far
         self._seg_started = 0.0
@@ -81,9 +69,9 @@ class RecordedRun:
     def enable_rotation(self, link=None, clock=None, budget_mb: float | None = None,
                         segment_s: float | None = None) -> None:
         """Segments and a disk budget for a long-lived process (see the module docstring);
-        `link`'s .tlog rotates with the .rrd; `clock()` is the session's, in seconds."""
+        the .tlog rotates with the .rrd (the writer at folder.tlog, rigd.link.tlog.writer_at,
+        so `link` itself is not needed); `clock()` is the session's, in seconds."""
         self.rotating = True
-        self._link = link
         if clock is not None:
             self._clock = clock
         if budget_mb is not None:
@@ -94,7 +82,7 @@ class RecordedRun:
         try:                            # later segments carry no blueprint (run_recording.py)
             from rigd.record.blueprint import run_blueprint
             run_blueprint().save(self.recording.application_id, str(self.folder.path / "blueprint.rbl"))
-        except Exception:
+        except Exception:               # a convenience copy: the first segment has it too
             pass
         self.folder.update(recording_policy=self.policy())
 
@@ -140,10 +128,21 @@ class RecordedRun:
         return True
 
     def rotate(self, next_label: str) -> None:
-        self._seg_index += 1
-        index, label, started = self._seg_index, self._seg_label, self._seg_start_wall
+        """Never raises: a rename that fails is a storage fault (the next tick trips on it)."""
+        if self.storage_fault() is not None:
+            return                      # the run is ending on it: nothing to rotate into
+        index = self._seg_index + 1
+        label, started = self._seg_label, self._seg_start_wall
         rrd, tlog = segment_paths(self.folder.path, index)
-        has_tlog = self._link is not None and rotate_tlog(self._link, tlog)
+        writer = self._tlog_writer()
+        if writer is not None:
+            try:
+                writer.rotate(tlog)     # under the writer's lock: no frame split or lost
+            except OSError:
+                self.storage_fault()
+                return
+        self._seg_index = index
+        has_tlog = writer is not None
         ended = time.time()
         self._seg_started, self._seg_label, self._seg_start_wall = self._clock(), next_label, ended
 
@@ -159,10 +158,34 @@ class RecordedRun:
         self.recording.rotate(rrd, then=housekeeping)
 
     def _segment_fields(self) -> dict:
-        return {"segments": self._kept + [{"index": None, "rrd": self.folder.rrd.name, "tlog": self.folder.tlog.name,
-                                           "label": self._seg_label, "start_wall": self._seg_start_wall}],
+        """The segments for run.json, naming only files that exist."""
+        def there(name):
+            return name if name is not None and (self.folder.path / name).exists() else None
+        live = {"index": None, "rrd": self.folder.rrd.name, "tlog": self.folder.tlog.name,
+                "label": self._seg_label, "start_wall": self._seg_start_wall}
+        return {"segments": [s | {"rrd": there(s["rrd"]), "tlog": there(s["tlog"])} for s in self._kept + [live]],
                 "segments_removed": self._removed,
                 "recordings_mb": round(recordings_bytes(self.folder.path) / 2 ** 20, 3)}
+
+    # ---------------------------------------------------------------- storage faults
+    def _tlog_writer(self):
+        if self._tlog is None:
+            self._tlog = writer_at(self.folder.tlog)
+        return self._tlog
+
+    def storage_fault(self) -> str | None:
+        """The run's first storage fault, in one line, or None: what the run folder, the
+        recording and the link's .tlog latched, and a recording thread that stalled. Cheap
+        (every tick); never raises."""
+        faults = self.folder.faults
+        if faults.cause is None:
+            writer = self._tlog_writer()
+            if writer is not None and writer.error is not None:
+                faults.report(describe(*writer.error))
+            stalled = self.recording.stalled()
+            if stalled is not None:
+                faults.report(stalled)
+        return faults.cause
 
     # ---------------------------------------------------------------- samples
     def _rel(self, t: float) -> float:
@@ -171,19 +194,10 @@ class RecordedRun:
         self._last_rel = t - self._t0
         return self._last_rel
 
-    def check_disk(self) -> None:
-        """A full disk is reported and the motor stopped, not ignored (once a second)."""
-        now = time.monotonic()
-        if now - self._disk_checked < 1.0:
-            return
-        self._disk_checked = now
-        free = shutil.disk_usage(self.folder.path).free
-        if free < MIN_FREE_BYTES:
-            raise RunAborted(f"disk nearly full ({free / 2 ** 20:.0f} MB free at {self.folder.path}): "
-                             "the recording cannot continue; motor stopped")
-
     def on_sample(self, s) -> None:
-        self.check_disk()
+        cause = self.storage_fault()
+        if cause is not None:           # the loop stops the motor on it (ControlLoop.tick)
+            raise RunAborted(cause)
         if self.rotating:
             self.maybe_rotate()
         rec, t = self.recording, self._rel(s.t)
@@ -232,6 +246,9 @@ class RecordedRun:
         self.recording.link(self._rel(t), summary)
 
     def close(self, ended: str, **fields) -> None:
+        """The recording closed and run.json finalised (with `storage_fault` where there was
+        one, and the files that exist); never raises on storage (folder.final_error says
+        what could not be written)."""
         extra = {}
         if self.cameras is not None:
             extra["cameras"] = self.cameras.close()        # waits for the holds' fits
@@ -249,6 +266,7 @@ class RecordedRun:
             if end is not None and self.curves.end(end) is not None:
                 self.recording.curves(end, self.curves.points)
         self.recording.close()
+        self.storage_fault()            # the .tlog's, if it failed after the last tick
         if self.rotating:
             extra.update(self._segment_fields())
         self.folder.close(ended, recording_dropped=self.recording.dropped, **extra, **fields)
