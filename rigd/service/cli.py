@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from rigd.config import ConfigError
-from rigd.service.lines import print_plan, print_segment, print_table
+from rigd.service.ending import conclude
+from rigd.service.lines import print_plan, print_segment, print_table, say
 from rigd.service.target import (add_camera_options, add_target_options, camera_plan, loop_settings, motor_model,
                                  open_record, open_session, session_with_cameras, twin_config)
 
@@ -202,29 +203,29 @@ def cmd_run(args) -> int:
                                      print_segment(stats, n)),
         "resume": keys,
         "twin": recorded.twin if recorded else None,
-        "on_pause": lambda what: (keys and keys.arm(), print(
-            f"rigd: {what}: press Enter to resume", file=sys.stderr, flush=True)),
-        "on_hold": lambda sp: (keys and keys.arm(), print(
+        "on_pause": lambda what: (keys and keys.arm(), say(f"rigd: {what}: press Enter to resume")),
+        "on_hold": lambda sp: (keys and keys.arm(), say(
             f"rigd: schedule done; holding {sp:g} rad/s (end = \"hold\"): "
-            + ("Enter or " if keys else "") + "Ctrl-C stops the motor", file=sys.stderr, flush=True)),
+            + ("Enter or " if keys else "") + "Ctrl-C stops the motor")),
     }
     with StopOnSignals(loop) as signals:
-        if recorded:
-            print(f"rigd: run folder {recorded.folder.path}", file=sys.stderr, flush=True)
-        outcome = _run(schedule, session, settings, loop, signals, **hooks)
-        _latch_second_sigint(loop, signals, outcome, latch)
-        if recorded:
-            recorded.link_stats(loop.time_s, session.link.summary())
-            recorded.close(outcome.ended, firmware_version=session.link.firmware_version,
-                           segments=outcome.segments, **outcome.fields(),
-                           rejected_edges=sum(s.get("rejected_edges") or 0 for s in outcome.segments),
-                           **({"held": outcome.held} if outcome.held else {}))
+        try:
+            if recorded:
+                say(f"rigd: run folder {recorded.folder.path}")
+            outcome = _run(schedule, session, settings, loop, signals, **hooks)
+            _latch_second_sigint(loop, signals, outcome, latch)
+        except BaseException as exc:              # a bug: the run folder still ends truthfully
+            outcome = getattr(exc, "ending", None) or conclude(loop, "aborted", f"{type(exc).__name__}: {exc}")
+            _close_record(recorded, session, loop, outcome)
+            session.close()
+            raise
+        _close_record(recorded, session, loop, outcome)
         _latch_second_sigint(loop, signals, outcome, latch)   # a second Ctrl-C while it closed
         from rigd.service.pace import report
         report(session, args.speedup if args.sim else None)    # a --speedup not reached says so
         session.close()
     if outcome.exit_code:
-        print(f"rigd: run {outcome.status}: {outcome.ended}", file=sys.stderr)
+        say(f"rigd: run {outcome.status}: {outcome.ended}")
     folder = str(recorded.folder.path) if recorded else None
     if args.json:
         out = {"run_folder": folder, **outcome.fields(), "ended": outcome.ended, "segments": outcome.segments}
@@ -236,6 +237,17 @@ def cmd_run(args) -> int:
         print(outcome.line + (f"; {outcome.held}" if outcome.held else "")
               + (f"; run folder {folder}" if folder else ""))
     return outcome.exit_code
+
+
+def _close_record(recorded, session, loop, outcome) -> None:
+    """The run folder's end: run.json from the Ending (status, ended, stop_confirmed, exit code)."""
+    if not recorded:
+        return
+    recorded.link_stats(loop.time_s, session.link.summary())
+    recorded.close(outcome.ended, firmware_version=session.link.firmware_version,
+                   segments=outcome.segments, **outcome.fields(),
+                   rejected_edges=sum(s.get("rejected_edges") or 0 for s in outcome.segments),
+                   **({"held": outcome.held} if outcome.held else {}))
 
 
 def loop_estopped(loop) -> bool:
@@ -250,6 +262,9 @@ def _refuse_latched(args):
     if not args.port:
         return None
     from rigd.service.estop_latch import HostEstopLatch
+    if args.port == "auto":                       # the latch is the real port's
+        from rigd.link.ports import resolve
+        args.port = resolve("auto")
     latch = HostEstopLatch.for_port(args.port)
     if latch.latched:
         raise ConfigError(f"--port {args.port}: {latch.describe()}: nothing moves until `rigd clear-estop "
@@ -265,7 +280,7 @@ def _latch_second_sigint(loop, signals, outcome, latch=None) -> None:
     done = outcome.stop is not None and outcome.stop.confirmed and outcome.stop.text.startswith("e-stop")
     if signals.estop_requested and not (done and loop_estopped(loop)):
         conf = loop.estop("e-stop by a second SIGINT")
-        print(f"rigd: {conf.text}", file=sys.stderr)
+        say(f"rigd: {conf.text}")
         outcome.stop = conf
         if "a second SIGINT" not in outcome.cause:
             outcome.cause += "; e-stop by a second SIGINT"
@@ -312,13 +327,13 @@ class StopOnSignals:
 def cmd_identify(args) -> int:
     from rigd.control.loop import Preempted
     from rigd.service.identify import IdentifyLoop, identify
-    from rigd.service.ending import conclude
     from rigd.service.runner import RunAborted
     from rigd.sim_command import sim_motor_model
     if not args.sim and not args.port:
         raise ConfigError("give --sim or --port PATH")
     # the loop's life cycle needs a model; identify's own safety checks do not use it
     settings = loop_settings(args, sim_motor_model())
+    latch = _refuse_latched(args)                 # as `rigd run --port`: a latched rig moves for neither
     session = open_session(args)
     loop = IdentifyLoop(session, settings)
     try:
@@ -329,11 +344,15 @@ def cmd_identify(args) -> int:
                 interrupted = isinstance(exc, Preempted)
                 ending = conclude(loop, "interrupted" if interrupted else "aborted",
                                   f"interrupted by {exc}" if interrupted else str(exc), signum=signals.signal)
-                _latch_second_sigint(loop, signals, ending)
+                _latch_second_sigint(loop, signals, ending, latch)
                 print(f"rigd: identify {ending.status}: {ending.ended}", file=sys.stderr)
                 return ending.exit_code
+            ending = conclude(loop, "completed", "identify completed")   # its stop, as the rig said
+            _latch_second_sigint(loop, signals, ending, latch)
     finally:
         session.close()
+    if ending.stop_confirmed is False:            # the model is good; the motor may not be stopped
+        print(f"rigd: identify {ending.ended}", file=sys.stderr)
     Path(args.output).write_text(model.to_toml(model.suggested_gains()))
-    print(json.dumps({"model": model.model_dump(), **report}, indent=2))
-    return 0
+    print(json.dumps({"model": model.model_dump(), **report, "stop": ending.fields()["stop"]}, indent=2))
+    return ending.exit_code

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import signal
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-from rigd.control.loop import Confirmation
+if TYPE_CHECKING:                         # the loop's Confirmation: typing only, a light import
+    from rigd.control.loop import Confirmation
 
 EXIT_COMPLETED, EXIT_ABORTED, EXIT_STOP_UNCONFIRMED = 0, 3, 4
 EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}

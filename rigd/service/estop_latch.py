@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import tempfile
 import time
 from pathlib import Path
 
@@ -62,9 +63,18 @@ class HostEstopLatch:
         """Latch (atomically); None, or why it could not be kept on disk."""
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.path.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"since": time.time(), "cause": cause}))
-            os.replace(tmp, self.path)
+            # a temporary file of its own (two threads may latch at once), synced before the
+            # rename: the latch must be on the disk, not in a cache, when the power goes
+            fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=self.path.name, suffix=".tmp")
+            try:
+                with os.fdopen(fd, "w") as fh:
+                    fh.write(json.dumps({"since": time.time(), "cause": cause}))
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                os.replace(tmp, self.path)
+            except BaseException:
+                Path(tmp).unlink(missing_ok=True)
+                raise
             return None
         except OSError as exc:
             return f"the e-stop latch could not be kept on disk ({self.path}: {exc.strerror or exc})"

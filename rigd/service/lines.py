@@ -7,6 +7,15 @@ import sys
 RPM = 60 / (2 * 3.141592653589793)      # rpm per rad/s, for display only
 
 
+def say(text: str, file=None) -> None:
+    """A line for the operator (stderr): a terminal that went away (EIO, a closed pipe) must
+    not end the run it reports on."""
+    try:
+        print(text, file=file or sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
 def print_plan(plan: dict) -> None:
     rpm = RPM
     print(f"{plan['name']}: {len(plan['segments'])} segments, end = {plan['end']}"
@@ -72,7 +81,7 @@ def print_segment(stats: dict, total: int | None = None, file=None) -> None:
     tail = ""
     if "elapsed_s" in stats:
         tail = f" | elapsed {_hms(stats['elapsed_s'])}, remaining {_remaining(stats.get('remaining_s'))}"
-    print(head + body + tail, file=file or sys.stderr, flush=True)
+    say(head + body + tail, file)
 
 
 def print_table(segments: list[dict], file=None) -> None:

@@ -322,8 +322,8 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
         exc.ending = conclude(loop, "interrupted" if interrupted else "aborted",
                               f"interrupted by {exc}" if interrupted else str(exc), segments=exc.segments)
         raise
-    except BaseException as exc:               # a bug or KeyboardInterrupt: stop, then let it go
-        conclude(loop, "aborted", f"{type(exc).__name__}: {exc}")
+    except BaseException as exc:               # a bug, stderr gone, a KeyboardInterrupt: stop, say so
+        exc.ending = conclude(loop, "aborted", f"{type(exc).__name__}: {exc}", segments=segments)
         raise
     ending = conclude(loop, "completed", "completed", segments=segments, held=held)
     return {"name": schedule.name, "ended": ending.ended, "segments": segments, "held": held,

@@ -77,6 +77,7 @@ def ending_fields(ending) -> dict:
     """A job's Ending (rigd.service.ending) as reply fields: a stop the rig did not confirm
     makes the reply ok: false, whatever the job did before it."""
     out = {**ending.fields(), "ended": ending.ended, "stopped": ending.motor}
+    out.pop("exit_code")                  # a process's: the client that asked decides its own
     if ending.stop_confirmed is False:
         out["ok"] = False
         out["error"] = ending.ended
@@ -138,6 +139,8 @@ class RigService:
         self._resume = threading.Event()
         self.holding_after: str | None = None     # which job left the motor held, for status
         self.ending = None                # how the service ended (run() returned): rigd.service.ending
+        self.stop_reason: str | None = None       # what shut it down (shutdown())
+        self.stop_signum: int | None = None       # the signal, when it was cut short (SIGHUP)
 
     # ---------------------------------------------------------------- any thread
     def handle(self, obj, alive: Callable[[], bool] | None = None) -> dict:
@@ -334,15 +337,17 @@ class RigService:
                 self.twin_preset = "custom"
         return self.twin_preset
 
-    def shutdown(self) -> None:
+    def shutdown(self, why: str = "the daemon is shutting down", signum: int | None = None) -> None:
         """Stop serving: a running job ends at its next tick and the motor is stopped
-        (confirmed); called again (a second signal), that stop becomes an e-stop."""
+        (confirmed); called again (a second signal), that stop becomes an e-stop. Safe from a
+        signal handler on the loop thread itself: no lock. The preempt is set whatever runs
+        now, and a job never starts once stopping (_next), so no job outlives the signal."""
         if self._stop.is_set():
             self.loop.escalate = True
         self._stop.set()
+        self.stop_reason, self.stop_signum = why, signum   # a signum: cut short ("interrupted")
         self.hold_speed = 0.0
-        if self.current is not None:
-            self.loop.preempt = "the daemon is shutting down"
+        self.loop.preempt = why
 
     # ---------------------------------------------------------------- loop thread
     def _latch(self, cause: str) -> str | None:
@@ -372,10 +377,7 @@ class RigService:
                 self._execute(work)
             else:
                 self._tick_between_jobs()
-        if self.loop.escalate:                      # a second signal: an e-stop, kept
-            self._latch("e-stop by a second signal to the daemon")
-        cause = f"service stopped after a trip: {self.last_trip}" if self.last_trip else "service stopped"
-        self.ending = conclude(self.loop, "aborted" if self.last_trip else "completed", cause)
+        self.ending = self._final_ending()
         with self._lock:
             pending = list(self._urgent) + list(self._jobs)
             self._urgent.clear()
@@ -383,15 +385,41 @@ class RigService:
         for w in pending:
             w.finish(P.error(f"{w.req.cmd}: the daemon is shutting down; nothing ran"))
 
+    def _final_ending(self):
+        """How the service ended: a stop sent now and confirmed by the rig (the last job's may
+        be hours old), an e-stop (latched on disk) if a second signal asked for one."""
+        from rigd.service.ending import Ending
+        why = self.stop_reason or "the loop ended"
+        cause = f"service stopped ({why})" + (f" after a trip: {self.last_trip}" if self.last_trip else "")
+        if self.loop.escalate:
+            self._latch("e-stop by a second signal to the daemon")
+            conf = self.loop.estop(f"{cause}: e-stop (a second signal)")
+            cause += "; e-stop by a second signal"
+        else:
+            conf = self.loop.stop(cause)
+        signum = self.stop_signum
+        status = "aborted" if self.last_trip else "interrupted" if signum else "completed"
+        return Ending(status, cause, conf, signum=signum)
+
+    def escalate_after_close(self) -> None:
+        """A second signal while the daemon closed its recording: the e-stop it asks for."""
+        if self.loop.escalate and self.ending is not None and "e-stop" not in self.ending.cause:
+            self._latch("e-stop by a second signal to the daemon")
+            self.ending.stop = self.loop.estop("e-stop (a second signal, while closing)")
+            self.ending.cause += "; e-stop by a second signal"
+
     def _next(self) -> Work | None:
         with self._lock:
             q = self._urgent or self._jobs
             if not q:
                 return None
+            if self._stop.is_set() and q is self._jobs:
+                return None                        # shutting down: run() answers the queued jobs
             work = q.popleft()
             work.state = "running"
             if work.req.cmd in P.JOBS:
-                self.loop.preempt = None           # only a stop that comes after this counts
+                if not self._stop.is_set():        # a signal since the check above still counts
+                    self.loop.preempt = None       # only a stop that comes after this counts
                 self.current = work
         if work.req.cmd in MOTION_JOBS and self.recorded is not None:
             self.recorded.new_segment(work.req.cmd)   # a recording segment per job (recorded.py)
@@ -405,6 +433,7 @@ class RigService:
             else:
                 loop.idle()
                 self._publish_idle()
+                self._keep_estop()
         except RunAborted as exc:
             self._trip(str(exc))
         except Exception as exc:                    # never die silently with the motor running
@@ -412,6 +441,17 @@ class RigService:
         if self.recorded is not None and not loop.armed:
             self.recorded.maybe_rotate()            # hourly between jobs (armed: on_sample does)
         self._watch_link()
+
+    def _keep_estop(self) -> None:
+        """Latched on the host, the rig must be in e-stop too: one that reports otherwise (its
+        MCU reset, the port was reopened) is e-stopped again; an e-stop it has not confirmed
+        is retried by the loop's idle ticks instead."""
+        tel = self.loop.link.telemetry
+        if (self.estopped and tel is not None and tel.state != mav.RIG_STATE_ESTOP and self.loop.stop_confirmed
+                and self.loop.link.connected):
+            conf = self.loop.estop("the rig no longer reports the host's latched e-stop: re-asserted")
+            print(f"rigd serve: the rig no longer reported the latched e-stop: re-asserted: {conf.text}",
+                  file=sys.stderr, flush=True)
 
     def _watch_link(self) -> None:
         """Link up/down from frames arriving (wall clock), for status and the record."""
@@ -468,6 +508,8 @@ class RigService:
         return out
 
     def _do_clear_estop(self, req) -> dict:
+        if not self.estopped:                       # nothing to clear: the motor is left as it is
+            return {"ok": True, "confirmed": None, "text": "no e-stop latched: nothing to clear"}
         out = confirmation(self.loop.clear_estop(), "clear_estop")
         if out["ok"]:
             unremoved = self.latch.clear() if self.latch is not None else None
@@ -498,6 +540,11 @@ class RigService:
         service), else the refusal."""
         if self.estopped:
             return P.error(f"{cmd}: e-stop latched: clear_estop, then arm")
+        if not self.loop.armed and not self.loop.stop_confirmed:
+            self.last_trip = self.last_trip or f"the last stop was NOT confirmed by the rig ({self.loop.last_stop.text})"
+        tel = self.loop.link.telemetry
+        if not self.loop.armed and tel is not None and tel.state == mav.RIG_STATE_FAILSAFE:
+            self.last_trip = self.last_trip or "the rig's own failsafe latched (its command watchdog)"
         if self.last_trip:
             return P.error(f"{cmd}: tripped ({self.last_trip}): send arm to re-arm")
         if not self.loop.armed:
@@ -505,6 +552,11 @@ class RigService:
                 self.loop.start()
             except RunAborted as exc:
                 return P.error(f"{cmd}: could not arm: {exc}")
+            except Preempted as exc:                # a stop while the limits were pushed
+                self._serve_urgent()
+                self.loop.preempt = None            # it ended this job; the next starts afresh
+                return P.error(f"{cmd}: preempted by {exc} before it started; the motor was not driven "
+                               "by this job", status="interrupted", stop_confirmed=None)
         return None
 
     def _do_set_speed(self, req) -> dict:

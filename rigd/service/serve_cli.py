@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from rigd.config import ConfigError
+from rigd.service.ending import EXIT_SIGNAL, EXIT_STOP_UNCONFIRMED
 
 EXIT_REFUSED = 1          # the daemon answered ok: false (or did not confirm a stop)
 EXIT_RUN_FAILED = 3       # `rigd run` handed to the daemon: aborted, preempted, refused
@@ -77,7 +78,9 @@ def run_on_daemon(args) -> int:
             stopper.close()
         name = signal.Signals(got[0]).name if got else "SIGINT"
         print(f"rigd: interrupted by {name}: {stop.get('text') or stop.get('error')}", file=sys.stderr)
-        return {signal.SIGTERM: 143, signal.SIGHUP: 129}.get(got[0] if got else signal.SIGINT, 130)
+        if not stop.get("ok"):
+            return EXIT_STOP_UNCONFIRMED
+        return EXIT_SIGNAL.get(got[0] if got else signal.SIGINT, 130)
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
@@ -90,7 +93,7 @@ def run_on_daemon(args) -> int:
             print_segment(seg)
     if not reply.get("ok"):
         print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
-        return EXIT_RUN_FAILED
+        return EXIT_STOP_UNCONFIRMED if reply.get("stop_confirmed") is False else EXIT_RUN_FAILED
     if not args.json:
         n = len(reply.get("segments") or [])
         held = "" if reply.get("stopped") or not reply.get("text") else f"; {reply['text']}"
@@ -322,11 +325,11 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
         threading.Thread(target=s.serve_forever, daemon=True).start()
     # the first signal ends a running job and stops the motor; a second makes it an e-stop.
     # SIGHUP too: a closed terminal must not kill the daemon with the motor running
-    signalled: list[int] = []
-
     def on_signal(signum, frame):
-        signalled.append(signum)
-        service.shutdown()
+        if signum == signal.SIGHUP:               # cut short: the run says so (exit 129)
+            service.shutdown("SIGHUP: the terminal closed", signum=signum)
+        else:                                     # SIGTERM, SIGINT: the service's own stop (exit 0)
+            service.shutdown(signal.Signals(signum).name)
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
         signal.signal(sig, on_signal)
     print(f"rigd serve: control socket {sock_path}", file=sys.stderr, flush=True)
@@ -345,24 +348,15 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
             recorded.close(ending.ended if ending else "the daemon failed before it stopped the motor",
                            firmware_version=session.link.firmware_version,
                            **(ending.fields() if ending else {"status": "aborted", "stop_confirmed": None}))
+        service.escalate_after_close()             # a second signal while it closed
+        if recorded and service.ending is not None:
+            recorded.folder.update(ended=service.ending.ended, **service.ending.fields())
         session.close()
-    if service.ending is not None and service.ending.stop_confirmed is False:
-        print(f"rigd serve: {service.ending.ended}", file=sys.stderr, flush=True)
-        return service.ending.exit_code
-    if signalled and signalled[0] == signal.SIGHUP:
-        return _hung_up(recorded, service.ending)
-    return 0
-
-
-def _hung_up(recorded, ending) -> int:
-    """SIGHUP (its terminal closed) ended the daemon: the motor was stopped as for SIGTERM,
-    and the run says it was cut short; exit 129."""
-    motor = ending.motor if ending is not None else "the daemon failed before it stopped the motor"
-    ended = f"interrupted by SIGHUP (the terminal closed); {motor}"
-    if recorded:
-        recorded.folder.update(status="interrupted", exit_code=129, ended=ended)
-    print(f"rigd serve: {ended}", file=sys.stderr, flush=True)
-    return 129
+    ending = service.ending
+    if ending is None:
+        return 1
+    print(f"rigd serve: {ending.line}", file=sys.stderr, flush=True)
+    return ending.exit_code
 
 
 def _print_reply(args, reply: dict) -> None:
