@@ -248,6 +248,8 @@ def _close_record(recorded, session, loop, outcome) -> None:
                    segments=outcome.segments, **outcome.fields(),
                    rejected_edges=sum(s.get("rejected_edges") or 0 for s in outcome.segments),
                    **({"held": outcome.held} if outcome.held else {}))
+    if recorded.folder.final_error:                # close() never raises: this is where it shows
+        say(f"rigd: {recorded.folder.final_error}")
 
 
 def loop_estopped(loop) -> bool:

@@ -296,6 +296,7 @@ class RigService:
                 "speed_is_stale": not loop.armed,
                 "true_speed_rad_s": self.session.true_speed(),
                 "stop_confirmed": loop.stop_confirmed, "last_stop": loop.last_stop.text if loop.last_stop else None,
+                "storage_fault": self._storage_fault(),
                 "time_s": loop.time_s, "job": current.req.cmd if current else None, "queued": queued,
                 "paused": self.paused,
                 "holding_rad_s": self.hold_speed if loop.armed and current is None else None,
@@ -401,12 +402,15 @@ class RigService:
         status = "aborted" if self.last_trip else "interrupted" if signum else "completed"
         return Ending(status, cause, conf, signum=signum)
 
-    def escalate_after_close(self) -> None:
-        """A second signal while the daemon closed its recording: the e-stop it asks for."""
-        if self.loop.escalate and self.ending is not None and "e-stop" not in self.ending.cause:
-            self._latch("e-stop by a second signal to the daemon")
-            self.ending.stop = self.loop.estop("e-stop (a second signal, while closing)")
-            self.ending.cause += "; e-stop by a second signal"
+    def escalate_after_close(self) -> bool:
+        """A second signal while the daemon closed its recording: the e-stop it asks for;
+        True when one was sent (the ending changed)."""
+        if not (self.loop.escalate and self.ending is not None and "e-stop" not in self.ending.cause):
+            return False
+        self._latch("e-stop by a second signal to the daemon")
+        self.ending.stop = self.loop.estop("e-stop (a second signal, while closing)")
+        self.ending.cause += "; e-stop by a second signal"
+        return True
 
     def _next(self) -> Work | None:
         with self._lock:
@@ -520,7 +524,14 @@ class RigService:
             out["text"] = out["text"] + "; now arm"
         return out
 
+    def _storage_fault(self) -> str | None:
+        return self.recorded.storage_fault() if self.recorded is not None else None
+
     def _do_arm(self, req) -> dict:
+        fault = self._storage_fault()
+        if fault:
+            return P.error(f"arm: {fault}: refused (nothing could be recorded)", confirmed=False,
+                           text=f"arm refused: {fault}")
         if self.estopped:
             return P.error("arm: e-stop latched: clear_estop first", confirmed=False,
                            text="arm refused: e-stop latched (clear_estop first)")
@@ -540,6 +551,9 @@ class RigService:
         service), else the refusal."""
         if self.estopped:
             return P.error(f"{cmd}: e-stop latched: clear_estop, then arm")
+        fault = self._storage_fault()
+        if fault:                                   # the job would trip at its first tick
+            return P.error(f"{cmd}: {fault}: the run cannot be recorded; free the disk and restart the daemon")
         if not self.loop.armed and not self.loop.stop_confirmed:
             self.last_trip = self.last_trip or f"the last stop was NOT confirmed by the rig ({self.loop.last_stop.text})"
         tel = self.loop.link.telemetry

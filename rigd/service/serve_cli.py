@@ -348,9 +348,10 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
             recorded.close(ending.ended if ending else "the daemon failed before it stopped the motor",
                            firmware_version=session.link.firmware_version,
                            **(ending.fields() if ending else {"status": "aborted", "stop_confirmed": None}))
-        service.escalate_after_close()             # a second signal while it closed
-        if recorded and service.ending is not None:
+        if service.escalate_after_close() and recorded:   # a second signal while it closed
             recorded.folder.update(ended=service.ending.ended, **service.ending.fields())
+        if recorded and recorded.folder.final_error:
+            print(f"rigd serve: {recorded.folder.final_error}", file=sys.stderr, flush=True)
         session.close()
     ending = service.ending
     if ending is None:

@@ -164,7 +164,12 @@ def open_record(args, name: str, schedule: dict, settings, twin_cfg, cameras=())
             "config": settings_of(args).model_dump(), "motor_model": settings.model.model_dump(),
             "twin": twin_cfg.model_dump() if twin_cfg else None,
             "twin_preset": getattr(args, "twin_preset", None) if twin_cfg else None}
-    folder = RunFolder(args.runs_dir or DEFAULT_ROOT, name, meta)
+    root = args.runs_dir or DEFAULT_ROOT
+    try:
+        folder = RunFolder(root, name, meta)
+    except OSError as exc:                      # a full or read-only disk at the start: nothing moved
+        raise ConfigError(f"--runs-dir {root}: cannot start a run folder there ({exc.strerror or exc}); "
+                          "free the disk or give another --runs-dir, or --no-record") from None
     twin = LockstepTwin(twin_cfg, threaded=bool(args.port)) if twin_cfg else None
     return RecordedRun(folder, twin, args.serve_port, cameras=tuple(cameras)), folder.tlog
 
