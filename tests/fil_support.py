@@ -2,6 +2,7 @@
 thread, and talk to it through the pty with pyserial and the generated dialect."""
 from __future__ import annotations
 
+import fcntl
 import subprocess
 import sys
 import threading
@@ -15,11 +16,18 @@ from rigd.link import rigd_mavlink as mav
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def make(*args: str) -> subprocess.CompletedProcess:
+    """`make ARGS` in the checkout, one at a time across test processes (pytest -n: two
+    workers linking the same ELF at once would each read the other's half-written file)."""
+    with open(ROOT / "firmware" / "build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return subprocess.run(["make", *args], capture_output=True, text=True)
+
+
 def build_firmware_and_harness() -> str:
-    out = subprocess.run(["make", "-C", str(ROOT / "firmware"), f"PYTHON={sys.executable}"],
-                         capture_output=True, text=True)
+    out = make("-C", str(ROOT / "firmware"), f"PYTHON={sys.executable}")
     assert out.returncode == 0, out.stdout + out.stderr
-    lib = subprocess.run(["make", "-C", str(ROOT / "sim" / "fil")], capture_output=True, text=True)
+    lib = make("-C", str(ROOT / "sim" / "fil"))
     assert lib.returncode == 0, lib.stdout + lib.stderr
     return out.stdout
 

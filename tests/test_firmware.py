@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from fil_support import ROOT, DirectRig, RigPort, ScriptedPlant, ServedDevice, build_firmware_and_harness
+from fil_support import ROOT, DirectRig, RigPort, ScriptedPlant, ServedDevice, build_firmware_and_harness, make
 from rigd.link import rigd_mavlink as mav
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
@@ -34,8 +34,7 @@ def rig(build_output, tmp_path, request):
 
 
 def test_host_unit_tests_of_the_core_pass(build_output):
-    r = subprocess.run(["make", "-s", "-C", str(ROOT / "firmware"), "host-test", f"PYTHON={sys.executable}"],
-                       capture_output=True, text=True)
+    r = make("-s", "-C", str(ROOT / "firmware"), "host-test", f"PYTHON={sys.executable}")
     assert r.returncode == 0, r.stdout + r.stderr
     passed, failed = map(int, re.search(r"(\d+) passed, (\d+) failed", r.stdout).groups())
     assert failed == 0 and passed >= 40
