@@ -304,3 +304,34 @@ def test_a_daemon_job_on_a_rig_that_goes_quiet_trips_link_lost_for_real(rig, tmp
     finally:
         daemon.send_signal(signal.SIGTERM)
         daemon.communicate(timeout=30)
+
+
+def test_each_estop_the_loop_calls_confirmed_under_a_lossy_link_is_latched_on_the_rig(rig, tmp_path):
+    """The loop's verdict checked against the rig itself (the lossy-link timing test counts
+    only the verdict): 3 % of the bytes garbled both ways, 20 e-stops while driven."""
+    from rigd.config import LinkConfig
+    from rigd.control.loop import ControlLoop, RunAborted
+    from rigd.service.runner import PortSession
+    from test_realtime_run import MODEL
+    r = rig(False, ["garbage=0.03"])
+    session = PortSession(str(r.link), LinkConfig(port=str(r.link)))
+    loop = ControlLoop(session, LoopSettings(model=MODEL))
+    verdicts = []
+    try:
+        for _ in range(20):
+            for _attempt in range(3):               # arming is not what is checked: retry it
+                try:
+                    loop.start()
+                    break
+                except RunAborted:
+                    loop.clear_estop()
+            for _ in range(3):
+                loop.tick(5.0)
+            conf = loop.estop()
+            verdicts.append((conf.confirmed, r.device.state))
+            loop.clear_estop()
+    finally:
+        session.close()
+    confirmed = [state for ok, state in verdicts if ok]
+    assert len(confirmed) >= 18, verdicts
+    assert all(state == mav.RIG_STATE_ESTOP for state in confirmed), verdicts
