@@ -136,4 +136,4 @@ def test_a_stalled_serial_write_is_a_link_fault_not_a_hang():
     os.close(master)
     os.close(slave)
     assert outcome == ["timed out"], outcome or "write() blocked for 30 s"
-    assert WRITE_TIMEOUT_S <= 0.05
+    assert WRITE_TIMEOUT_S <= 0.5

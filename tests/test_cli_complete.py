@@ -188,7 +188,8 @@ def test_errors_are_one_line_naming_what_to_do(tmp_path):
     line = one_line_error(rigd("link", "monitor", "--port", "/dev/ttyNOPE", "--seconds", "1"), "no such port",
                           code=1)
     assert "ports here" in line or "no serial ports here" in line
-    one_line_error(rigd("serve", "--sim", "--speedup", "max", "--socket", tmp_path / "s.sock"), "--speedup max")
+    one_line_error(rigd("serve", "--sim", "--speedup", "max", "--socket", tmp_path / "s.sock",
+                        "--serve-port", _free_port()), "--speedup max")
     line = one_line_error(rigd("run", sched, "--sim", "--no-record", "--set", "control.kpp=0.1"), "did you mean")
     assert "control.kp'" in line
     cfg = tmp_path / "rig.toml"
@@ -202,7 +203,7 @@ def test_serve_viewer_without_rerun_is_one_line(tmp_path):
     env = {**os.environ, "PATH": "/usr/bin:/bin"}
     code = ("import sys; sys.modules['rerun_cli'] = None; from rigd.cli import main; "
             f"sys.exit(main(['serve', '--sim', '--viewer', '--runs-dir', {str(tmp_path)!r}, "
-            f"'--socket', {str(tmp_path / 's.sock')!r}]))")
+            f"'--socket', {str(tmp_path / 's.sock')!r}, '--serve-port', '{_free_port()}']))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     one_line_error(r, "--viewer: no Rerun viewer")
     assert not any(tmp_path.glob("*/run.json"))

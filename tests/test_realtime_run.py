@@ -253,9 +253,11 @@ def test_unplug_mid_run_ends_aborted_link_lost_and_the_firmware_stops_the_motor(
     r = rig(False, ["unplug=9:2"])
     p = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20), record=True)
     no_traceback(p)
-    assert p.returncode == 3 and "link lost" in p.stderr, p.stderr
+    # the port is gone for 2 s: the trip's stop and its retry (0.5 s each) cannot be confirmed,
+    # so rigd says so (exit 4), though the rig's own watchdog did stop the motor (below)
+    assert p.returncode == 4 and "link lost" in p.stderr and "stop NOT confirmed" in p.stderr, p.stderr
     run = json.loads(next((tmp_path / "runs").glob("*/run.json")).read_text())
-    assert run["status"] == "aborted" and "link lost" in run["ended"]
+    assert run["status"] == "aborted" and "link lost" in run["ended"] and run["stop_confirmed"] is False
     # the port vanished at device time 9 s: the MCU's watchdog (250 ms) and ramp stop the motor
     stopped = next(t for _, t, _, d in r.samples if t > 9.0 and d == 0)
     print(f"unplug: duty 0 after {1e3 * (stopped - 9.0):.0f} ms of device time")

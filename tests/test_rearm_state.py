@@ -167,6 +167,9 @@ class _Recorded:
     def camera_hold(self, stats, t_end):
         pass
 
+    def storage_fault(self):
+        return None
+
 
 def test_status_has_no_twin_when_the_daemon_runs_none():
     rig = local_rig()

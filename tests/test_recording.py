@@ -230,19 +230,25 @@ def test_a_viewer_that_connects_late_gets_the_whole_run(tmp_path):
                 url = line.split("live view: rerun ", 1)[1].strip()
                 break
         assert url == "rerun+http://127.0.0.1:9471/proxy"
-        time.sleep(3.0)                                # the viewer comes half-way through
+        time.sleep(3.0)                                # the viewer comes half-way through (wall time:
+                                                       # at --speedup 1 the 6 s hold is still running)
         late = tmp_path / "late.rrd"
         viewer = subprocess.Popen([str(Path(sys.executable).parent / "rerun"), url, "--save", str(late)],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        proc.wait(30)
-        time.sleep(1.0)
+        proc.wait(60)
+        deadline = time.monotonic() + 60                 # the viewer saves at its own pace (a loaded
+        t = []                                           # machine): wait for the run's end in the file
+        while time.monotonic() < deadline and not (t and max(t) > 5.5):
+            time.sleep(0.5)
+            try:
+                t = _entities(late)["/rig/speed_rad_s"]["t"]
+            except (ValueError, KeyError, OSError, RuntimeError):
+                t = []
         viewer.terminate()
         viewer.wait(10)
     finally:
         proc.kill()
-    seen = _entities(late)
-    t = seen["/rig/speed_rad_s"]["t"]
-    assert min(t) == 0.0 and max(t) > 5.5              # from the start, though it joined at ~3 s
+    assert t and min(t) == 0.0 and max(t) > 5.5         # from the start, though it joined at ~3 s
 
 
 def test_daemon_recordings_rotate_and_the_oldest_go_first_past_the_budget(tmp_path):

@@ -206,9 +206,12 @@ def test_runs_with_different_schedules_are_compared_by_index_and_say_so():
 def test_a_killed_run_still_gets_a_report_saying_so(made):
     page = Page(made["killed"].read_text())
     assert page.facts["status"] == "interrupted"
-    assert "The run did not finish" in page.text and "could not be read" in page.facts["recording"]
+    # its .rrd was cut mid-chunk: read up to its last complete chunk (issue 21), and shown
+    assert "The run did not finish" in page.text and "what the recording holds up to then is shown" in page.text
+    assert page.facts["recording"].endswith("s of data"), page.facts["recording"]
     assert page.segment_rows("segments") == []
-    assert page.images == [] and "not drawn" in page.text
+    assert [i["alt"] for i in page.images] == ["speed against setpoint, and duty"]   # what it holds
+    assert "not drawn" in page.text                      # no hold finished: no tip path, no curves
 
 
 def test_bad_input_is_one_line_naming_the_path(made, tmp_path, capsys):

@@ -165,7 +165,10 @@ def group_hint(device: str) -> str:
     return f"the port belongs to group {group}: sudo usermod -aG {group} {user}, then log out and in"
 
 
-WRITE_TIMEOUT_S = 0.05     # a 48-byte frame takes 2 ms at 250000 baud: longer is a stalled link
+# a frame takes 2 ms at 250000 baud; a loaded PC's pty or USB stack may take a few hundred
+# (seen: 50 ms was too short beside a second test process); past the rig's 250 ms watchdog
+# the rig has stopped on its own anyway
+WRITE_TIMEOUT_S = 0.5
 
 
 def open_exclusive(device: str, baud: int = 250000, timeout: float = 0.05):

@@ -557,7 +557,10 @@ class RigService:
         if not self.loop.armed and not self.loop.stop_confirmed:
             self.last_trip = self.last_trip or f"the last stop was NOT confirmed by the rig ({self.loop.last_stop.text})"
         tel = self.loop.link.telemetry
-        if not self.loop.armed and tel is not None and tel.state == mav.RIG_STATE_FAILSAFE:
+        if (not self.loop.armed and self.loop.last_stop is not None and tel is not None
+                and tel.state == mav.RIG_STATE_FAILSAFE):
+            # this daemon drove the motor and the rig stopped it on its own: a trip (a failsafe
+            # found by a fresh daemon, after a kill -9, is the old one's: its first job re-arms)
             self.last_trip = self.last_trip or "the rig's own failsafe latched (its command watchdog)"
         if self.last_trip:
             return P.error(f"{cmd}: tripped ({self.last_trip}): send arm to re-arm")
