@@ -138,9 +138,37 @@ def check_port_free(port: int, flag: str) -> None:
         s.close()
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM or SIGHUP before a command took the signals over (StopOnSignals): as Ctrl-C,
+    it ends the command in one line, with the signal's exit code."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _interrupt(signum, frame):
+    raise Interrupted(signum)
+
+
+def _interrupt_code(exc: BaseException) -> int:
+    from rigd.service.ending import EXIT_SIGNAL
+    return EXIT_SIGNAL.get(getattr(exc, "signum", None), 130)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    import signal
+    # until a command installs its own handlers (a run stops the motor on them), SIGTERM and a
+    # closed terminal end rigd as Ctrl-C does: one line, the folder it opened closed truthfully
+    if argv is None:                               # the process's own command line only
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, _interrupt)
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt as exc:
+        print("rigd: interrupted before it started", file=sys.stderr)
+        return _interrupt_code(exc)
     from rigd import logs
     logs.setup(getattr(args, "verbose", 0) - getattr(args, "quiet", 0))
     try:
@@ -176,9 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"rigd: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print("rigd: interrupted", file=sys.stderr)
-        return 130
+        return _interrupt_code(exc)
     except Exception as exc:                      # never a traceback: one line, the rest at -vv
         logging.getLogger("rigd").debug("".join(traceback.format_exception(exc)))
         print(f"rigd: internal error: {type(exc).__name__}: {exc} (run again with -vv for the traceback; "

@@ -30,6 +30,16 @@ class Strict(BaseModel):
     # nan and inf are never a setting: a nan setpoint once drove the motor to full duty
     model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
+    @field_validator("*", mode="before")
+    @classmethod
+    def _a_bool_is_not_a_number(cls, value, info):
+        """`control.kp=true` was kp 1.0 (25 x the default): a number field takes numbers."""
+        if isinstance(value, bool):
+            kind = str(cls.model_fields[info.field_name].annotation)
+            if ("float" in kind or "int" in kind) and "bool" not in kind:
+                raise ValueError("a number, not true/false")
+        return value
+
 
 class InertiaConfig(Strict):
     """Link mass properties about the link's centre of mass."""

@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import difflib
 import math
-import os
 import re
 import tomllib
 from pathlib import Path
@@ -632,7 +631,7 @@ def parse(data: dict, source: str) -> Schedule:
 def check_text_size(size: int, source) -> None:
     """ScheduleError when `size` bytes of TOML are more than a schedule may be."""
     if size > MAX_TEXT_BYTES:
-        raise ScheduleError(f"{source}: {size / 2**20:.1f} MB of TOML; a schedule is at most "
+        raise ScheduleError(f"{source}: more than {MAX_TEXT_BYTES // 2**20} MB of TOML; a schedule is at most "
                             f"{MAX_TEXT_BYTES // 2**20} MB (use repeat for long patterns)")
 
 
@@ -645,12 +644,14 @@ def load_text(text: str, source: str = "schedule") -> Schedule:
     return parse(data, source)
 
 
-def load_schedule(path: str | Path) -> Schedule:
+def read_schedule_text(path: str | Path) -> str:
+    """A schedule file's text, read to at most MAX_TEXT_BYTES (ScheduleError in one line)."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:
-            check_text_size(os.fstat(fh.fileno()).st_size, path)
-            data = tomllib.load(fh)
+            raw = fh.read(MAX_TEXT_BYTES + 1)
+        check_text_size(len(raw), path)
+        return raw.decode("utf-8")
     except FileNotFoundError:
         raise ScheduleError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -659,6 +660,12 @@ def load_schedule(path: str | Path) -> Schedule:
         raise ScheduleError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except OSError as exc:
         raise ScheduleError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+
+
+def load_schedule(path: str | Path) -> Schedule:
+    text = read_schedule_text(path)
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScheduleError(f"{path}: not valid TOML: {exc}") from None
     return parse(data, str(path))

@@ -9,8 +9,8 @@ from pathlib import Path
 from rigd.config import ConfigError
 from rigd.service.ending import conclude
 from rigd.service.lines import print_plan, print_segment, print_table, say
-from rigd.service.target import (add_camera_options, add_target_options, camera_plan, loop_settings, motor_model,
-                                 open_record, open_session, session_with_cameras, twin_config)
+from rigd.service.target import (add_camera_options, add_target_options, camera_plan, check_sim_faults, loop_settings,
+                                 motor_model, open_record, open_session, session_with_cameras, twin_config)
 
 
 def add_parser(sub) -> None:
@@ -172,6 +172,7 @@ def cmd_run(args) -> int:
     twin_cfg = twin_config(args)
     _refuse_unrunnable(args, schedule, twin_cfg)
     latch = _refuse_latched(args)
+    check_sim_faults(args)                        # before a run folder is made for nothing
     cameras, tether = camera_plan(args)
     try:
         recorded, tlog = open_record(args, schedule.name, schedule.model_dump(), settings, twin_cfg,
@@ -186,7 +187,9 @@ def cmd_run(args) -> int:
         session = session_with_cameras(args, tlog, tether, recorded, settings, cameras)
     except (ConfigError, KeyboardInterrupt) as exc:
         if recorded:
-            recorded.close(f"not started: {exc or 'interrupted'}")
+            why = str(exc) if isinstance(exc, ConfigError) else "interrupted while connecting"
+            recorded.close(f"not started: {why}; the motor was not driven by this job", stop_confirmed=None,
+                           status="interrupted" if isinstance(exc, KeyboardInterrupt) else "aborted")
         raise
     if recorded:
         recorded.link_summary = session.link.summary
@@ -220,7 +223,8 @@ def cmd_run(args) -> int:
             session.close()
             raise
         _close_record(recorded, session, loop, outcome)
-        _latch_second_sigint(loop, signals, outcome, latch)   # a second Ctrl-C while it closed
+        if _latch_second_sigint(loop, signals, outcome, latch) and recorded:   # a second Ctrl-C while it closed
+            recorded.folder.update(ended=outcome.ended, **outcome.fields())
         from rigd.service.pace import report
         report(session, args.speedup if args.sim else None)    # a --speedup not reached says so
         session.close()
@@ -274,11 +278,13 @@ def _refuse_latched(args):
     return latch
 
 
-def _latch_second_sigint(loop, signals, outcome, latch=None) -> None:
+def _latch_second_sigint(loop, signals, outcome, latch=None) -> bool:
     """A second Ctrl-C latches the e-stop on the rig, and on the host's disk (`latch`); the
-    ending then says what the rig said of that e-stop."""
-    if signals.estop_requested and latch is not None:
-        latch.set("e-stop by a second SIGINT of rigd run")
+    ending then says what the rig said of that e-stop. True when it sent one now."""
+    if signals.estop_requested and latch is not None and not latch.latched:
+        unkept = latch.set("e-stop by a second SIGINT of rigd run")
+        if unkept:                                # an MCU reset would then forget the e-stop
+            say(f"rigd: {unkept}")
     done = outcome.stop is not None and outcome.stop.confirmed and outcome.stop.text.startswith("e-stop")
     if signals.estop_requested and not (done and loop_estopped(loop)):
         conf = loop.estop("e-stop by a second SIGINT")
@@ -286,6 +292,8 @@ def _latch_second_sigint(loop, signals, outcome, latch=None) -> None:
         outcome.stop = conf
         if "a second SIGINT" not in outcome.cause:
             outcome.cause += "; e-stop by a second SIGINT"
+        return True
+    return False
 
 
 def _run(schedule, session, settings, loop, signals, on_segment=None, **hooks):
@@ -326,6 +334,19 @@ class StopOnSignals:
             signal.signal(s, h)
 
 
+def _check_model_output(path: str) -> None:
+    """`rigd identify -o FILE`: a file that can be written, checked before the motor turns."""
+    import os
+    out = Path(path)
+    if out.is_dir():
+        raise ConfigError(f"-o {path}: a folder; give the motor model's file name (e.g. motor.toml)")
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        raise ConfigError(f"-o {path}: its folder {folder} does not exist")
+    if not os.access(folder, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
+        raise ConfigError(f"-o {path}: not writable")
+
+
 def cmd_identify(args) -> int:
     from rigd.control.loop import Preempted
     from rigd.service.identify import IdentifyLoop, identify
@@ -333,6 +354,7 @@ def cmd_identify(args) -> int:
     from rigd.sim_command import sim_motor_model
     if not args.sim and not args.port:
         raise ConfigError("give --sim or --port PATH")
+    _check_model_output(args.output)              # before a minute of staircase, not after it
     # the loop's life cycle needs a model; identify's own safety checks do not use it
     settings = loop_settings(args, sim_motor_model())
     latch = _refuse_latched(args)                 # as `rigd run --port`: a latched rig moves for neither
@@ -355,6 +377,9 @@ def cmd_identify(args) -> int:
         session.close()
     if ending.stop_confirmed is False:            # the model is good; the motor may not be stopped
         print(f"rigd: identify {ending.ended}", file=sys.stderr)
-    Path(args.output).write_text(model.to_toml(model.suggested_gains()))
+    try:
+        Path(args.output).write_text(model.to_toml(model.suggested_gains()))
+    except OSError as exc:                        # the folder went away meanwhile, the disk filled
+        raise ConfigError(f"-o {args.output}: cannot write the model ({exc.strerror or exc})") from None
     print(json.dumps({"model": model.model_dump(), **report, "stop": ending.fields()["stop"]}, indent=2))
     return ending.exit_code

@@ -45,8 +45,9 @@ MAX_LINE = 2 * MAX_TEXT_BYTES + 64 * 1024
 MAX_DURATION_S = 24 * 3600.0    # one scripted segment; longer runs are schedules of holds
 MAX_TELEMETRY = 360_000         # lines per telemetry request (an hour at 100 Hz)
 
-Speed = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Duration = Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)]
+# strict: `true` is not a speed (it was 1 rad/s); ints are numbers still
+Speed = Annotated[float, Field(ge=0, allow_inf_nan=False, strict=True)]
+Duration = Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False, strict=True)]
 
 
 class _Req(BaseModel):
@@ -94,8 +95,8 @@ class RampReq(_Req):
 
 class SettleReq(_Req):
     cmd: Literal["settle"]
-    speed_rad_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
-    tolerance_frac: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False)] = 0.01
+    speed_rad_s: Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
+    tolerance_frac: Annotated[float, Field(gt=0, le=0.5, allow_inf_nan=False, strict=True)] = 0.01
     min_s: Duration = 5.0
     timeout_s: Duration = 60.0
     end: End = "hold"

@@ -290,7 +290,7 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
     Preempted carries the segments that finished in `.segments`. However it ends, the motor
     is stopped and the rig asked to confirm it (rigd.service.ending.conclude): the result's
     "ending", or the exception's `.ending`, says how it ended and what the rig said."""
-    from rigd.service.ending import conclude
+    from rigd.service.ending import Ending, conclude
     where = schedule.needs_twin()
     if where and twin is None:
         raise ValueError(f"{where}: the twin's tip radius or verticality needs the lockstep twin")
@@ -301,8 +301,10 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
     watch = Watch(schedule.abort, twin) if (schedule.abort is not None or any(
         s.abort is not None for _, s in primitives) or where) else None
     held = None
+    driven = False                            # a refused arm drove nothing: its ending says so
     try:
         loop.start()
+        driven = True
         segments, sp = execute(loop, primitives, watch, resume, on_segment, on_pause)
         if schedule.end == "hold" and loop.armed:
             t0 = loop.time_s
@@ -319,8 +321,11 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
         if not hasattr(exc, "segments"):
             exc.segments = segments
         interrupted = isinstance(exc, Preempted)
-        exc.ending = conclude(loop, "interrupted" if interrupted else "aborted",
-                              f"interrupted by {exc}" if interrupted else str(exc), segments=exc.segments)
+        status, cause = ("interrupted", f"interrupted by {exc}") if interrupted else ("aborted", str(exc))
+        if driven:
+            exc.ending = conclude(loop, status, cause, segments=exc.segments)
+        else:                                 # start() stopped it already; nothing was driven
+            exc.ending = Ending(status, cause, None, segments=exc.segments)
         raise
     except BaseException as exc:               # a bug, stderr gone, a KeyboardInterrupt: stop, say so
         exc.ending = conclude(loop, "aborted", f"{type(exc).__name__}: {exc}", segments=segments)

@@ -139,6 +139,7 @@ class RigService:
         self._resume = threading.Event()
         self.holding_after: str | None = None     # which job left the motor held, for status
         self.ending = None                # how the service ended (run() returned): rigd.service.ending
+        self._frames_at_estop = 0                 # link frames when the e-stop was last confirmed
         self.stop_reason: str | None = None       # what shut it down (shutdown())
         self.stop_signum: int | None = None       # the signal, when it was cut short (SIGHUP)
 
@@ -450,12 +451,17 @@ class RigService:
         """Latched on the host, the rig must be in e-stop too: one that reports otherwise (its
         MCU reset, the port was reopened) is e-stopped again; an e-stop it has not confirmed
         is retried by the loop's idle ticks instead."""
-        tel = self.loop.link.telemetry
-        if (self.estopped and tel is not None and tel.state != mav.RIG_STATE_ESTOP and self.loop.stop_confirmed
+        tel, frames = self.loop.link.telemetry, self.loop.link.stats.frames
+        if not self.estopped or not self.loop.stop_confirmed:
+            self._frames_at_estop = frames
+            return
+        # two frames after the confirmation (its ack may come before the telemetry shows it)
+        if (tel is not None and tel.state != mav.RIG_STATE_ESTOP and frames > self._frames_at_estop + 2
                 and self.loop.link.connected):
             conf = self.loop.estop("the rig no longer reports the host's latched e-stop: re-asserted")
             print(f"rigd serve: the rig no longer reported the latched e-stop: re-asserted: {conf.text}",
                   file=sys.stderr, flush=True)
+            self._frames_at_estop = self.loop.link.stats.frames
 
     def _watch_link(self) -> None:
         """Link up/down from frames arriving (wall clock), for status and the record."""
@@ -506,6 +512,7 @@ class RigService:
         except Exception as exc:
             return P.error(f"e-stop NOT confirmed: {describe_exception(exc)}; cut power", confirmed=False,
                            text=f"e-stop NOT confirmed: {describe_exception(exc)}; cut power")
+        self._frames_at_estop = self.loop.link.stats.frames   # what the rig says from now on counts
         out = confirmation(result, "e-stop")
         if unkept:
             out["text"] += f" ({unkept})"
@@ -741,7 +748,8 @@ class RigService:
         if self._subscribers:
             tel = self.loop.link.telemetry
             self._fan_out({"t": tel.time_us / 1e6 if tel else None, "setpoint_rad_s": 0.0,
-                           "speed_rad_s": self.loop.est.omega, "duty": 0.0, "armed": False})
+                           "speed_rad_s": self.loop.est.omega, "duty": 0.0, "armed": False,
+                           "speed_is_stale": True})        # disarmed: the last estimate, not now
 
     def _fan_out(self, row: dict) -> None:
         with self._lock:

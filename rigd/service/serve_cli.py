@@ -15,13 +15,13 @@ EXIT_REFUSED = 1          # the daemon answered ok: false (or did not confirm a 
 EXIT_RUN_FAILED = 3       # `rigd run` handed to the daemon: aborted, preempted, refused
 
 
-def _connect(args):
+def _connect(args, timeout: float | None = None):
     from rigd.service.servers import Client, SocketSecurityError, default_socket
     tcp = getattr(args, "tcp", None)
     path = Path(args.socket) if getattr(args, "socket", None) else default_socket()
     try:
         token = _client_token(args) if tcp is not None else None
-        return Client(path, tcp=tcp, token=token)
+        return Client(path, tcp=tcp, token=token, timeout=timeout)
     except SocketSecurityError as exc:
         raise ConfigError(str(exc)) from None
     except OSError as exc:
@@ -49,41 +49,35 @@ def run_on_daemon(args) -> int:
     if local:
         raise ConfigError(f"{', '.join(local)}: the daemon runs with its own settings and model; give them "
                           "to `rigd serve`, or run here with --sim or --port PATH")
-    from rigd.schedule.model import ScheduleError, check_text_size
+    from rigd.schedule.model import ScheduleError, read_schedule_text
     try:
-        text = Path(args.schedule).read_text()
-        check_text_size(len(text.encode()), args.schedule)     # the daemon's request limit follows it
+        text = read_schedule_text(args.schedule)     # the daemon's request limit follows its size
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{args.schedule}: cannot read it ({getattr(exc, 'strerror', None) or exc})") from None
     client = _connect(args)
     got: list[int] = []
 
     def interrupt(signum, frame):
         got.append(signum)
-        raise KeyboardInterrupt
-    # installed explicitly: a job started in the background of a script inherits SIGINT
-    # ignored, and SIGTERM or a closed terminal must stop the motor too
+        if len(got) == 1:
+            raise KeyboardInterrupt            # the first: end the wait, stop the motor
+        # later ones never cancel that stop: they make it an e-stop (sent once it is out)
+    # installed explicitly, and kept until the stop is answered: a job started in the
+    # background of a script inherits SIGINT ignored; SIGTERM or a closed terminal must stop
+    # the motor too, and a second Ctrl-C must not kill the client before its stop is sent
     old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
-        reply = client.call("run", schedule=text)
-    except KeyboardInterrupt:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-        stopper = _connect(args)
         try:
-            stop = stopper.call("stop")
-        finally:
-            stopper.close()
-        name = signal.Signals(got[0]).name if got else "SIGINT"
-        print(f"rigd: interrupted by {name}: {stop.get('text') or stop.get('error')}", file=sys.stderr)
-        if not stop.get("ok"):
+            reply = client.call("run", schedule=text)
+        except (ConnectionError, OSError) as exc:  # the daemon died mid-job: nobody confirms a stop
+            print(f"rigd: run: {_no_answer('stop', exc)['error']}", file=sys.stderr)
             return EXIT_STOP_UNCONFIRMED
-        return EXIT_SIGNAL.get(got[0] if got else signal.SIGINT, 130)
+        except KeyboardInterrupt:
+            return _stop_after_signal(args, got)
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        if not got:                                # after a signal ours stay: a late second one
+            for sig, handler in old.items():       # must not kill the client as it exits
+                signal.signal(sig, handler)
         client.close()
     if args.json:
         print(json.dumps(reply, indent=2))
@@ -100,6 +94,42 @@ def run_on_daemon(args) -> int:
         print(f"rigd: run completed on the daemon: {n} segment{'s' if n != 1 else ''}"
               + (f"; {reply['stopped']}" if reply.get("stopped") else "") + held, file=sys.stderr)
     return 0
+
+
+def _stop_after_signal(args, got: list[int]) -> int:
+    """A signal ended `rigd run` handed to the daemon: stop the motor there (an e-stop if a
+    second signal came meanwhile), and exit as the daemon's answer says."""
+    stop = _call(args, "stop", timeout=URGENT_WAIT_S)
+    name = signal.Signals(got[0]).name
+    said = f"rigd: interrupted by {name}: {stop.get('text') or stop.get('error')}"
+    if len(got) > 1:
+        estop = _call(args, "estop", timeout=URGENT_WAIT_S)
+        said += f"; e-stop by a second signal: {estop.get('text') or estop.get('error')}"
+        stop = stop if not estop.get("ok") else estop
+    print(said, file=sys.stderr)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)        # said and done: a late one must not cut the exit
+    if not stop.get("ok"):
+        return EXIT_STOP_UNCONFIRMED
+    return EXIT_SIGNAL.get(got[0], 130)
+
+
+# how long a client waits for the daemon: a stop is answered within the daemon's own bound
+# (RigService.urgent_wait_s, 10 s) plus its confirmation; status at once
+URGENT_WAIT_S = 20.0
+STATUS_WAIT_S = 10.0
+STOPPING = ("stop", "estop")
+
+
+def _no_answer(cmd: str, exc: BaseException) -> dict:
+    """The reply a client makes up when the daemon does not answer: for a stop, that it is
+    NOT confirmed (the motor's state is unknown)."""
+    why = ("did not answer in time (is it frozen?)" if isinstance(exc, TimeoutError)
+           else "closed the connection (did it die?)")
+    if cmd in STOPPING:
+        text = f"{'e-stop' if cmd == 'estop' else 'stop'} NOT confirmed: the daemon {why}; cut power"
+        return {"ok": False, "confirmed": False, "stop_confirmed": False, "error": text, "text": text}
+    return {"ok": False, "error": f"{cmd.replace('_', '-')}: the daemon {why}"}
 
 
 SOCKET_HELP = "the daemon's Unix control socket (default: $XDG_RUNTIME_DIR/rigd.sock, else /tmp/rigd-$UID/rigd.sock)"
@@ -392,12 +422,24 @@ def _speed(rad_s) -> str:
     return f"{rad_s:.3f} rad/s ({rad_s * 60 / (2 * math.pi):.1f} rpm)"
 
 
-def _call(args, cmd: str, **fields) -> dict:
-    client = _connect(args)
+def _call(args, cmd: str, timeout: float | None = None, **fields) -> dict:
+    """One request; a daemon that does not answer within `timeout` (or dies) is a reply that
+    says so (_no_answer), never a hang."""
+    client = _connect(args, timeout)
     try:
         return client.call(cmd, **fields)
+    except (ConnectionError, OSError) as exc:      # TimeoutError is an OSError
+        return _no_answer(cmd, exc)
     finally:
         client.close()
+
+
+def _exit_code(cmd: str, reply: dict) -> int:
+    if reply.get("ok"):
+        return 0
+    if reply.get("stop_confirmed") is False or (cmd in STOPPING and reply.get("confirmed") is False):
+        return EXIT_STOP_UNCONFIRMED               # the motor may still turn: cut power
+    return EXIT_REFUSED
 
 
 def _clear_estop_on_port(port: str) -> dict:
@@ -433,13 +475,14 @@ def cmd_client(args) -> int:
         reply = _clear_estop_on_port(args.port)
         _print_reply(args, reply)
         return 0 if reply.get("ok") else EXIT_REFUSED
-    reply = _call(args, args.client_cmd)
+    urgent = args.client_cmd in ("stop", "estop", "arm", "clear_estop")
+    reply = _call(args, args.client_cmd, timeout=URGENT_WAIT_S if urgent else STATUS_WAIT_S)
     _print_reply(args, reply)
-    return 0 if reply.get("ok") else EXIT_REFUSED
+    return _exit_code(args.client_cmd, reply)
 
 
 def cmd_status(args) -> int:
-    reply = _call(args, "status")
+    reply = _call(args, "status", timeout=STATUS_WAIT_S)
     if args.json:
         print(json.dumps(reply, indent=2))
     elif not reply.get("ok"):
@@ -459,9 +502,12 @@ def status_lines(st: dict) -> list[str]:
     lines = [f"rig:       {st.get('rig_state') or 'unknown'}, {conn}{fw}{hz}; faults: {faults}"]
     duty = st.get("duty")
     duty_text = f", duty {duty:.3f} ({100 * duty:.1f} %)" if isinstance(duty, (int, float)) else ""
-    estimate = "(last estimate while armed)" if st.get("speed_is_stale") else "(estimate)"
-    lines.append(f"speed:     {_speed(st.get('speed_rad_s'))} {estimate}, measured "
-                 f"{_speed(st.get('measured_rad_s'))}; setpoint {_speed(st.get('setpoint_rad_s'))}{duty_text}")
+    if st.get("speed_is_stale"):                  # disarmed: the loop estimates nothing now
+        speed_text = (f"{_speed(st.get('speed_rad_s'))} estimated and {_speed(st.get('measured_rad_s'))} measured "
+                      "when last armed (STALE: not the speed now)")
+    else:
+        speed_text = f"{_speed(st.get('speed_rad_s'))} (estimate), measured {_speed(st.get('measured_rad_s'))}"
+    lines.append(f"speed:     {speed_text}; setpoint {_speed(st.get('setpoint_rad_s'))}{duty_text}")
     if st.get("true_speed_rad_s") is not None:
         lines.append(f"true:      {_speed(st.get('true_speed_rad_s'))} (the simulated plant)")
     if st.get("estop"):
@@ -525,14 +571,14 @@ def cmd_set_speed(args) -> int:
     try:
         reply = client.call("hold", speed_rad_s=rad_s, duration_s=args.duration)
     except KeyboardInterrupt:
-        stop = _call(args, "stop")
+        stop = _call(args, "stop", timeout=URGENT_WAIT_S)
         print(f"rigd set-speed: interrupted: {stop.get('text') or stop.get('error')}", file=sys.stderr)
         return 130
     finally:
         client.close()
     stop = None
     if reply.get("ok") and reply.get("holding_rad_s"):      # the daemon would keep it spinning
-        stop = _call(args, "stop")
+        stop = _call(args, "stop", timeout=URGENT_WAIT_S)
         reply["stop"] = stop
     if args.json:
         print(json.dumps(reply, indent=2))

@@ -174,6 +174,21 @@ def open_record(args, name: str, schedule: dict, settings, twin_cfg, cameras=())
     return RecordedRun(folder, twin, args.serve_port, cameras=tuple(cameras)), folder.tlog
 
 
+def check_sim_faults(args) -> None:
+    """--fault for --sim: each one parses, and none is a fault of a serial line it has not."""
+    if not args.sim or not args.fault:
+        return
+    port_only = [f for f in args.fault if f.partition("=")[0] in ("garbage", "drop", "unplug")]
+    if port_only:
+        raise ConfigError(f"--fault {port_only[0]}: a fault of the serial line; --sim has none (run "
+                          "`rigd sim --realtime --link PTY --fault ...` and `--port PTY`)")
+    from sim.faults import Faults
+    try:
+        Faults.parse(list(args.fault))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def open_session(args, tlog=None, tether=None):
     from rigd.service.runner import PortSession, SimSession
     if args.port:
@@ -189,10 +204,7 @@ def open_session(args, tlog=None, tether=None):
         except (OSError, ValueError) as exc:     # pyserial's SerialException is an OSError
             hint = "" if "rigd link list" in str(exc) else " (`rigd link list` shows the ports there are)"
             raise ConfigError(f"--port {args.port}: cannot open it as a serial port: {exc}{hint}") from None
-    port_only = [f for f in args.fault if f.partition("=")[0] in ("garbage", "drop", "unplug")]
-    if port_only:
-        raise ConfigError(f"--fault {port_only[0]}: a fault of the serial line; --sim has none (run "
-                          "`rigd sim --realtime --link PTY --fault ...` and `--port PTY`)")
+    check_sim_faults(args)
     from rigd.sim_command import make_device
     device, _ = make_device(args.fil, args.fault, tether=tether)
     return SimSession(device, speedup(args.speedup), tlog=tlog)
