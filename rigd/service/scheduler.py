@@ -113,7 +113,7 @@ class RigService:
         self._user_on_sample = on_sample
         self.loop = ControlLoop(session, settings, on_sample=self._on_sample,
                                 on_event=recorded.on_event if recorded else None)
-        if recorded is not None and getattr(recorded, "twin", None) is not None:
+        if recorded is not None and recorded.twin is not None:
             self.loop.load_torque = recorded.twin.load_torque
         if recorded is not None and threaded:
             # a daemon runs for days: segmented recordings under a disk budget (recorded.py)
@@ -313,17 +313,16 @@ class RigService:
         """The lockstep twin for `status`: its preset, the latest tip radius and verticality
         (None until it has observed), its lag behind the rig and how often it restarted; None
         when the daemon runs no twin (--no-record, --twin-preset none)."""
-        twin = getattr(self.recorded, "twin", None) if self.recorded is not None else None
+        twin = self.recorded.twin if self.recorded is not None else None
         if twin is None:
             return None
         try:
-            obs = getattr(twin, "latest", None)
-            lag = getattr(twin, "lag_s", None)
+            obs, lag = twin.latest, twin.lag_s
             return {"preset": self._twin_preset_name(twin),
                     "tip_radius_m": float(obs.tip_radius_m) if obs is not None else None,
                     "verticality_m": float(obs.verticality_m) if obs is not None else None,
                     "lag_s": float(lag) if lag is not None else None,
-                    "resets": int(getattr(twin, "resets", 0) or 0)}
+                    "resets": int(twin.resets)}
         except Exception as exc:                   # status must answer whatever the twin does
             return {"error": describe_exception(exc)}
 
