@@ -143,7 +143,10 @@ def test_a_camera_that_stops_mid_run_is_an_event_and_the_real_time_run_goes_on(r
     print(f"camera c: {cam}; hold rms error {run['segments'][1]['rms_error_rad_s']:.4f} rad/s")
     # every frame taken or counted as dropped (a loaded machine's loop may fall 133 ms behind)
     assert cam["frames"] + cam["dropped"] == 60 and cam["frames"] >= 50
-    assert "ended" in cam["error"] and 1.5 < cam["stopped_at_s"] < 5
+    # its 2 s of frames end mid-run, and the run goes on past them (on a loaded machine the
+    # replay falls behind the run's clock: 6.4 s seen with two busy loops, 2-3 s quiet)
+    run_s = sum(seg["duration_s"] for seg in run["segments"])
+    assert "ended" in cam["error"] and 1.5 < cam["stopped_at_s"] < run_s, (cam, run_s)
     assert "rigd: camera c stopped: it ended (end of its source); the run goes on without it" in p.stderr
     events = [text for _, text in read_events(folder / "run.rrd")]
     assert "camera c stopped: it ended (end of its source); the run goes on without it" in events, events
