@@ -3,7 +3,10 @@ import tempfile
 
 import pytest
 
+from rigd import _sim_import
 from rigd.twin.presets import load_twin_config
+
+_sim_import.ensure()          # `sim` as rigd's simulated rigs, however pytest was started
 
 INCH = 0.0254
 
