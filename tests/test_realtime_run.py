@@ -360,7 +360,10 @@ def test_a_lossy_link_still_holds_the_speed(rig, tmp_path, fault):
     r = rig(False, [fault])
     # 3 % garbled bytes spoil ~47 % of the 1 Hz HEARTBEATs (21 bytes): 3 s missed all three in
     # one suite run (~10 % odds); what is tested is the hold, so the opening may wait 10 s
-    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=5), "--json", "--set", "link.heartbeat_timeout_s=10")
+    # and the rig served from this test's process may starve on a loaded machine (no frame for
+    # 0.78 s seen with two busy loops beside the suite): the link-loss bound is not under test
+    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=5), "--json", "--set", "link.heartbeat_timeout_s=10",
+                 "--set", "control.link_loss_s=2")
     no_traceback(p)
     assert p.returncode == 0, p.stderr
     hold = json.loads(p.stdout)["segments"][1]

@@ -134,7 +134,9 @@ def test_dropouts_in_real_time_through_the_pty_keep_the_true_speed(rig, tmp_path
     # three 0.2 s dropouts whose phase steps 0.2 s against the 0.419 s edges: one at least
     # swallows an edge, however the run's start falls
     r = rig(False, [f"tach-dropout={8 + k * 1.038:.3f}:0.2" for k in range(3)])
-    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=8), "--json")
+    # the rig is served from this test's process, which a loaded machine may starve for over
+    # 0.5 s (seen with two busy loops): the link-loss bound is not what is tested here
+    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=8), "--json", "--set", "control.link_loss_s=2")
     assert p.returncode == 0, p.stderr
     hold = json.loads(p.stdout)["segments"][1]
     assert hold["rejected_edges"] >= 1 and hold["tach_blind_spans"] >= 1
