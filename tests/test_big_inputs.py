@@ -19,7 +19,7 @@ import time
 from fil_support import ROOT
 from rigd.link import rigd_mavlink as mav
 from rigd.schedule.model import MAX_PRIMITIVES, MAX_TEXT_BYTES
-from test_end_states import _client, _serve
+from test_end_states import _client, _serve, env_for
 from test_realtime_run import rig  # noqa: F401  (the pty rig fixture)
 
 NESTED = """name = "nested"
@@ -50,9 +50,7 @@ def send_run(sock, text: str) -> socket.socket:
 
 def test_a_big_schedule_handed_to_a_holding_daemon_does_not_trip_its_watchdog(rig, tmp_path):
     """Real time through the pty: the rig's watchdog (250 ms) runs on its own clock."""
-    import os
-    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
-    tmp_path.chmod(0o700)
+    env = env_for(tmp_path)
     sock = tmp_path / "rigd.sock"
     r = rig(False)
     daemon = _serve(tmp_path, r.link, sock, env)

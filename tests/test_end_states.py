@@ -211,6 +211,14 @@ def _serve(tmp_path, port, sock, env):
     return proc
 
 
+def env_for(tmp_path) -> dict:
+    """The environment of a test's own daemon: its e-stop latch in the test's folder, which
+    is owner-only (the control socket's folder must be)."""
+    import os
+    tmp_path.chmod(0o700)
+    return {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
+
+
 def _client(sock, env, *args):
     return subprocess.run([sys.executable, "-m", "rigd.cli", *map(str, args), "--socket", sock],
                           capture_output=True, text=True, timeout=60, cwd=ROOT, env=env)
@@ -219,9 +227,7 @@ def _client(sock, env, *args):
 def test_an_estop_outlives_a_daemon_restart_and_an_mcu_reset(rig, tmp_path):
     """Before: `rigd estop`, SIGTERM, the MCU resets (as an Arduino does when its port is
     opened), a new `rigd serve`: the next hold armed itself and ran the motor to 8 rad/s."""
-    import os
-    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
-    tmp_path.chmod(0o700)
+    env = env_for(tmp_path)
     sock = tmp_path / "rigd.sock"
     r = rig(False)
     first = _serve(tmp_path, r.link, sock, env)
@@ -272,9 +278,7 @@ def test_a_daemon_job_on_a_rig_that_goes_quiet_trips_link_lost_for_real(rig, tmp
     """A real link loss (the rig goes quiet for 3 s mid-hold), not a monkeypatched segment:
     the job answers "link lost" with the stop NOT confirmed (nothing answers); once the rig is
     back the pending stop is confirmed, and nothing moves until an explicit arm."""
-    import os
-    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
-    tmp_path.chmod(0o700)
+    env = env_for(tmp_path)
     sock = tmp_path / "rigd.sock"
     r = rig(False, [f"mute={NEVER}:1"])
     daemon = _serve(tmp_path, r.link, sock, env)
@@ -310,24 +314,16 @@ def test_each_estop_the_loop_calls_confirmed_under_a_lossy_link_is_latched_on_th
     """The loop's verdict checked against the rig itself (the lossy-link timing test counts
     only the verdict): 3 % of the bytes garbled both ways, 20 e-stops while driven."""
     from rigd.config import LinkConfig
-    from rigd.control.loop import ControlLoop, RunAborted
+    from rigd.control.loop import ControlLoop
     from rigd.service.runner import PortSession
-    from test_realtime_run import MODEL
+    from test_realtime_run import MODEL, arm_drive_and_estop
     r = rig(False, ["garbage=0.03"])
     session = PortSession(str(r.link), LinkConfig(port=str(r.link)))
     loop = ControlLoop(session, LoopSettings(model=MODEL))
     verdicts = []
     try:
         for _ in range(20):
-            for _attempt in range(3):               # arming is not what is checked: retry it
-                try:
-                    loop.start()
-                    break
-                except RunAborted:
-                    loop.clear_estop()
-            for _ in range(3):
-                loop.tick(5.0)
-            conf = loop.estop()
+            conf = arm_drive_and_estop(loop)
             verdicts.append((conf.confirmed, r.device.state))
             loop.clear_estop()
     finally:

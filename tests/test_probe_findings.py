@@ -14,16 +14,11 @@ import time
 import types
 
 from fil_support import ROOT
-from test_realtime_run import model_file, rig, run_port, wait_driven  # noqa: F401
-from test_end_states import _client, _serve
+from test_realtime_run import model_file, rig, wait_driven  # noqa: F401  (the pty rig fixture)
+from test_end_states import _client, _serve, env_for
 
 LONG = 'name = "long"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 10\nduration_s = 60\n'
 RIGD = [sys.executable, "-m", "rigd.cli"]
-
-
-def env_for(tmp_path):
-    tmp_path.chmod(0o700)
-    return {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
 
 
 def test_two_quick_signals_to_a_run_handed_to_the_daemon_still_stop_it(rig, tmp_path):

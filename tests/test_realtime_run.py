@@ -125,6 +125,21 @@ def run_port(tmp_path, r: Rig, schedule: str, *extra, model=MODEL, wait=True, re
                 *extra, wait=wait)
 
 
+def arm_drive_and_estop(loop):
+    """Arm (retried: arming is not what such a test measures), three ticks at 5 rad/s, then
+    the e-stop; its Confirmation."""
+    from rigd.control.loop import RunAborted
+    for _attempt in range(3):
+        try:
+            loop.start()
+            break
+        except RunAborted:
+            loop.clear_estop()
+    for _ in range(3):
+        loop.tick(5.0)
+    return loop.estop()
+
+
 def driven_span(r: Rig) -> float:
     """Device time from the first to the last sample with duty applied, s."""
     on = [t for _, t, _, d in r.samples if d > 0]
@@ -208,7 +223,7 @@ def test_estop_is_confirmed_under_a_lossy_link(tmp_path, fault):
     """100 e-stops while driven, each confirmed by the rig's own state within 100 ms. The rig
     is `rigd sim --realtime` in its own process, as a real MCU would be."""
     from rigd.config import LinkConfig
-    from rigd.control.loop import ControlLoop, LoopSettings, RunAborted
+    from rigd.control.loop import ControlLoop, LoopSettings
     from rigd.service.runner import PortSession
     link = tmp_path / "rig.pty"
     sim = rigd(tmp_path, "sim", "--realtime", "--link", link, "--fault", fault, wait=False)
@@ -222,15 +237,7 @@ def test_estop_is_confirmed_under_a_lossy_link(tmp_path, fault):
         confirmed, times = 0, []
         try:
             for _ in range(100):
-                for attempt in range(3):       # arming is not what is measured: retry it
-                    try:
-                        loop.start()
-                        break
-                    except RunAborted:
-                        loop.clear_estop()
-                for _ in range(3):
-                    loop.tick(5.0)
-                conf = loop.estop()
+                conf = arm_drive_and_estop(loop)
                 if conf.confirmed:
                     times.append(conf.ms)
                     confirmed += conf.ms <= 100
