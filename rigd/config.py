@@ -213,6 +213,8 @@ class LinkConfig(Strict):
     firmware_min_minor: int = Field(2, ge=2, description="oldest accepted minor version (0.2: the "
                                     "failsafe that latches)")
     dialect_version: int = Field(2, ge=1, description="HEARTBEAT custom_mode bits 24-31")
+    realtime_priority: bool = Field(True, description="run the control loop and the link reader at "
+                                    "real-time priority where the system allows it (rigd.realtime)")
     watchdog_ms: int = Field(250, ge=50, le=1000, description="the MCU's command watchdog, pushed at "
                              "every arm: silence this long and the firmware ramps the motor down")
     confirm_timeout_s: float = Field(0.5, gt=0, le=5, description="stop, e-stop, arm and clear-estop "
@@ -247,6 +249,8 @@ class ControlConfig(Strict):
     max_rejected_edges: int = Field(5, ge=1, le=100, description="trip 'tach disagrees with the motor "
                                     "model' after this many edges in a row fail the outlier gate")
     link_loss_s: float = Field(0.5, gt=0, le=5, description="trip after this long without telemetry")
+    late_warn_s: float = Field(0.05, gt=0, le=1, description="warn (once in 10 s) of a control tick this "
+                               "late: the host is too busy, well before the rig's watchdog would stop it")
     @model_validator(mode="after")
     def _edges_fit_the_telemetry(self):
         # the estimator needs each edge in its own 100 Hz telemetry frame (with margin)

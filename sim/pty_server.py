@@ -19,6 +19,7 @@ import time
 import tty
 from pathlib import Path
 
+from rigd import realtime as priority
 from sim.faults import FaultDriven, Faults
 
 MAX_BACKLOG = 4096
@@ -47,6 +48,8 @@ def serve_pty(device, link: str | Path, realtime: bool = False, stop=None,
     """Serve until stop() or duration_s of simulated time; `realtime` throttles simulated
     time to `speed` times the wall clock."""
     link = Path(link)
+    if realtime:                                  # hardware keeps its clock whatever the PC does
+        priority.elevate(priority.DEVICE)
     faults = faults or Faults()
     pty: _Pty | None = _Pty(link)
     pending = bytearray()

@@ -18,3 +18,12 @@ os.environ["XDG_STATE_HOME"] = tempfile.mkdtemp(prefix="rigd-test-state-")
 @pytest.fixture(scope="session")
 def benchmark_cfg():
     return load_twin_config("russell-anderson-1977")
+
+
+@pytest.fixture(autouse=True)
+def _normal_priority_after():
+    """A test that drove a real-time session on its own thread and failed before closing it
+    must not leave that thread at real-time priority for the tests after it (rigd.realtime)."""
+    yield
+    from rigd import realtime
+    realtime.restore()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -19,6 +20,7 @@ import numpy as np
 from rigd.config import LinkConfig
 from rigd.config import control_default as _default  # one source of defaults
 from rigd.control.estimator import EstimatorSettings, SpeedEstimator
+from rigd.control.lateness import TickLateness
 from rigd.control.model import MotorModel
 from rigd.control.regulator import NonFiniteInput, Regulator, RegulatorSettings
 from rigd.control.safety import (STATE_NAMES, SafetyChain, TickFacts, fault_names, mcu_limits,
@@ -69,6 +71,7 @@ class LoopSettings:
     tach_loss_pitches: float = _default("tach_loss_pitches")
     max_rejected_edges: int = _default("max_rejected_edges")
     link_loss_s: float = _default("link_loss_s")      # no new telemetry for this long
+    late_warn_s: float = _default("late_warn_s")      # warn of a tick this late
     twin_feedforward: bool = _default("twin_feedforward")
     verify_slew_rad_s2: float = _default("verify_slew_rad_s2")
     verify_edges: int = _default("verify_edges")
@@ -83,7 +86,7 @@ class LoopSettings:
                    max_speed_rad_s=cfg.max_speed_rad_s, tach_loss_pitches=cfg.tach_loss_pitches,
                    max_rejected_edges=cfg.max_rejected_edges, verify_slew_rad_s2=cfg.verify_slew_rad_s2,
                    verify_edges=cfg.verify_edges,
-                   link_loss_s=cfg.link_loss_s, twin_feedforward=cfg.twin_feedforward,
+                   link_loss_s=cfg.link_loss_s, late_warn_s=cfg.late_warn_s, twin_feedforward=cfg.twin_feedforward,
                    watchdog_ms=link.watchdog_ms, confirm_timeout_s=link.confirm_timeout_s,
                    estimator=EstimatorSettings(markers=cfg.markers, observer_gain=cfg.observer_gain,
                                                disturbance_gain=cfg.disturbance_gain,
@@ -93,7 +96,8 @@ class LoopSettings:
 
     def safety_chain(self) -> SafetyChain:
         return SafetyChain.standard(self.model, self.max_speed_rad_s, self.estimator.markers,
-                                    self.tach_loss_pitches, self.max_rejected_edges, self.link_loss_s)
+                                    self.tach_loss_pitches, self.max_rejected_edges, self.link_loss_s,
+                                    self.watchdog_ms / 1e3)
 
     def mcu_limits(self) -> dict[int, int]:
         return mcu_limits(self.estimator.markers, self.max_speed_rad_s, self.regulator.max_duty,
@@ -110,6 +114,7 @@ class Sample:
     angle: float = 0.0        # observer arm angle, rad
     tach_blind: bool = False  # edges overdue or refused: the duty is the model's, held
     spurious: int = 0         # spurious tach edges set aside since the arm (chatter)
+    late_ms: float = 0.0      # how late this tick came (host clock; 0 in lockstep)
 
 
 _CONFIRM_STEP_S = 0.005       # confirmed commands are resent this often
@@ -135,6 +140,8 @@ class ControlLoop:
         self._n_samples = self._n_edges = 0       # ever appended: segments index by these
         self.on_sample = on_sample
         self.on_event = on_event
+        self.on_warning = None            # callable(text): tell the person (stderr, the journal)
+        self.last_warning: tuple[float, str] | None = None
         self._last_tel = None
         self._duty_at_edge = 0.0
         self._last_duty = 0.0
@@ -146,6 +153,7 @@ class ControlLoop:
         self.last_stop: Confirmation | None = None    # what the rig said of the latest stop or e-stop
         self._pending_seq: int | None = None
         self._last_clock: float | None = None
+        self.lateness = self._new_lateness()     # this run's (since the last arm) tick lateness
         self._idle_ticks = 0
         self.preempt = None               # set (from any thread) to a reason: the segment ends
         self.escalate = False             # set (from a signal handler): a stop becomes an e-stop
@@ -227,6 +235,7 @@ class ControlLoop:
         self.setpoint = 0.0                # the last job's setpoint is not where this one starts
         self._duty_at_edge, self._last_duty, self._frozen_duty = 0.0, 0.0, None
         self._last_clock = None
+        self.lateness = self._new_lateness()
         self.safety = self._new_chain()
         self.safety.arm(tel, seq)
         self._last_tel = tel
@@ -323,6 +332,13 @@ class ControlLoop:
         if self.on_event:
             self.on_event(self.est.t, text)
 
+    def warn(self, text: str) -> None:
+        """An event the person must see now (not only in the recording): `on_warning`."""
+        self.event(text)
+        self.last_warning = (self.est.t, text)
+        if self.on_warning:
+            self.on_warning(text)
+
     @property
     def time_s(self) -> float:
         return self.est.t
@@ -363,6 +379,23 @@ class ControlLoop:
         return self.s.safety_chain()
 
     # ---------------------------------------------------------------- ticking
+    def _new_lateness(self) -> TickLateness:
+        return TickLateness(self.s.tick_s, self.s.late_warn_s, self.s.watchdog_ms / 1e3)
+
+    READER_TURN_S = 0.1               # after a late tick, wait this long at most for the reader
+
+    def _reader_turn(self, tel):
+        """After a late tick, let the link's reader take what waited while the host was away
+        before the link is judged: a late host is not a silent link. Returns as soon as new
+        telemetry is in, or 5 ms after nothing waits unread (a link that is silent)."""
+        t0 = time.monotonic()
+        while self.link.telemetry is tel:
+            waited = time.monotonic() - t0
+            if waited >= self.READER_TURN_S or (waited >= 0.005 and not self.link.unread_bytes()):
+                break
+            time.sleep(0.001)
+        return self.link.telemetry
+
     def _trip(self, cause: str) -> None:
         self.stop(f"trip: {cause}")
         self.tripped = cause
@@ -371,17 +404,23 @@ class ControlLoop:
     def _sense(self) -> None:
         """Take the latest telemetry into the estimate and ask the safety chain."""
         tel = self.link.telemetry
+        now = self.session.clock()
+        dt, self._last_clock = (now - self._last_clock if self._last_clock is not None else self.s.tick_s), now
+        warning = self.lateness.note(dt, now)
+        if warning:
+            self.warn(warning)
+        if tel is self._last_tel and self.lateness.last_s >= self.s.late_warn_s:
+            tel = self._reader_turn(tel)
         fresh = tel is not self._last_tel
         self._last_tel = tel
         self.est.predict(tel.time_us / 1e6, tel.duty / 65535)
         if self.est.update(tel.edge_count, tel.last_edge_ticks, tel.edge_period_ticks):
             self.edges.append((self.est.t, self.est.measured))
             self._n_edges += 1
-        now = self.session.clock()
-        dt, self._last_clock = (now - self._last_clock if self._last_clock is not None else self.s.tick_s), now
         cause = self.safety.check(TickFacts(tel, fresh, dt, self.est.rejected_in_row,
                                             self.est.fast_in_row, self.est.omega, self.est.chatter,
-                                            self.est.spurious_in_row))
+                                            self.est.spurious_in_row, self.lateness.last_s,
+                                            self.lateness.recent_max_s(), self.link.unread_bytes))
         if cause:
             self._trip(cause)
 
@@ -440,7 +479,7 @@ class ControlLoop:
         self._last_duty = duty             # resent while limits are pushed mid-hold
         self._send_duty(duty)
         sample = Sample(self.est.t, sp, self.est.omega, duty, self.session.true_speed(), self.est.angle,
-                        blind, self.est.spurious)
+                        blind, self.est.spurious, round(self.lateness.last_s * 1e3, 2))
         self.samples.append(sample)
         self._n_samples += 1
         if self.on_sample:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 from rigd.control.estimator import CHATTER_LIMIT, CHATTER_WINDOW
 from rigd.control.model import MotorModel
@@ -82,6 +83,14 @@ class TickFacts:
     model_speed: float          # the estimator's observer speed, rad/s (for messages)
     chatter: int = 0            # spurious edges the estimator set aside, last few marker intervals
     spurious_in_row: int = 0    # of those, since the last edge it took
+    late_s: float = 0.0         # how late this tick came (the host's lateness, not the link's)
+    host_late_s: float = 0.0    # the worst tick lateness of the last second
+    unread: Callable[[], int] = lambda: 0    # bytes waiting unread in rigd's own input now
+
+
+def host_too_slow(late_s: float) -> str:
+    """The prefix of a trip the host's own lateness caused."""
+    return f"host too slow (tick {late_s * 1e3:.0f} ms late)"
 
 
 class Check:
@@ -100,6 +109,10 @@ class RigReportsTrip(Check):
     """The MCU stopped on its own (watchdog, overspeed, e-stop command or input) or
     disarmed without being told: trip at once, on the first frame that says so."""
     key = "(always on)"
+    HOST_LATE = 0.6             # a tick this late (of the watchdog) explains a watchdog trip
+
+    def __init__(self, watchdog_s: float = 0.25):
+        self.watchdog_s = watchdog_s
 
     def arm(self, tel, arm_seq):
         self.arm_seq, self.synced = arm_seq, False
@@ -122,7 +135,10 @@ class RigReportsTrip(Check):
             if tel.faults & mav.RIG_FAULT_TACH_LOSS:
                 return ("the rig's own tach-loss trip fired (TACH_LOSS: duty above break-away and no tach "
                         "edge for its bound): tach unplugged, or the arm stalled?")
-            return "the rig's command watchdog expired (FAILSAFE): it heard no command in time"
+            cause = "the rig's command watchdog expired (FAILSAFE): it heard no command in time"
+            if f.host_late_s >= self.HOST_LATE * self.watchdog_s:      # the gap was rigd's own
+                return f"{host_too_slow(f.host_late_s)}: {cause}; the PC is too busy for the rig"
+            return cause
         if tel.state != mav.RIG_STATE_ARMED:
             return f"the rig disarmed itself (state {STATE_NAMES.get(tel.state, tel.state)})"
         return None
@@ -261,20 +277,33 @@ class RejectedEdges(Check):
 
 
 class LinkLoss(Check):
-    """No telemetry for `seconds` of the host's clock."""
+    """No telemetry for `seconds` of the host's clock. When the host itself was away for
+    much of that time (a late tick), or telemetry waits unread in its input, the link was
+    not silent: the trip names the host."""
     key = "control.link_loss_s"
+    HOST_LATE = 0.5             # a tick this late (of the bound) explains the silence
 
     def __init__(self, seconds: float):
         self.seconds = seconds
 
     def arm(self, tel, arm_seq):
-        self.stale = 0.0
+        self.stale = self.late = 0.0
 
     def check(self, f):
-        self.stale = 0.0 if f.fresh else self.stale + f.dt
-        if self.stale >= self.seconds - 1e-9:
-            return f"link lost: no telemetry for {self.stale:.2f} s ({self.key} {self.seconds:g})"
-        return None
+        if f.fresh:
+            self.stale = self.late = 0.0
+            return None
+        self.stale += f.dt
+        self.late = max(self.late, f.late_s)
+        if self.stale < self.seconds - 1e-9:
+            return None
+        waiting = f.unread()
+        if waiting or self.late >= self.HOST_LATE * self.seconds:
+            where = (f"{waiting} bytes of it waited unread in rigd's input" if waiting else
+                     "rigd itself was away for most of it")
+            return (f"{host_too_slow(self.late)}: no telemetry read for {self.stale:.2f} s while {where} "
+                    f"({self.key} {self.seconds:g}); the PC is too busy for the rig")
+        return f"link lost: no telemetry for {self.stale:.2f} s ({self.key} {self.seconds:g})"
 
 
 class SafetyChain:
@@ -286,8 +315,8 @@ class SafetyChain:
 
     @classmethod
     def standard(cls, model: MotorModel, max_speed_rad_s: float, markers: int, tach_loss_pitches: float,
-                 max_rejected_edges: int, link_loss_s: float) -> "SafetyChain":
-        return cls([McuReset(), RigReportsTrip(), Overspeed(max_speed_rad_s, markers),
+                 max_rejected_edges: int, link_loss_s: float, watchdog_s: float = 0.25) -> "SafetyChain":
+        return cls([McuReset(), RigReportsTrip(watchdog_s), Overspeed(max_speed_rad_s, markers),
                     RejectedEdges(max_rejected_edges, markers), TachLoss(model, markers, tach_loss_pitches),
                     LinkLoss(link_loss_s)])
 

@@ -15,6 +15,7 @@ from typing import Callable
 
 import serial
 
+from rigd import realtime
 from rigd.config import LinkConfig
 from rigd.link import rigd_mavlink as mav
 from rigd.link.framing import DIALECT_MAX_PAYLOAD, split_frames
@@ -95,6 +96,7 @@ class RigLink:
         self.param_replies: dict[int, tuple[int, int]] = {}   # param -> (value, result)
         self.tlog_error: str | None = None  # why the tlog stopped, if it did
         self.last_reader_error: str | None = None
+        self.reader_priority: str | None = None   # what scheduling the reader thread got
 
     # ---------------------------------------------------------------- lifecycle
     def open(self) -> "RigLink":
@@ -180,6 +182,8 @@ class RigLink:
 
     # ---------------------------------------------------------------- reading
     def _reader(self) -> None:
+        # ahead of the rest of the PC: telemetry waiting unread trips the loop's link check
+        self.reader_priority = realtime.elevate(realtime.READER, self.cfg.realtime_priority)
         backoff = self.cfg.reconnect_min_s
         while not self._stop.is_set():
             port = self._port
@@ -239,6 +243,15 @@ class RigLink:
         msg = self._mav.rig_param_get_encode(param) if value is None else \
             self._mav.rig_param_set_encode(int(value), param)
         self._send(msg)
+
+    def unread_bytes(self) -> int:
+        """Bytes the OS holds for this port that the reader has not taken yet (0 in lockstep,
+        or with no port): a sign that the host, not the link, is late."""
+        port = self._port
+        try:
+            return int(port.in_waiting) if port is not None else 0
+        except (OSError, serial.SerialException, TypeError, ValueError):
+            return 0
 
     @property
     def connected(self) -> bool:

@@ -197,6 +197,7 @@ def cmd_run(args) -> int:
         print(f"rigd: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
     loop = ControlLoop(session, settings, on_sample=recorded.on_sample if recorded else None,
                        on_event=recorded.on_event if recorded else None)
+    loop.on_warning = lambda text: say(f"rigd: warning: {text}")
     if recorded and recorded.twin:
         loop.load_torque = recorded.twin.load_torque
     keys = KeyResume() if (schedule.has_pause() or schedule.end == "hold") and sys.stdin.isatty() else None
@@ -229,7 +230,7 @@ def cmd_run(args) -> int:
         report(session, args.speedup if args.sim else None)    # a --speedup not reached says so
         session.close()
     if outcome.exit_code:
-        say(f"rigd: run {outcome.status}: {outcome.ended}")
+        say(f"rigd: run {outcome.status}: {outcome.ended}" + (f"; {outcome.cut_text}" if outcome.cut else ""))
     folder = str(recorded.folder.path) if recorded else None
     if args.json:
         out = {"run_folder": folder, **outcome.fields(), "ended": outcome.ended, "segments": outcome.segments}

@@ -34,6 +34,8 @@ class Ending:
     segments: list = field(default_factory=list)
     held: str | None = None            # end = "hold": how long it held and what ended it
     signum: int | None = None          # the signal that interrupted it
+    cut: dict | None = None            # the segment it ended in, unfinished (index, segment, kind)
+    tick_lateness: dict | None = None  # the host's tick lateness over the job (real time)
 
     @property
     def stop_confirmed(self) -> bool | None:
@@ -55,7 +57,14 @@ class Ending:
     @property
     def line(self) -> str:
         """The run's last line: "completed; motor stopped (...)", "aborted: ...; ..."."""
-        return self.ended if self.cause == self.status else f"{self.status}: {self.ended}"
+        line = self.ended if self.cause == self.status else f"{self.status}: {self.ended}"
+        return line + (f"; {self.cut_text}" if self.cut else "")
+
+    @property
+    def cut_text(self) -> str:
+        c = self.cut
+        return (f"it cut segment {c['segment']} ({c['kind']}, index {c['index']}); "
+                f"{c['index']} of {c['of']} finished before it")
 
     @property
     def exit_code(self) -> int:
@@ -69,11 +78,18 @@ class Ending:
 
     def fields(self) -> dict:
         """What run.json and a reply carry of it, beside `ended`."""
-        return {"status": self.status, "stop_confirmed": self.stop_confirmed,
-                "stop": self.stop.text if self.stop is not None else NOT_ARMED, "exit_code": self.exit_code}
+        out = {"status": self.status, "stop_confirmed": self.stop_confirmed,
+               "stop": self.stop.text if self.stop is not None else NOT_ARMED, "exit_code": self.exit_code}
+        if self.cut:
+            out["cut_segment"] = dict(self.cut)
+        if self.tick_lateness:
+            out["tick_lateness"] = dict(self.tick_lateness)
+        return out
 
 
 def conclude(loop, status: str, cause: str, **extra) -> Ending:
     """End a job: the final stop (confirmed by the rig, see ControlLoop.finish), then its
     Ending. Safe to call on any path, however the job ended."""
-    return Ending(status, cause, loop.finish(cause), **extra)
+    stop = loop.finish(cause)
+    lateness = loop.lateness.summary() if loop.session.realtime else None
+    return Ending(status, cause, stop, tick_lateness=lateness, **extra)

@@ -63,6 +63,8 @@ class RecordedRun:
         self._seg_start_wall = time.time()
         self._seg_checked = -1e9
         self._kept: list[dict] = []
+        self._jobs: list[dict] = []     # the daemon's jobs as they ended (run.json "jobs")
+        self._late_ms = 0.0             # the worst tick lateness since the link was last logged
         self._removed = 0
 
     # ---------------------------------------------------------------- segments
@@ -157,6 +159,23 @@ class RecordedRun:
 
         self.recording.rotate(rrd, then=housekeeping)
 
+    JOBS_KEPT = 1000                    # run.json's job list: the latest this many
+
+    def job_ended(self, cmd: str, reply: dict) -> None:
+        """A daemon job's end, for run.json's `jobs`: how it ended, the segments it finished,
+        the one a trip cut (to resume from), and the host's tick lateness over it."""
+        job = {"job": cmd, "ended_wall": time.time(), "status": reply.get("status") or (
+                   "completed" if reply.get("ok") else "aborted"),
+               "ended": reply.get("ended") or reply.get("text") or reply.get("error"),
+               "stop_confirmed": reply.get("stop_confirmed"),
+               "segments_finished": len(reply.get("segments") or [])}
+        for key in ("cut_segment", "tick_lateness"):
+            if reply.get(key):
+                job[key] = reply[key]
+        self._jobs.append(job)
+        del self._jobs[:-self.JOBS_KEPT]
+        self.folder.update(jobs=self._jobs)
+
     def _segment_fields(self) -> dict:
         """The segments for run.json, naming only files that exist."""
         def there(name):
@@ -202,9 +221,12 @@ class RecordedRun:
             self.maybe_rotate()
         rec, t = self.recording, self._rel(s.t)
         rec.rig(t, s.estimate, s.setpoint, s.duty, s.angle, true=getattr(s, "true", None))  # the plant's, --sim only
+        self._late_ms = max(self._late_ms, s.late_ms)
         if self.link_summary is not None and t - self._link_logged >= 1.0:
             self._link_logged = t
-            rec.link(t, self.link_summary())
+            # the host's worst tick lateness of the second, beside the link's figures
+            rec.link(t, {**self.link_summary(), "tick_late_max_ms": self._late_ms})
+            self._late_ms = 0.0
         if self.cameras is not None:
             tel, host_s = getattr(self._link_for_cameras, "telemetry_arrival", None) or (None, None)
             self.cameras.on_tick(s.t, tel, s.angle, host_s)

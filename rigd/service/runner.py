@@ -7,9 +7,11 @@ the same (rigd.control.loop).
 """
 from __future__ import annotations
 
+import threading
 import time
-
 from typing import Protocol
+
+from rigd import realtime
 
 from rigd.config import LinkConfig
 from rigd.control.loop import ControlLoop, LoopSettings, Preempted, RunAborted
@@ -36,8 +38,11 @@ class Session(Protocol):
                    such as a run of marks ticks then, so the MCU's watchdog is fed.
     `true_speed()` the plant's speed when simulated, else None.
     `close()`      release the device or port.
+    `realtime`     True on the wall clock (ticks can be late), False in lockstep.
+    `priority`     the scheduling the loop's thread got (rigd.realtime), None in lockstep.
     """
     link: RigLink
+    realtime: bool
 
     def advance(self, dt: float) -> None: ...
     def clock(self) -> float: ...
@@ -48,6 +53,8 @@ class Session(Protocol):
 
 class SimSession:
     """Lockstep: each tick advances the device by exactly one tick of its own time."""
+    realtime = False
+    priority = None                        # nothing to be late for: normal scheduling
 
     def __init__(self, device, speedup: float | None = None, tlog=None):
         self.device = device
@@ -88,24 +95,32 @@ class SimSession:
 
 class PortSession:
     """Real time over a serial port (the rig, or `rigd sim` on a pty)."""
+    realtime = True
 
     def __init__(self, port: str, cfg: LinkConfig | None = None):
         self.link = RigLink(cfg or LinkConfig(port=port)).open()
         self._next = time.perf_counter()
         self._dt = 0.01
+        self.priority: str | None = None       # the loop thread's scheduling (rigd.realtime)
+        self._elevated: set[int] = set()       # the threads that drove it (the loop's, mostly)
 
     SPIN_S = 0.0008                        # sleep to this short of the tick, then spin
 
     def advance(self, dt: float) -> None:
+        if threading.get_ident() not in self._elevated:    # a thread that drives the rig
+            self._elevated.add(threading.get_ident())
+            self.priority = realtime.elevate(realtime.LOOP, self.link.cfg.realtime_priority)
         self._dt = dt
         self._next += dt
         delay = self._next - time.perf_counter()
         if delay <= 0:
             self._next = time.perf_counter()   # late: do not try to catch up in a burst
             return
-        # the OS wakes a sleeper up to ~1 ms late under load; the last fraction is spun
-        if delay > self.SPIN_S:
-            time.sleep(delay - self.SPIN_S)
+        # the OS wakes a sleeper up to ~1 ms late under load (not at real-time priority):
+        # the last fraction is spun
+        spin = 0.0 if self.priority.startswith("SCHED_FIFO") else self.SPIN_S
+        if delay > spin:
+            time.sleep(delay - spin)
         while time.perf_counter() < self._next:
             time.sleep(0)                  # yield the GIL: the link's reader must run meanwhile
 
@@ -119,6 +134,8 @@ class PortSession:
         return None
 
     def close(self) -> None:
+        if threading.get_ident() in self._elevated:
+            realtime.restore()             # what the thread does next (reports, plots) is not urgent
         self.link.close()
 
 
@@ -255,7 +272,9 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
         if watch is not None:
             watch.t0 = t0
         end_sp = loop.setpoint
+        cut = None                                # the segment under way, for a trip's report
         for index, (path, seg) in enumerate(primitives):
+            cut = {"index": index, "segment": path, "kind": seg.kind, "of": len(primitives)}
             stats_start = end_sp                  # the nominal setpoint it starts from
             if isinstance(seg, Ramp):
                 seg = seg.resolved(end_sp)
@@ -271,8 +290,9 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
             if on_segment:
                 on_segment(stats)
             end_sp = next_setpoint(seg, stats_start)
+            cut = None
     except (RunAborted, Preempted) as exc:
-        exc.segments = segments
+        exc.segments, exc.cut = segments, cut
         raise
     finally:
         if undo is not None:
@@ -323,7 +343,7 @@ def run_schedule(schedule: Schedule, session, settings: LoopSettings, loop: Cont
         interrupted = isinstance(exc, Preempted)
         status, cause = ("interrupted", f"interrupted by {exc}") if interrupted else ("aborted", str(exc))
         if driven:
-            exc.ending = conclude(loop, status, cause, segments=exc.segments)
+            exc.ending = conclude(loop, status, cause, segments=exc.segments, cut=getattr(exc, "cut", None))
         else:                                 # start() stopped it already; nothing was driven
             exc.ending = Ending(status, cause, None, segments=exc.segments)
         raise

@@ -113,6 +113,8 @@ class RigService:
         self._user_on_sample = on_sample
         self.loop = ControlLoop(session, settings, on_sample=self._on_sample,
                                 on_event=recorded.on_event if recorded else None)
+        # a late host: in the journal at once, and in status
+        self.loop.on_warning = lambda text: print(f"rigd serve: warning: {text}", file=sys.stderr, flush=True)
         if recorded is not None and recorded.twin is not None:
             self.loop.load_torque = recorded.twin.load_torque
         if recorded is not None and threaded:
@@ -298,6 +300,10 @@ class RigService:
                 "true_speed_rad_s": self.session.true_speed(),
                 "stop_confirmed": loop.stop_confirmed, "last_stop": loop.last_stop.text if loop.last_stop else None,
                 "storage_fault": self._storage_fault(),
+                # the host's own lateness since the last arm, and the scheduling it got
+                "tick_lateness": loop.lateness.summary() if self.session.realtime else None,
+                "priority": {"loop": self.session.priority, "reader": loop.link.reader_priority},
+                "last_warning": loop.last_warning[1] if loop.last_warning else None,
                 "time_s": loop.time_s, "job": current.req.cmd if current else None, "queued": queued,
                 "paused": self.paused,
                 "holding_rad_s": self.hold_speed if loop.armed and current is None else None,
@@ -494,6 +500,8 @@ class RigService:
             if work is self.current:
                 self.current = None
                 self.loop.preempt = None
+        if cmd in P.JOBS and self.recorded is not None:
+            self.recorded.job_ended(cmd, reply)     # the run folder says how each job ended
         work.finish(reply)
 
     # -- urgent
@@ -679,19 +687,19 @@ class RigService:
             self.hold_speed = end_sp
         except Preempted as exc:
             self._serve_urgent()                    # the stop or e-stop itself, before this reply
-            ending = conclude(self.loop, "interrupted", f"preempted: {exc}")
+            ending = conclude(self.loop, "interrupted", f"preempted: {exc}", cut=getattr(exc, "cut", None))
             return P.error(f"preempted: {exc}", segments=getattr(exc, "segments", stats),
                            **ending_fields(ending))
         except ScheduleAborted as exc:              # an abort condition: motor stopped, not a trip
             self.hold_speed = 0.0
-            ending = conclude(self.loop, "aborted", f"aborted: {exc}")
+            ending = conclude(self.loop, "aborted", f"aborted: {exc}", cut=getattr(exc, "cut", None))
             return P.error(ending.ended, segments=getattr(exc, "segments", stats), **ending_fields(ending))
         except Exception as exc:                    # a trip (RunAborted) or a bug: both trip
             if not isinstance(exc, RunAborted):
                 traceback.print_exc()
             cause = str(exc) if isinstance(exc, RunAborted) else describe_exception(exc)
             self._trip(cause)
-            ending = conclude(self.loop, "aborted", cause if isinstance(exc, RunAborted) else f"{name}: {cause}")
+            ending = conclude(self.loop, "aborted", cause if isinstance(exc, RunAborted) else f"{name}: {cause}", cut=getattr(exc, "cut", None))
             return P.error(ending.ended, segments=getattr(exc, "segments", stats), **ending_fields(ending))
         return {"ok": True, "segments": stats, "holding_rad_s": self.hold_speed}
 

@@ -87,6 +87,10 @@ def run_on_daemon(args) -> int:
             print_segment(seg)
     if not reply.get("ok"):
         print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
+        cut = reply.get("cut_segment")
+        if cut:                                    # what to resume from (the run folder says so too)
+            print(f"rigd: it cut segment {cut['segment']} ({cut['kind']}, index {cut['index']}); "
+                  f"{cut['index']} of {cut['of']} segments finished before it", file=sys.stderr)
         return EXIT_STOP_UNCONFIRMED if reply.get("stop_confirmed") is False else EXIT_RUN_FAILED
     if not args.json:
         n = len(reply.get("segments") or [])

@@ -1,0 +1,79 @@
+"""Scheduling priority for the threads that must never be late: the control loop, the link's
+reader, and (in sim/) the simulated rig's clock.
+
+On a lab PC that also runs a browser, a notebook and a camera tool, a thread at normal
+priority can wait tens to hundreds of milliseconds for a core; the rig's command watchdog
+stops the motor at 250 ms. Linux's real-time class (SCHED_FIFO) puts such a thread ahead of
+every normal one as soon as it wakes. It needs permission: root, CAP_SYS_NICE, or an
+RLIMIT_RTPRIO of at least the priority asked for (the systemd unit `rigd install service`
+writes sets LimitRTPRIO). Without it, a lower nice value is tried (RLIMIT_NICE), then
+nothing: the thread runs as before and `describe()` says so (`rigd doctor` checks it).
+
+Only real-time sessions ask for it: a virtual-time loop runs flat out and would hold a core.
+Python threads share one interpreter lock; `elevate` also shortens the interval after which
+a thread holding it must hand it over to one that asks (5 ms by default), so a woken loop
+waits at most about a millisecond for it.
+"""
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import threading
+
+__all__ = ["elevate", "restore", "permitted", "describe", "LOOP", "READER", "DEVICE"]
+
+# SCHED_FIFO priorities (1..99): the simulated rig (standing in for hardware with its own
+# clock) above the host's reader, the reader above the loop (the loop waits for what it reads)
+LOOP, READER, DEVICE = 20, 21, 22
+NICE = -10                       # the fallback: a nice value below every normal process
+SWITCH_INTERVAL_S = 0.001        # the interpreter lock's hand-over interval once elevated
+
+
+def permitted(priority: int = DEVICE) -> bool:
+    """Whether this process may put a thread in SCHED_FIFO at `priority`."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    if os.geteuid() == 0:
+        return True
+    soft, _hard = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    return soft == resource.RLIM_INFINITY or soft >= priority
+
+
+def elevate(priority: int, enabled: bool = True) -> str:
+    """Raise the calling thread (only it: Linux schedules threads one by one) to SCHED_FIFO at
+    `priority`, else to nice NICE, else leave it; returns what it got, in words."""
+    if not enabled:
+        return "normal (real-time priority off)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError):
+        pass
+    else:
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
+        return f"SCHED_FIFO {priority}"
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
+    except (AttributeError, OSError):
+        return "normal (no permission for real-time priority: see rigd doctor)"
+    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
+    return f"nice {NICE}"
+
+
+def restore() -> None:
+    """The calling thread back to normal scheduling (its real-time work is done)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 0)
+    except (AttributeError, OSError):
+        pass
+
+
+def describe() -> str:
+    """What a rigd started here would get, for `rigd doctor`."""
+    if permitted():
+        return f"real-time priority permitted (SCHED_FIFO {LOOP}-{DEVICE} for the loop and the link reader)"
+    soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    return (f"no real-time priority (RLIMIT_RTPRIO {soft}, not root): the control loop competes with every "
+            f"other program for the CPU; run rigd as the service `rigd install service` writes "
+            f"(LimitRTPRIO={DEVICE}) or grant CAP_SYS_NICE")
