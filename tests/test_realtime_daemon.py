@@ -219,3 +219,27 @@ def test_kill_9_mid_job_the_firmware_stops_the_motor_and_the_next_start_recovers
     assert json.loads((folder / "run.json").read_text())["status"] == "interrupted"
     with Rig.connect(socket=bench.sock) as rig2:
         assert rig2.hold(5.0, 0.4)["ok"]
+
+
+def test_unplug_and_replug_with_an_mcu_reset_is_back_with_its_limits_within_3_s(bench):
+    """Issue 22 item 5: the cable out for 1 s at sim time 5 s, the MCU reset as it comes back
+    (USB DTR): the daemon is connected, has pushed and read back the rig's safety limits and
+    is disarmed within 3 s of the replug, before anyone arms."""
+    bench.sim("unplug=5:1", "reset=6")
+    bench.serve()
+    rig = Rig.connect(socket=bench.sock)
+    wait_for(lambda: rig.status()["limits_pushed"], 10, "the first push of the limits")
+    first = rig.status()["limits_pushed_at"]
+    wait_for(lambda: rig.status()["link_losses"] >= 1, 15, "the unplug")
+    replug = bench.t_sim + 6.0                  # sim time is real time (rigd sim --realtime)
+
+    def back():
+        st = rig.status()
+        return st["connected"] and st["limits_pushed"] and st["limits_pushed_at"] > first
+    wait_for(back, 10, "connected with the limits pushed again")
+    back_s = time.monotonic() - replug
+    st = rig.status()
+    print(f"back {back_s:.2f} s after the replug; rig {st['rig_state']}")
+    assert back_s <= 3.0
+    assert not st["armed"] and st["rig_state"] == "disarmed"
+    rig.close()

@@ -137,6 +137,13 @@ class RigService:
         self.link_losses = 0
         self.link_lost_at: float | None = None    # wall clock of the last loss, for status
         self.link_back_at: float | None = None
+        # the MCU's safety limits, pushed again (disarmed) whenever the link comes back or the
+        # MCU resets: its own trips must be ours before anyone arms (real time only)
+        self.limits_pushed_at: float | None = None
+        self._limits_due = session.realtime
+        self._limits_tried = -1e9
+        self._last_tel_us: int | None = None
+        self._limits_error: str | None = None
         self.paused: str | None = None    # what a schedule waiting at a pause says, for status
         self._resume = threading.Event()
         self.holding_after: str | None = None     # which job left the motor held, for status
@@ -313,6 +320,7 @@ class RigService:
                 "rig_state": state, "faults": faults, "connected": bool(connected),
                 "link_losses": self.link_losses, "link_lost_at": self.link_lost_at,
                 "link_back_at": self.link_back_at, "twin": self.twin_status(),
+                "limits_pushed": not self._limits_due, "limits_pushed_at": self.limits_pushed_at,
                 "link": {**loop.link.summary(), "connected": bool(connected)}}
 
     def twin_status(self) -> dict | None:
@@ -444,6 +452,7 @@ class RigService:
                 loop.idle()
                 self._publish_idle()
                 self._keep_estop()
+                self._push_limits_when_due()
         except RunAborted as exc:
             self._trip(str(exc))
         except Exception as exc:                    # never die silently with the motor running
@@ -451,6 +460,25 @@ class RigService:
         if self.recorded is not None and not loop.armed:
             self.recorded.maybe_rotate()            # hourly between jobs (armed: on_sample does)
         self._watch_link()
+
+    def _push_limits_when_due(self) -> None:
+        """Disarmed, after the link came back or the MCU reset: push the limits (tried every
+        0.5 s until the rig takes them all); status says when they were last taken."""
+        now = time.monotonic()
+        if not self._limits_due or not self._connected or now - self._limits_tried < 0.5:
+            return
+        self._limits_tried = now
+        try:
+            self.loop.push_limits()
+        except RunAborted as exc:
+            if str(exc) != self._limits_error:       # once per cause, not every 0.5 s
+                self._limits_error = str(exc)
+                self.loop.event(f"limits not pushed yet: {exc}")
+            return
+        self._limits_error = None
+        self._limits_due = False
+        self.limits_pushed_at = time.time()
+        self.loop.event("the rig's safety limits pushed and read back (disarmed)")
 
     def _keep_estop(self) -> None:
         """Latched on the host, the rig must be in e-stop too: one that reports otherwise (its
@@ -476,7 +504,14 @@ class RigService:
             if not self._connected:
                 self._connected = True
                 self.link_back_at = time.time()
+                self._limits_due = self.session.realtime
                 self.loop.event("link back")
+            tel = self.loop.link.telemetry
+            if tel is not None:
+                if self._last_tel_us is not None and tel.time_us < self._last_tel_us:
+                    self._limits_due = self.session.realtime    # its clock went back: it reset
+                    self.loop.event("the MCU reset (its clock went back): its limits are pushed again")
+                self._last_tel_us = tel.time_us
         elif self._connected and now - self._last_rx > self.loop.s.link_loss_s and self.threaded:
             self._connected = False
             self.link_losses += 1
