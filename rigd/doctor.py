@@ -32,7 +32,7 @@ class Check:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("doctor", help="check the setup: packages, drag, port, firmware, tools, disk, viewer, clock")
+    p = sub.add_parser("doctor", help="check the setup: packages, drag, port, firmware, tools, disk, viewer, clock, priority")
     p.add_argument("--port", help="the rig's port, or auto (default: auto when a board is plugged in; "
                                   "else the port checks are skipped)")
     p.add_argument("--runs-dir", help="where runs are recorded (default ~/.local/share/rigd/runs)")
@@ -226,9 +226,19 @@ def check_clock() -> Check:
     return Check("clock", PASS, text)
 
 
+def check_priority() -> Check:
+    from rigd import realtime
+    text = realtime.describe()
+    if realtime.permitted():
+        return Check("real-time priority", PASS, text)
+    return Check("real-time priority", WARN, text,
+                 "sudo rigd install service (its unit sets LimitRTPRIO), or run rigd where it may use "
+                 "SCHED_FIFO (CAP_SYS_NICE)")
+
+
 def run_checks(port: str | None = None, runs_dir: str | None = None, timeout_s: float = 3.0) -> list[Check]:
     checks = [check_python(), *check_packages(), check_drag(), *check_port(port, timeout_s), *check_avr(),
-              check_harness(), check_disk(runs_dir), check_viewer(), check_clock()]
+              check_harness(), check_disk(runs_dir), check_viewer(), check_clock(), check_priority()]
     return checks
 
 

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from rigd.config import ConfigError
+from rigd.realtime import DEVICE
 
 log = logging.getLogger("rigd.install")
 
@@ -191,6 +192,9 @@ def service_unit(user_unit: bool, port: str = "auto", model: str | None = None, 
             f"SupplementaryGroups={_quote(group, '--group')}",
             "# the control socket: /run/rigd/rigd.sock (0700, the account's own)",
             "RuntimeDirectory=rigd",
+            "# the control loop and the link reader may take real-time priority up to this",
+            "# (rigd.realtime): a busy PC does not make the loop late",
+            f"LimitRTPRIO={DEVICE}",
             "RuntimeDirectoryMode=0700",
             "Environment=XDG_RUNTIME_DIR=%t/rigd",
         ]
