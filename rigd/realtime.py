@@ -9,7 +9,9 @@ RLIMIT_RTPRIO of at least the priority asked for (the systemd unit `rigd install
 writes sets LimitRTPRIO). Without it, a lower nice value is tried (RLIMIT_NICE), then
 nothing: the thread runs as before and `describe()` says so (`rigd doctor` checks it).
 
-Only real-time sessions ask for it: a virtual-time loop runs flat out and would hold a core.
+The rest of the process (twin, recorder, cameras) goes to nice NICE (`nice_process`): they
+hold the interpreter lock the loop needs, and must not wait behind other programs with it.
+Only real-time sessions ask for any of it: a virtual-time loop runs flat out and would hold a core.
 Python threads share one interpreter lock; `elevate` also shortens the interval after which
 a thread holding it must hand it over to one that asks (5 ms by default), so a woken loop
 waits at most about a millisecond for it.
@@ -21,7 +23,7 @@ import resource
 import sys
 import threading
 
-__all__ = ["elevate", "restore", "permitted", "describe", "LOOP", "READER", "DEVICE"]
+__all__ = ["elevate", "nice_process", "restore", "permitted", "describe", "LOOP", "READER", "DEVICE"]
 
 # SCHED_FIFO priorities (1..99): the simulated rig (standing in for hardware with its own
 # clock) above the host's reader, the reader above the loop (the loop waits for what it reads)
@@ -58,6 +60,28 @@ def elevate(priority: int, enabled: bool = True) -> str:
         return "normal (no permission for real-time priority: see rigd doctor)"
     sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
     return f"nice {NICE}"
+
+
+def nice_process(enabled: bool = True) -> str:
+    """Every thread of this process (and those they start later: a thread inherits its
+    creator's nice value) to nice NICE: the twin, the recorder and the cameras hold the
+    interpreter lock the loop waits for, so they must not queue behind other programs for
+    a core either (a lock holder pushed aside by a busy loop kept the loop 250 ms late)."""
+    if not enabled:
+        return "normal"
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [threading.get_native_id()]
+    got = 0
+    for tid in tids:
+        try:
+            if os.getpriority(os.PRIO_PROCESS, tid) > NICE:
+                os.setpriority(os.PRIO_PROCESS, tid, NICE)
+            got += 1
+        except OSError:
+            pass
+    return f"nice {NICE}" if got else "normal (no permission to lower the nice value)"
 
 
 def restore() -> None:

@@ -105,9 +105,14 @@ class CameraRun:
     def start(self) -> None:
         if not self.realtime:
             return
+        from rigd import realtime
         from rigd.camera.capture import CaptureThread
+        # the capture thread holds the interpreter lock while it detects: at nice +10 beside
+        # busy programs it was pushed aside holding it, and the real-time loop waited 237 ms
+        # (bench/bench_load.py, 4 busy loops). A loop at real-time priority needs no such help
+        nice = None if realtime.permitted() else 10
         for ch in self.channels:
-            ch.capture = CaptureThread(ch.source, process=self._processor(ch), start=False,
+            ch.capture = CaptureThread(ch.source, process=self._processor(ch), start=False, nice=nice,
                                        on_stop=lambda reason, ch=ch: self._stops.put((ch, reason)))
             ch.capture.start()
 

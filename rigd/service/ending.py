@@ -91,5 +91,8 @@ def conclude(loop, status: str, cause: str, **extra) -> Ending:
     """End a job: the final stop (confirmed by the rig, see ControlLoop.finish), then its
     Ending. Safe to call on any path, however the job ended."""
     stop = loop.finish(cause)
-    lateness = loop.lateness.summary() if loop.session.realtime else None
+    lateness = None
+    if loop.session.realtime:             # with the scheduling that the loop and reader got
+        lateness = {**loop.lateness.summary(), "loop_thread": loop.session.priority,
+                    "reader_thread": loop.link.reader_priority}
     return Ending(status, cause, stop, tick_lateness=lateness, **extra)

@@ -99,6 +99,7 @@ class PortSession:
 
     def __init__(self, port: str, cfg: LinkConfig | None = None):
         self.link = RigLink(cfg or LinkConfig(port=port)).open()
+        self.process_priority = realtime.nice_process(self.link.cfg.realtime_priority)
         self._next = time.perf_counter()
         self._dt = 0.01
         self.priority: str | None = None       # the loop thread's scheduling (rigd.realtime)
