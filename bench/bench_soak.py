@@ -61,6 +61,8 @@ def main() -> int:
     ap.add_argument("--no-serve", action="store_true", help="no gRPC live view")
     ap.add_argument("--trim", action="store_true", help="empty ControlLoop.samples/.edges between jobs")
     ap.add_argument("--dir", help="keep the run folder here (default: a temporary directory)")
+    ap.add_argument("--json", action="store_true", help='also print {"hours": [{"hour", "rss_mb", '
+                    '"hold_rms_rad_s", ...}], ...} with the goals, as the last line')
     args = ap.parse_args()
 
     root = Path(args.dir or tempfile.mkdtemp(prefix="rigd-soak-"))
@@ -102,6 +104,7 @@ def main() -> int:
     sched = job_schedule(args.job_minutes)
     wall0 = time.perf_counter()
     hours = int(round(args.hours))
+    per_hour: list[dict] = []
     for hour in range(hours):
         t_hour = session.clock()
         reply = service.handle({"cmd": "run", "schedule": sched})
@@ -118,6 +121,10 @@ def main() -> int:
         while session.clock() - t_hour < 3600:                     # idle to the hour
             time.sleep(0.05)
         seg = reply["segments"][1]
+        per_hour.append({"hour": hour + 1, "rss_mb": round(rss(), 1),
+                         "hold_rms_rad_s": seg["true_rms_error_rad_s"],
+                         "recordings_mb": round(recordings_bytes(folder.path) / 2 ** 20, 1),
+                         "status_ms": status_ms(service)})
         print(f"hour {hour + 1}: RSS {rss():6.1f} MB  recordings {recordings_bytes(folder.path) / 2 ** 20:6.1f} MB "
               f"in {len(recording_files(folder.path))} .rrd  hold {seg['setpoint_rad_s']:g} rad/s true RMS "
               f"{seg['true_rms_error_rad_s']:.2e}  wall {time.perf_counter() - wall0:6.0f} s", flush=True)
@@ -129,10 +136,30 @@ def main() -> int:
     after = [m for t, m in samples if t >= min(1.0, args.hours / 2)]
     print(f"RSS after hour 1: min {min(after):.1f} max {max(after):.1f} MB, max-min {max(after) - min(after):.1f} MB "
           f"(goal <= 50); over the whole soak {min(m for _, m in samples):.1f}..{max(m for _, m in samples):.1f} MB")
+    first = per_hour[0]["hold_rms_rad_s"]
+    worst = max(h["hold_rms_rad_s"] for h in per_hour)
+    spread = max(after) - min(after)
+    print(f"hold RMS: hour 1 {first:.3e}, worst {worst:.3e} rad/s ({worst / first:.2f}x; goal <= 1.5x); "
+          f"status answered in at most {max(h['status_ms'] for h in per_hour):.1f} ms (goal <= 100)")
     print(f"recordings: {meta['recordings_mb']} MB kept in {len(meta['segments'])} segments, "
           f"{meta['segments_removed']} removed (budget {args.budget_mb:g} MB); dropped samples "
           f"{meta['recording_dropped']}; folder {folder.path}")
+    if args.json:
+        print(json.dumps({"hours": per_hour, "rss_spread_after_hour_1_mb": round(spread, 1),
+                          "hold_rms_ratio_worst_to_hour_1": round(worst / first, 3),
+                          "recordings_mb": meta["recordings_mb"], "budget_mb": args.budget_mb,
+                          "goals": {"rss_spread_mb": 50, "hold_rms_ratio": 1.5, "status_ms": 100}}))
     return 0
+
+
+def status_ms(service) -> float:
+    """The slowest of 20 `status` calls, ms (from this thread, as a client's handler asks)."""
+    worst = 0.0
+    for _ in range(20):
+        t0 = time.perf_counter()
+        service.status()
+        worst = max(worst, time.perf_counter() - t0)
+    return round(worst * 1e3, 2)
 
 
 if __name__ == "__main__":
