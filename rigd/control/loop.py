@@ -54,10 +54,16 @@ class Preempted(RuntimeError):
 
 @dataclass
 class Confirmation:
-    """How a confirmed command ended: `text` is what to tell the person."""
+    """How a confirmed command ended: `text` is what to tell the person; `command` the
+    RIG_CMD it was (a stop that escalated says ESTOP)."""
     confirmed: bool
     ms: float | None
     text: str
+    command: int | None = None
+
+    @property
+    def is_estop(self) -> bool:
+        return self.command == mav.RIG_CMD_ESTOP
 
 
 @dataclass
@@ -316,16 +322,16 @@ class ControlLoop:
             for seq in seqs:
                 result = self.link.acks.get(seq)
                 if result == mav.RIG_RESULT_OK:
-                    return Confirmation(True, ms, f"{what} confirmed by the rig in {ms:.0f} ms"), seq
+                    return Confirmation(True, ms, f"{what} confirmed by the rig in {ms:.0f} ms", command), seq
                 if result is not None:
                     return Confirmation(False, ms, f"{what} refused by the rig: "
-                                        f"{RESULT_NAMES.get(result, result)}"), seq
+                                        f"{RESULT_NAMES.get(result, result)}", command), seq
             tel = self.link.telemetry
             if seqs and tel is not None and seq_at_or_after(tel.last_cmd_seq, seqs[0]) and confirms(tel):
-                return Confirmation(True, ms, f"{what} confirmed by the rig in {ms:.0f} ms"), tel.last_cmd_seq
+                return Confirmation(True, ms, f"{what} confirmed by the rig in {ms:.0f} ms", command), tel.last_cmd_seq
             if ms >= self.s.confirm_timeout_s * 1e3:
                 tail = "; cut power" if command in (mav.RIG_CMD_DISARM, mav.RIG_CMD_ESTOP) else ""
-                return Confirmation(False, None, f"{what} NOT confirmed: the rig does not answer{tail}"), None
+                return Confirmation(False, None, f"{what} NOT confirmed: the rig does not answer{tail}", command), None
 
     def event(self, text: str) -> None:
         self.events.append((self.est.t, text))
@@ -359,7 +365,7 @@ class ControlLoop:
                      or tel.last_cmd_seq == self._pending_seq)):
             self._stop_pending, self._pending_seq = False, None
             self.last_stop = Confirmation(True, None, f"{'e-stop' if estop else 'stop'} confirmed by the rig "
-                                          "after it answered again")
+                                          "after it answered again", self._pending_cmd)
             self.event(self.last_stop.text)
         elif self._idle_ticks % 10 == 0:
             try:

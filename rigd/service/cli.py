@@ -286,7 +286,7 @@ def _latch_second_sigint(loop, signals, outcome, latch=None) -> bool:
         unkept = latch.set("e-stop by a second SIGINT of rigd run")
         if unkept:                                # an MCU reset would then forget the e-stop
             say(f"rigd: {unkept}")
-    done = outcome.stop is not None and outcome.stop.confirmed and outcome.stop.text.startswith("e-stop")
+    done = outcome.stop is not None and outcome.stop.confirmed and outcome.stop.is_estop
     if signals.estop_requested and not (done and loop_estopped(loop)):
         conf = loop.estop("e-stop by a second SIGINT")
         say(f"rigd: {conf.text}")

@@ -419,7 +419,8 @@ class RigService:
     def escalate_after_close(self) -> bool:
         """A second signal while the daemon closed its recording: the e-stop it asks for;
         True when one was sent (the ending changed)."""
-        if not (self.loop.escalate and self.ending is not None and "e-stop" not in self.ending.cause):
+        if not (self.loop.escalate and self.ending is not None
+                and not (self.ending.stop is not None and self.ending.stop.is_estop)):
             return False
         self._latch("e-stop by a second signal to the daemon")
         self.ending.stop = self.loop.estop("e-stop (a second signal, while closing)")
