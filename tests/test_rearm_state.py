@@ -170,6 +170,9 @@ class _Recorded:
     def storage_fault(self):
         return None
 
+    def job_ended(self, cmd, reply):
+        pass
+
 
 def test_status_has_no_twin_when_the_daemon_runs_none():
     rig = local_rig()

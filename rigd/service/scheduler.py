@@ -537,7 +537,10 @@ class RigService:
                 self.current = None
                 self.loop.preempt = None
         if cmd in P.JOBS and self.recorded is not None:
-            self.recorded.job_ended(cmd, reply)     # the run folder says how each job ended
+            try:                                    # the run folder says how each job ended
+                self.recorded.job_ended(cmd, reply)
+            except Exception:                       # ... but the reply is sent whatever it does
+                traceback.print_exc()
         work.finish(reply)
 
     # -- urgent
