@@ -9,7 +9,13 @@ it in its decode and image calls), so the thread stays: no frame pickled across 
 Two settings come with it, both measured there: the thread lowers its own priority (nice
 +10, per thread on Linux: ticks over 1 ms late 122 in 1000 against 341 at nice 0); and OpenCV's own pool is
 set to one thread (its workers busy-wait: with a thread per camera already, two cv2 threads
-cost ~3x the CPU a frame, 33 ms against 10 ms)."""
+cost ~3x the CPU a frame, 33 ms against 10 ms).
+
+That measurement predates the loop at SCHED_FIFO: there the shared GIL is what the loop waits
+on (bench/bench_load.py --load 4: p99 tick lateness 10 ms with the camera's thread, 5.5 ms
+without a camera), so a real-time run's cameras are captured in processes now
+(rigd.camera.capture_process.CaptureProcess, with this class's interface); this thread stays
+for sources no other process can open (a rendered camera, tests' fakes)."""
 from __future__ import annotations
 
 import logging

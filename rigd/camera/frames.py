@@ -19,6 +19,11 @@ class Frame:
                                # session's clock (virtual time: the device's own time)
     index: int                 # the source's frame number, from 0; a gap is a dropped frame
 
+    @property
+    def image_shape(self) -> tuple:
+        """As rigd.camera.capture_process.FrameInfo has it (a frame captured in another process)."""
+        return self.image.shape
+
 
 class FrameSource(Protocol):
     """A camera.

@@ -4,7 +4,8 @@ in the recording, a time series in the run folder, and per hold a fit in run.jso
 Two clocks, as the runner has (rigd.service.runner): in virtual time (`--sim`) a camera is
 polled from the control loop at its frame rate of device time, so a run is deterministic
 (the loop's clock stands still meanwhile: nothing there can be late). In real time each
-camera has a capture thread (rigd.camera.capture) that detects as it captures; the control
+camera has a capture process (rigd.camera.capture_process; a thread, rigd.camera.capture, for
+a source no other process can open) that detects as it captures; the control
 thread only drains results and does arithmetic, and everything slower (the running phase
 fit, a hold's fit, the CSV) happens on a worker thread, so nothing a camera does holds up a
 control tick. A camera that fails is an event; the run goes on.
@@ -48,7 +49,7 @@ class CameraChannel:
     detect_settings: DetectSettings = field(default_factory=DetectSettings)
     truth: object | None = None                 # rendered: () -> polyline (m) of the line drawn
     next_t: float = 0.0
-    capture: object | None = None               # real time: its CaptureThread
+    capture: object | None = None               # real time: its CaptureProcess (or CaptureThread)
     frames: int = 0
     detected: int = 0
     failed_frames: int = 0                      # detection raised on them
@@ -107,13 +108,25 @@ class CameraRun:
             return
         from rigd import realtime
         from rigd.camera.capture import CaptureThread
+        from rigd.camera.capture_process import CaptureProcess, source_spec
         # the capture thread holds the interpreter lock while it detects: at nice +10 beside
         # busy programs it was pushed aside holding it, and the real-time loop waited 237 ms
         # (bench/bench_load.py, 4 busy loops). A loop at real-time priority needs no such help
         nice = None if realtime.permitted() else 10
+        image_period = self.image_period if self.recording is not None else math.inf
         for ch in self.channels:
-            ch.capture = CaptureThread(ch.source, process=self._processor(ch), start=False, nice=nice,
-                                       on_stop=lambda reason, ch=ch: self._stops.put((ch, reason)))
+            on_stop = lambda reason, ch=ch: self._stops.put((ch, reason))    # noqa: E731
+            if source_spec(ch.source) is not None:
+                # a process of its own, for the GIL: a capture thread sharing it kept the FIFO
+                # loop's p99 tick lateness at 10 ms against 5.5 ms with no camera (bench_load --load 4).
+                # Nice 0 beside a FIFO loop: below rigd's lock holders at -10 (at -10 itself p99 17 ms,
+                # one run), while +10 starved it to 1.3 fps beside the 4 busy loops (nice 0: 3-7) for
+                # no p99 difference measurable on this shared machine; +10 beside a loop that is not FIFO
+                ch.capture = CaptureProcess(ch.source, ch.detect_settings, image_period, self.jpeg_quality,
+                                            on_stop=on_stop, start=False, nice=10 if nice else 0)
+            else:
+                ch.capture = CaptureThread(ch.source, process=self._processor(ch), start=False, nice=nice,
+                                           on_stop=on_stop)
             ch.capture.start()
 
     def _processor(self, ch: CameraChannel):
@@ -287,7 +300,7 @@ class CameraRun:
                 # the frame's own tip azimuth, in the twin's frame (whose arm angle is the observer's)
                 psi = arm + running.fit.phase_rad + twin_offset
                 tip3d = (values[0] * math.cos(psi), values[0] * math.sin(psi), -values[1])
-            self.recording.camera(self.timeline(t), ch.name, jpeg, frame.image.shape[1::-1], det, values, tip3d)
+            self.recording.camera(self.timeline(t), ch.name, jpeg, frame.image_shape[1::-1], det, values, tip3d)
 
     def _per_frame(self, ch: CameraChannel, sample: TipSample):
         """(tip radius, verticality) of this frame, and how: triangulated with another camera's
