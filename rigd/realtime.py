@@ -48,7 +48,9 @@ def elevate(priority: int, enabled: bool = True) -> str:
     if not enabled:
         return "normal (real-time priority off)"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        # reset on fork: a thread the loop starts (a camera's fit, a worker) must not inherit
+        # SCHED_FIFO and run scipy at real-time priority
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
     except (AttributeError, OSError):
         pass
     else:

@@ -26,9 +26,19 @@ def _policy_in_thread(fn) -> tuple[str, int]:
 
 
 @pytest.mark.skipif(not realtime.permitted(), reason="this machine grants no real-time priority")
-def test_elevate_puts_only_the_calling_thread_in_sched_fifo():
-    got, policy = _policy_in_thread(lambda: realtime.elevate(realtime.LOOP))
-    assert got == f"SCHED_FIFO {realtime.LOOP}" and policy == os.SCHED_FIFO
+def test_elevate_puts_only_the_calling_thread_in_sched_fifo_not_threads_it_starts():
+    started = {}
+
+    def loop():
+        got = realtime.elevate(realtime.LOOP)
+        # a worker the loop starts (a camera's fit) must not inherit real-time priority
+        t = threading.Thread(target=lambda: started.__setitem__("policy", os.sched_getscheduler(0)))
+        t.start()
+        t.join()
+        return got
+    got, policy = _policy_in_thread(loop)
+    assert got == f"SCHED_FIFO {realtime.LOOP}" and policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+    assert started["policy"] == os.SCHED_OTHER
     assert os.sched_getscheduler(0) == os.SCHED_OTHER          # this thread is untouched
 
 
