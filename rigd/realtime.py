@@ -88,8 +88,11 @@ def nice_process(enabled: bool = True) -> str:
 
 def restore() -> None:
     """The calling thread back to normal scheduling (its real-time work is done)."""
+    try:                        # keeping reset-on-fork: clearing it needs CAP_SYS_NICE
+        os.sched_setscheduler(0, os.SCHED_OTHER | os.SCHED_RESET_ON_FORK, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
     try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 0)
     except (AttributeError, OSError):
         pass

@@ -94,8 +94,11 @@ def serve_pty(device, link: str | Path, realtime: bool = False, stop=None,
                 ahead = (slices - slices0) * SLICE_S / speed - (time.monotonic() - t_wall0)
                 if ahead > 0.002:
                     time.sleep(ahead)
-                elif ahead < -0.1:                # fell behind (slow machine): re-anchor
-                    t_wall0, slices0 = time.monotonic(), slices
+                else:                             # behind: a real sleep now and then, or at
+                    if slices % 10 == 0:          # real-time priority this thread holds a core
+                        time.sleep(1e-4)
+                    if ahead < -0.1:              # fell behind (slow machine): re-anchor
+                        t_wall0, slices0 = time.monotonic(), slices
     finally:
         if pty is not None:
             pty.close()

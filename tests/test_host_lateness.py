@@ -53,11 +53,22 @@ def test_telemetry_waiting_unread_is_the_host_not_the_link():
     assert "link lost" not in cause
 
 
-def test_a_host_away_for_most_of_the_silence_is_named():
+def test_a_late_host_with_nothing_waiting_is_still_a_lost_link():
+    """The cable pulled, then the host stalls: nothing waits unread after the reader's turn,
+    so the link was silent whatever the host did."""
     c = LinkLoss(0.5)
     c.arm(None, 0)
-    cause = ticks(c, [TickFacts(Tel(), False, 0.6, 0, 0, 12.0, late_s=0.59)])
-    assert cause.startswith("host too slow (tick 590 ms late)") and "rigd itself was away" in cause, cause
+    cause = ticks(c, [TickFacts(Tel(), False, 0.6, 0, 0, 12.0, late_s=0.59, unread=lambda: 0)])
+    assert cause.startswith("link lost: no telemetry for 0.60 s"), cause
+
+
+def test_bytes_waiting_beside_an_on_time_host_are_not_the_hosts_fault():
+    """Noise or frames that never parse sit in the input now and then: with every tick on time
+    the host is not to blame."""
+    c = LinkLoss(0.5)
+    c.arm(None, 0)
+    cause = ticks(c, [TickFacts(Tel(), False, TICK, 0, 0, 12.0, unread=lambda: 7) for _ in range(60)])
+    assert cause.startswith("link lost"), cause
 
 
 def test_a_watchdog_trip_after_a_late_tick_names_the_host():

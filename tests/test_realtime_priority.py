@@ -38,13 +38,13 @@ def test_elevate_puts_only_the_calling_thread_in_sched_fifo_not_threads_it_start
         return got
     got, policy = _policy_in_thread(loop)
     assert got == f"SCHED_FIFO {realtime.LOOP}" and policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
-    assert started["policy"] == os.SCHED_OTHER
-    assert os.sched_getscheduler(0) == os.SCHED_OTHER          # this thread is untouched
+    assert started["policy"] & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER
+    assert os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER   # this one untouched
 
 
 def test_elevate_off_leaves_the_thread_alone():
     got, policy = _policy_in_thread(lambda: realtime.elevate(realtime.LOOP, enabled=False))
-    assert got == "normal (real-time priority off)" and policy == os.SCHED_OTHER
+    assert got == "normal (real-time priority off)" and policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER
 
 
 def test_without_permission_doctor_warns_and_says_how(monkeypatch):

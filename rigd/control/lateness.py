@@ -6,7 +6,7 @@ ever late). Lateness is what a busy PC costs: a tick 250 ms late is a 250 ms gap
 commands, and the rig's watchdog stops the motor. So the loop warns well before that, and a
 trip that follows a late host names the host, not the link (rigd.control.safety).
 
-Kept: a histogram over the whole run (1 ms bins: p50/p99 without keeping every tick) and
+Kept: a histogram over the whole run (0.5 ms bins: p50/p99 without keeping every tick) and
 the lateness of the last second's ticks (what a trip looks at).
 """
 from __future__ import annotations

@@ -103,7 +103,7 @@ class LoopSettings:
     def safety_chain(self) -> SafetyChain:
         return SafetyChain.standard(self.model, self.max_speed_rad_s, self.estimator.markers,
                                     self.tach_loss_pitches, self.max_rejected_edges, self.link_loss_s,
-                                    self.watchdog_ms / 1e3)
+                                    self.watchdog_ms / 1e3, self.late_warn_s)
 
     def mcu_limits(self) -> dict[int, int]:
         return mcu_limits(self.estimator.markers, self.max_speed_rad_s, self.regulator.max_duty,
@@ -211,6 +211,7 @@ class ControlLoop:
                     raise RunAborted(f"the rig's parameter {name} reads back {value}, rigd set {wanted[p]}: "
                                      "arm refused (firmware fault or a different build?)")
                 del pending[p]
+        self._last_clock = None            # its waits fed the duty: not a late tick
 
     def set_speed_limit(self, max_speed_rad_s: float) -> None:
         """A new speed limit for the trips, pushed to the MCU at once when armed."""
@@ -385,6 +386,10 @@ class ControlLoop:
         return self.s.safety_chain()
 
     # ---------------------------------------------------------------- ticking
+    def new_lateness_window(self) -> None:
+        """Tick lateness counted afresh (a daemon's job that starts while the motor is held)."""
+        self.lateness = self._new_lateness()
+
     def _new_lateness(self) -> TickLateness:
         return TickLateness(self.s.tick_s, self.s.late_warn_s, self.s.watchdog_ms / 1e3)
 
@@ -416,6 +421,8 @@ class ControlLoop:
         if warning:
             self.warn(warning)
         if tel is self._last_tel and self.lateness.last_s >= self.s.late_warn_s:
+            if self.armed:                 # the watchdog is fed before the reader's turn
+                self._send_duty(self._last_duty)
             tel = self._reader_turn(tel)
         fresh = tel is not self._last_tel
         self._last_tel = tel

@@ -109,7 +109,7 @@ class RigReportsTrip(Check):
     """The MCU stopped on its own (watchdog, overspeed, e-stop command or input) or
     disarmed without being told: trip at once, on the first frame that says so."""
     key = "(always on)"
-    HOST_LATE = 0.6             # a tick this late (of the watchdog) explains a watchdog trip
+    HOST_LATE = 0.9             # a tick this late (of the watchdog) explains a watchdog trip
 
     def __init__(self, watchdog_s: float = 0.25):
         self.watchdog_s = watchdog_s
@@ -277,14 +277,13 @@ class RejectedEdges(Check):
 
 
 class LinkLoss(Check):
-    """No telemetry for `seconds` of the host's clock. When the host itself was away for
-    much of that time (a late tick), or telemetry waits unread in its input, the link was
-    not silent: the trip names the host."""
+    """No telemetry for `seconds` of the host's clock. When the host was late in that time
+    and telemetry still waits unread in its input (after the reader had its turn: the loop
+    gives it one after a late tick), the link was not silent: the trip names the host."""
     key = "control.link_loss_s"
-    HOST_LATE = 0.5             # a tick this late (of the bound) explains the silence
 
-    def __init__(self, seconds: float):
-        self.seconds = seconds
+    def __init__(self, seconds: float, late_warn_s: float = 0.05):
+        self.seconds, self.late_warn_s = seconds, late_warn_s
 
     def arm(self, tel, arm_seq):
         self.stale = self.late = 0.0
@@ -297,12 +296,11 @@ class LinkLoss(Check):
         self.late = max(self.late, f.late_s)
         if self.stale < self.seconds - 1e-9:
             return None
-        waiting = f.unread()
-        if waiting or self.late >= self.HOST_LATE * self.seconds:
-            where = (f"{waiting} bytes of it waited unread in rigd's input" if waiting else
-                     "rigd itself was away for most of it")
-            return (f"{host_too_slow(self.late)}: no telemetry read for {self.stale:.2f} s while {where} "
-                    f"({self.key} {self.seconds:g}); the PC is too busy for the rig")
+        waiting = f.unread() if self.late >= self.late_warn_s else 0
+        if waiting:
+            return (f"{host_too_slow(self.late)}: no telemetry read for {self.stale:.2f} s while {waiting} "
+                    f"bytes of it waited unread in rigd's input ({self.key} {self.seconds:g}); the PC is "
+                    "too busy for the rig")
         return f"link lost: no telemetry for {self.stale:.2f} s ({self.key} {self.seconds:g})"
 
 
@@ -315,10 +313,11 @@ class SafetyChain:
 
     @classmethod
     def standard(cls, model: MotorModel, max_speed_rad_s: float, markers: int, tach_loss_pitches: float,
-                 max_rejected_edges: int, link_loss_s: float, watchdog_s: float = 0.25) -> "SafetyChain":
+                 max_rejected_edges: int, link_loss_s: float, watchdog_s: float = 0.25,
+                 late_warn_s: float = 0.05) -> "SafetyChain":
         return cls([McuReset(), RigReportsTrip(watchdog_s), Overspeed(max_speed_rad_s, markers),
                     RejectedEdges(max_rejected_edges, markers), TachLoss(model, markers, tach_loss_pitches),
-                    LinkLoss(link_loss_s)])
+                    LinkLoss(link_loss_s, late_warn_s)])
 
     @property
     def tach_overdue(self) -> bool:

@@ -159,7 +159,8 @@ class RecordedRun:
 
         self.recording.rotate(rrd, then=housekeeping)
 
-    JOBS_KEPT = 1000                    # run.json's job list: the latest this many
+    JOBS_KEPT = 100                     # run.json's job list: the latest this many (run.json is
+                                        # rewritten at each, on the loop thread: keep it small)
 
     def job_ended(self, cmd: str, reply: dict) -> None:
         """A daemon job's end, for run.json's `jobs`: how it ended, the segments it finished,

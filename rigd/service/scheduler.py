@@ -144,6 +144,7 @@ class RigService:
         self._limits_tried = -1e9
         self._last_tel_us: int | None = None
         self._limits_error: str | None = None
+        self._limits_backoff = 0.5
         self.paused: str | None = None    # what a schedule waiting at a pause says, for status
         self._resume = threading.Event()
         self.holding_after: str | None = None     # which job left the motor held, for status
@@ -466,17 +467,20 @@ class RigService:
         """Disarmed, after the link came back or the MCU reset: push the limits (tried every
         0.5 s until the rig takes them all); status says when they were last taken."""
         now = time.monotonic()
-        if not self._limits_due or not self._connected or now - self._limits_tried < 0.5:
+        if not self._limits_due or not self._connected or now - self._limits_tried < self._limits_backoff:
             return
         self._limits_tried = now
         try:
             self.loop.push_limits()
         except RunAborted as exc:
-            if str(exc) != self._limits_error:       # once per cause, not every 0.5 s
+            if str(exc) != self._limits_error:       # once per cause, not every try
                 self._limits_error = str(exc)
                 self.loop.event(f"limits not pushed yet: {exc}")
+            # a rig that does not answer parameters: back off (to 30 s), the loop has other work
+            self._limits_backoff = min(2 * self._limits_backoff, 30.0)
             return
         self._limits_error = None
+        self._limits_backoff = 0.5
         self._limits_due = False
         self.limits_pushed_at = time.time()
         self.loop.event("the rig's safety limits pushed and read back (disarmed)")
@@ -718,6 +722,7 @@ class RigService:
         refused = self._ready(name)
         if refused:
             return refused
+        self.loop.new_lateness_window()             # this job's, not since the last arm
         stats = []
         self.holding_after = None
         try:
