@@ -275,6 +275,15 @@ class RigdConfig(Strict):
     link: LinkConfig = LinkConfig()
     control: ControlConfig = ControlConfig()
 
+    @model_validator(mode="after")
+    def _warning_before_the_watchdog(self):
+        # a lateness warning that comes only after the rig's watchdog has stopped the motor
+        if self.control.late_warn_s >= self.link.watchdog_ms / 1e3:
+            raise ValueError(f"control.late_warn_s {self.control.late_warn_s:g} s must be below the rig's "
+                             f"watchdog, link.watchdog_ms {self.link.watchdog_ms} ms: it warns before the "
+                             "watchdog stops the motor")
+        return self
+
 
 def load_rigd_config(config_file: str | Path | None = None, overrides: list[str] = ()) -> RigdConfig:
     data: dict = {}

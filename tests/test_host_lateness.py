@@ -146,3 +146,21 @@ def test_a_host_frozen_within_the_watchdog_is_warned_of_and_the_run_goes_on(rig,
     print(f"frozen {frozen * 1e3:.0f} ms: {late}")
     assert frozen * 1e3 - 30 <= late["max_ms"] <= frozen * 1e3 + 60
     assert late["ticks_over_warn"] >= 1
+
+
+def test_a_warning_that_would_come_after_the_watchdog_is_refused():
+    import pytest
+    from rigd.config import ConfigError, load_rigd_config
+    with pytest.raises(ConfigError, match="late_warn_s 0.3 s must be below the rig's watchdog"):
+        load_rigd_config(overrides=["control.late_warn_s=0.3"])
+    assert load_rigd_config(overrides=["link.watchdog_ms=500", "control.late_warn_s=0.3"]).control.late_warn_s == 0.3
+
+
+def test_rigd_status_prints_the_hosts_lateness_scheduling_and_last_warning():
+    from rigd.service.serve_cli import status_lines
+    st = {"ok": True, "tick_lateness": {"p99_ms": 1.5, "max_ms": 63.0, "ticks_over_warn": 1, "warn_ms": 50.0},
+          "priority": {"loop": "SCHED_FIFO 20", "reader": "SCHED_FIFO 21"}, "limits_pushed": True,
+          "last_warning": "host late: tick 63 ms late", "link": {}}
+    host = next(x for x in status_lines(st) if x.startswith("host:"))
+    assert host == ("host:      ticks late p99 1.5 ms, max 63.0 ms, 1 over 50.0 ms; loop SCHED_FIFO 20, reader "
+                    "SCHED_FIFO 21; limits pushed; last warning: host late: tick 63 ms late"), host

@@ -92,6 +92,10 @@ def run_on_daemon(args) -> int:
             print(f"rigd: it cut segment {cut['segment']} ({cut['kind']}, index {cut['index']}); "
                   f"{cut['index']} of {cut['of']} segments finished before it", file=sys.stderr)
         return EXIT_STOP_UNCONFIRMED if reply.get("stop_confirmed") is False else EXIT_RUN_FAILED
+    late = reply.get("tick_lateness") or {}
+    if late.get("ticks_over_warn"):                # the daemon's warnings went to its journal
+        print(f"rigd: warning: the daemon's host was late: {late['ticks_over_warn']} ticks over "
+              f"{late.get('warn_ms')} ms, the worst {late.get('max_ms')} ms", file=sys.stderr)
     if not args.json:
         n = len(reply.get("segments") or [])
         held = "" if reply.get("stopped") or not reply.get("text") else f"; {reply['text']}"
@@ -539,9 +543,29 @@ def status_lines(st: dict) -> list[str]:
     losses = st.get("link_losses") or 0
     lines.append(f"link:      {link.get('frames', '-')} frames, {link.get('bad_crc', 0)} bad CRC, "
                  f"{link.get('seq_gaps', 0)} sequence gaps, {losses} loss{'es' if losses != 1 else ''}")
+    lines.append(f"host:      {_host_text(st)}")
     if isinstance(st.get("time_s"), (int, float)):
         lines.append(f"clock:     {st['time_s']:.2f} s of loop time")
     return lines
+
+
+def _host_text(st: dict) -> str:
+    """The host's own timeliness: tick lateness, the scheduling it got, the last warning, and
+    whether the rig holds the limits pushed (issue 22)."""
+    late, prio = st.get("tick_lateness"), st.get("priority") or {}
+    parts = []
+    if isinstance(late, dict):
+        parts.append(f"ticks late p99 {late.get('p99_ms')} ms, max {late.get('max_ms')} ms, "
+                     f"{late.get('ticks_over_warn')} over {late.get('warn_ms')} ms")
+    else:
+        parts.append("tick lateness not measured (lockstep)")
+    if prio.get("loop"):
+        parts.append(f"loop {prio['loop']}, reader {prio.get('reader')}")
+    if "limits_pushed" in st:
+        parts.append("limits pushed" if st["limits_pushed"] else "limits NOT pushed yet")
+    if st.get("last_warning"):
+        parts.append(f"last warning: {st['last_warning']}")
+    return "; ".join(parts)
 
 
 def _twin_text(st: dict) -> str:
