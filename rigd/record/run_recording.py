@@ -6,7 +6,8 @@ Two streams share one recording id: the file stream (whose file `rotate()` close
 replaces, so a long-lived daemon writes segments) and the served stream (one for the life
 of the process, so an attached viewer is never cut off). The served stream's buffer for
 late viewers is bounded by `serve_memory_limit` (Rerun drops the oldest data past it; the
-files keep everything).
+files keep everything). The files have no RRD footer (see FILE_FOOTER): the recording's
+memory does not grow with the length of a run.
 
 Storage faults (rigd.record.storage) are latched in `faults`, never raised to the caller: an
 OSError or a Rerun file writer that gave up (on a full disk its flush raises "File-writer
@@ -43,8 +44,16 @@ _NO_POINTS = np.zeros((0, 3))
 SERVE_MEMORY_LIMIT = "64MB"      # the live view's backlog for late viewers (~20 min with the 5-link twin)
 FLUSH_TIMEOUT_S = 5.0            # a flush of run.rrd takes milliseconds; this long is a stalled disk
 STALL_S = 10.0                   # the recording thread comes round every flush_s; this long is a fault
-CLOSE_WAIT_S = 10.0              # close() waits this long for the thread to write the footer
-FAULTED_CLOSE_WAIT_S = 2.0       # ... and this long after a storage fault (the footer may never land)
+CLOSE_WAIT_S = 10.0              # close() waits this long for the thread to write the last batch
+FAULTED_CLOSE_WAIT_S = 2.0       # ... and this long after a storage fault (it may never land)
+# No footer in the .rrd files: Rerun's footer is a manifest of every chunk in the file, and its
+# file writer holds it in memory until the file is closed, ~1.3 KB a chunk. A batch per entity
+# every flush_s is ~165 chunks a second at real time (~0.7 GB an hour; issue 22: `rigd run` grew
+# 240 -> 387 MB over an hour at --speedup max). Without it the file is still a whole .rrd that
+# rigd export, the plots, the report and the viewer read in order (as a killed run's always
+# was); only Rerun's lazy `RrdReader(path).store()` needs one (`.stream()` reads it;
+# `rerun rrd optimize` writes a copy with a footer).
+FILE_FOOTER = False
 
 
 class RunRecording:
@@ -93,8 +102,11 @@ class RunRecording:
     def _file_stream(self) -> rr.RecordingStream:
         from rigd.record.blueprint import run_blueprint
         rec = rr.RecordingStream(self.application_id, recording_id=self.recording_id)
-        rec.set_sinks(rr.FileSink(str(self.rrd_path)), default_blueprint=run_blueprint(cameras=self.cameras))
+        rec.set_sinks(self._file_sink(), default_blueprint=run_blueprint(cameras=self.cameras))
         return rec
+
+    def _file_sink(self) -> rr.FileSink:
+        return rr.FileSink(str(self.rrd_path), write_footer=FILE_FOOTER)
 
     # ---- called from the control thread: cheap, never blocks
     @property
@@ -146,7 +158,7 @@ class RunRecording:
         self._put(("camera", t, time.time(), (name, jpeg, size, det, measured, tip3d)))
 
     def rotate(self, archive: Path, then=None) -> None:
-        """Close the current file (it gets its footer), rename it to `archive`, and go on in
+        """Close the current file (its last batch written), rename it to `archive`, and go on in
         a fresh file at the same path; everything queued before this call lands in the old
         one. `then()` runs on the recording thread afterwards (budget, run.json). Never
         lost: a queue too full to take it (the disk has stalled for minutes) is a fault, as the
@@ -178,7 +190,7 @@ class RunRecording:
             self._finish()
 
     def _finish(self) -> None:
-        """Flush and close each stream (the file gets its footer), bounded: on the thread,
+        """Flush and close each stream (the file gets its last batch), bounded: on the thread,
         never on the caller's."""
         for s in self._streams:
             try:
@@ -339,7 +351,7 @@ class RunRecording:
         # One stream for life, its file sink replaced: a new RecordingStream per segment, or
         # a default blueprint per set_sinks, leaks ~0.4-1 MB each in rerun-sdk 0.41 (so
         # only the first segment carries the blueprint; blueprint.rbl in the folder has it).
-        # The open file is renamed first; the replaced sink closes it with its footer.
+        # The open file is renamed first; the replaced sink closes it.
         self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         try:
             os.replace(self.rrd_path, archive)
@@ -347,7 +359,7 @@ class RunRecording:
             self._broken = True
             self.faults.report(describe(exc, f"renaming {self.rrd_path.name} to {archive.name}"))
             raise
-        self.rec.set_sinks(rr.FileSink(str(self.rrd_path)))
+        self.rec.set_sinks(self._file_sink())
         self.rotations += 1
         if then is not None:
             try:
@@ -375,7 +387,7 @@ class RunRecording:
 
     def close(self) -> None:
         """Never raises: the thread writes what is queued and closes the streams (the .rrd
-        gets its footer); one that does not finish within CLOSE_WAIT_S is a fault."""
+        gets its last batch); one that does not finish within CLOSE_WAIT_S is a fault."""
         # No second blueprint at close (to carry the run's end as the time selection): in
         # rerun 0.41's web viewer a file with two blueprint stores opened on the welcome page
         # (tests/test_viewer_browser.py), so the file keeps the one it was opened with (paused).
