@@ -29,8 +29,11 @@ class SlowTwin(Twin):
 
 
 class _Sample:
+    """The fields of rigd.control.loop.Sample that a recording reads."""
+
     def __init__(self, t, omega):
         self.t, self.estimate, self.setpoint, self.duty, self.angle = t, omega, omega, 0.5, omega * t
+        self.late_ms = 0.0
 
 
 def feed_in_real_time(rec: RecordedRun, seconds: float, t0: float = 100.0, omega: float = 2.0) -> None:

@@ -198,7 +198,9 @@ def test_a_model_2x_off_never_drives_past_the_limit(rig, tmp_path):
 
 @pytest.mark.parametrize("fil", [False, True], ids=["virtual", "fil"])
 def test_mcu_reset_mid_run_trips_within_100_ms(rig, tmp_path, fil):
-    r = rig(fil, ["reset=5"])
+    # device time 9 s: a loaded machine took over 5 s to start `rigd run`, and a reset at 5 s
+    # came before it had connected (the run then completed)
+    r = rig(fil, ["reset=9"])
     p = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=20))
     no_traceback(p)
     assert p.returncode == 3 and "the MCU reset (cause: external reset" in p.stderr, p.stderr
@@ -353,8 +355,10 @@ def test_a_stalled_rotor_trips_as_tach_lost_or_stalled(rig, tmp_path):
 
 
 def test_a_supply_sag_is_ridden_through_and_reported_true(rig, tmp_path):
-    r = rig(False, ["sag=4:2:9"])
-    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=5), "--json")
+    # device time 14 s, in the hold: a loaded machine took over 4 s to start `rigd run`, and a
+    # sag at 4 s met its arm (a model-slow start is a tach-loss trip, rightly)
+    r = rig(False, ["sag=14:2:9"])
+    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=12, hold=15), "--json")
     no_traceback(p)
     # 9 V of 12 still reaches 12 rad/s: the regulator rides through; the run says how it went
     assert p.returncode == 0, p.stderr
