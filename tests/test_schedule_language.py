@@ -322,7 +322,13 @@ def test_daemon_pause_waits_for_resume(daemon, stop):
     if stop:
         assert not st["armed"] and device.duty == 0
     else:
-        assert st["armed"] and st["setpoint_rad_s"] == 8.0 and device.plant.omega_rad_s == pytest.approx(8, rel=0.02)
+        assert st["armed"] and st["setpoint_rad_s"] == 8.0
+        # held while paused: the speed gets there (on a loaded machine the 0.5 s hold before the
+        # pause, and 0.3 s of wall, can be too little device time to arrive)
+        deadline = time.monotonic() + 10
+        while abs(device.plant.omega_rad_s - 8) > 0.16 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert device.plant.omega_rad_s == pytest.approx(8, rel=0.02)
     reply = c.call("resume")
     assert reply["ok"] and "resumed: paused at segment 2" in reply["text"]
     t.join(30)
