@@ -5,9 +5,9 @@ chunk written (~1.1-1.3 KB each) until the file closed, and the recording writes
 entity per 100 ms batch: ~165 chunks a second at real time, ~0.7 GB an hour. Chunks, not
 virtual minutes, are what it grew with, so the test makes many quickly: the run's recording
 (rigd.service.recorded.RecordedRun, what `rigd run` and the daemon record through, with a
-lockstep twin) takes 40 s of 100 Hz ticks, each in a batch of its own: ~37 000 chunks (4
-minutes' worth at real time). With the footer's manifest RSS grew 39 MB after the first
-quarter (37 900 chunks, at 3983515); without a footer it grows 0.0 MB.
+lockstep twin) takes 30 s of 100 Hz ticks, each in a batch of its own: ~33 000 chunks (3.4
+minutes' worth at real time). With the footer's manifest RSS grew 34 MB after the first
+quarter (33 200 chunks, at 3983515); without a footer it grows 0.1 MB. ~25 s.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from rigd.service.recorded import RecordedRun
 from rigd.twin.engine import Observation
 from rigd.twin.lockstep import LockstepTwin
 
-TICKS = 4000                 # 40 s of 100 Hz ticks, each in a batch of its own
+TICKS = 3000                 # 30 s of 100 Hz ticks, each in a batch of its own
 TICK_S = 0.01
 MAX_GROWTH_MB = 12           # after the first quarter: ~0 now; ~26 MB at 25 000 chunks before
 
@@ -71,10 +71,11 @@ def test_a_long_run_records_in_bounded_memory(tmp_path):
     try:
         for i in range(TICKS):
             t = i * TICK_S
-            w = 12.0 + 13.0 * (i // 1000 % 2)                # holds of 10 s at 12 and 25 rad/s
+            w = 12.0 + 13.0 * (i // 750 % 2)                 # holds of 7.5 s at 12 and 25 rad/s
             recorded.on_sample(Sample(t=t, setpoint=w, estimate=w, duty=0.3, true=w, angle=w * t))
-            while rec._q.qsize():                             # the writer takes each tick alone
+            while rec._q.qsize():                             # the writer takes each tick alone:
                 time.sleep(0.0002)
+            time.sleep(2 * rec._flush_s)                      # its round ends before the next
             if i in (TICKS // 4, TICKS - 1):
                 marks[i] = rss_mb()
     finally:
