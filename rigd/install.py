@@ -48,6 +48,9 @@ def add_parser(sub) -> None:
     s.add_argument("--as-user", help="system unit: the account it runs as (default: the one running this)")
     s.add_argument("--group", default=GROUP, help=f"system unit: a supplementary group (default {GROUP})")
     s.add_argument("--rigd", help="the rigd program the unit runs (default: this one)")
+    s.add_argument("--force", action="store_true",
+                   help="install even when the unit's motor model or program is missing or unreadable "
+                        "(it then restarts every 5 s until they are there)")
     s.set_defaults(func=cmd_service, port_auto_self=True)
 
 
@@ -207,19 +210,113 @@ def user_unit_path() -> Path:
     return Path(base).absolute() / "systemd" / "user" / "rigd.service"
 
 
+def unit_path(user_unit: bool) -> Path:
+    return user_unit_path() if user_unit else SYSTEM_UNIT
+
+
+def config_dir(user_unit: bool) -> Path:
+    """What the unit's %E stands for: the user manager's $XDG_CONFIG_HOME, or /etc."""
+    if not user_unit:
+        return Path("/etc")
+    return Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config").absolute()
+
+
+def default_model(user_unit: bool) -> Path:
+    return config_dir(user_unit) / "rigd" / "motor.toml"
+
+
+def read_model(path: str | Path):
+    """The motor model at `path` (the loader `rigd serve --model` uses); ConfigError naming
+    the file and what is wrong with it."""
+    from pydantic import ValidationError
+
+    from rigd.control.model import MotorModel
+    try:
+        return MotorModel.load(path)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: a folder, not a motor model") from None
+    except PermissionError:
+        raise ConfigError(f"{path}: not readable") from None
+    except ValidationError as exc:               # before ValueError: it is one
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        raise ConfigError(f"{path}: {where}: {err['msg']}") from None
+    except (OSError, ValueError) as exc:          # not TOML, not UTF-8, an I/O error
+        raise ConfigError(f"{path}: not a motor model ({exc})") from None
+
+
+def _program_problem(root, rigd: str | None) -> str | None:
+    """Why the unit's program cannot start, or None (the default is the rigd running this)."""
+    if rigd:
+        program = rooted(root, Path(rigd).absolute())
+        if not (program.is_file() and os.access(program, os.X_OK)):
+            return f"{program}: the unit's program is not there (or not executable)"
+    return None
+
+
+def _model_problem(root, model: Path) -> str | None:
+    """Why `rigd serve --model` would exit at once on this file (read under `root`, where the
+    unit is written), or None."""
+    try:
+        read_model(rooted(root, model))
+    except ConfigError as exc:
+        return f"motor model {exc}"
+    return None
+
+
+def next_steps(user_unit: bool, account: str | None, model: Path, model_missing: bool) -> list[str]:
+    """The commands that start the installed unit and show that it runs."""
+    ctl = "systemctl --user" if user_unit else "sudo systemctl"
+    steps = []
+    if model_missing:
+        steps.append((f"rigd identify --port auto -o {shlex.quote(str(model))}",
+                      "first the motor model the unit names"))
+    steps += [(f"{ctl} daemon-reload", "systemd reads the new unit"),
+              (f"{ctl} enable --now rigd", "start it now and at every " + ("login" if user_unit else "boot"))]
+    if user_unit:
+        steps += [("journalctl --user -u rigd -f", "its log (Ctrl-C leaves it running)"),
+                  ("rigd status", "the daemon answers: state, link, speed"),
+                  ("sudo loginctl enable-linger $USER", "optional: start at boot without a login")]
+    else:
+        steps += [("sudo journalctl -u rigd -f", "its log (Ctrl-C leaves it running)"),
+                  ("rigd status --socket /run/rigd/rigd.sock",
+                   f"as {account}: the daemon answers: state, link, speed")]
+    width = max(len(c) for c, _ in steps)
+    return [f"  {c:<{width}}  # {why}" for c, why in steps]
+
+
 def cmd_service(args) -> int:
+    account = None
     if not args.user:
         account = args.as_user or os.environ.get("SUDO_USER") or getpass.getuser()
         if account == "root" and not args.as_user:
             raise ConfigError("the system unit would run rigd as root: give --as-user NAME (the lab account), "
                               "or install a user unit with --user")
-    text = service_unit(args.user, args.port, args.model, args.as_user, args.group, rigd_command(args.rigd))
-    path = _write(args.root, user_unit_path() if args.user else SYSTEM_UNIT, text)
-    if Path(args.root) == Path("/"):
-        ctl = "systemctl --user" if args.user else "sudo systemctl"
-        print(f"rigd install: now: {ctl} daemon-reload && {ctl} enable --now rigd; logs: "
-              f"journalctl {'--user ' if args.user else ''}-u rigd" +
-              ("; to start at boot without a login: sudo loginctl enable-linger $USER" if args.user else ""),
+    # absolute: a unit's relative path would be read from the manager's folder, not this one
+    model = Path(args.model).expanduser().absolute() if args.model else default_model(args.user)
+    model_problem = _model_problem(args.root, model)
+    program_problem = _program_problem(args.root, args.rigd)
+    problem = program_problem or model_problem
+    live = Path(args.root) == Path("/")
+    if problem and live and not args.force:       # a unit that can only crash-loop: not installed
+        fix = ("give --rigd the path of an installed rigd" if program_problem else
+               f"make it with rigd identify --port auto -o {shlex.quote(str(model))}")
+        print(f"rigd install: refused: {problem}, so the unit would restart every 5 s; {fix} "
+              "(or --force to install it anyway)", file=sys.stderr)
+        return 1
+    text = service_unit(args.user, args.port, str(model) if args.model else None, args.as_user, args.group,
+                        rigd_command(args.rigd))
+    path = _write(args.root, unit_path(args.user), text)
+    if problem:
+        print(f"rigd install: warning: {problem}: until that is fixed the unit restarts every 5 s",
               file=sys.stderr)
+    if live:
+        print("rigd install: next:")
+    else:
+        print(f"rigd install: written under {args.root} only, nothing is installed; installed, the next steps "
+              "would be:")
+    print("\n".join(next_steps(args.user, account, model, model_problem is not None)))
     log.info("unit %s", path)
     return 0
