@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import shutil
+import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -32,11 +34,14 @@ class Check:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("doctor", help="check the setup: packages, drag, port, firmware, tools, disk, viewer, clock, priority")
+    p = sub.add_parser("doctor", help="check the setup: packages, drag, port, firmware, tools, disk, viewer, clock, "
+                                      "priority, udev rule, motor model, service unit")
     p.add_argument("--port", help="the rig's port, or auto (default: auto when a board is plugged in; "
                                   "else the port checks are skipped)")
     p.add_argument("--runs-dir", help="where runs are recorded (default ~/.local/share/rigd/runs)")
     p.add_argument("--timeout", type=float, default=3.0, help="wait this long for the rig's HEARTBEAT, s")
+    p.add_argument("--model", help="the motor model to check (default: the one the installed unit names, else "
+                                   "~/.config/rigd/motor.toml or /etc/rigd/motor.toml)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_doctor, port_auto_self=True)
 
@@ -236,14 +241,156 @@ def check_priority() -> Check:
                  "SCHED_FIFO (CAP_SYS_NICE)")
 
 
-def run_checks(port: str | None = None, runs_dir: str | None = None, timeout_s: float = 3.0) -> list[Check]:
+# ------------------------------------------------------------------ the installed setup
+
+@dataclass
+class Unit:
+    """An installed rigd.service: where, whose manager, and what its ExecStart runs."""
+    path: Path
+    user: bool
+    program: str | None
+    model: str | None
+
+
+def installed_units() -> list[Unit]:
+    from rigd.install import SYSTEM_UNIT, user_unit_path
+    return [read_unit(p, user) for p, user in ((user_unit_path(), True), (SYSTEM_UNIT, False)) if p.exists()]
+
+
+def read_unit(path: Path, user: bool) -> Unit:
+    """Its ExecStart's program and --model, with the specifiers `rigd install` writes
+    (%E, %%) expanded as systemd would; None for what is not there or cannot be read."""
+    from rigd.install import config_dir
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError):
+        return Unit(path, user, None, None)
+    start = next((line.split("=", 1)[1] for line in text.splitlines() if line.startswith("ExecStart=")), "")
+    try:
+        words = shlex.split(start.lstrip("-@:+!"))
+    except ValueError:
+        words = []
+    words = [w.replace("%E", str(config_dir(user))).replace("%%", "%") for w in words]
+    model = words[words.index("--model") + 1] if "--model" in words[:-1] else None
+    return Unit(path, user, words[0] if words else None, model)
+
+
+def check_model(path: str | None = None, units: list[Unit] | None = None) -> Check:
+    """The motor model `rigd serve` will load: exists and parses, with its figures."""
+    from rigd.config import ConfigError
+    from rigd.install import default_model, read_model
+    units = installed_units() if units is None else units
+    named = path or next((u.model for u in units if u.model), None)
+    if named is None:
+        named = next((str(p) for p in (default_model(True), default_model(False)) if p.exists()), None)
+    if named is None:
+        return Check("motor model", WARN, f"none at {default_model(True)} or {default_model(False)} (rigd serve "
+                     "and rigd run --port need one)", f"rigd identify --port auto -o {default_model(True)}")
+    try:
+        m = read_model(named)
+    except ConfigError as exc:
+        return Check("motor model", FAIL, str(exc), f"rigd identify --port auto -o {shlex.quote(named)}")
+    return Check("motor model", PASS, f"{named}: a {m.a_duty_per_rad_s:.4g} duty per rad/s, b {m.b_duty:.4g} duty, "
+                 f"tau {m.tau_s:.3g} s")
+
+
+def _systemctl(user: bool, verb: str, systemctl: str | None) -> tuple[str | None, str]:
+    """(systemctl's answer, or None when it could not be asked; why not)."""
+    if systemctl is None:
+        return None, "no systemctl here"
+    try:
+        r = subprocess.run([systemctl, *(["--user"] if user else []), verb, "rigd.service"], capture_output=True,
+                           text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return None, f"systemctl: {exc}"
+    if r.stdout.strip():
+        return r.stdout.split()[0], ""
+    why = (r.stderr.strip().splitlines() or [f"exit {r.returncode}"])[-1]
+    return None, f"systemctl: {why}"
+
+
+def check_unit(unit: Unit, systemctl: str | None = None) -> Check:
+    """An installed unit: its program and model are there; enabled and active where systemd
+    can be asked (else "not checked": a container or a chroot has no manager to ask)."""
+    from rigd.config import ConfigError
+    from rigd.install import read_model
+    name = "service unit" if unit.user else "service unit (system)"
+    ctl = "systemctl --user" if unit.user else "sudo systemctl"
+    if unit.program is None:
+        return Check(name, FAIL, f"{unit.path}: no ExecStart to read", "rigd install service" +
+                     (" --user" if unit.user else ""))
+    if not (os.path.isfile(unit.program) and os.access(unit.program, os.X_OK)):
+        return Check(name, FAIL, f"{unit.path}: its program {unit.program} is not there (or not executable)",
+                     "rigd install service" + (" --user" if unit.user else "") + f", then {ctl} daemon-reload")
+    if unit.model:
+        try:
+            read_model(unit.model)
+        except ConfigError as exc:
+            return Check(name, FAIL, f"{unit.path}: its motor model {exc}: it restarts every 5 s",
+                         f"rigd identify --port auto -o {shlex.quote(unit.model)}")
+    text = f"{unit.path}: runs {unit.program}" + (f", model {unit.model}" if unit.model else "")
+    enabled, why = _systemctl(unit.user, "is-enabled", systemctl)
+    active, why_active = _systemctl(unit.user, "is-active", systemctl)
+    text += (f"; {enabled or 'enabled not checked'}, {active or 'active not checked'}" +
+             (f" ({why or why_active})" if enabled is None or active is None else ""))
+    if active in ("failed", "activating"):        # activating: waiting out RestartSec after a crash
+        return Check(name, FAIL, text, f"journalctl {'--user ' if unit.user else ''}-u rigd -n 20 says why")
+    if enabled is None or active is None:
+        return Check(name, WARN, text, f"where systemd runs: {ctl} enable --now rigd, then rigd doctor again")
+    if enabled != "enabled" or active != "active":
+        return Check(name, WARN, text, f"{ctl} daemon-reload && {ctl} enable --now rigd")
+    return Check(name, PASS, text)
+
+
+def check_units(systemctl: str | None = None, units: list[Unit] | None = None) -> list[Check]:
+    units = installed_units() if units is None else units
+    if not units:
+        from rigd.install import SYSTEM_UNIT, user_unit_path
+        return [Check("service unit", WARN, f"not installed (neither {user_unit_path()} nor {SYSTEM_UNIT})",
+                      "rigd install service --user (once the motor model is made)")]
+    return [check_unit(u, systemctl) for u in units]
+
+
+def check_udev(rule: Path | None = None, dev: Path = Path("/dev")) -> Check:
+    """The rule `rigd install udev` writes: there, and the name it gives is present."""
+    import re
+
+    from rigd.install import UDEV_RULE
+    rule = rule or UDEV_RULE
+    fix = "sudo rigd install udev (with the board plugged in)"
+    try:
+        text = rule.read_text()
+    except FileNotFoundError:
+        return Check("udev rule", WARN, f"not installed ({rule}): the board's name may change on a replug", fix)
+    except (OSError, UnicodeDecodeError) as exc:
+        return Check("udev rule", FAIL, f"{rule}: cannot read it ({exc})", fix)
+    serial = re.search(r'ATTRS\{serial\}=="([^"]*)"', text)
+    if serial and 'SYMLINK+="rigd"' in text:
+        name, board = dev / "rigd", f"board {serial.group(1)}"
+        present = [name] if name.exists() else []
+    elif 'SYMLINK+="rigd-%s{serial}"' in text:
+        name, board = dev / "rigd-SERIAL", "any Uno/Nano-like board"
+        present = sorted(dev.glob("rigd-*"))
+    else:
+        return Check("udev rule", FAIL, f"{rule}: gives no /dev/rigd name (not rigd's rule?)", fix)
+    if not present:
+        return Check("udev rule", WARN, f"{rule}: {board} as {name}, which is absent (unplugged, or the rule "
+                     "not loaded)", "plug it in, or: sudo udevadm control --reload && sudo udevadm trigger")
+    return Check("udev rule", PASS, f"{rule}: {board} is " +
+                 ", ".join(f"{p} ({os.path.realpath(p)})" for p in present))
+
+
+def run_checks(port: str | None = None, runs_dir: str | None = None, timeout_s: float = 3.0,
+               model: str | None = None) -> list[Check]:
+    units = installed_units()
     checks = [check_python(), *check_packages(), check_drag(), *check_port(port, timeout_s), *check_avr(),
-              check_harness(), check_disk(runs_dir), check_viewer(), check_clock(), check_priority()]
+              check_harness(), check_disk(runs_dir), check_viewer(), check_clock(), check_priority(),
+              check_udev(), check_model(model, units), *check_units(shutil.which("systemctl"), units)]
     return checks
 
 
 def cmd_doctor(args) -> int:
-    checks = run_checks(args.port, args.runs_dir, args.timeout)
+    checks = run_checks(args.port, args.runs_dir, args.timeout, args.model)
     failed = [c for c in checks if c.status == FAIL]
     if args.json:
         print(json.dumps({"ok": not failed, "checks": [asdict(c) for c in checks]}, indent=2))
