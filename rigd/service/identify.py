@@ -15,6 +15,7 @@ nothing about how fast the next stair would turn, but a slow ramp watched edge b
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -27,6 +28,13 @@ PROBE_DUTY_PER_S = 0.02        # the probe's duty ramp: slow against the tach's 
 PROBE_START_DUTY = 0.05        # below any useful motor's break-away
 PROBE_HEADROOM = 0.8           # the probe stops at this share of the limit (raw speed)
 STAIR_S, STEP_S = 4.0, 3.0
+
+# progress(event, fields) as a phase starts or ends, for the command to show (this module prints nothing):
+#   "probe"  {"duty_per_s", "headroom", "limit_rad_s", "max_s"} the slow ramp starts
+#   "probed" {"top_duty", "low_duty", "stairs", "stair_s"}     the stairs are placed
+#   "stair"  {"index", "count", "duty", "omega_rad_s"}         one stair held (omega None: no steady speed)
+#   "step"   {"from_duty", "to_duty", "seconds"}                the step starts
+Progress = Callable[[str, dict], None]
 
 
 class NoEdgeWhileDriven(Check):
@@ -73,20 +81,28 @@ class IdentifyLoop(ControlLoop):
         return out
 
 
-def identify(session, settings: LoopSettings, loop: "IdentifyLoop | None" = None) -> tuple[MotorModel, dict]:
+def identify(session, settings: LoopSettings, loop: "IdentifyLoop | None" = None,
+             progress: Progress | None = None) -> tuple[MotorModel, dict]:
     """Probe, staircase and step; the motor is stopped (confirmed) however it ends. Raises
-    RunAborted on a trip, Preempted when `loop.preempt` is set (a signal)."""
+    RunAborted on a trip, Preempted when `loop.preempt` is set (a signal). `progress` hears
+    of each phase as it starts or ends (see Progress)."""
     loop = loop or IdentifyLoop(session, settings)
     limit = settings.max_speed_rad_s
+    tell = progress or (lambda event, fields: None)
     loop.start()
     try:
+        tell("probe", {"duty_per_s": PROBE_DUTY_PER_S, "headroom": PROBE_HEADROOM, "limit_rad_s": limit,
+                       "max_s": (TOP_DUTY - PROBE_START_DUTY) / PROBE_DUTY_PER_S})
         top_duty, low_duty = _probe(loop, limit)
+        tell("probed", {"top_duty": top_duty, "low_duty": low_duty, "stairs": STAIRS, "stair_s": STAIR_S})
         steady: list[tuple[float, float]] = []
-        for duty in np.linspace(low_duty, top_duty, STAIRS):
+        for i, duty in enumerate(np.linspace(low_duty, top_duty, STAIRS), 1):
             edges = loop.hold_duty(float(duty), STAIR_S)
             late = [w for t, w in edges if t >= edges[-1][0] - 1.5] if edges else []
             if late:
                 steady.append((round(float(duty), 4), float(np.mean(late))))
+            tell("stair", {"index": i, "count": STAIRS, "duty": float(duty),
+                           "omega_rad_s": steady[-1][1] if late else None})
         if len(steady) < 3:
             raise RunAborted(f"only {len(steady)} duty stairs gave a steady speed below {PROBE_HEADROOM:.0%} of "
                              f"control.max_speed_rad_s {limit:g}; 3 are needed for the fit")
@@ -94,6 +110,7 @@ def identify(session, settings: LoopSettings, loop: "IdentifyLoop | None" = None
         w = np.array([s[1] for s in steady])
         a, b = np.polyfit(w, d, 1)                       # duty = a w + b
         lo, hi = steady[0][0], steady[-1][0]              # a step within the stairs that ran
+        tell("step", {"from_duty": lo, "to_duty": hi, "seconds": STAIR_S + STEP_S})
         loop.hold_duty(lo, STAIR_S)
         w_lo = (lo - b) / a
         t0 = loop.link.telemetry.time_us / 1e6            # the step starts now
