@@ -213,12 +213,17 @@ class SteadySolver:
         return None, max_iter
 
 
+MAX_POINTS = 2000          # a trace's points at most (the CLI says so when a trace ends on it)
+
+
 @one_blas_thread()
 def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: float = 0.12,
-                 max_points: int = 2000, solver: "SteadySolver | None" = None, raw: list | None = None,
+                 max_points: int | None = None, solver: "SteadySolver | None" = None, raw: list | None = None,
                  stability: bool = True) -> tuple[list[BranchPoint], list[dict]]:
-    """The steady branch from omega_start (0: hanging at rest) to omega_stop. `raw`, if
+    """The steady branch from omega_start (0: hanging at rest) to omega_stop, its last point
+    exactly at omega_stop (unless `max_points`, default MAX_POINTS, ran out first). `raw`, if
     given, receives the solver's (x, omega) states in order (for refine_at)."""
+    max_points = max_points or MAX_POINTS
     s = solver or SteadySolver(cfg)
     n = s.n
     x = np.zeros(n)
@@ -248,6 +253,12 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
             raise SolverFailed(f"continuation stalled near {y[-1]:.3f} rad/s (try a smaller --ds)")
         t_new = y_new - y
         t_new /= np.linalg.norm(t_new)
+        if y[-1] < omega_stop < y_new[-1]:
+            # the step overshot the end: without this the branch ended at the last point below
+            # it (24.926 of 25 asked), the overshooting one being cut off
+            end = _correct_at(s, y, y_new, omega_stop)
+            if end is not None:
+                y_new = end
         y, tangent = y_new, t_new
         ys.append(y)
         tangents.append(tangent)
@@ -275,13 +286,93 @@ def refine_at(solver: SteadySolver, ys: list, omega: float, first_only: bool = T
     found = []
     for a, b in zip(ys, ys[1:]):
         if (a[-1] - omega) * (b[-1] - omega) <= 0 and a[-1] != b[-1]:
-            f = (omega - a[-1]) / (b[-1] - a[-1])
-            guess = a + f * (b - a)
-            tangent = np.zeros(len(guess))
-            tangent[-1] = 1.0                      # hold omega fixed
-            y, _ = solver.correct(guess[:-1], omega, tangent, np.concatenate([guess[:-1], [omega]]))
+            y = _correct_at(solver, a, b, omega)
             if y is not None:
                 found.append(y)
                 if first_only:
                     break
     return found
+
+
+def _correct_at(solver: SteadySolver, a: np.ndarray, b: np.ndarray, omega: float) -> np.ndarray | None:
+    """The equilibrium at exactly `omega` between the branch's states a and b (whose speeds
+    straddle it), or None if the corrector does not converge."""
+    f = (omega - a[-1]) / (b[-1] - a[-1])
+    guess = a + f * (b - a)
+    tangent = np.zeros(len(guess))
+    tangent[-1] = 1.0                      # hold omega fixed
+    y, _ = solver.correct(guess[:-1], omega, tangent, np.concatenate([guess[:-1], [omega]]))
+    return y
+
+
+@dataclass
+class FoldJump:
+    """A fold of a traced branch, and where the whirl goes from it."""
+    index: int                   # of the point in the branch's list
+    kind: str                    # "upper": speed peaks there (the jump sweeping up); "lower": a speed minimum
+    omega_rad_s: float
+    tip_radius_m: float
+    verticality_m: float
+    to_tip_radius_m: float | None    # the stable branch it jumps to at the same speed (None: not traced)
+
+
+def _get(p, k):
+    return p[k] if isinstance(p, dict) else getattr(p, k)
+
+
+def fold_jumps(points) -> list[FoldJump]:
+    """The folds of a traced branch (BranchPoints or their dicts), in order along it: where the
+    speed turns back (trace_branch's folds), with the tip radius the whirl jumps to there,
+    read off the branch beyond the turn (sweeping up past an upper fold: the first rising part
+    after it; sweeping down past a lower fold: the last rising part before it)."""
+    om = [_get(p, "omega_rad_s") for p in points]
+    tip = [_get(p, "tip_radius_m") for p in points]
+    out = []
+    for i in range(1, len(points) - 1):
+        if (om[i] - om[i - 1]) * (om[i + 1] - om[i]) >= 0:
+            continue
+        kind = "upper" if om[i] > om[i - 1] else "lower"
+        js = range(i + 1, len(points) - 1) if kind == "upper" else range(i - 2, -1, -1)
+        to = None
+        for j in js:
+            if om[j] < om[j + 1] and om[j] <= om[i] <= om[j + 1]:
+                f = (om[i] - om[j]) / (om[j + 1] - om[j])
+                to = tip[j] + f * (tip[j + 1] - tip[j])
+                break
+        out.append(FoldJump(i, kind, om[i], tip[i], _get(points[i], "verticality_m"), to))
+    return out
+
+
+def stability_runs(points) -> list[tuple[bool, float, float]]:
+    """(stable, from omega, to omega) for each stretch of the branch along which stability
+    holds; consecutive stretches share their boundary point."""
+    runs: list[tuple[bool, float, float]] = []
+    for p in points:
+        st, w = bool(_get(p, "stable")), _get(p, "omega_rad_s")
+        if runs and runs[-1][0] == st:
+            runs[-1] = (st, runs[-1][1], w)
+        else:
+            runs.append((st, runs[-1][2] if runs else w, w))
+    return runs
+
+
+def write_png(points, path, title: str) -> None:
+    """Tip radius against speed: stable solid, unstable dashed, each fold a marker with a
+    dotted arrow to where the whirl jumps from it."""
+    from rigd.plots.style import COLORS, figure, plot_branch, save
+    with figure(1, size=(7.0, 4.5), title=title) as (fig, (ax,)):
+        plot_branch(ax, points, "tip_radius_m", COLORS["branch"], "steady whirl (dashed: unstable)")
+        folds = fold_jumps(points)
+        if folds:
+            ax.plot([f.omega_rad_s for f in folds], [f.tip_radius_m for f in folds], "o", ls="none",
+                    color=COLORS["measured"], label="fold (turning point)", zorder=3)
+        for f in folds:
+            if f.to_tip_radius_m is not None:
+                ax.annotate("", xy=(f.omega_rad_s, f.to_tip_radius_m), xytext=(f.omega_rad_s, f.tip_radius_m),
+                            arrowprops=dict(arrowstyle="->", ls=":", color=COLORS["measured"]))
+            ax.annotate(f"{f.kind} fold {f.omega_rad_s:.3f} rad/s", (f.omega_rad_s, f.tip_radius_m),
+                        textcoords="offset points", xytext=(6, 4 if f.kind == "upper" else -10), fontsize=8)
+        ax.set_xlabel("arm speed (rad/s)")
+        ax.set_ylabel("tip radius (m)")
+        ax.legend()
+        save(fig, path)

@@ -84,6 +84,7 @@ def add_parser(sub) -> None:
     _add_config_args(p)
     p.add_argument("--omega", type=_omega_range, required=True, metavar="START:STOP", help="rad/s")
     p.add_argument("--ds", type=_ds, default=0.12, help="largest continuation step (default 0.12, at most 2)")
+    p.add_argument("--png", metavar="FILE", help="picture: tip radius against speed, unstable dashed, folds marked")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_branch)
 
@@ -198,22 +199,68 @@ def _ds(text: str) -> float:
 
 
 def cmd_branch(args) -> int:
-    from rigd.twin.branch import trace_branch
+    from rigd.twin.branch import MAX_POINTS, trace_branch, write_png
+    if args.png:
+        from rigd.plots.output import check_output
+        check_output(args.png, "--png", (".png",))      # before any work
     cfg = _load(args)
     raw: list = []
     points, folds = trace_branch(cfg, *args.omega, ds=args.ds, raw=raw)
-    out = {"points": [{k: getattr(p, k) for k in ("omega_rad_s", "tip_radius_m", "verticality_m", "stable")}
-                      for p in points], "folds": folds}
+    stop = args.omega[1]
+    # why it ended short: the point budget (a step past the end lands on it exactly)
+    short = None
+    if points[-1].omega_rad_s < stop - 1e-9:
+        short = (f"the trace stopped at {points[-1].omega_rad_s:.3f} rad/s, short of {stop:g}: "
+                 + (f"{MAX_POINTS} points is its limit (a larger --ds goes further)" if len(raw) >= MAX_POINTS
+                    else "the corrector did not converge at the end"))
+    if args.png:
+        write_png(points, args.png, f"steady whirl, {args.preset or args.config or 'twin'}, "
+                                    f"{args.omega[0]:g} to {stop:g} rad/s")
     if args.json:
+        out = {"points": [{k: getattr(p, k) for k in ("omega_rad_s", "tip_radius_m", "verticality_m", "stable")}
+                          for p in points], "folds": folds}
         print(json.dumps(out, indent=2))
-    else:
-        for f in folds:
-            print(f"fold at {f['omega_rad_s']:.4f} rad/s, tip radius {f['tip_radius_m']:.4f} m")
-        print(f"{len(points)} points from {points[0].omega_rad_s:.3f} to {points[-1].omega_rad_s:.3f} rad/s")
-    if raw[-1][-1] < args.omega[1] - 1e-6:       # the trace itself ended short (not just its last kept point)
-        print(f"rigd: the trace stopped at {points[-1].omega_rad_s:.3f} rad/s, short of {args.omega[1]:g}: "
-              f"{len(points)} points is its limit (a larger --ds goes further)", file=sys.stderr)
+        if short:
+            print(f"rigd: {short}", file=sys.stderr)
+        return 0
+    _print_branch(points, short)
+    if args.png:
+        print(f"picture: {args.png}")
     return 0
+
+
+BRANCH_ROWS = 30           # table rows at most, besides the folds and stability changes
+
+
+def _print_branch(points, short: str | None) -> None:
+    from rigd.twin.branch import fold_jumps, stability_runs
+    folds = {f.index: f for f in fold_jumps(points)}
+    changes = {i for i in range(1, len(points)) if points[i].stable != points[i - 1].stable}
+    every = max(1, math.ceil(len(points) / BRANCH_ROWS))
+    rows = sorted(set(range(0, len(points), every)) | {len(points) - 1} | set(folds) | changes)
+    shown = "all shown" if every == 1 else f"every {every}th shown, with each fold and change of stability; --json: all"
+    print(f"steady whirl from {points[0].omega_rad_s:.3f} to {points[-1].omega_rad_s:.3f} rad/s: "
+          f"{len(points)} points along the branch ({shown})")
+    print(f"{'omega rad/s':>12} {'tip radius m':>13} {'verticality m':>14} {'stable':>7}")
+    for i in rows:
+        p = points[i]
+        notes = [f"{folds[i].kind} fold"] if i in folds else []
+        if i in changes:
+            notes.append("stable again" if p.stable else "loses stability")
+        note = f"  <- {', '.join(notes)}" if notes else ""
+        print(f"{p.omega_rad_s:12.3f} {p.tip_radius_m:13.4f} {p.verticality_m:14.4f} "
+              f"{'yes' if p.stable else 'NO':>7}{note}")
+    if not folds:
+        print("no fold: one steady whirl at each speed, no jump")
+    for f in folds.values():
+        way = "sweeping up past it" if f.kind == "upper" else "sweeping down past it"
+        to = (f"jumps to tip radius {f.to_tip_radius_m:.4f} m" if f.to_tip_radius_m is not None
+              else "jumps to a branch beyond the speeds traced")
+        print(f"{f.kind} fold (turning point) at {f.omega_rad_s:.4f} rad/s, tip radius {f.tip_radius_m:.4f} m: "
+              f"{way} the whirl {to}")
+    print("stability along the branch: " + ", ".join(
+        f"{'stable' if st else 'UNSTABLE'} {a:.3f} -> {b:.3f} rad/s" for st, a, b in stability_runs(points)))
+    print(short or f"traced to {points[-1].omega_rad_s:.3f} rad/s, as asked")
 
 
 def cmd_converge(args) -> int:
@@ -279,6 +326,11 @@ def cmd_sweep(args) -> int:
         assert key and values
     except (ValueError, AssertionError):
         raise ConfigError(f"--param {args.param}: expected KEY=V1,V2,...") from None
+    from rigd.plots.output import check_output
+    for flag, path, kinds in (("--csv", args.csv, ()), ("--png", args.png, (".png",)),
+                              ("--record", args.record, (".rrd",))):
+        if path:
+            check_output(path, flag, kinds)       # before any work: a bad path costs no sweep
     results = sweep(cfg, key, values, *args.omega, workers=args.workers, dask=args.dask)
     if args.csv:
         with open(args.csv, "w", newline="") as fh:
@@ -291,9 +343,37 @@ def cmd_sweep(args) -> int:
         write_png(results, key, args.png)
     if args.record:
         write_rerun(results, key, args.record)
-    summary = [{"value": r["value"], "folds": r["folds"], "points": len(r["points"])} for r in results]
-    print(json.dumps(results if args.json else summary, indent=None if args.json else 2))
+    if args.json:
+        print(json.dumps(results))
+        return 0
+    _print_sweep(key, results, args.omega)
+    for what, path in (("table", args.csv), ("picture", args.png), ("recording", args.record)):
+        if path:
+            print(f"{what}: {path}")
     return 0
+
+
+def _print_sweep(key: str, results: list[dict], omega: tuple[float, float]) -> None:
+    """One row per value: its folds (where the whirl jumps) and where it is unstable."""
+    from rigd.twin.branch import fold_jumps, stability_runs
+
+    def fold(f):
+        return f"{f.omega_rad_s:8.3f} {f.tip_radius_m:9.4f}" if f else f"{'-':>8} {'-':>9}"
+    width = max(len(key), 10)
+    print(f"steady branch for each {key}, {omega[0]:g} to {omega[1]:g} rad/s (--json: every point)")
+    print(f"{key:>{width}} {'points':>6} {'to rad/s':>8} {'upper fold':>18} {'lower fold':>18}  unstable")
+    print(f"{'':>{width}} {'':>6} {'':>8} {'rad/s':>8} {'tip m':>9} {'rad/s':>8} {'tip m':>9}")
+    for r in results:
+        pts = r["points"]
+        folds = fold_jumps(pts)
+        upper = next((f for f in folds if f.kind == "upper"), None)
+        lower = next((f for f in folds if f.kind == "lower"), None)
+        unstable = ", ".join(f"{min(a, b):.3f}-{max(a, b):.3f}" for st, a, b in stability_runs(pts) if not st)
+        extra = f"  ({len(folds)} folds)" if len(folds) > 2 else ""
+        print(f"{r['value']:>{width}g} {len(pts):6d} {pts[-1]['omega_rad_s']:8.3f} {fold(upper)} {fold(lower)}  "
+              f"{unstable + ' rad/s' if unstable else 'none'}{extra}")
+    print("upper fold: where, sweeping up, the whirl jumps to another branch; lower fold: where, sweeping "
+          "down, it jumps back; -: no fold")
 
 
 def _value_list(flag: str, text: str) -> list[float]:

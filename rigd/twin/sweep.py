@@ -36,7 +36,8 @@ def sweep(cfg: TwinConfig, key: str, values: list[float], omega_start: float, om
     if dask:
         from distributed import Client, LocalCluster
         if dask == "local":
-            with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+            # host: loopback said, not left to distributed's default (scheduler and workers)
+            with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, host="127.0.0.1",
                               processes=True, dashboard_address=None) as cluster, Client(cluster) as client:
                 return client.gather(client.map(_branch_job, jobs, pure=False))
         with Client(dask) as client:
