@@ -18,7 +18,8 @@ from rigd.control.loop import LoopSettings
 from rigd.control.model import MotorModel
 from rigd.schedule.model import load_schedule
 from rigd.service.identify import identify
-from rigd.service.runner import SimSession, run_schedule
+from rigd.service.engine import run_schedule
+from rigd.service.runner import SimSession
 from rigd.sim_command import make_device
 from sim.plant import MotorParams
 
@@ -60,7 +61,7 @@ def main() -> None:
         worst = 0.0
         print(f"\nholds, virtual rig, {label} ({wall:.1f} s wall for {r['loop'].time_s:.0f} s):")
         print(f"{'rad/s':>6} {'true RMS %':>10} {'tach RMS %':>10}")
-        for seg in r["segments"]:
+        for seg in r.segments:
             if seg["kind"] != "hold":
                 continue
             sp = seg["setpoint_rad_s"]
@@ -69,13 +70,13 @@ def main() -> None:
             print(f"{sp:6.0f} {t:10.4f} {m:10.4f}")
         print(f"worst true RMS {worst:.4f} % (goal <= 0.1 %)")
         device, _ = make_device(False)
-        step = run_schedule(schedule(STEP), SimSession(device), LoopSettings(model=model))["segments"][-1]
+        step = run_schedule(schedule(STEP), SimSession(device), LoopSettings(model=model)).segments[-1]
         print(f"step 12->25, virtual rig, {label}: settle {step['true_settle_s']:.2f} s (tach {step['settle_s']:.2f} s), "
               f"overshoot {100 * step['true_overshoot_frac']:.2f} % (goals <= 1.5 s, <= 2 %)")
     if not args.no_fil:
         device, _ = make_device(True)
         t0 = time.perf_counter()
-        step = run_schedule(schedule(STEP), SimSession(device, speedup=1.0), LoopSettings(model=exact))["segments"][-1]
+        step = run_schedule(schedule(STEP), SimSession(device, speedup=1.0), LoopSettings(model=exact)).segments[-1]
         print(f"\nstep 12->25, firmware in simavr, real time ({time.perf_counter() - t0:.1f} s wall): settle "
               f"{step['true_settle_s']:.2f} s (tach {step['settle_s']:.2f} s), overshoot "
               f"{100 * step['true_overshoot_frac']:.2f} %, after settling true RMS "

@@ -15,7 +15,9 @@ from rigd.link import rigd_mavlink as mav
 from rigd.schedule.model import ScheduleError, load_schedule
 from rigd.schedule.profile import dry_run
 from rigd.service.identify import identify
-from rigd.service.runner import SimSession, run_schedule
+from rigd.control.loop import ControlLoop
+from rigd.service.engine import run_schedule
+from rigd.service.runner import SimSession
 from rigd.sim_command import make_device
 from sim.plant import MotorParams
 
@@ -48,8 +50,10 @@ def schedule_file(tmp_path, text, name="s.toml"):
 def run(tmp_path, text=STEP, faults=(), session_cls=SimSession):
     device, _ = make_device(False, faults)
     session = session_cls(device)
+    loop = ControlLoop(session, LoopSettings(model=MODEL))
     try:
-        return run_schedule(load_schedule(schedule_file(tmp_path, text)), session, LoopSettings(model=MODEL)), device
+        ending = run_schedule(load_schedule(schedule_file(tmp_path, text)), session, loop.s, loop)
+        return {"segments": ending.segments, "loop": loop, "link": session.link.summary(), "ending": ending}, device
     finally:
         session.close()
 
@@ -159,8 +163,9 @@ def test_run_json_contract(tmp_path):
 @pytest.mark.parametrize("fault,cause", [("tach-dropout=6:5", "tach lost: no tach edge for"),
                                          ("stall=6:5", "tach lost: no tach edge for")])
 def test_tach_loss_while_driven_stops_the_motor(tmp_path, fault, cause):
-    with pytest.raises(RunAborted, match=cause):
-        run(tmp_path, faults=[fault])
+    result, device = run(tmp_path, faults=[fault])
+    ending = result["ending"]
+    assert ending.status == "aborted" and cause in ending.cause and ending.stop_confirmed and device.duty == 0
 
 
 def test_lost_link_stops_the_run_and_the_firmware_watchdog_stops_the_motor(tmp_path):
@@ -175,8 +180,8 @@ def test_lost_link_stops_the_run_and_the_firmware_watchdog_stops_the_motor(tmp_p
     device, _ = make_device(False)
     session = Cut(device)
     session.link._writer = lambda b: device.write(b) if device.time_s < 8.0 else None
-    with pytest.raises(RunAborted, match="link lost"):
-        run_schedule(load_schedule(schedule_file(tmp_path, STEP)), session, LoopSettings(model=MODEL))
+    ending = run_schedule(load_schedule(schedule_file(tmp_path, STEP)), session, LoopSettings(model=MODEL))
+    assert ending.status == "aborted" and "link lost" in ending.cause
     device.step(0.5)                               # the PC is silent: the rig's own watchdog
     assert device.state == mav.RIG_STATE_FAILSAFE and device.duty == 0
     assert device.faults_bits & mav.RIG_FAULT_FAILSAFE

@@ -335,7 +335,7 @@ def test_identify_with_no_tach_stops_with_a_clear_cause(rig, tmp_path):
 
 def test_identify_honours_a_low_speed_limit(tmp_path):
     p = rigd(tmp_path, "identify", "--sim", "--set", "control.max_speed_rad_s=10", "-o", tmp_path / "m.toml",
-             timeout=120)
+             "--json", timeout=120)
     no_traceback(p)
     assert p.returncode in (0, 3), p.stderr
     if p.returncode == 0:

@@ -184,7 +184,8 @@ def test_recorded_values_are_what_the_loop_produced(tmp_path):
     from rigd.record.export import read_scalars
     from rigd.schedule.model import load_schedule
     from rigd.service.recorded import RecordedRun
-    from rigd.service.runner import SimSession, run_schedule
+    from rigd.service.engine import run_schedule
+    from rigd.service.runner import SimSession
     from rigd.sim_command import make_device
     from sim.plant import MotorParams
     sched = tmp_path / "s.toml"

@@ -5,6 +5,7 @@ import json
 import math
 import os
 import pty
+import re
 import signal
 import subprocess
 import sys
@@ -20,7 +21,9 @@ from rigd.control.model import MotorModel
 from rigd.schedule.model import RPM, ScheduleError, load_schedule, load_text
 from rigd.schedule.profile import dry_run
 from rigd.service.daemon import Client
-from rigd.service.runner import ScheduleAborted, SimSession, run_schedule
+from rigd.control.loop import ControlLoop
+from rigd.service.engine import run_schedule
+from rigd.service.runner import SimSession
 from rigd.sim_command import make_device
 from sim.plant import MotorParams
 
@@ -87,7 +90,7 @@ def test_a_ramp_by_rate_takes_its_duration_from_where_it_starts(tmp_path):
         result = run_schedule(s, session, LoopSettings(model=MODEL))
     finally:
         session.close()
-    assert [r["duration_s"] for r in result["segments"]] == pytest.approx([2.0, b.duration_s], abs=0.011)
+    assert [r["duration_s"] for r in result.segments] == pytest.approx([2.0, b.duration_s], abs=0.011)
 
 
 @pytest.mark.parametrize("text,want", [
@@ -195,7 +198,9 @@ def test_a_standalone_pause_waits_for_enter_and_without_a_terminal_is_refused(tm
             p.kill()
     assert p.returncode == 0, rest
     segs = json.loads(out)["segments"]
-    assert [s["kind"] for s in segs] == ["hold", "pause", "hold"] and segs[1]["duration_s"] >= 0.2
+    # the pause ticked while it waited (virtual time, paced at most at real time: how much of
+    # the 0.3 s wall it got depends on the machine)
+    assert [s["kind"] for s in segs] == ["hold", "pause", "hold"] and segs[1]["duration_s"] > 0
 
 
 def test_an_abort_condition_ends_the_run_aborted_with_its_cause_exit_3(tmp_path):
@@ -228,15 +233,15 @@ def test_twin_and_time_abort_conditions_in_process():
     session = SimSession(device)
     with pytest.raises(ValueError, match="needs the lockstep twin"):
         run_schedule(s, session, LoopSettings(model=MODEL))
-    with pytest.raises(ScheduleAborted, match=r"the twin's verticality 0.1 m outside verticality_m \[0.2, 0.5\] "
-                                              r"for 0.5 s \(in segment 1 \(hold\)") as info:
-        run_schedule(s, session, LoopSettings(model=MODEL), twin=FakeTwin())
-    assert device.duty == 0                              # the motor stopped
+    ending = run_schedule(s, session, LoopSettings(model=MODEL), twin=FakeTwin())
+    assert ending.status == "aborted" and re.search(r"the twin's verticality 0.1 m outside verticality_m \[0.2, 0.5\] "
+                                                    r"for 0.5 s \(in segment 1 \(hold\)", ending.cause), ending.cause
+    assert device.duty == 0 and ending.stop_confirmed    # the motor stopped, as the rig said
     s = load_text('name = "t"\n[abort]\nmax_time_s = 1.5\n[[segment]]\nkind = "hold"\nspeed = 6\nduration_s = 1\n'
                   '[[segment]]\nkind = "hold"\nspeed = 7\nduration_s = 1\n')
-    with pytest.raises(ScheduleAborted, match=r"passed max_time_s 1.5 s \(in segment 2 \(hold\)\)") as info:
-        run_schedule(s, session, LoopSettings(model=MODEL))
-    assert len(info.value.segments) == 1
+    ending = run_schedule(s, session, LoopSettings(model=MODEL))
+    assert ending.status == "aborted" and re.search(r"passed max_time_s 1.5 s \(in segment 2 \(hold\)\)", ending.cause)
+    assert len(ending.segments) == 1 and ending.cut["segment"] == "2"
     session.close()
 
 
@@ -244,8 +249,9 @@ def test_a_standalone_run_stops_by_default_and_holds_when_asked(tmp_path):
     device, _ = make_device(False)
     session = SimSession(device)
     stop = load_text('name = "s"\n[[segment]]\nkind = "hold"\nspeed = 9\nduration_s = 1\n')
-    result = run_schedule(stop, session, LoopSettings(model=MODEL))
-    assert result["held"] is None and device.duty == 0 and not result["loop"].armed
+    loop = ControlLoop(session, LoopSettings(model=MODEL))
+    result = run_schedule(stop, session, loop.s, loop)
+    assert result.held is None and device.duty == 0 and not loop.armed and result.stop_confirmed
     calls = []
 
     def resume():                       # the operator presses Enter after 100 ticks (1 s)
@@ -253,7 +259,7 @@ def test_a_standalone_run_stops_by_default_and_holds_when_asked(tmp_path):
         return len(calls) > 100
     hold = load_text('name = "h"\nend = "hold"\n[[segment]]\nkind = "hold"\nspeed = 9\nduration_s = 1\n')
     result = run_schedule(hold, session, LoopSettings(model=MODEL), resume=resume)
-    assert "held 9 rad/s for 1.0 s after the schedule (end = hold)" in result["held"]
+    assert "held 9 rad/s for 1.0 s after the schedule (end = hold)" in result.held
     assert calls[-1] == pytest.approx(9.0, rel=0.01) and device.duty == 0    # held, then stopped
     session.close()
     # from the outside: the held run keeps the motor until a signal, then completes (exit 0)

@@ -44,7 +44,7 @@ def test_sweep_cli_writes_table_plot_and_recording(tmp_path):
     out_csv, png, rrd = tmp_path / "s.csv", tmp_path / "s.png", tmp_path / "s.rrd"
     r = subprocess.run([sys.executable, "-m", "rigd.cli", "twin", "sweep", "--preset", "russell-anderson-1977",
                         "--param", "joint.stiffness=0,1e-5", "--omega", "0:10", "--csv", str(out_csv),
-                        "--png", str(png), "--record", str(rrd)], capture_output=True, text=True, timeout=300)
+                        "--png", str(png), "--record", str(rrd), "--json"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert [s["value"] for s in summary] == [0.0, 1e-5]

@@ -15,7 +15,8 @@ from rigd.link import rigd_mavlink as mav
 from rigd.link.link import RigLink
 from rigd.config import LinkConfig
 from rigd.schedule.model import load_schedule
-from rigd.service.runner import SimSession, run_schedule
+from rigd.service.engine import run_schedule
+from rigd.service.runner import SimSession
 from rigd.sim_command import make_device, sim_motor_model
 from test_realtime_run import SETTLE_HOLD, rig, run_port  # noqa: F401 (rig: the fixture)
 
@@ -37,7 +38,9 @@ def run_hold(tmp_path, faults, hold=20, fil=False):
     finally:
         session.close()
     true = [s.true for s in loop.samples if s.t > 6.0]       # the hold, settled
-    return result["segments"][1], true
+    if result.status != "completed":
+        raise RunAborted(result.cause)
+    return result.segments[1], true
 
 
 # ------------------------------------------------------------------ dropouts
@@ -132,15 +135,17 @@ def test_a_nan_twin_feedforward_never_reaches_the_duty():
 # ------------------------------------------------------------------ real time, through the pty
 def test_dropouts_in_real_time_through_the_pty_keep_the_true_speed(rig, tmp_path):
     # three 0.2 s dropouts whose phase steps 0.2 s against the 0.419 s edges: one at least
-    # swallows an edge, however the run's start falls
-    r = rig(False, [f"tach-dropout={8 + k * 1.038:.3f}:0.2" for k in range(3)])
+    # swallows an edge, however the run's start falls; at 14 s of device time, so that they
+    # fall in the hold even when rigd took 9 s to start and arm (a loaded machine: at 8 s they
+    # fell in the settle once rigd needed 3.4 s)
+    r = rig(False, [f"tach-dropout={14 + k * 1.038:.3f}:0.2" for k in range(3)])
     # the rig is served from this test's process, which a loaded machine may starve for over
     # 0.5 s (seen with two busy loops): the link-loss bound is not what is tested here
-    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=8), "--json", "--set", "control.link_loss_s=2")
+    p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=14), "--json", "--set", "control.link_loss_s=2")
     assert p.returncode == 0, p.stderr
     hold = json.loads(p.stdout)["segments"][1]
     assert hold["rejected_edges"] >= 1 and hold["tach_blind_spans"] >= 1
-    t_hold = 7.0                                         # device time: settled by then
-    true = [w for _, t, w, _ in r.samples if t_hold <= t <= 12.5]
+    t_hold = 13.5                                        # device time: settled by then
+    true = [w for _, t, w, _ in r.samples if t_hold <= t <= 17.5]
     print(f"real time, dropouts: true {min(true):.3f}..{max(true):.3f} rad/s")
     assert true and max(abs(w - 15) for w in true) <= 0.01 * 15

@@ -46,6 +46,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("identify", help="staircase test: identify the duty-to-speed model")
     add_target_options(p)
     p.add_argument("-o", "--output", required=True, help="motor.toml to write")
+    p.add_argument("--json", action="store_true", help="the model, its stairs and the stop as one JSON document "
+                                                       "(default: in words)")
     p.set_defaults(func=cmd_identify)
 
 
@@ -55,6 +57,10 @@ def cmd_view(args) -> int:
     rrd = Path(args.run_dir) / "run.rrd"
     if not rrd.exists():
         raise ConfigError(f"{args.run_dir}: no run.rrd (is it a run folder?)")
+    if not args.web and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        # the native viewer would only fail in winit with a stack of its own log lines
+        raise ConfigError(f"no display ($DISPLAY and $WAYLAND_DISPLAY are unset) for the native viewer: "
+                          f"`rigd view {args.run_dir} --web` serves it to a browser")
     try:                                          # the viewer binary itself, not the Python
         import rerun_cli                          # wrapper (which would outlive a stop)
         viewer = str(Path(rerun_cli.__file__).parent / "rerun")
@@ -72,7 +78,10 @@ def cmd_view(args) -> int:
         # blueprint in the first and in blueprint.rbl
         parts = sorted(str(p) for p in Path(args.run_dir).glob("run.[0-9]*.rrd")) + [str(rrd)]
         bp = Path(args.run_dir) / "blueprint.rbl"
-        cmd = [viewer, *parts] + ([str(bp)] if bp.exists() and len(parts) > 1 else [])
+        # its gRPC server (for SDKs to log into) binds 0.0.0.0 unless told; --port auto: a
+        # viewer of its own, rather than pushing the files into whatever holds 9876 (a live run's server)
+        cmd = [viewer, "--bind", "127.0.0.1", "--port", "auto", *parts] + \
+            ([str(bp)] if bp.exists() and len(parts) > 1 else [])
     sys.stderr.flush()
     os.execv(cmd[0], cmd)                         # become the viewer: stopping us stops it
 
@@ -298,16 +307,13 @@ def _latch_second_sigint(loop, signals, outcome, latch=None) -> bool:
 
 
 def _run(schedule, session, settings, loop, signals, on_segment=None, **hooks):
-    """The schedule run to its Ending (rigd.service.ending): run_schedule ends every job."""
-    from rigd.control.loop import Preempted
-    from rigd.service.runner import RunAborted, run_schedule
-    try:
-        result = run_schedule(schedule, session, settings, loop, on_segment, **hooks)
-    except (RunAborted, Preempted) as exc:
-        ending = exc.ending
-    else:
-        ending = result["ending"]
+    """The schedule run to its Ending through the one engine (rigd.service.engine); a bug
+    comes back as the Ending's error, raised here once the motor is stopped."""
+    from rigd.service.engine import run_schedule
+    ending = run_schedule(schedule, session, settings, loop, on_segment, **hooks)
     ending.signum = signals.signal
+    if ending.error is not None:
+        raise ending.error
     return ending
 
 
@@ -351,7 +357,7 @@ def _check_model_output(path: str) -> None:
 def cmd_identify(args) -> int:
     from rigd.control.loop import Preempted
     from rigd.service.identify import IdentifyLoop, identify
-    from rigd.service.runner import RunAborted
+    from rigd.control.loop import RunAborted
     from rigd.sim_command import sim_motor_model
     if not args.sim and not args.port:
         raise ConfigError("give --sim or --port PATH")
@@ -359,12 +365,29 @@ def cmd_identify(args) -> int:
     # the loop's life cycle needs a model; identify's own safety checks do not use it
     settings = loop_settings(args, sim_motor_model())
     latch = _refuse_latched(args)                 # as `rigd run --port`: a latched rig moves for neither
+
+    def progress(event: str, f: dict) -> None:    # a line per phase as it ends: a minute is long to wait
+        if args.quiet:
+            return
+        if event == "probe":
+            text = (f"probing: duty up {f['duty_per_s']:g} per s until {f['headroom']:.0%} of "
+                    f"{f['limit_rad_s']:g} rad/s (at most {f['max_s']:.0f} s)")
+        elif event == "probed":
+            text = (f"{f['stairs']} stairs of {f['stair_s']:g} s, duty {f['low_duty']:.3f} to "
+                    f"{f['top_duty']:.3f}")
+        elif event == "stair":
+            speed = "no steady speed" if f["omega_rad_s"] is None else f"{f['omega_rad_s']:.2f} rad/s"
+            text = f"stair {f['index']}/{f['count']}: duty {f['duty']:.3f} -> {speed}"
+        else:
+            text = f"step: duty {f['from_duty']:.3f} -> {f['to_duty']:.3f} ({f['seconds']:g} s), for tau"
+        say(f"rigd identify: {text}")
+
     session = open_session(args)
     loop = IdentifyLoop(session, settings)
     try:
         with StopOnSignals(loop) as signals:      # as `rigd run`: a signal stops, twice e-stops
             try:
-                model, report = identify(session, settings, loop)
+                model, report = identify(session, settings, loop, progress)
             except (RunAborted, Preempted) as exc:
                 interrupted = isinstance(exc, Preempted)
                 ending = conclude(loop, "interrupted" if interrupted else "aborted",
@@ -382,5 +405,18 @@ def cmd_identify(args) -> int:
         Path(args.output).write_text(model.to_toml(model.suggested_gains()))
     except OSError as exc:                        # the folder went away meanwhile, the disk filled
         raise ConfigError(f"-o {args.output}: cannot write the model ({exc.strerror or exc})") from None
-    print(json.dumps({"model": model.model_dump(), **report, "stop": ending.fields()["stop"]}, indent=2))
+    if args.json:
+        print(json.dumps({"model": model.model_dump(), **report, "stop": ending.fields()["stop"],
+                          "output": str(Path(args.output).absolute())}, indent=2))
+        return ending.exit_code
+    m, gains, stairs = model, model.suggested_gains(), report["stairs"]
+    print(f"motor model: a {m.a_duty_per_rad_s:.4g} duty per rad/s, b {m.b_duty:.4g} duty (friction), "
+          f"tau {m.tau_s:.3g} s; full duty would turn it at about {(1 - m.b_duty) / m.a_duty_per_rad_s:.0f} rad/s")
+    print(f"  {len(stairs)} stairs: duty {stairs[0]['duty']:.3f} to {stairs[-1]['duty']:.3f} gave "
+          f"{stairs[0]['omega_rad_s']:.2f} to {stairs[-1]['omega_rad_s']:.2f} rad/s; step duty "
+          f"{report['step']['from_duty']:.3f} -> {report['step']['to_duty']:.3f} for tau")
+    print(f"  suggested gains: kp {gains['kp_duty_per_rad_s']:.4g} duty per rad/s, ki {gains['ki_duty_per_rad']:.4g} "
+          f"duty per rad, observer gain {gains['observer_gain']:g}")
+    print(f"  {ending.fields()['stop']}")
+    print(f"wrote motor model to {args.output}")
     return ending.exit_code

@@ -36,6 +36,8 @@ class Ending:
     signum: int | None = None          # the signal that interrupted it
     cut: dict | None = None            # the segment it ended in, unfinished (index, segment, kind)
     tick_lateness: dict | None = None  # the host's tick lateness over the job (real time)
+    holding_rad_s: float | None = None # end = "hold" handed over: the motor turns at this setpoint
+    error: BaseException | None = field(default=None, repr=False)   # the bug that ended it
 
     @property
     def stop_confirmed(self) -> bool | None:
@@ -45,6 +47,8 @@ class Ending:
     def motor(self) -> str:
         """The motor's part of the story, from the rig's confirmation."""
         if self.stop is None:
+            if self.holding_rad_s is not None:
+                return f"motor holding {self.holding_rad_s:g} rad/s (end = hold)"
             return NOT_ARMED
         if self.stop.confirmed:
             return f"motor stopped ({self.stop.text})"
@@ -80,6 +84,8 @@ class Ending:
         """What run.json and a reply carry of it, beside `ended`."""
         out = {"status": self.status, "stop_confirmed": self.stop_confirmed,
                "stop": self.stop.text if self.stop is not None else NOT_ARMED, "exit_code": self.exit_code}
+        if self.holding_rad_s is not None:
+            out["stop"] = self.motor
         if self.cut:
             out["cut_segment"] = dict(self.cut)
         if self.tick_lateness:

@@ -34,8 +34,7 @@ from rigd.link import rigd_mavlink as mav
 from rigd.schedule.model import ScheduleError, Segment, load_text
 from rigd.service import protocol as P
 from rigd.schedule.profile import remaining
-from rigd.service.ending import conclude
-from rigd.service.runner import ScheduleAborted, Watch, execute
+from rigd.service.engine import Hooks, Job, describe_exception, job_of, run_job
 
 _SEGMENT = TypeAdapter(Segment)
 MOTION_JOBS = ("run", "hold", "ramp", "settle")   # each starts a new recording segment
@@ -56,13 +55,6 @@ def fault_names(bits) -> list[str]:
         return []
     return [enum_name("RIG_FAULT", b) for b in mav.enums.get("RIG_FAULT", {})
             if b and b & (b - 1) == 0 and int(bits) & b]
-
-
-def describe_exception(exc: BaseException) -> str:
-    from rigd.link.link import LinkError
-    if isinstance(exc, LinkError):
-        return f"link lost: {exc}"
-    return f"{type(exc).__name__}: {exc}"
 
 
 def confirmation(result, what: str) -> dict:
@@ -655,14 +647,13 @@ class RigService:
         except ValidationError as exc:
             raise P.BadRequest(P.describe(req.cmd, exc)) from None
         self._n += 1
-        reply = self._run(req.cmd, [(str(self._n), seg)])
-        return self._end(reply, req.end, f"the {req.cmd} job")
+        return self._run_job(req.cmd, Job(f"the {req.cmd} job", [(str(self._n), seg)], req.end))
 
     _do_hold = _do_ramp = _do_settle = _segment_job
 
-    def _prepare_run(self, req) -> tuple:
-        """(schedule, primitives, speed limit, watch) of a run request, or BadRequest in one
-        line. Any thread: it reads the loop's settings, changes nothing."""
+    def _prepare_run(self, req) -> tuple[str, Job]:
+        """A run request as (its schedule's name, its Job: parsed, expanded, checked), or
+        BadRequest in one line. Any thread: it reads the loop's settings, changes nothing."""
         try:
             schedule = load_text(req.schedule, "run: schedule")
         except ScheduleError as exc:
@@ -684,68 +675,40 @@ class RigService:
             raise P.BadRequest(f"run: schedule: {where}: tip radius and verticality come from the lockstep "
                                "twin, and this daemon runs none (rigd serve --twin-preset PRESET, with a "
                                "recording)")
-        watch = Watch(schedule.abort, twin) if (schedule.abort is not None or where or any(
-            s.abort is not None for _, s in primitives)) else None
-        return schedule, primitives, limit, watch, remaining(primitives)
+        return schedule.name, job_of(schedule, twin, rest=remaining(primitives))
 
     def _do_run(self, req, prepared=None) -> dict:
-        schedule, primitives, limit, watch, rest = prepared or self._prepare_run(req)
-        loop, own = self.loop, self.loop.s.max_speed_rad_s
+        name, job = prepared or self._prepare_run(req)
         try:
-            if limit < own:
-                loop.set_speed_limit(limit)         # its trips and the MCU's, for this schedule
-            reply = self._run(schedule.name, primitives, watch=watch, rest=rest)
+            return self._run_job(name, job)
         finally:
             self.paused = None
-            if loop.s.max_speed_rad_s != own:
-                loop.set_speed_limit(own)
-        reply["status"] = "completed" if reply.get("ok") else reply.get("status", "aborted")
-        return self._end(reply, schedule.end, f"schedule {schedule.name!r}")
 
-    def _end(self, reply: dict, end: str, what: str) -> dict:
-        """A job that completed ends as its `end` says: stopped (confirmed), or held."""
-        if not reply.get("ok"):
-            return reply
-        reply["end"] = end
-        if end == "stop":
-            self.hold_speed = 0.0
-            self.holding_after = None
-            ending = conclude(self.loop, "completed", f"{what} completed (end = stop)")
-            reply.update(ending_fields(ending), holding_rad_s=None, text=ending.ended)
-        else:
-            self.holding_after = what
-            reply["text"] = (f"{what} completed; holding {self.hold_speed:g} rad/s until the next job or "
-                             "stop (end = hold)")
-        return reply
-
-    def _run(self, name: str, segments, watch=None, rest=None) -> dict:
-        refused = self._ready(name)
+    def _run_job(self, label: str, job: Job) -> dict:
+        """A job through the one engine (rigd.service.engine), from this daemon's gate; its
+        reply from its Ending. An `end = "hold"` job hands the motor over to the loop's hold
+        between jobs, until the next job or stop."""
+        refused = self._ready(label)
         if refused:
             return refused
-        self.loop.new_lateness_window()             # this job's, not since the last arm
-        stats = []
         self.holding_after = None
-        try:
-            stats, end_sp = execute(self.loop, segments, watch, resume=self._resumed, on_pause=self._on_pause,
-                                    on_segment=self._camera_hold, rest=rest)
-            self.hold_speed = end_sp
-        except Preempted as exc:
-            self._serve_urgent()                    # the stop or e-stop itself, before this reply
-            ending = conclude(self.loop, "interrupted", f"preempted: {exc}", cut=getattr(exc, "cut", None))
-            return P.error(f"preempted: {exc}", segments=getattr(exc, "segments", stats),
-                           **ending_fields(ending))
-        except ScheduleAborted as exc:              # an abort condition: motor stopped, not a trip
+        job.interrupted = "preempted: {}"         # another client's stop or e-stop, or shutdown
+        job.completed = f"{job.name} completed (end = {job.end})"
+        hooks = Hooks(on_segment=self._camera_hold, on_pause=self._on_pause, resume=self._resumed,
+                      on_preempted=self._serve_urgent, on_trip=self._trip)
+        ending = run_job(self.loop, job, hooks, hand_over=True)
+        reply = {**ending_fields(ending), "segments": ending.segments, "end": job.end}
+        if ending.status != "completed":
             self.hold_speed = 0.0
-            ending = conclude(self.loop, "aborted", f"aborted: {exc}", cut=getattr(exc, "cut", None))
-            return P.error(ending.ended, segments=getattr(exc, "segments", stats), **ending_fields(ending))
-        except Exception as exc:                    # a trip (RunAborted) or a bug: both trip
-            if not isinstance(exc, RunAborted):
-                traceback.print_exc()
-            cause = str(exc) if isinstance(exc, RunAborted) else describe_exception(exc)
-            self._trip(cause)
-            ending = conclude(self.loop, "aborted", cause if isinstance(exc, RunAborted) else f"{name}: {cause}", cut=getattr(exc, "cut", None))
-            return P.error(ending.ended, segments=getattr(exc, "segments", stats), **ending_fields(ending))
-        return {"ok": True, "segments": stats, "holding_rad_s": self.hold_speed}
+            error = ending.cause if ending.status == "interrupted" else ending.ended
+            return P.error(error, **reply)
+        if ending.holding_rad_s is not None:       # end = hold: the motor stays with the daemon
+            self.hold_speed, self.holding_after = ending.holding_rad_s, job.name
+            return {"ok": True, **reply, "holding_rad_s": ending.holding_rad_s,
+                    "text": f"{job.name} completed; holding {ending.holding_rad_s:g} rad/s until the next "
+                            "job or stop (end = hold)"}
+        self.hold_speed = 0.0
+        return {"ok": True, **reply, "holding_rad_s": None, "text": ending.ended}
 
     def _serve_urgent(self) -> None:
         while True:

@@ -355,7 +355,8 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
         print(f"rigd serve: live view: rerun {recorded.recording.url}", file=sys.stderr, flush=True)
         if args.viewer:
             import subprocess
-            subprocess.Popen([viewer, recorded.recording.url])
+            # loopback, and a free port: rerun's viewer binds 0.0.0.0:9876 unless told
+            subprocess.Popen([viewer, "--bind", "127.0.0.1", "--port", "auto", recorded.recording.url])
     if args.tcp is not None:
         print(f"rigd serve: tcp 127.0.0.1:{args.tcp}, token from {token[1]}", file=sys.stderr, flush=True)
     for s in servers:

@@ -1,0 +1,325 @@
+"""The one run engine: a job's segments on a control loop, and how the job ends.
+
+`rigd run` and every daemon job go through `run_job`, the only place a job ends. However
+it ends (completed, an abort condition, a trip, a stop or a signal, a bug) the motor is
+stopped and the rig asked to confirm it (rigd.service.ending.conclude), and the result is
+an Ending that says so. The one exception is a job whose schedule ends `end = "hold"` for a
+caller that takes the motor over (the daemon, `hand_over=True`): it ends holding, and its
+Ending says that the motor turns.
+"""
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Callable
+
+from rigd.control.loop import Preempted, RunAborted
+from rigd.schedule.model import RPM, Pause, Ramp, ScheduleAbort, SegmentAbort, next_setpoint
+from rigd.schedule.profile import remaining, span
+from rigd.service.ending import Ending, conclude
+from rigd.service.runner import SimSession
+
+__all__ = ["Job", "Hooks", "run_job", "run_schedule", "execute", "Watch", "ScheduleAborted", "job_of"]
+
+
+class ScheduleAborted(RunAborted):
+    """An abort condition of the schedule fired: the run ends "aborted" with this cause, the
+    motor stopped (confirmed). Not a safety trip: nothing needs re-arming."""
+
+
+class Watch:
+    """A schedule's abort conditions, checked at every control tick (through the loop's sample
+    stream): the top-level `[abort]` all along, a segment's own (or its container's) while
+    that segment runs. `twin`: the lockstep twin (its latest observation), for the tip radius
+    and verticality ranges."""
+
+    def __init__(self, top: ScheduleAbort | None, twin=None):
+        self.top, self.twin = top, twin
+        self.seg: SegmentAbort | None = None
+        self.where = ""
+        self.t0: float | None = None
+        self._since: dict = {}
+
+    def enter(self, path: str, seg) -> None:
+        self.seg = seg.abort
+        self.where = f"segment {path} ({seg.kind})"
+        self._since = {k: v for k, v in self._since.items() if k[0] == "top"}
+
+    def check_time(self, t: float) -> None:
+        if self.t0 is None:
+            self.t0 = t
+        if self.top is not None and self.top.max_time_s is not None and t - self.t0 > self.top.max_time_s:
+            raise ScheduleAborted(f"abort: the run's time passed max_time_s {self.top.max_time_s:g} s "
+                                  f"(in {self.where})")
+
+    def check(self, sample) -> None:
+        t = sample.t
+        self.check_time(t)
+        obs = getattr(self.twin, "latest", None) if self.twin is not None else None
+        for scope, ab in (("top", self.top), ("segment", self.seg)):
+            if ab is None:
+                continue
+            err = abs(sample.estimate - sample.setpoint)
+            found = {}
+            if ab.speed_error_rad_s is not None and err > ab.speed_error_rad_s:
+                found["speed_error_rad_s"] = (f"speed error {err:.3g} rad/s above speed_error "
+                                              f"{ab.speed_error_rad_s:.4g} rad/s")
+            if ab.speed_error_frac is not None and sample.setpoint > 0 and err > ab.speed_error_frac * sample.setpoint:
+                found["speed_error_frac"] = (f"speed error {err / sample.setpoint:.2%} of the setpoint above "
+                                             f"speed_error_frac {ab.speed_error_frac:g}")
+            if obs is not None:
+                for f, v in (("tip_radius_m", obs.tip_radius_m), ("verticality_m", obs.verticality_m)):
+                    r = getattr(ab, f)
+                    if r is not None and not r[0] <= v <= r[1]:
+                        found[f] = f"the twin's {f[:-2].replace('_', ' ')} {v:.4g} m outside {f} [{r[0]:g}, {r[1]:g}]"
+            for name in ab.conditions():
+                key = (scope, name)
+                if name not in found:
+                    self._since.pop(key, None)
+                    continue
+                since = self._since.setdefault(key, t)
+                if t - since >= ab.for_s - 1e-9:
+                    held = f" for {ab.for_s:g} s" if ab.for_s else ""
+                    origin = "the schedule's [abort]" if scope == "top" else "its abort"
+                    raise ScheduleAborted(f"abort: {found[name]}{held} (in {self.where}, {origin})")
+
+
+def _watching(loop, watch: Watch):
+    """Wrap the loop's sample callback so every tick is checked; returns the undo."""
+    inner = loop.on_sample
+
+    def on_sample(sample):
+        if inner is not None:
+            inner(sample)
+        watch.check(sample)          # a ScheduleAborted here: the loop stops the motor, re-raises
+    loop.on_sample = on_sample
+    return lambda: setattr(loop, "on_sample", inner)
+
+
+def _pace(session, tick_s: float) -> None:
+    """While waiting for a person, virtual time runs at most at real time (a pause at
+    --speedup max would otherwise pile up hours of device time and recording)."""
+    if isinstance(session, SimSession) and session.speedup is None:
+        time.sleep(tick_s)
+
+
+def _wait(loop, until, what: str, sp: float, watch: Watch | None) -> None:
+    """Tick (armed: hold `sp`; disarmed: idle) until `until()` is true; a preempt raises."""
+    while not until():
+        if loop.preempt:
+            raise Preempted(loop.preempt)
+        if loop.armed:
+            loop.tick(sp)
+        else:
+            loop.idle()
+            if watch is not None:
+                watch.check_time(loop.time_s)
+        _pace(loop.session, loop.s.tick_s)
+
+
+def _pause(loop, index: int, path: str, seg: Pause, resume, on_pause, watch) -> dict:
+    if resume is None:
+        raise RunAborted(f"segment {path} (pause): nothing can resume this run")
+    sp, t0 = loop.setpoint, loop.time_s
+    what = f"paused at segment {path}" + (f" ({seg.text})" if seg.text else "")
+    what += ": motor stopped" if seg.stop else f": holding {sp:g} rad/s ({sp / RPM:.1f} rpm)"
+    loop.event(what)
+    if seg.stop and loop.armed:
+        loop.stop("paused: motor stopped")
+    if on_pause is not None:
+        on_pause(what)
+    _wait(loop, resume, what, sp, watch)
+    if seg.stop:
+        loop.start()                      # re-armed (confirmed); the next segment starts from 0
+        loop.setpoint = 0.0
+    loop.event(f"resumed (segment {path})")
+    return {"index": index, "segment": path, "kind": "pause", "setpoint_rad_s": 0.0 if seg.stop else sp,
+            "duration_s": round(loop.time_s - t0, 6), "text": seg.text, "stop": seg.stop}
+
+
+def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segment=None,
+            on_pause=None, rest=None, on_start=None) -> tuple[list[dict], float]:
+    """Run expanded segments on an armed loop: pauses wait for `resume()` to say so, ramps
+    by rate get their duration from the setpoint they start at, the watch's abort conditions
+    are checked every tick. Each segment's figures gain `elapsed_s` (since the first) and
+    `remaining_s` (the nominal time of the rest: [shortest, longest] where settles make it
+    a range; pauses count 0). A RunAborted (ScheduleAborted) or Preempted carries the
+    segments that finished in `.segments`. Returns (segments, the nominal setpoint at the end:
+    a ramp's `to`, not its last tick's setpoint). `rest`: remaining(primitives), when the
+    caller worked it out off the loop thread. `on_start(cut, rest)` as each segment starts
+    (its index, path, kind and count; the nominal time left from its start), for progress."""
+    rest = rest if rest is not None else remaining(primitives)
+    segments: list[dict] = []
+    t0 = loop.time_s
+    undo = _watching(loop, watch) if watch is not None else None
+    try:
+        if watch is not None:
+            watch.t0 = t0
+        end_sp = loop.setpoint
+        cut = None                                # the segment under way, for a trip's report
+        for index, (path, seg) in enumerate(primitives):
+            cut = {"index": index, "segment": path, "kind": seg.kind, "of": len(primitives)}
+            if on_start is not None:
+                on_start(dict(cut), rest[index])
+            stats_start = end_sp                  # the nominal setpoint it starts from
+            if isinstance(seg, Ramp):
+                seg = seg.resolved(end_sp)
+            if watch is not None:
+                watch.enter(path, seg)
+            if isinstance(seg, Pause):
+                stats = _pause(loop, index, path, seg, resume, on_pause, watch)
+            else:
+                stats = loop.run_segment(index, path, seg)
+            stats["elapsed_s"] = round(loop.time_s - t0, 3)
+            stats["remaining_s"] = span(*rest[index])
+            segments.append(stats)
+            if on_segment:
+                on_segment(stats)
+            end_sp = next_setpoint(seg, stats_start)
+            cut = None
+    except (RunAborted, Preempted) as exc:
+        exc.segments, exc.cut = segments, cut
+        raise
+    finally:
+        if undo is not None:
+            undo()
+    return segments, end_sp
+
+
+def describe_exception(exc: BaseException) -> str:
+    """An exception in words: a LinkError is the link lost, anything else its type and text."""
+    from rigd.link.link import LinkError
+    if isinstance(exc, LinkError):
+        return f"link lost: {exc}"
+    return f"{type(exc).__name__}: {exc}"
+
+
+@dataclass
+class Job:
+    """What to run and how it ends. `name`: the job in words ("schedule 'thesis'", "the hold
+    job"); `end`: the schedule's end ("stop" or "hold"); `speed_limit`: the schedule's own
+    limit, below the loop's, for this job only (its trips and the MCU's); `rest`:
+    remaining(primitives), when worked out off the loop thread. The words of its ending:
+    `completed`, and `interrupted` for a preempt ("interrupted by SIGINT" for a signal,
+    "preempted: stop" for another client's stop)."""
+    name: str
+    primitives: list
+    end: str = "stop"
+    watch: Watch | None = None
+    speed_limit: float | None = None
+    rest: list | None = None
+    completed: str = "completed"
+    interrupted: str = "interrupted by {}"
+
+
+@dataclass
+class Hooks:
+    """What the caller hears while a job runs (any may be None). `on_start(cut, rest)` and
+    `on_segment(stats)` as each segment starts and ends; `on_pause(what)` when a pause waits;
+    `resume()`: True once the operator resumed; `on_hold(sp)` when an `end = "hold"` begins
+    (standalone); `on_preempted()` before the ending of a preempted job (the daemon serves the
+    stop itself first); `on_trip(cause)` on a safety trip or a bug (the daemon latches it)."""
+    on_start: Callable | None = None
+    on_segment: Callable | None = None
+    on_pause: Callable | None = None
+    resume: Callable | None = None
+    on_hold: Callable | None = None
+    on_preempted: Callable | None = None
+    on_trip: Callable | None = None
+
+
+def job_of(schedule, twin=None, **fields) -> Job:
+    """A schedule as a Job: its primitives expanded (it takes time: off the loop thread), its
+    abort conditions watched (with the lockstep twin's figures where it names them)."""
+    where = schedule.needs_twin()
+    if where and twin is None:
+        raise ValueError(f"{where}: the twin's tip radius or verticality needs the lockstep twin")
+    primitives = schedule.primitives()
+    watch = Watch(schedule.abort, twin) if (schedule.abort is not None or where or any(
+        s.abort is not None for _, s in primitives)) else None
+    return Job(f"schedule {schedule.name!r}", primitives, schedule.end, watch,
+               speed_limit=schedule.max_speed_rad_s, **fields)
+
+
+def _hold_until_resumed(loop, sp: float, resume, on_hold) -> str:
+    """A standalone `end = "hold"`: hold `sp` until resume() (Enter) or a preempt (a signal);
+    then the job ends (and stops: a standalone run has no one to hand the motor to)."""
+    t0 = loop.time_s
+    if on_hold is not None:
+        on_hold(sp)
+    loop.event(f"schedule done; holding {sp:g} rad/s (end = hold)")
+    held = f"held {sp:g} rad/s for {{:.1f}} s after the schedule (end = hold), until {{}}"
+    try:
+        _wait(loop, resume or (lambda: False), "hold", sp, None)
+        return held.format(loop.time_s - t0, "resumed")
+    except Preempted as exc:
+        loop.preempt = None
+        return held.format(loop.time_s - t0, exc)
+
+
+def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False) -> Ending:
+    """Arm (unless armed), run the job's segments, end it; returns its Ending, never raises
+    for a trip, an abort or a preempt. A bug (any other exception) is a trip too: the motor
+    stopped, the ending says "aborted", and `ending.error` keeps the exception for the
+    caller to report. A KeyboardInterrupt or SystemExit stops the motor and is re-raised
+    with `.ending`."""
+    hooks = hooks or Hooks()
+    own = loop.s.max_speed_rad_s
+    segments: list[dict] = []
+    driven = False                            # a refused arm drove nothing: its ending says so
+    try:
+        if job.speed_limit is not None and job.speed_limit < own:
+            loop.set_speed_limit(job.speed_limit)
+        if not loop.armed:
+            loop.start()                      # raises unless the rig confirmed the arm
+        driven = True
+        loop.new_lateness_window()            # this job's lateness, not since the last arm
+        segments, sp = execute(loop, job.primitives, job.watch, hooks.resume, hooks.on_segment,
+                               hooks.on_pause, job.rest, hooks.on_start)
+        if job.end == "hold" and loop.armed:
+            if hand_over:                     # the caller holds it until its next job or stop
+                return Ending("completed", job.completed, None, segments=segments, holding_rad_s=sp)
+            held = _hold_until_resumed(loop, sp, hooks.resume, hooks.on_hold)
+            return conclude(loop, "completed", job.completed, segments=segments, held=held)
+        return conclude(loop, "completed", job.completed, segments=segments)
+    except (RunAborted, Preempted) as exc:
+        segments = getattr(exc, "segments", segments)   # execute() attaches them; start() does not
+        cut = getattr(exc, "cut", None)
+        if isinstance(exc, Preempted):
+            if hooks.on_preempted is not None:
+                hooks.on_preempted()
+            status, cause = "interrupted", job.interrupted.format(exc)
+        else:
+            status, cause = "aborted", str(exc)
+            if hooks.on_trip is not None and not isinstance(exc, ScheduleAborted):
+                hooks.on_trip(cause)      # an abort condition ends the job; it is not a trip
+        if not driven:                    # start() stopped it already; nothing was driven
+            return Ending(status, cause, None, segments=segments)
+        return conclude(loop, status, cause, segments=segments, cut=cut)
+    except Exception as exc:              # a bug or a link fault: stop, say so, never leave the motor turning
+        cause = describe_exception(exc)
+        if not cause.startswith("link lost"):
+            traceback.print_exc()
+        if hooks.on_trip is not None:
+            hooks.on_trip(cause)
+        ending = conclude(loop, "aborted", f"{job.name}: {cause}", segments=getattr(exc, "segments", segments),
+                          cut=getattr(exc, "cut", None))
+        ending.error, exc.ending = exc, ending    # the caller reports it once the motor stopped
+        return ending
+    except BaseException as exc:          # KeyboardInterrupt, SystemExit: stop, then go on up
+        exc.ending = conclude(loop, "aborted", f"{type(exc).__name__}: {exc}", segments=segments)
+        raise
+    finally:
+        if loop.s.max_speed_rad_s != own:
+            loop.set_speed_limit(own)
+
+
+def run_schedule(schedule, session, settings, loop=None, on_segment=None, resume=None, twin=None,
+                 on_pause=None, on_hold=None) -> Ending:
+    """A whole schedule on a fresh loop (or `loop`) as `rigd run` runs it: run_job, the motor
+    stopped at the end (an `end = "hold"` holds until resume() or a preempt first)."""
+    from rigd.control.loop import ControlLoop
+    loop = loop or ControlLoop(session, settings)
+    return run_job(loop, job_of(schedule, twin),
+                   Hooks(on_segment=on_segment, resume=resume, on_pause=on_pause, on_hold=on_hold))
