@@ -177,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
             _sim_import.ensure()
         except ImportError as exc:
             raise ConfigError(str(exc)) from None
+        from rigd.record.run_names import resolve_args
+        resolve_args(args)                    # RUN_DIR given as a name or `latest`: its folder
         _prepare(args)
         return args.func(args)
     except ConfigError as exc:

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from rigd.config import ConfigError
+from rigd.record.run_names import add_run_argument
 
 RPM = 2 * math.pi / 60
 
@@ -19,7 +20,7 @@ def add_parser(sub) -> None:
     for name, what in (("superposition", "every tether shape of a window together, front and bottom view"),
                        ("tip-path", "the tip's path over a window, top and side view")):
         p = psub.add_parser(name, help=what)
-        p.add_argument("run_dir", metavar="RUN_DIR")
+        add_run_argument(p)                 # RUN_DIR: a path, a name or latest (rigd.record.run_names)
         p.add_argument("--from-s", type=float, help="window start, s since the run began")
         p.add_argument("--to-s", type=float, help="window end, s since the run began")
         p.add_argument("--speed", type=float, metavar="W",
@@ -32,7 +33,7 @@ def add_parser(sub) -> None:
         p.set_defaults(func=cmd_shape_picture, picture=name)
     p = psub.add_parser("curves", help="verticality and tip radius against speed, per hold segment, "
                                        "over the twin's branch")
-    p.add_argument("run_dir", metavar="RUN_DIR")
+    add_run_argument(p)
     p.add_argument("-o", "--output", help="PNG to write (default: RUN_DIR/curves.png)")
     p.add_argument("--no-branch", action="store_true", help="leave out the twin's branch (it is traced: slow)")
     p.add_argument("--json", action="store_true")

@@ -10,11 +10,12 @@ from datetime import datetime
 from pathlib import Path
 
 from rigd.config import ConfigError
+from rigd.record.run_names import add_run_argument
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("report", help="one self-contained HTML page of one or more runs (several: compared)")
-    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders (`rigd runs` lists them)")
+    add_run_argument(p, many=True)          # RUN_DIR ...: paths, names or latest (rigd.record.run_names)
     p.add_argument("-o", "--output", default="report.html", help="the HTML file to write")
     p.add_argument("--no-branch", action="store_true",
                    help="leave the twin's branch off the curves against speed (it is traced: tens of "
