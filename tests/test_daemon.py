@@ -87,10 +87,12 @@ def test_estop_preempts_a_running_job_and_latches(daemon):
     other = Rig.connect(socket=path)
     replies = []
     threading.Timer(0.3, lambda: replies.append(other.estop())).start()
-    t0 = time.monotonic()
+    t0 = device.time_s
     with pytest.raises(RigError, match="preempted: estop"):
         rig.hold(10.0, 60.0)                       # 3 s of wall time at 20x: cut short
-    assert time.monotonic() - t0 < 2.0
+    # on the rig's clock (at most 20x the wall's: the e-stop at 0.3 s of wall is at most 6 s of
+    # it, plus however late a loaded machine runs the timer); the hold asked for 60 s
+    assert device.time_s - t0 < 30.0
     for _ in range(100):                           # (carried out before the job's reply; the
         if replies:                                # timer thread may read its own a bit later)
             break

@@ -31,13 +31,14 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("view", help="open a run folder's recording in the Rerun viewer")
-    p.add_argument("run_dir")
+    from rigd.record.run_names import add_run_argument
+    add_run_argument(p)                   # RUN_DIR: a path, a name or latest
     p.add_argument("--web", action="store_true", help="serve Rerun's web viewer on loopback; print the URL")
     p.add_argument("--web-port", type=int, default=9090)
     p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("export", help="a run folder's scalar channels as one CSV, its segments as another")
-    p.add_argument("run_dir")
+    add_run_argument(p)
     p.add_argument("--csv", help="the scalar channels on the control ticks ('-': stdout)")
     p.add_argument("--segments", metavar="CSV", help="one row per segment: the report's statistics, and "
                                                     "tip radius and verticality of each hold ('-': stdout)")

@@ -16,7 +16,7 @@ from typing import Callable
 
 from rigd.control.loop import Preempted, RunAborted
 from rigd.schedule.model import RPM, Pause, Ramp, ScheduleAbort, SegmentAbort, next_setpoint
-from rigd.schedule.profile import remaining, span
+from rigd.schedule.profile import nominal_duration, remaining, span
 from rigd.service.ending import Ending, conclude
 from rigd.service.runner import SimSession
 
@@ -147,8 +147,8 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
     a range; pauses count 0). A RunAborted (ScheduleAborted) or Preempted carries the
     segments that finished in `.segments`. Returns (segments, the nominal setpoint at the end:
     a ramp's `to`, not its last tick's setpoint). `rest`: remaining(primitives), when the
-    caller worked it out off the loop thread. `on_start(cut, rest)` as each segment starts
-    (its index, path, kind and count; the nominal time left from its start), for progress."""
+    caller worked it out off the loop thread. `on_start(cut, ahead)` as each segment starts
+    (its index, path, kind and count; the nominal time from its start to the end), for progress."""
     rest = rest if rest is not None else remaining(primitives)
     segments: list[dict] = []
     t0 = loop.time_s
@@ -160,8 +160,10 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
         cut = None                                # the segment under way, for a trip's report
         for index, (path, seg) in enumerate(primitives):
             cut = {"index": index, "segment": path, "kind": seg.kind, "of": len(primitives)}
-            if on_start is not None:
-                on_start(dict(cut), rest[index])
+            if on_start is not None:             # the nominal time from its start to the end
+                lo, hi = rest[index]
+                a, b = nominal_duration(seg)
+                on_start(dict(cut), span(lo + a, hi + b))
             stats_start = end_sp                  # the nominal setpoint it starts from
             if isinstance(seg, Ramp):
                 seg = seg.resolved(end_sp)
@@ -215,7 +217,7 @@ class Job:
 
 @dataclass
 class Hooks:
-    """What the caller hears while a job runs (any may be None). `on_start(cut, rest)` and
+    """What the caller hears while a job runs (any may be None). `on_start(cut, ahead)` and
     `on_segment(stats)` as each segment starts and ends; `on_pause(what)` when a pause waits;
     `resume()`: True once the operator resumed; `on_hold(sp)` when an `end = "hold"` begins
     (standalone); `on_preempted()` before the ending of a preempted job (the daemon serves the

@@ -47,17 +47,19 @@ def _f(v, fmt: str) -> str:
     return "-" if v is None else format(v, fmt)
 
 
-def _hms(s: float) -> str:
+def hms(s: float) -> str:
+    """Seconds for people: 12.3 s, 4 min 05.0 s."""
     s = max(float(s), 0.0)
     return f"{s:.1f} s" if s < 120 else f"{int(s // 60)} min {s % 60:04.1f} s"
 
 
-def _remaining(r) -> str:
+def remaining_text(r) -> str:
+    """A remaining time, or its [shortest, longest] range, for people."""
     if r is None:
         return "?"
     if isinstance(r, list):
-        return _hms(r[0]) if abs(r[1] - r[0]) < 0.05 else f"{_hms(r[0])} to {_hms(r[1])}"
-    return _hms(r)
+        return hms(r[0]) if abs(r[1] - r[0]) < 0.05 else f"{hms(r[0])} to {hms(r[1])}"
+    return hms(r)
 
 
 def print_segment(stats: dict, total: int | None = None, file=None) -> None:
@@ -80,7 +82,7 @@ def print_segment(stats: dict, total: int | None = None, file=None) -> None:
             body += "" if stats["settled"] else " (NOT settled within timeout_s)"
     tail = ""
     if "elapsed_s" in stats:
-        tail = f" | elapsed {_hms(stats['elapsed_s'])}, remaining {_remaining(stats.get('remaining_s'))}"
+        tail = f" | elapsed {hms(stats['elapsed_s'])}, remaining {remaining_text(stats.get('remaining_s'))}"
     say(head + body + tail, file)
 
 

@@ -24,8 +24,11 @@ Commands (fields; defaults):
                                        speed until the next job or stop (scripts chain them),
                                        "stop" stops it (confirmed) when the job ends
   mark       text                      an event in the recording
-  run        schedule                  a schedule's TOML text (rigd.schedule.model); ends as its
-                                       `end` says: "stop" (default) or "hold"
+  run        schedule, progress=false  a schedule's TOML text (rigd.schedule.model); ends as its
+                                       `end` says: "stop" (default) or "hold". With progress,
+                                       lines {"progress": {"event": "start" | "segment" | "pause",
+                                       ...}} come as each segment starts and ends (and a pause
+                                       waits), then the reply
   telemetry  count                     `count` lines, one per control tick, then requests again
 """
 from __future__ import annotations
@@ -117,6 +120,7 @@ class MarkReq(_Req):
 class RunReq(_Req):
     cmd: Literal["run"]
     schedule: Annotated[str, Field(strict=True, min_length=1)]     # TOML text, not a number
+    progress: Annotated[bool, Field(strict=True)] = False          # progress lines before the reply
 
 
 class Telemetry(_Req):

@@ -85,6 +85,12 @@ class Work:
         self.reply: dict | None = None
         self.done = threading.Event()
         self.prepared = None             # a run's schedule, parsed and checked off the loop thread
+        self.progress: queue.Queue | None = None   # progress events for the client, if it asked
+
+    def emit(self, event: dict) -> None:
+        """A progress event from the loop thread: queued for the client's thread (never blocks)."""
+        if self.progress is not None:
+            self.progress.put(event)
 
     def finish(self, reply: dict) -> None:
         if self.state != "cancelled":
@@ -138,6 +144,8 @@ class RigService:
         self._limits_error: str | None = None
         self._limits_backoff = 0.5
         self.paused: str | None = None    # what a schedule waiting at a pause says, for status
+        self.job_progress: dict | None = None     # the running job's segment (loop thread writes)
+        self._job_t0 = 0.0
         self._resume = threading.Event()
         self.holding_after: str | None = None     # which job left the motor held, for status
         self.ending = None                # how the service ended (run() returned): rigd.service.ending
@@ -146,8 +154,9 @@ class RigService:
         self.stop_signum: int | None = None       # the signal, when it was cut short (SIGHUP)
 
     # ---------------------------------------------------------------- any thread
-    def handle(self, obj, alive: Callable[[], bool] | None = None) -> dict:
-        """One decoded request -> its reply. Never raises."""
+    def handle(self, obj, alive: Callable[[], bool] | None = None, on_progress: Callable | None = None) -> dict:
+        """One decoded request -> its reply. Never raises. `on_progress(event)`: a run that
+        asks for progress hears each segment start and end (and a pause) on this thread."""
         try:
             req = P.parse(obj)
             if req.cmd == "status":
@@ -156,15 +165,17 @@ class RigService:
                 return self.resume()
             if req.cmd == "telemetry":
                 return P.error("telemetry streams lines: use telemetry() (the socket does)")
-            return self.request(req, alive)
+            return self.request(req, alive, on_progress)
         except P.BadRequest as exc:
             return P.error(str(exc))
         except Exception as exc:                      # a bug must not lose the reply
             traceback.print_exc()
             return P.error(f"internal error: {describe_exception(exc)}")
 
-    def request(self, req, alive: Callable[[], bool] | None = None) -> dict:
+    def request(self, req, alive: Callable[[], bool] | None = None, on_progress: Callable | None = None) -> dict:
         work = Work(req)
+        if req.cmd == "run" and req.progress and on_progress is not None:
+            work.progress = queue.Queue()
         if req.cmd == "run":
             # parsing and expanding a big schedule takes seconds: on the caller's thread, so
             # the loop holds its speed meanwhile; a bad one is answered without queueing
@@ -173,7 +184,10 @@ class RigService:
             except P.BadRequest as exc:
                 return P.error(str(exc))
         if not self.threaded:
+            if req.cmd in P.JOBS:
+                self.current = work                    # for its progress, as on the loop thread
             self._execute(work)
+            self._relay(work, on_progress)
             return work.reply
         urgent = req.cmd in P.URGENT
         if req.cmd in P.PREEMPTING:                   # on the host side at once, whatever follows
@@ -195,8 +209,9 @@ class RigService:
                 self._jobs.append(work)
         wait_s = self.urgent_wait_s if urgent else self.job_wait_s
         deadline = time.monotonic() + wait_s
-        while not work.done.wait(0.1):
+        while not work.done.wait(0.05):
             if work.state != "queued":
+                self._relay(work, on_progress)
                 continue                               # running: its reply will come
             gone = alive is not None and not alive()
             if (gone or time.monotonic() >= deadline) and req.cmd in P.PREEMPTING:
@@ -217,8 +232,20 @@ class RigService:
                             f"waiting for the control loop{f' (busy with {busy})' if busy else ''}; "
                             "cancelled: nothing ran")
                         work.done.set()
+        self._relay(work, on_progress)                 # what came before the reply, in order
         return work.reply
 
+    @staticmethod
+    def _relay(work: Work, on_progress) -> None:
+        while work.progress is not None:
+            try:
+                event = work.progress.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                on_progress(event)
+            except Exception:                          # the client went away: its job goes on
+                work.progress = None
     def resume(self) -> dict:
         """Resume a schedule waiting at a pause (any thread; answered at once)."""
         paused = self.paused
@@ -234,10 +261,12 @@ class RigService:
             return True
         return False
 
-    def _on_pause(self, what: str) -> None:
+    def _on_pause(self, what: str, work: Work | None = None) -> None:
         self._resume.clear()
         self.paused = what
         print(f"rigd serve: {what}: waiting for `rigd resume`", file=sys.stderr, flush=True)
+        if work is not None:
+            work.emit({"event": "pause", "text": what})
 
     def telemetry(self, count: int):
         """Yield `count` samples (dicts: t, setpoint_rad_s, speed_rad_s, duty, armed), one per
@@ -305,6 +334,7 @@ class RigService:
                 "priority": {"loop": self.session.priority, "reader": loop.link.reader_priority},
                 "last_warning": loop.last_warning[1] if loop.last_warning else None,
                 "time_s": loop.time_s, "job": current.req.cmd if current else None, "queued": queued,
+                "progress": self.progress_status() if current is not None else None,
                 "paused": self.paused,
                 "holding_rad_s": self.hold_speed if loop.armed and current is None else None,
                 "holding": (f"holding {self.hold_speed:g} rad/s after {self.holding_after} (end = hold): "
@@ -694,9 +724,16 @@ class RigService:
         self.holding_after = None
         job.interrupted = "preempted: {}"         # another client's stop or e-stop, or shutdown
         job.completed = f"{job.name} completed (end = {job.end})"
-        hooks = Hooks(on_segment=self._camera_hold, on_pause=self._on_pause, resume=self._resumed,
+        work = self.current
+        hooks = Hooks(on_start=lambda cut, ahead: self._segment_started(work, job, cut, ahead),
+                      on_segment=lambda stats: self._segment_ended(work, stats),
+                      on_pause=lambda what: self._on_pause(what, work), resume=self._resumed,
                       on_preempted=self._serve_urgent, on_trip=self._trip)
-        ending = run_job(self.loop, job, hooks, hand_over=True)
+        self._job_t0 = self.loop.time_s
+        try:
+            ending = run_job(self.loop, job, hooks, hand_over=True)
+        finally:
+            self.job_progress = None
         reply = {**ending_fields(ending), "segments": ending.segments, "end": job.end}
         if ending.status != "completed":
             self.hold_speed = 0.0
@@ -743,11 +780,33 @@ class RigService:
             self.loop.armed = False
             return None
 
-    # -- samples
-    def _camera_hold(self, stats: dict) -> None:
-        """A hold's camera measurement into its statistics (the job's reply and run.json)."""
-        if self.recorded is not None:
+    # -- progress
+    def _segment_started(self, work: Work | None, job: Job, cut: dict, ahead) -> None:
+        """Loop thread: where the job is, for status and the client that asked."""
+        self.job_progress = {"job": job.name, **cut, "started_s": self.loop.time_s, "ahead_s": ahead}
+        if work is not None:
+            work.emit({"event": "start", **cut, "remaining_s": ahead,
+                       "elapsed_s": round(self.loop.time_s - self._job_t0, 3)})
+
+    def _segment_ended(self, work: Work | None, stats: dict) -> None:
+        if self.recorded is not None:             # a hold's camera measurement into its statistics
             self.recorded.camera_hold(stats, self.loop.time_s)
+        if work is not None:
+            work.emit({"event": "segment", "stats": stats})
+
+    def progress_status(self) -> dict | None:
+        """The running job's segment, its elapsed and remaining (nominal) time; any thread."""
+        p, now = self.job_progress, self.loop.time_s
+        if p is None:
+            return None
+        in_seg = max(now - p["started_s"], 0.0)
+        ahead = p["ahead_s"] if isinstance(p["ahead_s"], list) else [p["ahead_s"]] * 2
+        if p["kind"] == "pause":                 # waits for a person: counts nothing
+            in_seg = 0.0
+        left = [round(max(a - in_seg, 0.0), 3) for a in ahead]
+        return {"job": p["job"], "segment": p["segment"], "kind": p["kind"], "index": p["index"], "of": p["of"],
+                "segment_elapsed_s": round(in_seg, 3), "elapsed_s": round(now - self._job_t0, 3),
+                "remaining_s": left[0] if left[0] == left[1] else left}
 
     def _on_sample(self, sample) -> None:
         if self.recorded is not None:

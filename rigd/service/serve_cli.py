@@ -56,6 +56,19 @@ def run_on_daemon(args) -> int:
         raise ConfigError(str(exc)) from None
     client = _connect(args)
     got: list[int] = []
+    from rigd.service.lines import print_segment, say
+    shown: dict = {"of": None, "segments": 0}
+
+    def progress(event: dict) -> None:            # as standalone: a line as each segment ends
+        if args.json:
+            return
+        if event.get("event") == "start":
+            shown["of"] = event.get("of")
+        elif event.get("event") == "segment":
+            print_segment(event.get("stats") or {}, shown["of"])
+            shown["segments"] += 1
+        elif event.get("event") == "pause":
+            say(f"rigd: {event.get('text')}: `rigd resume` goes on")
 
     def interrupt(signum, frame):
         got.append(signum)
@@ -68,7 +81,7 @@ def run_on_daemon(args) -> int:
     old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         try:
-            reply = client.call("run", schedule=text)
+            reply = client.call("run", schedule=text, on_progress=progress)
         except (ConnectionError, OSError) as exc:  # the daemon died mid-job: nobody confirms a stop
             print(f"rigd: run: {_no_answer('stop', exc)['error']}", file=sys.stderr)
             return EXIT_STOP_UNCONFIRMED
@@ -82,9 +95,8 @@ def run_on_daemon(args) -> int:
     if args.json:
         print(json.dumps(reply, indent=2))
     else:
-        from rigd.service.lines import print_segment
-        for seg in reply.get("segments") or []:
-            print_segment(seg)
+        for seg in (reply.get("segments") or [])[shown["segments"]:]:   # any the lines missed
+            print_segment(seg, shown["of"])
     if not reply.get("ok"):
         print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
         cut = reply.get("cut_segment")
@@ -532,7 +544,7 @@ def status_lines(st: dict) -> list[str]:
     if job and st.get("paused"):
         job_text = f"{job} PAUSED ({st['paused']}): `rigd resume` goes on" + (f", {queued} queued" if queued else "")
     elif job:
-        job_text = f"{job} running" + (f", {queued} queued" if queued else "")
+        job_text = f"{job} running" + _progress_text(st.get("progress")) + (f", {queued} queued" if queued else "")
     elif st.get("armed") and isinstance(held, (int, float)) and held > 0:
         job_text = f"none; HOLDING {_speed(held)} until `rigd stop` or the next job"
         if st.get("holding"):
@@ -548,6 +560,15 @@ def status_lines(st: dict) -> list[str]:
     if isinstance(st.get("time_s"), (int, float)):
         lines.append(f"clock:     {st['time_s']:.2f} s of loop time")
     return lines
+
+
+def _progress_text(p: dict | None) -> str:
+    """Where a running job is: its segment, elapsed and remaining (nominal) time."""
+    if not isinstance(p, dict):
+        return ""
+    from rigd.service.lines import hms, remaining_text
+    return (f" ({p['job']}): segment {p['segment']} {p['kind']} ({p['index'] + 1} of {p['of']}), "
+            f"elapsed {hms(p['elapsed_s'])}, remaining {remaining_text(p['remaining_s'])}")
 
 
 def _host_text(st: dict) -> str:

@@ -255,7 +255,12 @@ class _Handler(socketserver.BaseRequestHandler):
                     continue
                 self._stream(req.count)
                 continue
-            self._reply(server.service.handle(obj, alive=self._alive))
+            self._reply(server.service.handle(obj, alive=self._alive, on_progress=self._progress))
+
+    def _progress(self, event: dict) -> None:
+        """A progress line before a job's reply; raises when the client went away."""
+        self.wfile.write((json.dumps({"progress": event}) + "\n").encode())
+        self.wfile.flush()
 
     def _alive(self) -> bool:
         """False once the client closed its end (checked while its job waits to start)."""
@@ -514,8 +519,18 @@ class Client:
         self.send(obj)
         return self.readline()
 
-    def call(self, cmd: str, **args) -> dict:
-        return self._roundtrip({"cmd": cmd, **args})
+    def call(self, cmd: str, on_progress=None, **args) -> dict:
+        """One request, its reply. `on_progress(event)`: a run asks for progress lines and
+        hears each as it comes (rigd.service.protocol, `run`)."""
+        if on_progress is None:
+            return self._roundtrip({"cmd": cmd, **args})
+        self.send({"cmd": cmd, **args, "progress": True})
+        while True:
+            obj = self.readline()
+            if isinstance(obj, dict) and set(obj) == {"progress"}:
+                on_progress(obj["progress"])
+                continue
+            return obj
 
     def close(self):
         for f in (self.file, self.sock):
