@@ -7,7 +7,9 @@ then each link's lower end, as the twin and the recording give it).
   point's mean height: the outline of the swept space in the front view. A node is a
   pronounced interior minimum of that outline (the twin's own criterion,
   Observation.find_node, applied to the envelope).
-- Tip path: the line's last point over the window; its radius is the tip radius."""
+- Tip path: the line's last point over the window; its mean distance from the axis is the
+  tip radius; the orbit (centre, radius) is fitted to the samples, and its spread is the
+  samples' radial scatter about it."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -61,15 +63,41 @@ def envelope(lines: np.ndarray) -> Envelope:
 
 @dataclass
 class TipPath:
-    xyz_m: np.ndarray             # (N, 3)
-    radius_m: float               # mean distance from the axis
-    radius_spread_m: float        # max - min distance from the axis over the window
+    xyz_m: np.ndarray             # (N, 3): the samples, in time order
+    radius_m: float               # mean distance from the axis (the twin's tip radius)
+    radius_spread_m: float        # the samples' radial scatter about the fitted orbit: the largest
+                                  # minus the smallest distance from its centre
     height_m: float               # mean height (below the axis's origin: negative)
+    centre_m: tuple[float, float]  # the fitted orbit's centre (x, y)
+    orbit_radius_m: float         # the fitted orbit's radius
+    radial_rms_m: float           # RMS of the samples' distances from the centre about orbit_radius_m
+
+
+def fit_orbit(xy: np.ndarray) -> tuple[tuple[float, float], float]:
+    """The circle through planar points in the least-squares sense (Kasa's algebraic fit):
+    (centre, radius). Fewer than 3 points, or points on a line: the axis as centre and the
+    mean distance from it."""
+    xy = np.asarray(xy, dtype=float)
+    if len(xy) >= 3:
+        a = np.column_stack([xy, np.ones(len(xy))])
+        sol, _, rank, _ = np.linalg.lstsq(a, (xy ** 2).sum(axis=1), rcond=None)
+        if rank == 3:
+            c = sol[:2] / 2
+            r2 = sol[2] + c @ c
+            if r2 > 0 and np.all(np.isfinite(c)):
+                return (float(c[0]), float(c[1])), float(np.sqrt(r2))
+    return (0.0, 0.0), float(np.hypot(xy[:, 0], xy[:, 1]).mean()) if len(xy) else 0.0
 
 
 def tip_path(lines: np.ndarray) -> TipPath:
+    """The tip's samples (the line's last point) over a window, with the orbit fitted to them.
+    The samples come at the recording's shape rate (25 Hz: 8.7 a turn at 18 rad/s), so they
+    are points on the orbit, not a path to join."""
     if len(lines) == 0:
         raise ValueError("no shapes in the window")
     tip = lines[:, -1, :]
     r = np.hypot(tip[:, 0], tip[:, 1])
-    return TipPath(tip, float(r.mean()), float(r.max() - r.min()), float(tip[:, 2].mean()))
+    centre, orbit = fit_orbit(tip[:, :2])
+    d = np.hypot(tip[:, 0] - centre[0], tip[:, 1] - centre[1])
+    return TipPath(tip, float(r.mean()), float(d.max() - d.min()), float(tip[:, 2].mean()), centre, orbit,
+                   float(np.sqrt(np.mean((d - orbit) ** 2))))

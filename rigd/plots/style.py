@@ -40,7 +40,8 @@ def save(fig, path: str | Path) -> Path:
     return Path(path)
 
 
-def plot_branch(ax, points, field: str, color: str, label: str | None, scale: float = 1.0) -> None:
+def plot_branch(ax, points, field: str, color: str, label: str | None, scale: float = 1.0,
+                xscale: float = 1.0) -> None:
     """A traced branch (dicts or BranchPoints with omega_rad_s, `field`, stable): stable runs
     solid, unstable runs dashed (stability not computed, a NaN growth rate: solid), one
     colour, one legend entry. Each run shares its first point with the previous one."""
@@ -61,6 +62,6 @@ def plot_branch(ax, points, field: str, color: str, label: str | None, scale: fl
     if cur:
         runs.append((cur_stable, cur))
     for stable, run in runs:
-        ax.plot([get(p, "omega_rad_s") for p in run], [get(p, field) * scale for p in run],
+        ax.plot([get(p, "omega_rad_s") * xscale for p in run], [get(p, field) * scale for p in run],
                 "-" if stable else "--", color=color, label=label, lw=1.2)
         label = None
