@@ -120,10 +120,30 @@ def confirm(port: str, expected: tuple | None, timeout_s: float) -> tuple[str, i
     """Open the port, wait for the HEARTBEAT and check it: rigd's accepted range always, and
     the flashed image's exact version when it is known."""
     from rigd.config import LinkConfig
-    from rigd.link.link import LinkError, RigLink, version_text
-    link = RigLink(LinkConfig(port=port, heartbeat_timeout_s=timeout_s))
+    from rigd.link.link import FirmwareMismatch, LinkError, RigLink, version_text
+    cfg = LinkConfig(port=port, heartbeat_timeout_s=timeout_s)
+    link = RigLink(cfg)
     try:
         link.open()
+    except FirmwareMismatch:
+        # the link's own advice (reflash) is what was just done: say what would fix it instead
+        cm = link.heartbeat.custom_mode
+        version, dialect = version_text(cm), cm >> 24
+        accepted = (f"this rigd accepts firmware {cfg.firmware_major}.{cfg.firmware_min_minor} or newer within "
+                    f"major {cfg.firmware_major}, dialect {cfg.dialect_version}")
+        if expected is None:
+            raise FlashError(f"{port}: flashed, but the board answers firmware {version} (dialect {dialect}) and "
+                             f"{accepted}: that HEX is not this rigd's firmware; flash the one built from rigd's "
+                             "source tree (drop --hex, in a checkout)") from None
+        want = ".".join(str(v) for v in expected[0])
+        if (version, dialect) != (want, expected[1]):
+            raise FlashError(f"{port}: flashed firmware {want} (dialect {expected[1]}) but the board answers "
+                             f"{version} (dialect {dialect}), and {accepted}: is this the board avrdude wrote to? "
+                             "`rigd link list` shows each board's port and version; `rigd flash --port PORT` "
+                             "with the rig's") from None
+        raise FlashError(f"{port}: flashed, but the firmware built from firmware/ is {want} (dialect "
+                         f"{expected[1]}) and {accepted}: this rigd is not the checkout's; install rigd from "
+                         "the same checkout (`pip install -e .` there), then `rigd flash`") from None
     except LinkError as exc:
         raise FlashError(f"flashed, but {exc}") from None
     try:

@@ -134,7 +134,8 @@ def test_a_wrong_board_is_one_line(rig, fake_avrdude):
 def test_a_board_answering_another_version_fails_clearly(rig, fake_avrdude):
     env, _ = fake_avrdude
     line = one_line_error(flash("--port", str(rig("0.1.0")), "--no-build", env=env))
-    assert "flashed, but" in line and "firmware 0.1.0 is not accepted" in line
+    assert "flashed firmware 0.2.0 (dialect 2) but the board answers 0.1.0" in line and "make -C" not in line
+    assert "this rigd accepts firmware 0.2 or newer" in line
     line = one_line_error(flash("--port", str(rig("0.2.7", name="rig2")), "--no-build", env=env))
     assert "flashed firmware 0.2.0 (dialect 2) but the board answers 0.2.7" in line
 

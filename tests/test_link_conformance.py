@@ -349,7 +349,7 @@ def test_unplug_for_2_s_is_survived(serve, tmp_path, backend):
 
 
 def test_wrong_firmware_version_is_refused(serve, tmp_path):
-    with pytest.raises(FirmwareMismatch, match=r"firmware 3\.0\.0 is not accepted.*make -C firmware flash"):
+    with pytest.raises(FirmwareMismatch, match=r"firmware 3\.0\.0 is not accepted.*rigd flash --port"):
         open_link(serve("virtual", firmware_version=(3, 0, 0)), tmp_path)
 
 

@@ -172,13 +172,14 @@ class RigLink:
         if dialect != self.cfg.dialect_version:
             self.close()
             raise FirmwareMismatch(f"{self.cfg.port}: the rig speaks dialect version {dialect}, rigd "
-                                   f"speaks {self.cfg.dialect_version}: reflash with `make -C firmware flash`")
+                                   f"speaks {self.cfg.dialect_version}: reflash it with `rigd flash --port "
+                                   f"{self.cfg.port}`")
         if major != self.cfg.firmware_major or minor < self.cfg.firmware_min_minor:
             self.close()
             raise FirmwareMismatch(
                 f"{self.cfg.port}: firmware {version_text(cm)} is not accepted (need "
                 f"{self.cfg.firmware_major}.{self.cfg.firmware_min_minor} or newer within major "
-                f"{self.cfg.firmware_major}): reflash with `make -C firmware flash`")
+                f"{self.cfg.firmware_major}): reflash it with `rigd flash --port {self.cfg.port}`")
 
     # ---------------------------------------------------------------- reading
     def _reader(self) -> None:
