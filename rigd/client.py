@@ -58,11 +58,20 @@ class Rig:
     def hold(self, speed_rad_s: float, duration_s: float) -> dict:
         return self.call("hold", speed_rad_s=speed_rad_s, duration_s=duration_s)
 
-    def run(self, schedule: str | Path) -> dict:
-        """A schedule: a TOML file's path, or its text."""
+    def run(self, schedule: str | Path, on_progress: Callable | None = None,
+            from_segment: str | None = None) -> dict:
+        """A schedule: a TOML file's path, or its text. `on_progress(event)`: each segment's
+        start and end (and a pause, a resume's lead-in) as they happen (in-process: once the job
+        ended); `from_segment`: resume at that segment (rigd.service.engine.resumed)."""
         text = Path(schedule).read_text() if isinstance(schedule, Path) or (
             isinstance(schedule, str) and "\n" not in schedule and Path(schedule).is_file()) else schedule
-        return self.call("run", schedule=text)
+        fields = {"from_segment": from_segment} if from_segment is not None else {}
+        if on_progress is None:
+            return self.call("run", schedule=text, **fields)
+        reply = self._b.call({"cmd": "run", "schedule": text, **fields, "progress": True}, on_progress)
+        if not reply.get("ok"):
+            raise RigError(reply.get("error", "unknown error"))
+        return reply
 
     def mark(self, text: str) -> dict:
         return self.call("mark", text=text)
@@ -109,7 +118,10 @@ class _Remote:
         self._args = dict(path=socket_path, tcp=tcp, token=token)
         self.c = Client(**self._args)
 
-    def call(self, req: dict) -> dict:
+    def call(self, req: dict, on_progress: Callable | None = None) -> dict:
+        if on_progress is not None:               # progress lines, then the reply
+            req = {k: v for k, v in req.items() if k != "progress"}
+            return self.c.call(req.pop("cmd"), on_progress=on_progress, **req)
         if req.get("cmd") in ("stop", "estop"):
             # on a connection of its own: the main one may be blocked on a job's reply (a
             # Ctrl-C inside `with Rig.connect()`), and its next line would be that reply
@@ -157,10 +169,10 @@ class _Local:
     def loop(self):
         return self.service.loop
 
-    def call(self, req: dict) -> dict:
+    def call(self, req: dict, on_progress: Callable | None = None) -> dict:
         if req.get("cmd") == "telemetry":
             return {"ok": False, "error": "telemetry: use Rig.telemetry(count)"}
-        return self.service.handle(req)
+        return self.service.handle(req, on_progress=on_progress)
 
     def telemetry(self, count: int):
         from rigd.service import protocol as P

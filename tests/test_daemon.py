@@ -102,7 +102,7 @@ def test_estop_preempts_a_running_job_and_latches(daemon):
     assert st["estop"] and not st["armed"] and device.duty == 0
     with pytest.raises(RigError, match="e-stop latched"):
         rig.hold(5.0, 1.0)
-    with pytest.raises(RigError, match="clear_estop first"):
+    with pytest.raises(RigError, match=r"`rigd clear-estop` \(clear_estop\) first"):
         rig.arm()
     assert "clear" in rig.clear_estop()["text"]
     assert rig.arm()["ok"]
@@ -160,7 +160,7 @@ def test_any_exception_in_a_job_answers_not_ok_with_its_cause(daemon, monkeypatc
     monkeypatch.undo()
     st = rig.status()
     assert st["tripped"].startswith("link lost") and not st["armed"]
-    with pytest.raises(RigError, match="tripped .*send arm"):
+    with pytest.raises(RigError, match="tripped .*re-arm with `rigd arm`"):
         rig.hold(5.0, 0.3)                     # refused until an explicit arm
     rig.arm()
     assert rig.hold(5.0, 0.3)["ok"]            # and the loop thread survived
@@ -279,7 +279,7 @@ def test_after_a_trip_nothing_moves_until_an_explicit_arm(daemon):
     with pytest.raises(RigError, match="tach"):
         rig.hold(10.0, 60.0)
     assert device.duty == 0
-    with pytest.raises(RigError, match=r"tripped \(.*tach.*send arm to re-arm"):
+    with pytest.raises(RigError, match=r"tripped \(.*tach.*re-arm with `rigd arm` \(arm\)"):
         rig.hold(10.0, 1.0)
     device.faults.tach_dropout.clear()
     rig.arm()

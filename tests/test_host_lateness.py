@@ -157,7 +157,7 @@ def test_a_warning_that_would_come_after_the_watchdog_is_refused():
 
 
 def test_rigd_status_prints_the_hosts_lateness_scheduling_and_last_warning():
-    from rigd.service.serve_cli import status_lines
+    from rigd.service.status_text import status_lines
     st = {"ok": True, "tick_lateness": {"p99_ms": 1.5, "max_ms": 63.0, "ticks_over_warn": 1, "warn_ms": 50.0},
           "priority": {"loop": "SCHED_FIFO 20", "reader": "SCHED_FIFO 21"}, "limits_pushed": True,
           "last_warning": "host late: tick 63 ms late", "link": {}}

@@ -124,7 +124,7 @@ def test_unplug_mid_job_answers_link_lost_and_the_daemon_stays_up(bench):
     st = rig.status()
     assert st["tripped"].startswith("link lost") and st["link_losses"] >= 1 and not st["armed"]
     assert isinstance(st["rig_state"], str) and st["link"]["reconnects"] >= 1
-    with pytest.raises(RigError, match=r"tripped \(link lost.*send arm"):
+    with pytest.raises(RigError, match=r"tripped \(link lost.*re-arm with `rigd arm`"):
         rig.hold(5.0, 0.3)                       # refused until re-armed
     assert rig.arm()["ok"]
     assert rig.hold(5.0, 0.5)["ok"]

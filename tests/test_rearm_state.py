@@ -23,7 +23,7 @@ from rigd.control.model import MotorModel
 from daemon_support import serving
 from rigd.service.daemon import RigService
 from rigd.service.runner import SimSession
-from rigd.service.serve_cli import status_lines
+from rigd.service.status_text import status_lines
 from rigd.sim_command import make_device
 from sim.plant import MotorParams
 

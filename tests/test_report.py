@@ -161,10 +161,10 @@ def _decoded(src: str) -> np.ndarray:
     return np.asarray(im.convert("RGB"))
 
 
-@pytest.mark.parametrize("which, count", [("one", 4), ("two", 9)])
+@pytest.mark.parametrize("which, count", [("one", 5), ("two", 11)])
 def test_every_picture_is_an_embedded_png_with_something_drawn(made, which, count):
     page = Page(made[which].read_text())
-    assert len(page.images) == count           # speed, superposition, tip path, curves per run (+ overlay)
+    assert len(page.images) == count           # speed, gallery, superposition, tip path, curves per run (+ overlay)
     for img in page.images:
         px = _decoded(img["src"])
         assert (px != px[0, 0]).any() and (px < 200).any(), img["alt"]     # not one flat colour
@@ -246,6 +246,6 @@ def test_the_page_opens_offline_in_a_browser(made):
     assert r.returncode == 0, r.stderr
     got = json.loads(r.stdout.strip().splitlines()[-1])
     assert got["failed"] == [] and got["network"] == [] and got["errors"] == [], got
-    assert len(got["images"]) == 4 and all(i["complete"] and i["naturalWidth"] > 0 for i in got["images"]), got
+    assert len(got["images"]) == 5 and all(i["complete"] and i["naturalWidth"] > 0 for i in got["images"]), got
     assert got["rows"] == 4
     assert Image.open(shot).size[1] > 2000                               # the whole page, not one screen

@@ -35,7 +35,7 @@ def test_after_a_stop_the_rig_never_confirmed_the_next_job_needs_an_explicit_arm
     assert stop["ok"] is False and "NOT confirmed" in stop["text"]
     ticks(service, 100)                                     # the rig is back (its failsafe latched)
     hold = service.handle({"cmd": "hold", "speed_rad_s": 9.0, "duration_s": 2.0})
-    assert hold["ok"] is False and "send arm" in hold["error"], hold
+    assert hold["ok"] is False and "re-arm with `rigd arm`" in hold["error"], hold
     assert device.plant.omega_rad_s < 1.0
     assert service.handle({"cmd": "arm"})["ok"]
     assert service.handle({"cmd": "hold", "speed_rad_s": 9.0, "duration_s": 1.0})["ok"]

@@ -55,6 +55,9 @@ class QuickTwin:
         return Observation(self.time, self._angle, self._omega, float(r[-1]), float(-self._z[-1]),
                            poly[-1].copy(), poly, 1e-3)
 
+    def close(self) -> None:
+        pass
+
     def reset_to_rest(self, t: float, angle: float, omega: float) -> None:
         self.time = t
 

@@ -63,6 +63,9 @@ class LineTwin:
         poly = np.vstack([[0.0, 0.0, 0.0], np.stack([r * np.cos(self._angle), r * np.sin(self._angle), z], axis=1)])
         return Observation(self.time, self._angle, self._omega, float(r[-1]), 1.0, poly[-1].copy(), poly, 1e-3)
 
+    def close(self) -> None:
+        pass
+
     def reset_to_rest(self, t: float, angle: float, omega: float) -> None:
         self.time = t
 

@@ -45,11 +45,16 @@ RESULT_NAMES = {mav.RIG_RESULT_DENIED_ESTOP: "e-stop latched (clear it first)",
 class RunAborted(RuntimeError):
     """A safety trip or a lost link stopped the run; the motor was commanded to stop. The
     message is the cause only: what the rig said of the stop is the loop's `last_stop`
-    (rigd.service.ending puts the two together)."""
+    (rigd.service.ending puts the two together). `segments` and `cut`: what had finished and
+    the segment it cut, set by rigd.service.engine.execute when it ended one."""
+    segments: tuple = ()
+    cut: dict | None = None
 
 
 class Preempted(RuntimeError):
-    """Stop or e-stop asked for while a segment ran."""
+    """Stop or e-stop asked for while a segment ran (`segments`, `cut`: as RunAborted's)."""
+    segments: tuple = ()
+    cut: dict | None = None
 
 
 @dataclass

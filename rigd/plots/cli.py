@@ -1,5 +1,6 @@
-"""`rigd plot superposition|tip-path|curves RUN_DIR`: the thesis's pictures of a recorded run
-as PNG (default: in the run folder), with the numbers behind them on stdout (--json)."""
+"""`rigd plot superposition|tip-path|curves|gallery RUN_DIR`: the thesis's pictures of a
+recorded run as PNG (default: in the run folder), with the numbers behind them on stdout
+(--json, SI); lengths and speeds drawn in --units (rigd.display_units, default cm,rad/s)."""
 from __future__ import annotations
 
 import argparse
@@ -9,6 +10,8 @@ import sys
 from pathlib import Path
 
 from rigd.config import ConfigError
+from rigd.display_units import add_option as add_units_option
+from rigd.display_units import chosen as chosen_units
 from rigd.record.run_names import add_run_argument
 
 RPM = 2 * math.pi / 60
@@ -26,10 +29,12 @@ def add_parser(sub) -> None:
         p.add_argument("--speed", type=float, metavar="W",
                        help="the window: the hold segment at W rad/s (its settled last half)")
         p.add_argument("--rpm", action="store_true", help="--speed is in revolutions per minute")
-        p.add_argument("--segment", metavar="PATH", help="the window: that hold segment (its settled last half), "
-                                                         "e.g. where several holds share a speed")
+        p.add_argument("--segment", metavar="NAME", help="the window: that hold segment (its settled last half), "
+                                                         "e.g. where several holds share a speed; its path "
+                                                         "(1.2#7), in a daemon session JOB/PATH (3/1.2#7)")
         p.add_argument("-o", "--output", help="PNG to write (default: RUN_DIR/<picture>.png)")
         p.add_argument("--json", action="store_true")
+        add_units_option(p)
         p.set_defaults(func=cmd_shape_picture, picture=name)
     p = psub.add_parser("curves", help="verticality and tip radius against speed, per hold segment, "
                                        "over the twin's branch")
@@ -37,7 +42,15 @@ def add_parser(sub) -> None:
     p.add_argument("-o", "--output", help="PNG to write (default: RUN_DIR/curves.png)")
     p.add_argument("--no-branch", action="store_true", help="leave out the twin's branch (it is traced: slow)")
     p.add_argument("--json", action="store_true")
+    add_units_option(p)
     p.set_defaults(func=cmd_curves)
+    p = psub.add_parser("gallery", help="the twin's shape at each hold segment, small multiples, with its "
+                                        "speed, tip radius and verticality")
+    add_run_argument(p)
+    p.add_argument("-o", "--output", help="PNG to write (default: RUN_DIR/gallery.png)")
+    p.add_argument("--json", action="store_true")
+    add_units_option(p)
+    p.set_defaults(func=cmd_gallery)
 
 
 def _load(run_dir: str):
@@ -80,6 +93,7 @@ def cmd_shape_picture(args) -> int:
     from rigd.plots.run_data import MEASURED_SHAPE, TWIN_SHAPE
     from rigd.plots.shapes import in_window
     from rigd.plots.output import check_output
+    units = chosen_units(args)
     run = _load(args.run_dir)
     out = check_output(args.output or Path(args.run_dir) / f"{args.picture}.png", "-o", (".png",), [args.run_dir])
     t0, t1, what = _window(run, args)
@@ -98,17 +112,20 @@ def cmd_shape_picture(args) -> int:
               "shapes": int(len(lines))}
     if args.picture == "superposition":
         measured = in_window(*run.shapes(MEASURED_SHAPE), t0, t1)[1]
-        env = plot_superposition(lines, out, "superposition, " + title, measured if len(measured) else None)
+        env = plot_superposition(lines, out, "superposition, " + title, measured if len(measured) else None, units)
         result["measured_shapes"] = int(len(measured))
         result["node"] = None if env.node is None else dict(zip(("arc_m", "radius_m", "height_m"), env.node))
         line = "node: " + ("none" if env.node is None else
-                           f"{env.node[1] * 100:.2f} cm from the axis, {env.node[0]:.3f} m down the line")
+                           f"{units.length_of(env.node[1]):.2f} {units.length} from the axis, "
+                           f"{units.length_of(env.node[0]):.2f} {units.length} down the line")
     else:
+        from rigd.plots.figures import orbit_caption
         twin_r = run.mean("/twin/tip_radius_m", t0, t1)
-        tp = plot_tip_path(lines, out, "tip path, " + title, twin_r)
+        tp = plot_tip_path(lines, out, "tip path, " + title, twin_r, units)
         result.update(path_radius_m=tp.radius_m, path_radius_spread_m=tp.radius_spread_m,
-                      twin_tip_radius_m=twin_r, tip_height_m=tp.height_m)
-        line = f"path radius {tp.radius_m * 100:.2f} cm (spread {tp.radius_spread_m * 100:.2f} cm)"
+                      orbit_centre_m=list(tp.centre_m), orbit_radius_m=tp.orbit_radius_m,
+                      radial_rms_m=tp.radial_rms_m, twin_tip_radius_m=twin_r, tip_height_m=tp.height_m)
+        line = orbit_caption(tp, units)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -120,6 +137,7 @@ def cmd_curves(args) -> int:
     from rigd.plots.curves import branch_for, hold_points, plot_curves
     from rigd.twin.reference import reference_points
     from rigd.plots.output import check_output
+    units = chosen_units(args)
     run = _load(args.run_dir)
     out = check_output(args.output or Path(args.run_dir) / "curves.png", "-o", (".png",), [args.run_dir])
     points = hold_points(run)
@@ -138,11 +156,34 @@ def cmd_curves(args) -> int:
         reference = reference_points(cfg, run.meta.get("twin_preset"))
         if not args.no_branch:
             branch = branch_for(cfg, points, reference)
-    plot_curves(points, out, branch, reference, title=f"{run.name}: verticality and tip radius against speed")
+    plot_curves(points, out, branch, reference, title=f"{run.name}: verticality and tip radius against speed",
+                units=units)
     if args.json:
         print(json.dumps({"run": str(run.path), "picture": str(out), "holds": points,
                           "folds": branch["folds"] if branch else None, "reference": reference}, indent=2))
     else:
         print(f"{out}: {len(points)} hold segments" + (f", {len(branch['folds'])} folds on the twin's branch"
                                                          if branch else ""), file=sys.stdout)
+    return 0
+
+
+def cmd_gallery(args) -> int:
+    from rigd.plots.gallery import gallery_data, plot_gallery
+    from rigd.plots.output import check_output
+    units = chosen_units(args)
+    run = _load(args.run_dir)
+    out = check_output(args.output or Path(args.run_dir) / "gallery.png", "-o", (".png",), [args.run_dir])
+    if not run.holds():
+        raise ConfigError(f"{args.run_dir}: the run has no hold segment, for the gallery")
+    panels = gallery_data(run)
+    if not panels:
+        raise ConfigError(f"{args.run_dir}: no hold segment that ran to its end has a twin shape "
+                          "(recorded with --twin-preset none?)")
+    plot_gallery(panels, out, f"{run.name}: the twin's shape at each hold", units)
+    if args.json:
+        print(json.dumps({"run": str(run.path), "picture": str(out), "holds": [
+            {k: v for k, v in p.items() if k != "profile_m"} | {"profile_m": p["profile_m"].tolist()}
+            for p in panels]}, indent=2))
+    else:
+        print(f"{out}: {len(panels)} hold segments")
     return 0

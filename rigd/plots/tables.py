@@ -1,6 +1,8 @@
 """The per-segment table of a run (what `rigd report` shows and `rigd export --segments`
 writes): run.json's figures for each segment, its window on the recording's clock, and for
-holds the twin's (and a measured line's) tip radius and verticality over the settled half."""
+holds the twin's (and a measured line's) tip radius and verticality over the settled half
+(run.json's figures where the hold has them: rigd.plots.curves.hold_point). The CSV is SI
+(m, rad/s, s) whatever --units the tables and pictures are shown in."""
 from __future__ import annotations
 
 import csv
@@ -30,9 +32,9 @@ def segment_rows(run: RunData) -> list[dict]:
             w = next((x for x in windows if x.stats is st), None)
         else:
             w = windows[k]
-        row = {"index": (st.get("index", k) if stats else k) + 1, "segment": st.get("segment", w.segment if w else ""),
+        row = {"index": (st.get("index", k) if stats else k) + 1, "segment": w.name if w else st.get("segment", ""),
                "from_s": round(w.t0, 6) if w else None, "to_s": round(w.t1, 6) if w else None}
-        row.update({c: st.get(c) for c in STAT_COLUMNS})
+        row.update({c: st.get(c) for c in STAT_COLUMNS + SHAPE_COLUMNS})    # run.json's own, where it has them
         row["kind"] = st.get("kind") or (w.kind if w else None)
         if w is not None and w.setpoint_rad_s is not None and row["setpoint_rad_s"] is None:
             row["setpoint_rad_s"] = w.setpoint_rad_s

@@ -20,6 +20,8 @@ def add_parser(sub) -> None:
     p.add_argument("--no-branch", action="store_true",
                    help="leave the twin's branch off the curves against speed (it is traced: tens of "
                         "seconds for a 29-link twin)")
+    from rigd.display_units import add_option
+    add_option(p)                           # --units: the segment tables and the tether's pictures
     p.set_defaults(func=cmd_report)
 
 
@@ -39,8 +41,12 @@ def cmd_report(args) -> int:
     from rigd.report import facts, page
     from rigd.report.pictures import RUN_PICTURES, Picture, overlay, run_picture
     from rigd.plots.output import check_output
+    from rigd.display_units import chosen
+    units = chosen(args)
     out = check_output(args.output, "-o", (".html", ".htm"), args.run_dirs)
     runs = [facts.load(d) for d in args.run_dirs]
+    for run in runs:
+        run.units = units
     several = len(runs) > 1
     pictures: list[dict] = []
     overlaid = None
@@ -53,7 +59,8 @@ def cmd_report(args) -> int:
                 if run.recording_error:
                     pics[name] = Picture(name, None, "not drawn: the recording could not be read (see What ran)")
                 else:
-                    pics[name] = run_picture(name, run.data, Path(tmp) / f"run{k}-{name}.png", not args.no_branch)
+                    pics[name] = run_picture(name, run.data, Path(tmp) / f"run{k}-{name}.png", not args.no_branch,
+                                             units)
                 progress.update()
             pictures.append(pics)
         if several:

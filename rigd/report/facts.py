@@ -23,6 +23,7 @@ class Run:
     data: Any                      # RunData
     recording_error: str | None    # why run.rrd could not be read (the run.json facts still are)
     live: bool                     # a process still holds the run's lock: it is running now
+    units: Any = None              # rigd.display_units.Units the tables show (None: cm,rad/s)
 
 
 def load(run_dir: str) -> Run:
@@ -112,7 +113,87 @@ def shown_status(run: Run) -> str:
     status = str(run.data.meta.get("status") or "unknown")
     if status == "running" and not run.live:
         return "running in run.json, but its process is gone (killed)"
-    return status
+    return session_status(run.data.meta) if is_session(run.data.meta) else status
+
+
+# ------------------------------------------------------------------ a daemon's session
+def is_session(meta: dict) -> bool:
+    """A daemon's session (rigd serve): its recording in segments, or its jobs numbered."""
+    return (any(isinstance(x, dict) and "rrd" in x for x in meta.get("segments") or [])
+            or any(isinstance(j, dict) and "job_no" in j for j in meta.get("jobs") or []))
+
+
+def session_jobs(meta: dict) -> list[dict]:
+    return [j for j in meta.get("jobs") or [] if isinstance(j, dict)]
+
+
+def session_trips(meta: dict) -> list[dict]:
+    """Every trip of the session (run.json `trips`: at_s, cause, job), in order."""
+    return [t for t in meta.get("trips") or [] if isinstance(t, dict) and t.get("cause")]
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
+
+
+def session_status(meta: dict) -> str:
+    """The session's status in words: how the daemon ended, and what tripped on the way
+    ("completed, 1 job tripped"): a session with a trip did not just complete."""
+    status = str(meta.get("status") or "unknown")
+    jobs, trips = session_jobs(meta), session_trips(meta)
+    tripped = sum(1 for j in jobs if j.get("trips"))
+    # cut by an abort condition (a refused job cut nothing)
+    aborted = sum(1 for j in jobs if j.get("status") == "aborted" and not j.get("trips") and j.get("cut_segment"))
+    between = sum(1 for t in trips if t.get("job") is None)
+    parts = [status]
+    if tripped:
+        parts.append(_count(tripped, "job") + " tripped")
+    if aborted:
+        parts.append(_count(aborted, "job") + " aborted")
+    if between:
+        parts.append(_count(between, "trip") + " between jobs")
+    return ", ".join(parts)
+
+
+def job_what(job: dict) -> str:
+    """A job in words: its number and command, a run's schedule by name."""
+    sched = job.get("schedule") if isinstance(job.get("schedule"), dict) else {}
+    what = f"run {sched['name']!r}" if job.get("job") == "run" and sched.get("name") else str(job.get("job"))
+    return f"job {job['job_no']}: {what}" if _is_int(job.get("job_no")) else what
+
+
+def job_rows(meta: dict) -> list[dict]:
+    """One row per job of the session: its number, what it was, how it ended, its segments,
+    trips and the twin's largest lag over it."""
+    out = []
+    for j in session_jobs(meta):
+        segs = j.get("segments")
+        out.append({"job_no": j.get("job_no"), "what": job_what(j), "status": j.get("status"),
+                    "segments": (len(segs) if isinstance(segs, list) and not j.get("segments_dropped")
+                                 else j.get("segments_finished")),
+                    "cut": j.get("cut_segment"), "trips": j.get("trips") or [],
+                    "twin_lag_max_s": j.get("twin_lag_max_s"), "from_s": j.get("from_s"), "to_s": j.get("to_s"),
+                    "ended": j.get("ended")})
+    return out
+
+
+def job_segments(meta: dict) -> list[dict]:
+    """The session's segment table: each job's segments (run.json `jobs[].segments`) named
+    JOB/PATH, with a `job` field, and the segment a job was cut in (`cut`: why), with the
+    setpoint it held."""
+    from rigd.schedule.events import segment_name
+    rows = []
+    for j in session_jobs(meta):
+        n = j.get("job_no") if _is_int(j.get("job_no")) else None
+        for s in j.get("segments") or []:
+            if isinstance(s, dict) and "kind" in s:
+                rows.append({**s, "segment": segment_name(n, str(s.get("segment"))), "job": n})
+        c = j.get("cut_segment")
+        if isinstance(c, dict):
+            why = "; ".join(j.get("trips") or []) or str(j.get("ended") or j.get("status"))
+            rows.append({"index": c.get("index"), "segment": segment_name(n, str(c.get("segment"))), "job": n,
+                         "kind": c.get("kind"), "setpoint_rad_s": c.get("setpoint_rad_s"), "cut": why})
+    return rows
 
 
 def ending(run: Run) -> dict:
@@ -121,10 +202,15 @@ def ending(run: Run) -> dict:
     m = run.data.meta
     status = str(m.get("status") or "unknown")
     ended = m.get("ended")
-    daemon = any(isinstance(x, dict) and "rrd" in x for x in m.get("segments") or [])
+    daemon = is_session(m)
+    trips = session_trips(m) if daemon else []
     if daemon:
-        sentence = (f"A daemon's session ({status}): it ran its clients' jobs, whose per-segment figures went "
-                    "to the clients' replies; the segments below are read from the recording.")
+        jobs = session_jobs(m)
+        status = session_status(m)
+        sentence = (f"A daemon's session ({status}): it ran {_count(len(jobs), 'job')} for its clients"
+                    + (f"; {_count(len(trips), 'trip')}, each listed below" if trips else "; nothing tripped")
+                    + (". Each job's segments are in the table below." if any("job_no" in j for j in jobs) else
+                       "; the segments below are read from the recording (this rigd kept no job's figures)."))
     elif status == "completed":
         sentence = "The run completed its schedule."
     elif status == "interrupted" and "exit_code" in m:
@@ -147,20 +233,115 @@ def ending(run: Run) -> dict:
                       ("recording_dropped", "recording samples dropped")):
         if key in m and m[key] is not None:
             rows.append((what, local_time(m[key]) if key == "finalized_at" else plain(m[key])))
-    return {"status": status, "sentence": sentence, "alarm": status != "completed", "rows": rows}
+    jobs = {j.get("job_no"): j for j in session_jobs(m)}
+    for t in trips:                     # every trip of the session, with the job it cut
+        job = jobs.get(t.get("job"))
+        where = (job_what(job) if job is not None else f"job {t['job']}") if t.get("job") is not None \
+            else "between jobs"
+        rows.append((f"trip at {fmt(t.get('at_s'), '.2f')} s ({where})", plain(t["cause"])))
+    return {"status": status, "sentence": sentence, "alarm": status != "completed" or bool(trips), "rows": rows}
 
 
 def schedule(meta: dict) -> tuple[list[tuple[str, str]], list[str], list[list[str]]]:
     """(top-level fields, segment columns, segment rows) of run.json's schedule; columns
     that are empty in every segment are left out."""
     sched = meta.get("schedule") if isinstance(meta.get("schedule"), dict) else {}
-    top = [(k, plain(v)) for k, v in sched.items() if k != "segment"]
+    top = [(k, abort_words(v) if k == "abort" and isinstance(v, dict) else plain(v))
+           for k, v in sched.items() if k != "segment"]
     segs = [s for s in sched.get("segment") or [] if isinstance(s, dict)]
     cols: list[str] = []
-    for s in segs:
-        cols += [k for k in s if k not in cols]
+    for s in segs:          # a container's body ("segment") is told in words, not as its JSON
+        cols += [k for k in s if k not in cols and k != "segment"]
     cols = [c for c in cols if any(s.get(c) is not None for s in segs)]
-    return top, cols, [[plain(s.get(c)) for c in cols] for s in segs]
+
+    def shown(s, c):
+        v = s.get(c)
+        if c == "abort" and isinstance(v, dict):
+            return abort_words(v)
+        if isinstance(v, list) and all(_number(x) for x in v):
+            return ", ".join(f"{x:.6g}" for x in v)
+        return plain(v)
+    return top, cols + ["in words"], [[shown(s, c) for c in cols] + [segment_words(s)] for s in segs]
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _rad_s(v, stair: str = "the stair's speed") -> str:
+    """A speed of run.json's schedule in words: None in a staircase's body is its stair's."""
+    if v is None:
+        return stair
+    return f"{v:.6g} rad/s" if _number(v) else plain(v)
+
+
+def _s(v) -> str:
+    return f"{v:g} s" if _number(v) else plain(v)
+
+
+def abort_words(a: dict) -> str:
+    """A segment's or the schedule's abort conditions in words."""
+    parts = []
+    if a.get("speed_error_rad_s") is not None:
+        parts.append(f"|speed - setpoint| > {plain(a['speed_error_rad_s'])} rad/s")
+    if a.get("speed_error_frac") is not None:
+        parts.append(f"|speed - setpoint| > {fmt(a['speed_error_frac'], 'g', 100, ' %')} of the setpoint")
+    for key, what in (("tip_radius_m", "tip radius"), ("verticality_m", "verticality")):
+        r = a.get(key)
+        if isinstance(r, list) and len(r) == 2:
+            parts.append(f"{what} outside {plain(r[0])}..{plain(r[1])} m")
+    cond = " or ".join(parts) + (f" for {_s(a['for_s'])}" if parts and _number(a.get("for_s")) else "")
+    if a.get("max_time_s") is not None:
+        cond += (" or " if cond else "") + f"the run's elapsed time past {_s(a['max_time_s'])}"
+    return f"abort if {cond or plain({k: v for k, v in a.items() if v is not None})}"
+
+
+def segment_words(s: dict) -> str:
+    """One segment of run.json's schedule (a validated schedule's model_dump: SI fields,
+    None where not given) in words; a repeat's or staircase's body too, its steps numbered."""
+    if not isinstance(s, dict):
+        return plain(s)
+    kind = s.get("kind")
+    if kind == "hold":
+        text = f"hold {_rad_s(s.get('speed_rad_s'))} for {_s(s.get('duration_s'))}"
+    elif kind == "ramp":
+        how = f"at {plain(s.get('rate_rad_s2'))} rad/s^2" if s.get("duration_s") is None else \
+            f"over {_s(s.get('duration_s'))}"
+        text = f"ramp to {_rad_s(s.get('to_rad_s'))} {how}"
+    elif kind == "step":
+        text = f"step to {_rad_s(s.get('to_rad_s'))}, then {_s(s.get('duration_s'))}"
+    elif kind == "settle":
+        text = (f"settle at {_rad_s(s.get('speed_rad_s'))} within {fmt(s.get('tolerance_frac'), 'g', 100, ' %')} "
+                f"for {_s(s.get('min_s'))} (at most {_s(s.get('timeout_s'))})")
+    elif kind == "adams-step":
+        text = (f"adams-step from {_rad_s(s.get('h0'))} at {_s(s.get('x0'))} to {_rad_s(s.get('h1'))} "
+                f"at {_s(s.get('x1'))}")
+    elif kind == "mark":
+        text = f"mark {plain(s.get('text'))!r}" if isinstance(s.get("text"), str) else "mark"
+    elif kind == "pause":
+        text = "pause for the operator" + (f" ({s['text']!r})" if isinstance(s.get("text"), str) else "") + \
+            ("; the motor stopped meanwhile" if s.get("stop") else "")
+    elif kind in ("repeat", "staircase"):
+        body = [b for b in s.get("segment") or [] if isinstance(b, dict)] if isinstance(s.get("segment"), list) else []
+        steps = "; ".join(f"{i}. {segment_words(b)}" for i, b in enumerate(body, 1)) or "nothing"
+        if kind == "repeat":
+            text = f"repeat {plain(s.get('count'))} times: {steps}"
+        else:
+            if isinstance(s.get("speeds_rad_s"), list):
+                speeds = s["speeds_rad_s"]
+                stairs = (f"at {len(speeds)} speeds: " + ", ".join(f"{v:.6g}" if _number(v) else plain(v)
+                                                                    for v in speeds) + " rad/s")
+            else:
+                stairs = (f"from {_rad_s(s.get('from_rad_s'))} to {_rad_s(s.get('to_rad_s'))} in steps of "
+                          f"{_rad_s(s.get('step_rad_s'))}")
+            text = f"staircase {stairs}; at each stair: {steps}"
+    else:
+        return plain({k: v for k, v in s.items() if v is not None})
+    if isinstance(s.get("abort"), dict):
+        text += f" ({abort_words(s['abort'])})"
+    if isinstance(s.get("note"), str):
+        text += f" (note: {s['note']})"
+    return text
 
 
 # ------------------------------------------------------------------ segments
@@ -197,6 +378,7 @@ TRUE_COLUMNS = [       # the plant's own speed: the simulated rig only
     Column("true_overshoot_frac", "true overshoot", lambda v: fmt(v, ".2f", 100, " %")),
 ]
 EDGES = Column("edges", "edges", plain)
+JOB_COLUMN = Column("job", "job", plain)      # a daemon's session: the job a segment ran in
 
 
 def segments(meta: dict) -> list[dict]:
@@ -204,9 +386,63 @@ def segments(meta: dict) -> list[dict]:
     return [s for s in meta.get("segments") or [] if isinstance(s, dict) and "kind" in s]
 
 
-def segment_columns(segs: list[dict]) -> list[Column]:
+RUN_COLUMN = Column("run", "run", plain)      # a resumed experiment: the run folder a segment ran in
+
+
+def resumed_parts(meta: dict, depth: int = 0) -> tuple[list[dict], list[str]]:
+    """A resumed run's earlier parts (`rigd run --resume`): the segments the runs it resumed
+    finished before the segment it resumed at, oldest first, each marked with its run folder
+    (`run`), and a line per part saying so. Nothing for a run that resumed nothing."""
+    import json
+    from pathlib import Path
+    r = meta.get("resumed")
+    if not isinstance(r, dict) or not r.get("from_run") or depth > 50:
+        return [], []
+    path, at = Path(str(r["from_run"])), r.get("from_index")
+    words = f"This run resumed {path.name} at segment {r.get('from_segment')}, after a lead-in to the " \
+            "setpoint that segment starts from"
+    try:
+        prev = json.loads((path / "run.json").read_text())
+    except (OSError, ValueError) as exc:
+        return [], [f"{words}; its run.json cannot be read ({type(exc).__name__}), so its segments are not shown."]
+    if not isinstance(prev, dict) or not isinstance(at, int):
+        return [], [f"{words}; its run.json says nothing of its segments."]
+    before, lines = resumed_parts(prev, depth + 1)
+    mine = [dict(s, run=path.name) for s in segments(prev) if isinstance(s.get("index"), int) and s["index"] < at]
+    return before + mine, lines + [f"{words}: the {len(mine)} rows marked {path.name} ran there."]
+
+
+SPEED_KEYS = ("setpoint_rad_s", "mean_rad_s", "rms_error_rad_s", "true_mean_rad_s", "true_rms_error_rad_s")
+SHAPE_COLUMNS = (("twin_tip_radius_m", "twin tip radius"), ("twin_verticality_m", "twin verticality"),
+                 ("measured_tip_radius_m", "measured tip radius"), ("measured_verticality_m", "measured verticality"))
+
+
+def _in_units(c: Column, units) -> Column:
+    """A speed column shown in `units` (rad/s columns as they are)."""
+    from rigd.display_units import DIGITS, SPEEDS
+    if c.key not in SPEED_KEYS or units.speed == "rad/s":
+        return c
+    spec = ".3g" if "rms" in c.key else f".{DIGITS[units.speed]}f"
+    return Column(c.key, c.header.replace("rad/s", units.speed),
+                  lambda v, k=SPEEDS[units.speed]: fmt(v, spec, k))
+
+
+def shape_columns(segs: list[dict], units) -> list[Column]:
+    """Each hold's tip radius and verticality (run.json's, as the hold ended): the twin's
+    where any segment has them, the cameras' where they measured any; in `units`."""
+    from rigd.display_units import DIGITS, LENGTHS
+    spec, k = f".{DIGITS[units.length]}f", LENGTHS[units.length]
+    return [Column(key, f"{name} ({units.length})", lambda v: fmt(v, spec, k)) for key, name in SHAPE_COLUMNS
+            if any(s.get(key) is not None for s in segs)]
+
+
+def segment_columns(segs: list[dict], units=None) -> list[Column]:
+    """The segment table's columns: lengths and speeds in `units` (default cm,rad/s)."""
+    from rigd.display_units import Units
+    u = units or Units()
     true = any(s.get(c.key) is not None for s in segs for c in TRUE_COLUMNS)
-    return SEGMENT_COLUMNS + (TRUE_COLUMNS if true else []) + [EDGES]
+    return ([_in_units(c, u) for c in SEGMENT_COLUMNS + (TRUE_COLUMNS if true else [])]
+            + shape_columns(segs, u) + [EDGES])
 
 
 

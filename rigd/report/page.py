@@ -13,7 +13,7 @@ from rigd.report.html import cell, details, esc, facts_table, image, page, para,
 from rigd.report.pictures import Picture
 
 RUN_TITLES = {"speed": "Speed and duty", "superposition": "Superposition", "tip-path": "Tip path",
-              "curves": "Curves against speed"}
+              "curves": "Curves against speed", "gallery": "The tether's shape at each hold"}
 
 
 def _num(v) -> bool:
@@ -26,8 +26,12 @@ def figure_block(pic: Picture, heading: str) -> str:
     return f"<h3>{esc(heading)}</h3>" + image(pic.png, pic.title) + para(pic.caption, "caption")
 
 
-def segments_table(segs: list[dict], table_id: str) -> str:
-    cols = facts.segment_columns(segs)
+def segments_table(segs: list[dict], table_id: str, units=None) -> str:
+    cols = facts.segment_columns(segs, units)        # units: rigd.display_units.Units (default cm,rad/s)
+    if any("job" in s for s in segs):       # a daemon's session: one table, each row's job first
+        cols = [facts.JOB_COLUMN] + cols
+    if any("run" in s for s in segs):       # a resumed experiment: the run folder of each row
+        cols = [facts.RUN_COLUMN] + cols
     head = [row([cell(c.header, "th", scope="col") for c in cols])]
     body = []
     for s in segs:
@@ -37,6 +41,8 @@ def segments_table(segs: list[dict], table_id: str) -> str:
             text = c.show(v)
             if c.key == "kind" and v == "mark":
                 text = f"mark: {s.get('text', '')}"
+            elif c.key == "kind" and s.get("cut"):
+                text = f"{text}, cut short: {s['cut']}"
             elif c.key == "settle_s" and s.get("settled") is False:
                 text = "not settled" if v is None else f"{text} (not settled)"
             cells.append(cell(text, class_=f"{c.key} num" if _num(v) else c.key, data_value=json.dumps(v)))
@@ -70,11 +76,39 @@ def _ending(run: facts.Run) -> str:
             + facts_table(e["rows"]))
 
 
+def _jobs(run: facts.Run, table_id: str) -> str:
+    """A daemon session's jobs: what each was, how it ended, its segments, trips, twin lag."""
+    jobs = facts.job_rows(run.data.meta)
+    if not jobs:
+        return ""
+    head = [row([cell(h, "th", scope="col") for h in ("job", "status", "segments", "cut in", "trips",
+                                                       "twin lag, largest (s)", "recording (s)", "ended")])]
+    body = []
+    for j in jobs:
+        cut = j["cut"]
+        cut_text = (f"{cut.get('segment')} ({cut.get('kind')} {facts.fmt(cut.get('setpoint_rad_s'), 'g')} rad/s)"
+                    if isinstance(cut, dict) else "–")
+        span = (f"{facts.fmt(j['from_s'], '.2f')} to {facts.fmt(j['to_s'], '.2f')}" if j["from_s"] is not None
+                else "–")
+        body.append(row([cell(j["what"]), cell(facts.plain(j["status"])), cell(facts.plain(j["segments"]), class_="num"),
+                         cell(cut_text), cell("; ".join(j["trips"]) or "none"),
+                         cell(facts.fmt(j["twin_lag_max_s"], ".3g"), class_="num"), cell(span),
+                         cell(facts.plain(j["ended"]))], class_="job", data_job=facts.plain(j["job_no"])))
+    return "<h3>Jobs</h3>" + table(head, body, id=table_id.replace("segments", "jobs"), class_="jobs")
+
+
 def _segments(run: facts.Run, table_id: str) -> str:
     segs = facts.segments(run.data.meta)
     out = ["<h3>Segments</h3>"]
+    if not segs and facts.is_session(run.data.meta):   # a daemon's: each job's, named JOB/PATH
+        segs = facts.job_segments(run.data.meta)
+        out.insert(0, _jobs(run, table_id))
+    earlier, joined = facts.resumed_parts(run.data.meta)   # a resumed experiment: its parts joined
+    if earlier or joined:
+        segs = earlier + [dict(s, run="this run") for s in segs]
+        out += [para(line, "note") for line in joined]
     if segs:
-        out.append(segments_table(segs, table_id))
+        out.append(segments_table(segs, table_id, run.units))
         out.append(para("From the tach (the speed at each edge): settle time is from the segment's start until "
                         "the speed stays within the settle band; mean and RMS error are over the part after "
                         "that (all of it when it never settles); overshoot is the peak past the setpoint, as a "
@@ -83,8 +117,9 @@ def _segments(run: facts.Run, table_id: str) -> str:
     else:
         out.append(segments_table([], table_id))
         begun = run.data.windows
-        daemon = any(isinstance(x, dict) and "rrd" in x for x in run.data.meta.get("segments") or [])
-        why = "a daemon's session: the jobs' figures went to its clients" if daemon else "the run did not finish"
+        daemon = facts.is_session(run.data.meta)
+        why = "a daemon's session whose jobs kept no figures (an older rigd, or no job ended)" if daemon \
+            else "the run did not finish"
         out.append(para(f"No segment statistics in run.json ({why})" + (
             "; the recording shows these segments: "
             + "; ".join(f"{w.label} at {w.t0:.2f} s" for w in begun) if begun else ""), "missing"))
@@ -114,6 +149,7 @@ def run_section(run: facts.Run, k: int, table_id: str, pictures: dict[str, Pictu
     out.append("<h3>Twin: lag and restarts</h3>")
     note, twin_rows = facts.twin_health(d.meta)
     out.append(para(note, "missing") if note else facts_table(twin_rows, id=f"twin-{k}"))
+    out.append(figure_block(pictures["gallery"], RUN_TITLES["gallery"]))
     out.append("<h3>The tether: the last hold segment's settled half</h3>")
     for name in ("superposition", "tip-path", "curves"):
         out.append(figure_block(pictures[name], RUN_TITLES[name]))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rigd.config import control_default
 
-RUN_PICTURES = ("speed", "superposition", "tip-path", "curves")   # one progress step each, per run
+RUN_PICTURES = ("speed", "gallery", "superposition", "tip-path", "curves")   # one progress step each, per run
 
 
 @dataclass
@@ -31,6 +31,7 @@ def speed_and_duty(run, out: Path) -> Picture:
     relative to the setpoint (where the band, a few percent, can be seen), and duty."""
     import numpy as np
 
+    from rigd.plots.run_data import with_breaks       # no line across a gap (a daemon's idle time)
     from rigd.plots.style import COLORS, figure, save
     speed, setpoint = run.series("/rig/speed_rad_s"), run.series("/rig/setpoint_rad_s")
     true, duty = run.series("/rig/true_speed_rad_s"), run.series("/rig/duty")
@@ -51,24 +52,24 @@ def speed_and_duty(run, out: Path) -> Picture:
                                   label=f"settle band (setpoint ± {band * 100:g} %)" if first else None)
             ax_e.fill_between([w.t0, w.t1], -band * 100, band * 100, color=COLORS["band"], lw=0)
         if setpoint is not None:
-            ax_w.plot(*setpoint, color=COLORS["setpoint"], ls="--", lw=1.0, label="setpoint")
+            ax_w.plot(*with_breaks(*setpoint), color=COLORS["setpoint"], ls="--", lw=1.0, label="setpoint")
         for series, colour, label in ((true, COLORS["adams"], "true speed (sim)"),
                                       (speed, COLORS["measured"], "speed (estimate)")):
             if series is None:
                 continue
-            ax_w.plot(*series, color=colour, lw=1.0, label=label)
+            ax_w.plot(*with_breaks(*series), color=colour, lw=1.0, label=label)
             if setpoint is not None:
                 sp = np.interp(series[0], *setpoint)
                 moving = sp > 0.05 * max(float(np.nanmax(setpoint[1])), 1e-9)   # no percent of ~0
                 err = np.where(moving, 100 * (series[1] - sp) / np.where(moving, sp, 1.0), np.nan)
-                ax_e.plot(series[0], err, color=colour, lw=0.9)
+                ax_e.plot(*with_breaks(series[0], err), color=colour, lw=0.9)
         ax_w.set_ylabel("arm speed (rad/s)")
         ax_w.legend(loc="lower right")
         ax_e.axhline(0, color=COLORS["setpoint"], lw=0.8, ls="--")
         ax_e.set_ylim(-4 * band * 100, 4 * band * 100)
         ax_e.set_ylabel("error (% of setpoint)")
         if duty is not None:
-            ax_d.plot(*duty, color=COLORS["branch"], lw=1.0, label="duty")
+            ax_d.plot(*with_breaks(*duty), color=COLORS["branch"], lw=1.0, label="duty")
         else:
             ax_d.text(0.5, 0.5, "no duty channel", transform=ax_d.transAxes, ha="center")
         ax_d.set_ylabel("duty (fraction)")
@@ -111,7 +112,23 @@ def _last_hold_shapes(run, title: str):
     return t0, t1, what, lines
 
 
-def superposition(run, out: Path) -> Picture:
+def gallery(run, out: Path, units=None) -> Picture:
+    """The twin's shape at each hold, small multiples (rigd.plots.gallery)."""
+    from rigd.plots.gallery import gallery_data, plot_gallery
+    title = "the twin's shape at each hold"
+    if not run.holds():
+        return Picture(title, None, "not drawn: the run has no hold segment")
+    panels = gallery_data(run)
+    if not panels:
+        return Picture(title, None, _no_shapes(run, "any hold's settled half"))
+    plot_gallery(panels, out, f"{run.name}: {title}", units)
+    return Picture(title, out, f"{len(panels)} hold segment{'s' if len(panels) != 1 else ''}, one panel each, titled "
+                               "by its setpoint: the twin's line at the end of the hold's settled half, in its own "
+                               "plane (distance from the axis against height; grey: the arm), with the hold's mean "
+                               "speed, tip radius and verticality over the settled half (as in the segment table).")
+
+
+def superposition(run, out: Path, units=None) -> Picture:
     from rigd.plots.figures import plot_superposition
     from rigd.plots.run_data import MEASURED_SHAPE
     from rigd.plots.shapes import in_window
@@ -121,27 +138,31 @@ def superposition(run, out: Path) -> Picture:
         return got
     t0, t1, what, lines = got
     measured = in_window(*run.shapes(MEASURED_SHAPE), t0, t1)[1]
-    env = plot_superposition(lines, out, f"superposition, {run.name}: {what}", measured if len(measured) else None)
+    env = plot_superposition(lines, out, f"superposition, {run.name}: {what}", measured if len(measured) else None,
+                             units)
+    u = units or _default_units()
     node = "no node" if env.node is None else \
-        f"node {env.node[1] * 100:.2f} cm from the axis, {env.node[0]:.3f} m down the line"
+        (f"node {u.length_of(env.node[1]):.2f} {u.length} from the axis, "
+         f"{u.length_of(env.node[0]):.2f} {u.length} down the line")
     return Picture(title, out, f"{what} ({t0:.2f} s to {t1:.2f} s): {len(lines)} twin shapes"
                                f"{f', {len(measured)} measured' if len(measured) else ''}; {node}.")
 
 
-def tip_path(run, out: Path) -> Picture:
-    from rigd.plots.figures import plot_tip_path
+def tip_path(run, out: Path, units=None) -> Picture:
+    from rigd.plots.figures import orbit_caption, plot_tip_path
     title = "the tip's path"
     got = _last_hold_shapes(run, title)
     if isinstance(got, Picture):
         return got
     t0, t1, what, lines = got
     twin_r = run.mean("/twin/tip_radius_m", t0, t1)
-    tp = plot_tip_path(lines, out, f"tip path, {run.name}: {what}", twin_r)
-    return Picture(title, out, f"{what} ({t0:.2f} s to {t1:.2f} s): path radius {tp.radius_m * 100:.2f} cm "
-                               f"(spread {tp.radius_spread_m * 100:.2f} cm).")
+    tp = plot_tip_path(lines, out, f"tip path, {run.name}: {what}", twin_r, units)
+    return Picture(title, out, f"{what} ({t0:.2f} s to {t1:.2f} s): {len(lines)} samples of the tip (dots: they "
+                               f"come a few a turn), the orbit fitted to them, {orbit_caption(tp, units)} (the "
+                               "samples' radial scatter about it, shaded).")
 
 
-def curves(run, out: Path, branch: bool = True) -> Picture:
+def curves(run, out: Path, branch: bool = True, units=None) -> Picture:
     from rigd.plots.curves import branch_for, hold_points, plot_curves
     from rigd.twin.errors import SolverFailed, TwinUnstable
     from rigd.twin.reference import reference_points
@@ -169,21 +190,29 @@ def curves(run, out: Path, branch: bool = True) -> Picture:
                     notes.append(f"the twin's branch could not be traced: {exc}")
             else:
                 notes.append("the twin's branch left out (--no-branch)")
-    plot_curves(points, out, traced, reference, title=f"{run.name}: {title}")
+    plot_curves(points, out, traced, reference, title=f"{run.name}: {title}", units=units)
     folds = f"; {len(traced['folds'])} folds on the twin's branch" if traced else ""
     ref = "; Table A.1's points for the benchmark" if reference else ""
     return Picture(title, out, f"One point per hold segment (mean over its settled half){folds}{ref}."
                                + "".join(f" {n[0].upper()}{n[1:]}." for n in notes))
 
 
-def run_picture(name: str, run, out: Path, branch: bool) -> Picture:
+def _default_units():
+    from rigd.display_units import Units
+    return Units()
+
+
+def run_picture(name: str, run, out: Path, branch: bool, units=None) -> Picture:
+    """`units`: rigd.display_units.Units for the tether's pictures (default cm,rad/s)."""
     if name == "speed":
         return speed_and_duty(run, out)
+    if name == "gallery":
+        return gallery(run, out, units)
     if name == "superposition":
-        return superposition(run, out)
+        return superposition(run, out, units)
     if name == "tip-path":
-        return tip_path(run, out)
-    return curves(run, out, branch)
+        return tip_path(run, out, units)
+    return curves(run, out, branch, units)
 
 
 def overlay(runs: list, out: Path) -> Picture:
@@ -192,6 +221,7 @@ def overlay(runs: list, out: Path) -> Picture:
     lies on top of another still shows the one below."""
     import numpy as np
 
+    from rigd.plots.run_data import with_breaks
     from rigd.plots.style import COLORS, figure, save
     title = "speed, error and duty of the runs, overlaid"
     if not any(r.series("/rig/speed_rad_s") is not None for r in runs):
@@ -206,16 +236,16 @@ def overlay(runs: list, out: Path) -> Picture:
             name = f"{k + 1}: {r.name}"
             speed, setpoint, duty = (r.series(e) for e in ("/rig/speed_rad_s", "/rig/setpoint_rad_s", "/rig/duty"))
             if setpoint is not None:
-                ax_w.plot(*setpoint, color=colour, ls="--", lw=0.8, alpha=0.7)
+                ax_w.plot(*with_breaks(*setpoint), color=colour, ls="--", lw=0.8, alpha=0.7)
             if speed is not None:
-                ax_w.plot(*speed, color=colour, lw=lw, label=name)
+                ax_w.plot(*with_breaks(*speed), color=colour, lw=lw, label=name)
                 if setpoint is not None:
                     sp = np.interp(speed[0], *setpoint)
                     moving = sp > 0.05 * max(float(np.nanmax(setpoint[1])), 1e-9)
-                    ax_e.plot(speed[0], np.where(moving, 100 * (speed[1] - sp) / np.where(moving, sp, 1.0), np.nan),
-                              color=colour, lw=lw)
+                    ax_e.plot(*with_breaks(speed[0], np.where(moving, 100 * (speed[1] - sp) / np.where(moving, sp, 1.0),
+                                                              np.nan)), color=colour, lw=lw)
             if duty is not None:
-                ax_d.plot(*duty, color=colour, lw=lw, label=name)
+                ax_d.plot(*with_breaks(*duty), color=colour, lw=lw, label=name)
         ax_w.plot([], [], color="0.4", ls="--", lw=0.8, label="setpoints (dashed)")
         ax_w.set_ylabel("arm speed (rad/s)")
         ax_e.axhspan(-band * 100, band * 100, color=COLORS["band"], lw=0)

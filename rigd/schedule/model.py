@@ -270,24 +270,30 @@ class Schedule(BaseModel):
         if longest > MAX_TOTAL_S:
             raise ValueError(f"the schedule can take {longest / 86400:.1f} days; the limit is "
                              f"{MAX_TOTAL_S / 86400:g} days")
-        for path, seg in _unique(self.segment):
-            for field in SPEED_FIELDS:
-                v = getattr(seg, field, None)
-                if v is not None and v > self.max_speed_rad_s:
-                    raise ValueError(f"segment {path} ({seg.kind}): {field}: {v} exceeds "
-                                     f"max_speed_rad_s {self.max_speed_rad_s}")
+        over = self.first_speed_above(self.max_speed_rad_s)
+        if over:
+            raise ValueError(f"{over} exceeds max_speed_rad_s {self.max_speed_rad_s}")
+        for place, seg, stairs in _places(self.segment):
             if isinstance(seg, Settle) and seg.speed_rad_s == 0:
-                raise ValueError(f"segment {path} (settle): speed_rad_s: a settle needs a speed above 0 "
+                raise ValueError(f"{place}: {_field_words('speed_rad_s', stairs)}: a settle needs a speed above 0 "
                                  "(a staircase's speed 0 cannot be settled)")
         return self
 
+    def fingerprint(self) -> str:
+        """What identifies this schedule for a resume: sha256 of its validated form (as
+        run.json keeps it), so a run folder's schedule and a file can be compared."""
+        return schedule_fingerprint(self.model_dump())
+
     def first_speed_above(self, limit: float) -> str | None:
-        """Where the schedule asks for more than `limit` rad/s, in words (None: nowhere)."""
-        for path, seg in _unique(self.segment):
+        """Where the schedule first asks for more than `limit` rad/s, in words (None: nowhere):
+        in a staircase, the staircase, the stair and its speed as the file wrote them, the body
+        segment, and the path the dry run lists it at ("segment 1 (staircase), stair 20 of 29
+        (31 rad/s), body segment 1 (settle; 1.1#20 in the dry run): speed 31.0")."""
+        for place, seg, stairs in _places(self.segment):
             for field in SPEED_FIELDS:
                 v = getattr(seg, field, None)
                 if v is not None and v > limit:
-                    return f"segment {path} ({seg.kind}): {field}: {v}"
+                    return f"{place}: {_field_words(field, stairs)}: {v if len(repr(v)) <= 10 else f'{v:.6g}'}"
         return None
 
     def primitives(self) -> list[tuple[str, object]]:
@@ -313,6 +319,14 @@ class Schedule(BaseModel):
             if seg.abort is not None and seg.abort.needs_twin:
                 return f"segment {path} ({seg.kind}): abort"
         return None
+
+
+def schedule_fingerprint(dumped: dict) -> str:
+    """sha256 of a schedule's model_dump(), or of the same dict read back from run.json."""
+    import hashlib
+    import json
+    canonical = json.dumps(json.loads(json.dumps(dumped)), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()
 
 
 def next_setpoint(seg, sp: float) -> float:
@@ -373,6 +387,37 @@ def _unique(segments, prefix: str = "", stair: float | None = None, label: dict 
                 yield from _unique(seg.segment, f"{path}.", v, seg.label(v), containers)
         else:
             yield path, _fill(seg, stair, label)
+
+
+def _places(segments, words: str = "", prefix: str = "", suffix: str = "", stair: float | None = None,
+            label: dict | None = None) -> Iterator[tuple[str, object, frozenset]]:
+    """Each primitive once, as _unique, with where it is in words and the fields it takes
+    from its stair: (place, segment filled in, those fields). A repeat's body is named in its
+    first pass, a staircase's once per stair: "segment 2 (repeat), pass 1 of 3, body segment 1
+    (hold; 2.1#1 in the dry run)", "segment 1 (staircase), stair 3 of 14 (14 rad/s), body
+    segment 1 (settle; 1.1#3 in the dry run)"."""
+    for i, seg in enumerate(segments, 1):
+        path = f"{prefix}{i}"
+        here = f"{words}, body segment {i} ({seg.kind}" if words else f"segment {i} ({seg.kind}"
+        if isinstance(seg, Repeat):
+            yield from _places(seg.segment, f"{here}), pass 1 of {seg.count}", f"{path}.", "#1",
+                               stair, label)
+        elif isinstance(seg, Staircase):
+            n = len(seg.stairs)
+            for k, v in enumerate(seg.stairs, 1):
+                lab = seg.label(v)
+                yield from _places(seg.segment, f"{here}), stair {k} of {n} ({lab['speed']} {lab['unit']})",
+                                   f"{path}.", f"#{k}", v, lab)
+        else:
+            stairs = frozenset(f for f in ("speed_rad_s", "to_rad_s")
+                               if stair is not None and f in type(seg).model_fields and getattr(seg, f) is None)
+            where = f"{here}; {path}{suffix} in the dry run)" if suffix else f"{here})"
+            yield where, _fill(seg, stair, label), stairs
+
+
+def _field_words(field: str, stairs: frozenset) -> str:
+    """A speed field as the file has it: the SI name it gave, or the stair's own speed."""
+    return {"speed_rad_s": "speed", "to_rad_s": "to"}[field] + " (the stair's)" if field in stairs else field
 
 
 def size(segments) -> tuple[int, float]:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from rigd.config import ConfigError
 from rigd.service.ending import conclude
-from rigd.service.lines import print_plan, print_segment, print_table, say
+from rigd.service.lines import RunProgress, lead_in_text, print_plan, print_table, say
 from rigd.service.target import (add_camera_options, add_target_options, camera_plan, check_sim_faults, loop_settings,
                                  motor_model, open_record, open_session, session_with_cameras, twin_config)
 
@@ -19,6 +19,13 @@ def add_parser(sub) -> None:
     add_target_options(p)
     p.add_argument("--model", help="identified motor model (rigd identify); default: the sim motor's")
     p.add_argument("--dry-run", action="store_true", help="print the setpoint profile; move nothing")
+    p.add_argument("--from", dest="from_segment", metavar="SEGMENT",
+                   help="start at this segment (its path as the run and --dry-run print it), after a settle to "
+                        "the setpoint it starts from")
+    p.add_argument("--resume", metavar="RUN", help="continue after the last segment the run folder RUN "
+                   "completed (its path, its name, or latest, under --runs-dir); the same schedule")
+    from rigd.display_units import add_option
+    add_option(p)                                 # --units for the final table
     p.add_argument("--json", action="store_true")
     p.add_argument("--runs-dir", help="root of run folders (default ~/.local/share/rigd/runs)")
     p.add_argument("--no-record", action="store_true", help="no run folder")
@@ -114,6 +121,25 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _start_point(args, schedule):
+    """Where the run starts: --resume RUN (after the last segment it completed), --from
+    SEGMENT, else None (the beginning). One line for anything wrong, before anything moves."""
+    from rigd.service.resume import ResumePoint, resume_point
+    if args.from_segment and args.resume:
+        raise ConfigError("--from and --resume: give one (--resume works out the segment itself)")
+    if args.resume:
+        from rigd.record.run_names import resolve
+        return resume_point(resolve(args.resume, args.runs_dir), schedule)
+    if args.from_segment:
+        from rigd.service.engine import segment_index
+        try:
+            index = segment_index(schedule.primitives(), args.from_segment)
+        except ValueError as exc:
+            raise ConfigError(f"--from {args.from_segment}: {args.schedule}: {exc}") from None
+        return ResumePoint(args.from_segment, index, None, f"from segment {args.from_segment}")
+    return None
+
+
 def _refuse_unrunnable(args, schedule, twin_cfg) -> None:
     """What a standalone run could never do, refused before anything moves."""
     if schedule.has_pause() and not sys.stdin.isatty():
@@ -148,6 +174,14 @@ class KeyResume:
         return self._event.is_set()
 
 
+def _refuse_too_fast(args, schedule, limit: float) -> None:
+    """A speed above control.max_speed_rad_s, refused in one line naming where the file asks
+    for it (the schedule's own max_speed_rad_s is checked as it loads): a dry run and a run alike."""
+    over = schedule.first_speed_above(limit)
+    if over:
+        raise ConfigError(f"{args.schedule}: {over} exceeds control.max_speed_rad_s {limit:g}")
+
+
 def cmd_run(args) -> int:
     from rigd.schedule.model import ScheduleError, load_schedule
     from rigd.schedule.profile import dry_run
@@ -155,7 +189,12 @@ def cmd_run(args) -> int:
         schedule = load_schedule(args.schedule)         # validated before anything moves
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
+    start = _start_point(args, schedule)               # --from / --resume, checked before anything moves
+    from rigd.display_units import chosen
+    units = chosen(args)                               # a bad --units: one line, nothing moved
     if args.dry_run:
+        from rigd.service.target import settings_of   # the run's limits, refused in the run's own line
+        _refuse_too_fast(args, schedule, settings_of(args).control.max_speed_rad_s)
         for c in camera_plan(args)[0]:             # a dry run checks the whole command line
             c.close()
         plan = dry_run(schedule)
@@ -171,14 +210,11 @@ def cmd_run(args) -> int:
             raise ConfigError(f"{given[0]}: a job for the daemon uses the daemon's cameras (`rigd serve "
                               f"--camera ...`); give --sim or --port to run with cameras in this process")
         from rigd.service.serve_cli import run_on_daemon
-        return run_on_daemon(args)
+        return run_on_daemon(args, start)
     from rigd.control.loop import ControlLoop
     model = motor_model(args)
     settings = loop_settings(args, model)        # validated before anything moves
-    over = schedule.first_speed_above(settings.max_speed_rad_s)
-    if over:
-        raise ConfigError(f"{args.schedule}: {over} exceeds control.max_speed_rad_s "
-                          f"{settings.max_speed_rad_s:g}")
+    _refuse_too_fast(args, schedule, settings.max_speed_rad_s)
     twin_cfg = twin_config(args)
     _refuse_unrunnable(args, schedule, twin_cfg)
     latch = _refuse_latched(args)
@@ -193,6 +229,8 @@ def cmd_run(args) -> int:
         raise
     if recorded and tether:
         recorded.folder.update(sim_tether={"preset": tether[0], "overrides": tether[1]})
+    if recorded and start:
+        recorded.folder.update(resumed=start.fields())
     try:
         session = session_with_cameras(args, tlog, tether, recorded, settings, cameras)
     except (ConfigError, KeyboardInterrupt) as exc:
@@ -211,22 +249,29 @@ def cmd_run(args) -> int:
     if recorded and recorded.twin:
         loop.load_torque = recorded.twin.load_torque
     keys = KeyResume() if (schedule.has_pause() or schedule.end == "hold") and sys.stdin.isatty() else None
-    n = len(schedule.primitives())
+    progress = RunProgress(len(schedule.primitives()))
     hooks = {
         "on_segment": lambda stats: (recorded and recorded.camera_hold(stats, loop.time_s),
-                                     print_segment(stats, n)),
+                                     progress.segment(stats)),
         "resume": keys,
         "twin": recorded.twin if recorded else None,
         "on_pause": lambda what: (keys and keys.arm(), say(f"rigd: {what}: press Enter to resume")),
         "on_hold": lambda sp: (keys and keys.arm(), say(
             f"rigd: schedule done; holding {sp:g} rad/s (end = \"hold\"): "
             + ("Enter or " if keys else "") + "Ctrl-C stops the motor")),
+        "from_segment": start.segment if start else None,
+        "on_lead_in": lambda stats: say(lead_in_text(stats, start.segment)),
     }
+    if start:
+        say(f"rigd: resuming {start.words}")
     with StopOnSignals(loop) as signals:
         try:
             if recorded:
                 say(f"rigd: run folder {recorded.folder.path}")
-            outcome = _run(schedule, session, settings, loop, signals, **hooks)
+            try:
+                outcome = _run(schedule, session, settings, loop, signals, **hooks)
+            finally:
+                progress.close()
             _latch_second_sigint(loop, signals, outcome, latch)
         except BaseException as exc:              # a bug: the run folder still ends truthfully
             outcome = getattr(exc, "ending", None) or conclude(loop, "aborted", f"{type(exc).__name__}: {exc}")
@@ -248,7 +293,7 @@ def cmd_run(args) -> int:
             out["held"] = outcome.held
         print(json.dumps(out, indent=2))
     else:
-        print_table(outcome.segments)
+        print_table(outcome.segments, units=units)
         print(outcome.line + (f"; {outcome.held}" if outcome.held else "")
               + (f"; run folder {folder}" if folder else ""))
     return outcome.exit_code

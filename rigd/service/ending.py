@@ -38,6 +38,7 @@ class Ending:
     tick_lateness: dict | None = None  # the host's tick lateness over the job (real time)
     holding_rad_s: float | None = None # end = "hold" handed over: the motor turns at this setpoint
     error: BaseException | None = field(default=None, repr=False)   # the bug that ended it
+    lead_in: dict | None = None        # a resumed job's settle to its first segment's setpoint
 
     @property
     def stop_confirmed(self) -> bool | None:
@@ -90,6 +91,8 @@ class Ending:
             out["cut_segment"] = dict(self.cut)
         if self.tick_lateness:
             out["tick_lateness"] = dict(self.tick_lateness)
+        if self.lead_in:
+            out["lead_in"] = dict(self.lead_in)
         return out
 
 

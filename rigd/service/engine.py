@@ -56,7 +56,7 @@ class Watch:
     def check(self, sample) -> None:
         t = sample.t
         self.check_time(t)
-        obs = getattr(self.twin, "latest", None) if self.twin is not None else None
+        obs = self.twin.latest if self.twin is not None else None
         for scope, ab in (("top", self.top), ("segment", self.seg)):
             if ab is None:
                 continue
@@ -139,7 +139,7 @@ def _pause(loop, index: int, path: str, seg: Pause, resume, on_pause, watch) -> 
 
 
 def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segment=None,
-            on_pause=None, rest=None, on_start=None) -> tuple[list[dict], float]:
+            on_pause=None, rest=None, on_start=None, start: int = 0) -> tuple[list[dict], float]:
     """Run expanded segments on an armed loop: pauses wait for `resume()` to say so, ramps
     by rate get their duration from the setpoint they start at, the watch's abort conditions
     are checked every tick. Each segment's figures gain `elapsed_s` (since the first) and
@@ -148,7 +148,8 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
     segments that finished in `.segments`. Returns (segments, the nominal setpoint at the end:
     a ramp's `to`, not its last tick's setpoint). `rest`: remaining(primitives), when the
     caller worked it out off the loop thread. `on_start(cut, ahead)` as each segment starts
-    (its index, path, kind and count; the nominal time from its start to the end), for progress."""
+    (its index, path, kind and count; the nominal time from its start to the end), for progress.
+    `start`: run from this index on (a resumed run), each segment keeping its index."""
     rest = rest if rest is not None else remaining(primitives)
     segments: list[dict] = []
     t0 = loop.time_s
@@ -158,7 +159,8 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
             watch.t0 = t0
         end_sp = loop.setpoint
         cut = None                                # the segment under way, for a trip's report
-        for index, (path, seg) in enumerate(primitives):
+        for index in range(start, len(primitives)):
+            path, seg = primitives[index]
             cut = {"index": index, "segment": path, "kind": seg.kind, "of": len(primitives)}
             if on_start is not None:             # the nominal time from its start to the end
                 lo, hi = rest[index]
@@ -180,7 +182,7 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
                 on_segment(stats)
             end_sp = next_setpoint(seg, stats_start)
             cut = None
-    except (RunAborted, Preempted) as exc:
+    except Exception as exc:                      # a trip, a preempt, a lost link, a bug
         exc.segments, exc.cut = segments, cut
         raise
     finally:
@@ -213,6 +215,9 @@ class Job:
     rest: list | None = None
     completed: str = "completed"
     interrupted: str = "interrupted by {}"
+    start: int = 0                     # resumed: the index it starts at (rigd.service.engine.resumed)
+    lead_in: object | None = None      # resumed: a settle to the setpoint that segment starts from
+    fingerprint: str | None = None     # the schedule's (Schedule.fingerprint), for its run folder
 
 
 @dataclass
@@ -221,7 +226,8 @@ class Hooks:
     `on_segment(stats)` as each segment starts and ends; `on_pause(what)` when a pause waits;
     `resume()`: True once the operator resumed; `on_hold(sp)` when an `end = "hold"` begins
     (standalone); `on_preempted()` before the ending of a preempted job (the daemon serves the
-    stop itself first); `on_trip(cause)` on a safety trip or a bug (the daemon latches it)."""
+    stop itself first); `on_trip(cause)` on a safety trip or a bug (the daemon latches it);
+    `on_lead_in(stats)` when a resumed job's lead-in has settled."""
     on_start: Callable | None = None
     on_segment: Callable | None = None
     on_pause: Callable | None = None
@@ -229,6 +235,7 @@ class Hooks:
     on_hold: Callable | None = None
     on_preempted: Callable | None = None
     on_trip: Callable | None = None
+    on_lead_in: Callable | None = None
 
 
 def job_of(schedule, twin=None, **fields) -> Job:
@@ -260,6 +267,50 @@ def _hold_until_resumed(loop, sp: float, resume, on_hold) -> str:
         return held.format(loop.time_s - t0, exc)
 
 
+LEAD_IN_PATH = "resume"
+
+
+def segment_index(primitives, segment: str) -> int:
+    """The index of the segment at path `segment`, or ValueError in one line."""
+    paths = [p for p, _ in primitives]
+    if segment not in paths:
+        shown = ", ".join(paths[:12]) + (f", ... ({len(paths)} in all)" if len(paths) > 12 else "")
+        raise ValueError(f"no segment {segment} in the schedule (its segments: {shown})")
+    return paths.index(segment)
+
+
+def resumed(job: Job, segment: str) -> Job:
+    """The job from `segment` (a path as the run printed it) on: the segments before it are
+    skipped, each later one keeps its index, and a lead-in settles to the setpoint that
+    segment starts from in the whole schedule (its figures are then what they would have
+    been, not a step from rest). ValueError in one line for a path the schedule lacks."""
+    from rigd.schedule.model import Settle
+    start = segment_index(job.primitives, segment)
+    sp = 0.0
+    for _, seg in job.primitives[:start]:
+        sp = next_setpoint(seg.resolved(sp) if isinstance(seg, Ramp) else seg, sp)
+    lead_in = Settle(kind="settle", speed_rad_s=sp, tolerance_frac=0.01, min_s=2.0, timeout_s=60.0) if sp > 0 else None
+    return Job(job.name, job.primitives, job.end, job.watch, job.speed_limit, job.rest, job.completed,
+               job.interrupted, start, lead_in, job.fingerprint)
+
+
+def _lead_in(loop, job: Job, hooks: Hooks) -> dict | None:
+    """A resumed job's lead-in (not one of its segments: its figures go to `Ending.lead_in`);
+    a trip or preempt in it cuts the job's first segment, of which nothing ran."""
+    if job.lead_in is None:
+        return None
+    path, seg = job.primitives[job.start]
+    try:
+        stats = loop.run_segment(-1, LEAD_IN_PATH, job.lead_in)
+    except (RunAborted, Preempted) as exc:
+        exc.segments, exc.cut = [], {"index": job.start, "segment": path, "kind": seg.kind,
+                                     "of": len(job.primitives)}
+        raise
+    if hooks.on_lead_in is not None:
+        hooks.on_lead_in(stats)
+    return stats
+
+
 def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False) -> Ending:
     """Arm (unless armed), run the job's segments, end it; returns its Ending, never raises
     for a trip, an abort or a preempt. A bug (any other exception) is a trip too: the motor
@@ -277,17 +328,18 @@ def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False)
             loop.start()                      # raises unless the rig confirmed the arm
         driven = True
         loop.new_lateness_window()            # this job's lateness, not since the last arm
+        lead_in = _lead_in(loop, job, hooks)
         segments, sp = execute(loop, job.primitives, job.watch, hooks.resume, hooks.on_segment,
-                               hooks.on_pause, job.rest, hooks.on_start)
+                               hooks.on_pause, job.rest, hooks.on_start, job.start)
         if job.end == "hold" and loop.armed:
             if hand_over:                     # the caller holds it until its next job or stop
-                return Ending("completed", job.completed, None, segments=segments, holding_rad_s=sp)
+                return Ending("completed", job.completed, None, segments=segments, holding_rad_s=sp,
+                              lead_in=lead_in)
             held = _hold_until_resumed(loop, sp, hooks.resume, hooks.on_hold)
-            return conclude(loop, "completed", job.completed, segments=segments, held=held)
-        return conclude(loop, "completed", job.completed, segments=segments)
+            return conclude(loop, "completed", job.completed, segments=segments, held=held, lead_in=lead_in)
+        return conclude(loop, "completed", job.completed, segments=segments, lead_in=lead_in)
     except (RunAborted, Preempted) as exc:
-        segments = getattr(exc, "segments", segments)   # execute() attaches them; start() does not
-        cut = getattr(exc, "cut", None)
+        segments, cut = list(exc.segments), exc.cut      # execute() sets them; start() leaves ()
         if isinstance(exc, Preempted):
             if hooks.on_preempted is not None:
                 hooks.on_preempted()
@@ -305,7 +357,8 @@ def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False)
             traceback.print_exc()
         if hooks.on_trip is not None:
             hooks.on_trip(cause)
-        ending = conclude(loop, "aborted", f"{job.name}: {cause}", segments=getattr(exc, "segments", segments),
+        # execute() tells what finished and what it cut on any exception (a LinkError too)
+        ending = conclude(loop, "aborted", f"{job.name}: {cause}", segments=list(getattr(exc, "segments", segments)),
                           cut=getattr(exc, "cut", None))
         ending.error, exc.ending = exc, ending    # the caller reports it once the motor stopped
         return ending
@@ -318,10 +371,14 @@ def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False)
 
 
 def run_schedule(schedule, session, settings, loop=None, on_segment=None, resume=None, twin=None,
-                 on_pause=None, on_hold=None) -> Ending:
+                 on_pause=None, on_hold=None, from_segment: str | None = None, on_lead_in=None) -> Ending:
     """A whole schedule on a fresh loop (or `loop`) as `rigd run` runs it: run_job, the motor
-    stopped at the end (an `end = "hold"` holds until resume() or a preempt first)."""
+    stopped at the end (an `end = "hold"` holds until resume() or a preempt first);
+    `from_segment`: resumed there (see resumed)."""
     from rigd.control.loop import ControlLoop
     loop = loop or ControlLoop(session, settings)
-    return run_job(loop, job_of(schedule, twin),
-                   Hooks(on_segment=on_segment, resume=resume, on_pause=on_pause, on_hold=on_hold))
+    job = job_of(schedule, twin)
+    if from_segment is not None:
+        job = resumed(job, from_segment)
+    return run_job(loop, job, Hooks(on_segment=on_segment, resume=resume, on_pause=on_pause, on_hold=on_hold,
+                                    on_lead_in=on_lead_in))

@@ -86,18 +86,85 @@ def print_segment(stats: dict, total: int | None = None, file=None) -> None:
     say(head + body + tail, file)
 
 
-def print_table(segments: list[dict], file=None) -> None:
-    """The per-segment results as a table (after a run)."""
+class RunProgress:
+    """A run's progress for a person, standalone or handed to the daemon alike: one line per
+    segment as it ends (print_segment), and on a terminal a bar of the segments done under
+    them (rigd.progress: stderr, a TTY only, or RIGD_PROGRESS=1), the lines written above it."""
+
+    def __init__(self, total: int | None = None):
+        self.total, self._bar, self.shown = total, None, 0
+
+    def start(self, total: int) -> None:
+        """The segment count, when it is known only once the run started (the daemon's)."""
+        if self.total is None:
+            self.total = total
+
+    def segment(self, stats: dict) -> None:
+        import io
+        line = io.StringIO()
+        print_segment(stats, self.total, file=line)
+        if self._bar is None and self.total:
+            from rigd.progress import bar
+            self._bar = bar(total=self.total, desc="segments", unit="seg")
+            self._bar.update(stats.get("index", 0))       # a resumed run starts part-way
+        if self._bar is not None and not self._bar.disable:
+            try:
+                self._bar.write(line.getvalue().rstrip("\n"), file=sys.stderr)
+            except (OSError, ValueError):
+                pass
+            self._bar.update(1)
+        else:
+            say(line.getvalue().rstrip("\n"))
+        self.shown += 1
+
+    def close(self) -> None:
+        if self._bar is not None:
+            try:
+                self._bar.close()
+            except (OSError, ValueError):
+                pass
+            self._bar = None
+
+
+def lead_in_text(stats: dict, segment: str) -> str:
+    """The line a resumed run prints once its lead-in settled (rigd.service.engine.resumed)."""
+    sp = stats.get("setpoint_rad_s") or 0.0
+    done = "settled" if stats.get("settled", True) else "NOT settled within 60 s, going on"
+    return (f"rigd: lead-in: {done} at {sp:g} rad/s after {stats.get('duration_s', 0):.1f} s; "
+            f"segment {segment} starts now")
+
+
+def print_table(segments: list[dict], file=None, units=None) -> None:
+    """The per-segment results as a table (after a run): each hold's twin tip radius and
+    verticality (and the cameras' where they measured them) beside its speed figures, in
+    `units` (rigd.display_units.Units; default: $RIGD_UNITS, else cm,rad/s)."""
+    from rigd.config import ConfigError
+    from rigd.display_units import DIGITS, Units, default
     out = file or sys.stdout
-    print(f"{'#':>4} {'segment':>9} {'kind':<10} {'setpoint rad/s':>14} {'rpm':>7} {'duration s':>10} "
-          f"{'mean rad/s':>11} {'RMS err rad/s':>13} {'settle s':>8}", file=out)
-    rpm = RPM
+    if units is None:
+        try:
+            units = default()
+        except ConfigError as exc:      # after the run: the table still comes, in the default units
+            say(f"rigd: {exc}; the table is in cm,rad/s")
+            units = Units()
+    sw, lw, ow = units.speed, units.length, units.other_speed
+    sd, ld, od = DIGITS[sw], DIGITS[lw], DIGITS[ow]
+    measured = any(s.get("measured_tip_radius_m") is not None for s in segments)
+    shapes = [("twin_tip_radius_m", f"tip radius {lw}"), ("twin_verticality_m", f"verticality {lw}")]
+    if measured:
+        shapes += [("measured_tip_radius_m", f"meas. tip r {lw}"), ("measured_verticality_m", f"meas. vert. {lw}")]
+    print(f"{'#':>4} {'segment':>9} {'kind':<10} {'setpoint ' + sw:>14} {ow:>7} {'duration s':>10} "
+          f"{'mean ' + sw:>11} {'RMS err ' + sw:>13} {'settle s':>8}"
+          + "".join(f" {h:>{max(len(h), 9)}}" for _, h in shapes), file=out)
     for s in segments:
         if s.get("kind") == "mark":
             print(f"{s['index'] + 1:4d} {s['segment']:>9} {'mark':<10} {s.get('text', '')!r}", file=out)
             continue
         sp = s.get("setpoint_rad_s") or 0.0
         flag = " not settled" if s.get("settled") is False else ""
-        print(f"{s['index'] + 1:4d} {s['segment']:>9} {s['kind']:<10} {sp:14.4f} {sp * rpm:7.2f} "
-              f"{s.get('duration_s', 0):10.2f} {_f(s.get('mean_rad_s'), '11.4f'):>11} "
-              f"{_f(s.get('rms_error_rad_s'), '13.3g'):>13} {_f(s.get('settle_s'), '8.2f'):>8}{flag}", file=out)
+        figures = "".join(f" {_f(units.length_of(s.get(k)), f'.{ld}f'):>{max(len(h), 9)}}" for k, h in shapes)
+        print(f"{s['index'] + 1:4d} {s['segment']:>9} {s['kind']:<10} {units.speed_of(sp):14.{sd}f} "
+              f"{units.other_speed_of(sp):7.{od}f} "
+              f"{s.get('duration_s', 0):10.2f} {_f(units.speed_of(s.get('mean_rad_s')), f'11.{sd}f'):>11} "
+              f"{_f(units.speed_of(s.get('rms_error_rad_s')), '13.3g'):>13} {_f(s.get('settle_s'), '8.2f'):>8}"
+              f"{figures}{flag}", file=out)

@@ -24,11 +24,14 @@ Commands (fields; defaults):
                                        speed until the next job or stop (scripts chain them),
                                        "stop" stops it (confirmed) when the job ends
   mark       text                      an event in the recording
-  run        schedule, progress=false  a schedule's TOML text (rigd.schedule.model); ends as its
+  run        schedule, progress=false, from_segment=null
+                                       a schedule's TOML text (rigd.schedule.model); ends as its
                                        `end` says: "stop" (default) or "hold". With progress,
                                        lines {"progress": {"event": "start" | "segment" | "pause",
                                        ...}} come as each segment starts and ends (and a pause
-                                       waits), then the reply
+                                       waits), then the reply. from_segment: resume at that
+                                       segment (a path as the run printed it), after a lead-in
+                                       settle to the setpoint it starts from
   telemetry  count                     `count` lines, one per control tick, then requests again
 """
 from __future__ import annotations
@@ -121,6 +124,7 @@ class RunReq(_Req):
     cmd: Literal["run"]
     schedule: Annotated[str, Field(strict=True, min_length=1)]     # TOML text, not a number
     progress: Annotated[bool, Field(strict=True)] = False          # progress lines before the reply
+    from_segment: Annotated[str, Field(strict=True, min_length=1, max_length=200)] | None = None   # resume there
 
 
 class Telemetry(_Req):

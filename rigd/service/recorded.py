@@ -24,6 +24,7 @@ from rigd.record.hold_curves import HoldCurves
 from rigd.record.run_folder import RunFolder, enforce_budget, recordings_bytes, segment_paths
 from rigd.record.run_recording import SERVE_MEMORY_LIMIT, RunRecording
 from rigd.record.storage import describe
+from rigd.schedule.events import TRIP, job_text
 
 MIN_FREE_BYTES = 64 * 2 ** 20        # below this the recording cannot be trusted to land
 DEFAULT_BUDGET_MB = 4096             # the daemon's recordings: about a day with the 5-link twin
@@ -45,6 +46,7 @@ class RecordedRun:
         self.cameras = None                 # a rigd.camera.run.CameraRun, once attached
         self._link_for_cameras = None
         self._camera_holds: list[dict] = []  # the daemon's: its jobs' holds, for run.json
+        self._pending_holds: list[dict] = []  # holds whose camera fit is still running (a few at most)
         self.twin = twin
         self._last_twin_t = None
         self._last_rel: float | None = None  # the latest time seen, on that timeline
@@ -64,6 +66,10 @@ class RecordedRun:
         self._seg_checked = -1e9
         self._kept: list[dict] = []
         self._jobs: list[dict] = []     # the daemon's jobs as they ended (run.json "jobs")
+        self._job_no = 0                # jobs so far (the daemon's: numbered from 1)
+        self._job: dict | None = None   # the job under way: its number, trips, twin lag, cut setpoint
+        self._trips: list[dict] = []    # every trip of the session (run.json "trips")
+        self._link = None               # the daemon's link: its firmware version, once known
         self._late_ms = 0.0             # the worst tick lateness since the link was last logged
         self._removed = 0
 
@@ -74,6 +80,8 @@ class RecordedRun:
         the .tlog rotates with the .rrd (the writer at folder.tlog, rigd.link.tlog.writer_at,
         so `link` itself is not needed); `clock()` is the session's, in seconds."""
         self.rotating = True
+        self._link = link
+        self._note_firmware()
         if clock is not None:
             self._clock = clock
         if budget_mb is not None:
@@ -101,7 +109,10 @@ class RecordedRun:
         return max(int(self.budget_mb * 2 ** 20) // 8, 1 << 20)
 
     def new_segment(self, label: str) -> bool:
-        """At the start of a job: rotate unless the live segment is younger than MIN_SEGMENT_S."""
+        """At the start of a job: rotate unless the live segment is younger than MIN_SEGMENT_S.
+        The job is numbered, and "job N (LABEL)" marks its start in the recording (at its
+        first sample or event) so that its segments are named by it (N/PATH)."""
+        self._begin_job(label)
         if not self.rotating or self._clock() - self._seg_started < MIN_SEGMENT_S:
             return False
         self.rotate(label)
@@ -170,12 +181,81 @@ class RecordedRun:
                "ended": reply.get("ended") or reply.get("text") or reply.get("error"),
                "stop_confirmed": reply.get("stop_confirmed"),
                "segments_finished": len(reply.get("segments") or [])}
-        for key in ("cut_segment", "tick_lateness"):
+        for key in ("cut_segment", "tick_lateness", "schedule", "lead_in"):   # schedule: what a resume checks
             if reply.get(key):
                 job[key] = reply[key]
+        self._job_results(cmd, reply, job)
         self._jobs.append(job)
         del self._jobs[:-self.JOBS_KEPT]
-        self.folder.update(jobs=self._jobs)
+        self._drop_old_tables()
+        self.folder.update(jobs=self._jobs, trips=self._trips, **self._session_fields())
+
+    SEGMENT_ROWS_KEPT = 400             # the jobs' segment tables in run.json, all together: the
+                                        # latest jobs' whole (an older job keeps its summary)
+
+    def _begin_job(self, cmd: str) -> None:
+        self._job_no += 1
+        self._job = {"job_no": self._job_no, "cmd": cmd, "marked": False, "trips": [], "lag_max_s": None,
+                     "setpoint": None, "tripped": False, "from_s": None}
+
+    def _mark_job(self, t_rel: float) -> None:
+        """The running job's start in the recording, at its first sample or event."""
+        job = self._job
+        if job is not None and not job["marked"]:
+            job["marked"], job["from_s"] = True, round(t_rel, 6)
+            self.recording.event(t_rel, job_text(job["job_no"], job["cmd"]))
+
+    def _job_results(self, cmd: str, reply: dict, job: dict) -> None:
+        """What a job's record keeps of its results (issue 23): its number (its segments are
+        named N/PATH in reports, plots and exports), its segment table (the reply's figures,
+        the same objects: what is added to them later is in the next run.json), its trips,
+        the setpoint of the segment it was cut in (the one it held, not the stop's 0), its
+        window on the recording's clock and the twin's largest lag over it."""
+        run = self._job if self._job is not None and self._job["cmd"] == cmd else None
+        if run is None:                 # a job that moves nothing (mark, set_speed): numbered too
+            self._begin_job(cmd)
+            run = self._job
+        self._job = None
+        job["job_no"] = run["job_no"]
+        job["segments"] = list(reply.get("segments") or [])
+        job["trips"] = list(run["trips"])
+        if job.get("cut_segment"):
+            job["cut_segment"] = {**job["cut_segment"], "setpoint_rad_s": run["setpoint"]}
+        if run["from_s"] is not None:
+            job["from_s"], job["to_s"] = run["from_s"], round(self._last_rel, 6)
+        if run["lag_max_s"] is not None:
+            job["twin_lag_max_s"] = round(run["lag_max_s"], 6)
+
+    def _drop_old_tables(self) -> None:
+        rows = 0
+        for job in reversed(self._jobs):
+            rows += len(job.get("segments") or [])
+            if rows > self.SEGMENT_ROWS_KEPT and job.get("segments"):
+                job["segments"], job["segments_dropped"] = [], True
+
+    def _note_firmware(self) -> None:
+        version = self._link.firmware_version if self._link is not None else None
+        if version and self.folder.meta.get("firmware_version") != version:
+            self.folder.update(firmware_version=version)
+
+    def _session_fields(self) -> dict:
+        """run.json's session-wide figures so far (a daemon killed later keeps them): the
+        firmware version once the link knows it, the twin's lag summary."""
+        self._note_firmware()
+        return {"twin_lag": self.twin.lag_summary()} if self.twin is not None else {}
+
+    def _note_trip(self, t_rel: float, cause: str) -> None:
+        job = self._job
+        if job is not None:
+            job["tripped"] = True
+            if cause in job["trips"]:
+                return                  # the loop's and the daemon's word for one trip
+            job["trips"].append(cause)
+        elif self._trips and self._trips[-1]["cause"] == cause and self._trips[-1]["job"] is None:
+            return
+        self._trips.append({"at_s": round(t_rel, 6), "cause": cause,
+                            "job": job["job_no"] if job is not None else None})
+        del self._trips[:-self.JOBS_KEPT]
 
     def _segment_fields(self) -> dict:
         """The segments for run.json, naming only files that exist."""
@@ -221,6 +301,11 @@ class RecordedRun:
         if self.rotating:
             self.maybe_rotate()
         rec, t = self.recording, self._rel(s.t)
+        job = self._job
+        if job is not None:
+            self._mark_job(t)
+            if not job["tripped"]:      # the setpoint it held until a trip (the stop's is 0)
+                job["setpoint"] = s.setpoint
         rec.rig(t, s.estimate, s.setpoint, s.duty, s.angle, true=getattr(s, "true", None))  # the plant's, --sim only
         self._late_ms = max(self._late_ms, s.late_ms)
         if self.link_summary is not None and t - self._link_logged >= 1.0:
@@ -234,6 +319,8 @@ class RecordedRun:
         if self.twin is not None:
             self.twin.post(s.t, s.angle, s.estimate)
             rec.lag(t, self.twin.lag_s)
+            if job is not None:
+                job["lag_max_s"] = max(job["lag_max_s"] or 0.0, self.twin.lag_s)
             obs = self.twin.latest
             if obs is not None and obs.time_s != self._last_twin_t:
                 self._last_twin_t = obs.time_s
@@ -250,18 +337,37 @@ class RecordedRun:
         cameras.start()
 
     def camera_hold(self, stats: dict, t_end: float) -> None:
-        """Add the cameras' measurement of a hold that just ended to its statistics."""
-        if self.cameras is None or stats.get("kind") != "hold":
+        """Add a hold's figures to its statistics as it ends (rigd run's and every daemon
+        job's): the lockstep twin's tip radius and verticality over its settled part
+        (`twin_tip_radius_m`, `twin_verticality_m`; None without a twin), as `self.curves`
+        worked them out at the hold's done event (rigd.record.hold_curves: the definition
+        `rigd export --segments` and the pictures use); and the cameras' measurement
+        (`camera`, and `measured_tip_radius_m`, `measured_verticality_m` from its fit once
+        the fit is in: at once in virtual time, at the latest when the run closes)."""
+        if stats.get("kind") != "hold":
+            return
+        point = self.curves.take(str(stats.get("segment")))
+        stats["twin_tip_radius_m"] = point["tip_radius_m"] if point else None
+        stats["twin_verticality_m"] = point["verticality_m"] if point else None
+        if self.cameras is None:
             return
         stats["camera"] = self.cameras.hold_result(t_end - stats.get("duration_s", 0.0), t_end)
+        self._pending_holds = [d for d in self._pending_holds + [stats] if not _measured_figures(d)]
         if self.rotating:                   # the daemon: jobs' segments are not in run.json otherwise
-            self._camera_holds.append({k: stats.get(k) for k in ("segment", "setpoint_rad_s", "mean_rad_s")}
-                                      | {"camera": stats["camera"], "at_s": round(self._rel(t_end), 3)})
+            held = {k: stats.get(k) for k in ("segment", "setpoint_rad_s", "mean_rad_s", "twin_tip_radius_m",
+                                              "twin_verticality_m")} \
+                | {"camera": stats["camera"], "at_s": round(self._rel(t_end), 3)}
+            if not _measured_figures(held):
+                self._pending_holds.append(held)
+            self._camera_holds.append(held)
             self.folder.update(camera_holds=self._camera_holds)
 
     def on_event(self, t: float, text: str) -> None:
         t = self._rel(t)
+        self._mark_job(t)
         self.recording.event(t, text)
+        if m := TRIP.match(text):
+            self._note_trip(t, m.group(1))
         if self.curves.on_event(t, text) is not None:
             self.recording.curves(t, self.curves.points)
 
@@ -275,6 +381,9 @@ class RecordedRun:
         extra = {}
         if self.cameras is not None:
             extra["cameras"] = self.cameras.close()        # waits for the holds' fits
+            for held in self._pending_holds:                # their fits are in now
+                _measured_figures(held)
+            self._pending_holds = []
             clock = self.cameras.clock_summary()
             if clock:
                 extra["camera_clock"] = clock
@@ -293,3 +402,15 @@ class RecordedRun:
         if self.rotating:
             extra.update(self._segment_fields())
         self.folder.close(ended, recording_dropped=self.recording.dropped, **extra, **fields)
+
+
+def _measured_figures(hold: dict) -> bool:
+    """`measured_tip_radius_m`, `measured_verticality_m` of a hold from its camera fit (None
+    where the cameras did not measure it); False while the fit is still running."""
+    cam = hold.get("camera") or {}
+    if cam.get("pending"):
+        return False
+    ok = cam.get("measured") is True
+    hold["measured_tip_radius_m"] = cam.get("tip_radius_m") if ok else None
+    hold["measured_verticality_m"] = cam.get("verticality_m") if ok else None
+    return True

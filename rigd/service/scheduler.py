@@ -34,7 +34,7 @@ from rigd.link import rigd_mavlink as mav
 from rigd.schedule.model import ScheduleError, Segment, load_text
 from rigd.service import protocol as P
 from rigd.schedule.profile import remaining
-from rigd.service.engine import Hooks, Job, describe_exception, job_of, run_job
+from rigd.service.engine import Hooks, Job, describe_exception, job_of, resumed, run_job
 
 _SEGMENT = TypeAdapter(Segment)
 MOTION_JOBS = ("run", "hold", "ramp", "settle")   # each starts a new recording segment
@@ -600,7 +600,7 @@ class RigService:
                 return P.error(f"clear_estop: {unremoved}", confirmed=True, text=f"clear_estop: {unremoved}")
             self.estopped = False
             self.last_trip = self.last_trip or "e-stop cleared"   # nothing moves until arm
-            out["text"] = out["text"] + "; now arm"
+            out["text"] = out["text"] + "; now `rigd arm` (arm)"
         return out
 
     def _storage_fault(self) -> str | None:
@@ -612,8 +612,8 @@ class RigService:
             return P.error(f"arm: {fault}: refused (nothing could be recorded)", confirmed=False,
                            text=f"arm refused: {fault}")
         if self.estopped:
-            return P.error("arm: e-stop latched: clear_estop first", confirmed=False,
-                           text="arm refused: e-stop latched (clear_estop first)")
+            return P.error("arm: e-stop latched: `rigd clear-estop` (clear_estop) first", confirmed=False,
+                           text="arm refused: e-stop latched (`rigd clear-estop` first)")
         if self.loop.armed and not self.last_trip:
             return {"ok": True, "confirmed": True, "text": "already armed"}
         try:
@@ -629,7 +629,7 @@ class RigService:
         """The one gate for motion: None when it may start (arming a fresh or plainly stopped
         service), else the refusal."""
         if self.estopped:
-            return P.error(f"{cmd}: e-stop latched: clear_estop, then arm")
+            return P.error(f"{cmd}: e-stop latched: `rigd clear-estop` (clear_estop), then `rigd arm` (arm)")
         fault = self._storage_fault()
         if fault:                                   # the job would trip at its first tick
             return P.error(f"{cmd}: {fault}: the run cannot be recorded; free the disk and restart the daemon")
@@ -642,7 +642,7 @@ class RigService:
             # found by a fresh daemon, after a kill -9, is the old one's: its first job re-arms)
             self.last_trip = self.last_trip or "the rig's own failsafe latched (its command watchdog)"
         if self.last_trip:
-            return P.error(f"{cmd}: tripped ({self.last_trip}): send arm to re-arm")
+            return P.error(f"{cmd}: tripped ({self.last_trip}): re-arm with `rigd arm` (arm)")
         if not self.loop.armed:
             try:
                 self.loop.start()
@@ -689,6 +689,10 @@ class RigService:
         except ScheduleError as exc:
             raise P.BadRequest("; ".join(str(exc).splitlines())) from None
         limit = min(self.loop.s.max_speed_rad_s, schedule.max_speed_rad_s)
+        over = schedule.first_speed_above(self.loop.s.max_speed_rad_s)   # named as the file wrote it
+        if over:
+            raise P.BadRequest(f"run: schedule: {over} exceeds the daemon's control.max_speed_rad_s "
+                               f"{self.loop.s.max_speed_rad_s:g}")
         primitives = schedule.primitives()
         for path, seg in primitives:
             for f in ("speed_rad_s", "to_rad_s", "h0", "h1"):
@@ -705,7 +709,14 @@ class RigService:
             raise P.BadRequest(f"run: schedule: {where}: tip radius and verticality come from the lockstep "
                                "twin, and this daemon runs none (rigd serve --twin-preset PRESET, with a "
                                "recording)")
-        return schedule.name, job_of(schedule, twin, rest=remaining(primitives))
+        job = job_of(schedule, twin, rest=remaining(primitives))
+        job.fingerprint = schedule.fingerprint()   # for the run folder: what a resume compares
+        if req.from_segment is not None:
+            try:
+                job = resumed(job, req.from_segment)
+            except ValueError as exc:
+                raise P.BadRequest(f"run: from_segment {req.from_segment}: {exc}") from None
+        return schedule.name, job
 
     def _do_run(self, req, prepared=None) -> dict:
         name, job = prepared or self._prepare_run(req)
@@ -728,13 +739,16 @@ class RigService:
         hooks = Hooks(on_start=lambda cut, ahead: self._segment_started(work, job, cut, ahead),
                       on_segment=lambda stats: self._segment_ended(work, stats),
                       on_pause=lambda what: self._on_pause(what, work), resume=self._resumed,
-                      on_preempted=self._serve_urgent, on_trip=self._trip)
+                      on_preempted=self._serve_urgent, on_trip=self._trip,
+                      on_lead_in=lambda stats: work is not None and work.emit({"event": "lead_in", "stats": stats}))
         self._job_t0 = self.loop.time_s
         try:
             ending = run_job(self.loop, job, hooks, hand_over=True)
         finally:
             self.job_progress = None
         reply = {**ending_fields(ending), "segments": ending.segments, "end": job.end}
+        if job.fingerprint is not None:            # a schedule: what `rigd run --resume` checks
+            reply["schedule"] = {"name": label, "sha256": job.fingerprint, "from_index": job.start}
         if ending.status != "completed":
             self.hold_speed = 0.0
             error = ending.cause if ending.status == "interrupted" else ending.ended

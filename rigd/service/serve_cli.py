@@ -10,6 +10,7 @@ from pathlib import Path
 
 from rigd.config import ConfigError
 from rigd.service.ending import EXIT_SIGNAL, EXIT_STOP_UNCONFIRMED
+from rigd.service.status_text import speed_words as _speed, status_lines
 
 EXIT_REFUSED = 1          # the daemon answered ok: false (or did not confirm a stop)
 EXIT_RUN_FAILED = 3       # `rigd run` handed to the daemon: aborted, preempted, refused
@@ -40,7 +41,7 @@ def _client_token(args) -> str:
     return token
 
 
-def run_on_daemon(args) -> int:
+def run_on_daemon(args, start=None) -> int:
     """No --sim or --port: hand the schedule to the running daemon. The daemon uses its own
     settings and model, so options that would change them here are refused; Ctrl-C stops the
     motor (the daemon's stop, on a fresh connection) rather than leave the job running."""
@@ -56,19 +57,20 @@ def run_on_daemon(args) -> int:
         raise ConfigError(str(exc)) from None
     client = _connect(args)
     got: list[int] = []
-    from rigd.service.lines import print_segment, say
-    shown: dict = {"of": None, "segments": 0}
+    from rigd.service.lines import RunProgress, lead_in_text, say
+    shown = RunProgress()
 
     def progress(event: dict) -> None:            # as standalone: a line as each segment ends
         if args.json:
             return
         if event.get("event") == "start":
-            shown["of"] = event.get("of")
+            shown.start(event.get("of"))
         elif event.get("event") == "segment":
-            print_segment(event.get("stats") or {}, shown["of"])
-            shown["segments"] += 1
+            shown.segment(event.get("stats") or {})
         elif event.get("event") == "pause":
             say(f"rigd: {event.get('text')}: `rigd resume` goes on")
+        elif event.get("event") == "lead_in":
+            say(lead_in_text(event.get("stats") or {}, start.segment if start else "?"))
 
     def interrupt(signum, frame):
         got.append(signum)
@@ -81,13 +83,17 @@ def run_on_daemon(args) -> int:
     old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         try:
-            reply = client.call("run", schedule=text, on_progress=progress)
+            fields = {"from_segment": start.segment} if start else {}
+            if start:
+                say(f"rigd: resuming {start.words}")
+            reply = client.call("run", schedule=text, on_progress=progress, **fields)
         except (ConnectionError, OSError) as exc:  # the daemon died mid-job: nobody confirms a stop
             print(f"rigd: run: {_no_answer('stop', exc)['error']}", file=sys.stderr)
             return EXIT_STOP_UNCONFIRMED
         except KeyboardInterrupt:
             return _stop_after_signal(args, got)
     finally:
+        shown.close()
         if not got:                                # after a signal ours stay: a late second one
             for sig, handler in old.items():       # must not kill the client as it exits
                 signal.signal(sig, handler)
@@ -95,8 +101,9 @@ def run_on_daemon(args) -> int:
     if args.json:
         print(json.dumps(reply, indent=2))
     else:
-        for seg in (reply.get("segments") or [])[shown["segments"]:]:   # any the lines missed
-            print_segment(seg, shown["of"])
+        for seg in (reply.get("segments") or [])[shown.shown:]:   # any the lines missed
+            shown.segment(seg)
+        shown.close()
     if not reply.get("ok"):
         print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
         cut = reply.get("cut_segment")
@@ -201,6 +208,12 @@ def add_daemon_parsers(sub) -> None:
         q = sub.add_parser(name, help=help_, description=help_)
         _add_client_args(q, "print the daemon's whole reply as JSON" if cmd != "status" else
                          "the daemon's status reply as JSON (speeds rad/s, times s)")
+        if cmd == "status":
+            q.add_argument("--watch", action="store_true", help="a live view, redrawn every --interval s "
+                           "(speed and setpoint traced); Ctrl-C ends it")
+            q.add_argument("--interval", type=float, default=0.5, help="--watch: seconds between redraws "
+                           "(default: %(default)s)")
+            q.add_argument("--count", type=int, help="--watch: stop after this many redraws")
         if cmd == "clear_estop":
             q.add_argument("--port", metavar="PATH", help="no daemon: clear the rig's e-stop on this serial "
                            "port directly, and the host's latch for it (after `rigd run --port`)")
@@ -436,13 +449,6 @@ def _did(cmd: str, reply: dict) -> str:
     return f"{cmd}: ok"
 
 
-def _speed(rad_s) -> str:
-    import math
-    if not isinstance(rad_s, (int, float)):
-        return "-"
-    return f"{rad_s:.3f} rad/s ({rad_s * 60 / (2 * math.pi):.1f} rpm)"
-
-
 def _call(args, cmd: str, timeout: float | None = None, **fields) -> dict:
     """One request; a daemon that does not answer within `timeout` (or dies) is a reply that
     says so (_no_answer), never a hang."""
@@ -503,6 +509,23 @@ def cmd_client(args) -> int:
 
 
 def cmd_status(args) -> int:
+    if args.watch:
+        if args.json:
+            raise ConfigError("--watch and --json: give one (--json is one reply; poll it for a stream)")
+        if not 0.05 <= args.interval <= 3600:
+            raise ConfigError(f"--interval {args.interval:g}: between 0.05 and 3600 s")
+        if args.count is not None and args.count < 1:
+            raise ConfigError(f"--count {args.count}: at least 1")
+        from rigd.service.watch_cli import watch
+
+        def poll() -> dict:                       # a daemon gone (restarting) is shown, not fatal
+            try:
+                return _call(args, "status", timeout=STATUS_WAIT_S)
+            except ConfigError as exc:
+                return {"ok": False, "error": str(exc)}
+        return watch(poll, args.interval, args.count)
+    elif args.interval != 0.5 or args.count is not None:
+        raise ConfigError("--interval and --count go with --watch")
     reply = _call(args, "status", timeout=STATUS_WAIT_S)
     if args.json:
         print(json.dumps(reply, indent=2))
@@ -511,99 +534,6 @@ def cmd_status(args) -> int:
     else:
         print("\n".join(status_lines(reply)))
     return 0 if reply.get("ok") else EXIT_REFUSED
-
-
-def status_lines(st: dict) -> list[str]:
-    """The status reply for people: names, units, the trip's cause and what to do."""
-    link = st.get("link") or {}
-    faults = ", ".join(st.get("faults") or []) or "none"
-    conn = "connected" if st.get("connected") else "NOT connected (the link reconnects by itself)"
-    fw = f", firmware {link['firmware_version']}" if link.get("firmware_version") else ""
-    hz = f", telemetry {link['telemetry_hz']:g} Hz" if isinstance(link.get("telemetry_hz"), (int, float)) else ""
-    lines = [f"rig:       {st.get('rig_state') or 'unknown'}, {conn}{fw}{hz}; faults: {faults}"]
-    duty = st.get("duty")
-    duty_text = f", duty {duty:.3f} ({100 * duty:.1f} %)" if isinstance(duty, (int, float)) else ""
-    if st.get("speed_is_stale"):                  # disarmed: the loop estimates nothing now
-        speed_text = (f"{_speed(st.get('speed_rad_s'))} estimated and {_speed(st.get('measured_rad_s'))} measured "
-                      "when last armed (STALE: not the speed now)")
-    else:
-        speed_text = f"{_speed(st.get('speed_rad_s'))} (estimate), measured {_speed(st.get('measured_rad_s'))}"
-    lines.append(f"speed:     {speed_text}; setpoint {_speed(st.get('setpoint_rad_s'))}{duty_text}")
-    if st.get("true_speed_rad_s") is not None:
-        lines.append(f"true:      {_speed(st.get('true_speed_rad_s'))} (the simulated plant)")
-    if st.get("estop"):
-        safety = "e-stop LATCHED: `rigd clear-estop`, then `rigd arm`"
-    elif st.get("tripped"):
-        safety = f"TRIPPED: {st['tripped']}; nothing moves until `rigd arm`"
-    else:
-        safety = ("armed" if st.get("armed") else "disarmed (the next job arms it)") + ", no trip"
-    lines.append(f"safety:    {safety}")
-    job = st.get("job")
-    queued = st.get("queued") or 0
-    held = st.get("holding_rad_s", st.get("setpoint_rad_s"))
-    if job and st.get("paused"):
-        job_text = f"{job} PAUSED ({st['paused']}): `rigd resume` goes on" + (f", {queued} queued" if queued else "")
-    elif job:
-        job_text = f"{job} running" + _progress_text(st.get("progress")) + (f", {queued} queued" if queued else "")
-    elif st.get("armed") and isinstance(held, (int, float)) and held > 0:
-        job_text = f"none; HOLDING {_speed(held)} until `rigd stop` or the next job"
-        if st.get("holding"):
-            job_text = f"none; HOLDING {_speed(held)}: {st['holding']}"
-    else:
-        job_text = "none" + (f", {queued} queued" if queued else "")
-    lines.append(f"job:       {job_text}")
-    lines.append(f"twin:      {_twin_text(st)}")
-    losses = st.get("link_losses") or 0
-    lines.append(f"link:      {link.get('frames', '-')} frames, {link.get('bad_crc', 0)} bad CRC, "
-                 f"{link.get('seq_gaps', 0)} sequence gaps, {losses} loss{'es' if losses != 1 else ''}")
-    lines.append(f"host:      {_host_text(st)}")
-    if isinstance(st.get("time_s"), (int, float)):
-        lines.append(f"clock:     {st['time_s']:.2f} s of loop time")
-    return lines
-
-
-def _progress_text(p: dict | None) -> str:
-    """Where a running job is: its segment, elapsed and remaining (nominal) time."""
-    if not isinstance(p, dict):
-        return ""
-    from rigd.service.lines import hms, remaining_text
-    return (f" ({p['job']}): segment {p['segment']} {p['kind']} ({p['index'] + 1} of {p['of']}), "
-            f"elapsed {hms(p['elapsed_s'])}, remaining {remaining_text(p['remaining_s'])}")
-
-
-def _host_text(st: dict) -> str:
-    """The host's own timeliness: tick lateness, the scheduling it got, the last warning, and
-    whether the rig holds the limits pushed (issue 22)."""
-    late, prio = st.get("tick_lateness"), st.get("priority") or {}
-    parts = []
-    if isinstance(late, dict):
-        parts.append(f"ticks late p99 {late.get('p99_ms')} ms, max {late.get('max_ms')} ms, "
-                     f"{late.get('ticks_over_warn')} over {late.get('warn_ms')} ms")
-    else:
-        parts.append("tick lateness not measured (lockstep)")
-    if prio.get("loop"):
-        parts.append(f"loop {prio['loop']}, reader {prio.get('reader')}")
-    if "limits_pushed" in st:
-        parts.append("limits pushed" if st["limits_pushed"] else "limits NOT pushed yet")
-    if st.get("last_warning"):
-        parts.append(f"last warning: {st['last_warning']}")
-    return "; ".join(parts)
-
-
-def _twin_text(st: dict) -> str:
-    twin = st.get("twin")
-    if isinstance(twin, dict):
-        parts = []
-        for key, value in twin.items():
-            if isinstance(value, float):
-                unit = " s" if key.endswith("_s") else " m" if key.endswith("_m") else ""
-                parts.append(f"{key.removesuffix('_s').removesuffix('_m').replace('_', ' ')} {value:.4g}{unit}")
-            elif value is not None:
-                parts.append(f"{key.replace('_', ' ')} {value}")
-        return ", ".join(parts) or "running"
-    if twin:
-        return str(twin)
-    return "not reported by this daemon" if "twin" not in st else "none (no lockstep twin)"
 
 
 def cmd_set_speed(args) -> int:
@@ -636,8 +566,16 @@ def cmd_set_speed(args) -> int:
         print(f"rigd set-speed: {reply.get('error')}", file=sys.stderr)
     else:
         seg = (reply.get("segments") or [{}])[-1]
-        mean = seg.get("mean_rad_s")
-        mean_text = f" (mean {_speed(mean)})" if isinstance(mean, (int, float)) else ""
+        mean, settle = seg.get("mean_rad_s"), seg.get("settle_s")
+        # the hold's mean is over the part after it settled; one that never settled averages
+        # the whole hold, the slew from the last speed included: say which it is
+        if not isinstance(mean, (int, float)):
+            mean_text = ""
+        elif isinstance(settle, (int, float)):
+            mean_text = f": settled in {settle:.2f} s, then mean {_speed(mean)}"
+        else:
+            mean_text = (f": not settled in {args.duration:g} s (still slewing), so no settled mean; mean "
+                         f"{_speed(mean)} over the whole hold, the slew included (a longer --duration settles)")
         end = (stop.get("text") or stop.get("error")) if stop else reply.get("stopped") or "motor stopped"
         print(f"held {_speed(rad_s)} for {args.duration:g} s{mean_text}; {end}")
     ok = reply.get("ok") and (stop is None or stop.get("ok"))

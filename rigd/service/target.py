@@ -170,7 +170,12 @@ def open_record(args, name: str, schedule: dict, settings, twin_cfg, cameras=())
     except OSError as exc:                      # a full or read-only disk at the start: nothing moved
         raise ConfigError(f"--runs-dir {root}: cannot start a run folder there ({exc.strerror or exc}); "
                           "free the disk or give another --runs-dir, or --no-record") from None
-    twin = LockstepTwin(twin_cfg, threaded=bool(args.port)) if twin_cfg else None
+    twin = None
+    if twin_cfg and args.port:               # real time: the physics in a process of its own
+        from rigd.twin.twin_process import TwinProcess
+        twin = LockstepTwin(twin_cfg, threaded=True, twin=TwinProcess(twin_cfg))
+    elif twin_cfg:                           # virtual time: in process, deterministic
+        twin = LockstepTwin(twin_cfg, threaded=False)
     return RecordedRun(folder, twin, args.serve_port, cameras=tuple(cameras)), folder.tlog
 
 

@@ -210,6 +210,9 @@ class Twin:
         self.data.time = t_s
         self._fed = (arm_angle_rad, omega_rad_s)
 
+    def close(self) -> None:
+        """Nothing to release in process (rigd.twin.twin_process's twin ends its child)."""
+
     # ------------------------------------------------------------------ observables
     def observe(self) -> Observation:
         m, d = self.model, self.data

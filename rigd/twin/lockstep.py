@@ -88,7 +88,9 @@ class LagStats:
 class LockstepTwin:
     def __init__(self, cfg: TwinConfig | None, threaded: bool, max_lag_s: float = 0.05, twin=None):
         """`twin`: an object with Twin's lockstep interface (time, advance_to, observe,
-        reset_to_rest) to use instead of building one from `cfg` (tests: a slow twin)."""
+        reset_to_rest, close) to use instead of building one from `cfg`: in real time
+        rigd.twin.twin_process.TwinProcess (the physics in a process of its own); tests: a
+        slow twin, a twin without physics."""
         self.twin = twin if twin is not None else Twin(cfg)
         self.threaded = threaded
         self.max_lag_s = max_lag_s
@@ -176,3 +178,4 @@ class LockstepTwin:
                 self._stop = True
                 self._cv.notify()
             self._thread.join(2)
+        self.twin.close()                  # a twin in its own process ends it

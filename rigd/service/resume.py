@@ -1,0 +1,82 @@
+"""Where a schedule resumes: `rigd run SCHEDULE --resume RUN` continues after the last segment
+that run folder completed (a trip, a signal or a lost link cut the rest).
+
+A standalone run's run.json keeps its schedule, its segments and the one a trip cut; a
+daemon session's keeps each job (`jobs`) with its schedule's fingerprint, the index it
+started at and the segment it cut. The schedule given must be the one that ran (its
+fingerprint, rigd.schedule.model.schedule_fingerprint): an edited schedule is refused, and
+`--from SEGMENT` starts any schedule part-way instead. Errors are one line (ConfigError)
+naming the run folder and the reason; nothing moves before they are checked.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from rigd.config import ConfigError
+from rigd.schedule.model import schedule_fingerprint
+
+
+@dataclass
+class ResumePoint:
+    segment: str                  # the path of the first segment to run, as the run printed it
+    index: int
+    run_dir: str
+    words: str                    # "from segment 3 (hold), which it cut in 20261222-063427-three-holds"
+
+    def fields(self) -> dict:
+        """For the new run's run.json `resumed`, so a report can join the parts."""
+        return {"from_run": self.run_dir, "from_segment": self.segment, "from_index": self.index}
+
+
+def _read(run_dir: str) -> dict:
+    path = Path(run_dir) / "run.json"
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"--resume {run_dir}: no run.json (is it a run folder?)") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"--resume {run_dir}: run.json cannot be read ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ConfigError(f"--resume {run_dir}: run.json is not an object")
+    return meta
+
+
+def resume_point(run_dir: str, schedule) -> ResumePoint:
+    """The segment `schedule` resumes at after the run folder `run_dir`, or one ConfigError."""
+    meta = _read(run_dir)
+    fingerprint = schedule.fingerprint()
+    paths = [p for p, _ in schedule.primitives()]
+    if isinstance(meta.get("jobs"), list):                 # a daemon session: its jobs
+        runs = [j for j in meta["jobs"] if isinstance(j, dict) and isinstance(j.get("schedule"), dict)]
+        mine = [j for j in runs if j["schedule"].get("sha256") == fingerprint]
+        if not mine:
+            ran = sorted({str(j["schedule"].get("name")) for j in runs})
+            raise ConfigError(f"--resume {run_dir}: no job of schedule {schedule.name!r} in this daemon session"
+                              + (f" (it ran {', '.join(ran)})" if ran else " (it ran no schedule)")
+                              + "; --from SEGMENT starts it part-way")
+        last = mine[-1]
+        start, finished = last["schedule"].get("from_index") or 0, last.get("segments_finished") or 0
+        status, cut = last.get("status"), last.get("cut_segment")
+    else:                                                   # a standalone run
+        stored = meta.get("schedule")
+        if not isinstance(stored, dict) or schedule_fingerprint(stored) != fingerprint:
+            name = stored.get("name") if isinstance(stored, dict) else None
+            raise ConfigError(f"--resume {run_dir}: it ran " + (f"schedule {name!r}" if name else "another schedule")
+                              + f", not this {schedule.name!r} as it is now (edited since?); --from SEGMENT "
+                              "starts this one part-way")
+        segs = [s for s in meta.get("segments") or [] if isinstance(s, dict) and isinstance(s.get("index"), int)]
+        start = (meta.get("resumed") or {}).get("from_index") or 0
+        finished = (segs[-1]["index"] + 1 - start) if segs else 0
+        status, cut = meta.get("status"), meta.get("cut_segment")
+    if status == "completed":
+        raise ConfigError(f"--resume {run_dir}: that run of {schedule.name!r} completed: nothing to resume")
+    index = cut["index"] if isinstance(cut, dict) and isinstance(cut.get("index"), int) else start + finished
+    if not 0 <= index < len(paths):
+        raise ConfigError(f"--resume {run_dir}: its last segment ({index} of {len(paths)}) is the schedule's "
+                          "end: nothing to resume")
+    kind = schedule.primitives()[index][1].kind
+    why = "which it cut" if isinstance(cut, dict) else f"after the segments it finished ({status or 'no status'})"
+    return ResumePoint(paths[index], index, str(run_dir),
+                       f"from segment {paths[index]} ({kind}), {why} in {Path(run_dir).name}")

@@ -1,0 +1,47 @@
+"""Issue 23, item 1: `rigd status --watch`, a live terminal view of the daemon (state,
+speed/setpoint/duty with a short trace, trip, link, twin lag), stale values marked as
+stale, a daemon that stops answering said so. Before: no --watch. Real time through the pty."""
+import subprocess
+
+from rigd.client import Rig
+from test_realtime_daemon import RIGD, bench, wait_for  # noqa: F401  (the sim + serve fixture)
+
+
+def watch(bench, count=4, interval=0.2):
+    p = subprocess.run([*RIGD, "status", "--socket", str(bench.sock), "--watch", "--count", str(count),
+                        "--interval", str(interval)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    frames = [f for f in p.stdout.split("-- ")[1:]]
+    assert len(frames) == count, p.stdout
+    return frames
+
+
+def test_watch_traces_a_hold_marks_a_stop_stale_and_says_when_the_daemon_is_gone(bench):
+    bench.sim()
+    daemon = bench.serve()
+    rig = Rig.connect(socket=bench.sock)
+    rig.set_speed(9.0)
+    wait_for(lambda: abs(rig.status()["speed_rad_s"] - 9.0) < 0.2, 20, "the hold at 9 rad/s")
+    frames = watch(bench)
+    for f in frames:
+        assert "speed:     " in f and "safety:    armed" in f and "link:      " in f and "twin:      " in f
+        assert "trace:     speed    |" in f and "STALE" not in f
+    speed_trace = frames[-1].split("trace:     speed    |")[1].split("|")[0]
+    assert len(speed_trace) == 4 and set(speed_trace) <= set("▆▇█")     # 9 of 9 rad/s: the top bars
+    rig.stop()
+    frames = watch(bench, count=2)
+    assert all("STALE" in f for f in frames)                 # disarmed: the last estimate, marked
+    assert frames[-1].split("trace:     speed    |")[1].split("|")[0].endswith("?")
+    rig.close()
+    daemon.terminate()
+    daemon.wait(20)
+    frames = watch(bench, count=2, interval=0.1)
+    assert all("daemon:    NOT answering" in f and "still trying" in f for f in frames), frames
+
+
+def test_watch_options_are_checked_in_one_line(tmp_path):
+    for args, words in ((["--watch", "--json"], "--watch and --json"), (["--watch", "--interval", "0"], "--interval 0"),
+                        (["--count", "3"], "go with --watch")):
+        p = subprocess.run([*RIGD, "status", "--socket", str(tmp_path / "none.sock"), *args],
+                           capture_output=True, text=True, timeout=30)
+        assert p.returncode == 2 and words in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
