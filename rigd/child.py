@@ -29,7 +29,10 @@ def start(module: str, function: str, nice: int | None = 0) -> tuple[Connection,
     boot = (f"import sys; sys.path.insert(0, {root!r}); from rigd.child import _main; "
             f"_main({fd}, {os.getpid()}, {nice!r}, {module!r}, {function!r})")
     try:
-        proc = subprocess.Popen([sys.executable, "-c", boot], pass_fds=(fd,), stdin=subprocess.DEVNULL)
+        # a session of its own: a signal to rigd's process group (a closed terminal's SIGHUP,
+        # a Ctrl-C) is rigd's to handle while it ends its job; rigd's end (EOF, PDEATHSIG) ends it
+        proc = subprocess.Popen([sys.executable, "-c", boot], pass_fds=(fd,), stdin=subprocess.DEVNULL,
+                                start_new_session=True)
     finally:
         theirs.close()                                       # the child's end: its exit is EOF here
     return Connection(ours.detach()), proc

@@ -88,6 +88,16 @@ def test_a_tripped_standalone_run_resumes_at_the_segment_it_cut(tmp_path):
     done = rigd("run", f, *common, "--resume", "latest")
     assert done.returncode == 2 and "completed: nothing to resume" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+    # a run that never ended (killed: run.json still "running", no segments) is refused, not
+    # silently restarted from its first segment
+    import shutil
+    killed = tmp_path / "killed"
+    shutil.copytree(tripped, killed)
+    m = meta(killed)
+    m.update(status="running", segments=[], cut_segment=None)
+    (killed / "run.json").write_text(json.dumps(m))
+    k = rigd("run", f, *common, "--resume", killed)
+    assert k.returncode == 2 and "did not end (killed?)" in k.stderr and len(k.stderr.strip().splitlines()) == 1
     f.write_text(THREE.format(d=4))
     edited = rigd("run", f, *common, "--resume", tripped.name)
     assert edited.returncode == 2 and "not this 'three holds' as it is now" in edited.stderr, edited.stderr

@@ -88,3 +88,25 @@ def test_a_real_time_run_through_the_pty_runs_its_twin_in_a_child(rig, tmp_path)
     assert meta["twin_resets"] == 0 and meta["twin_lag"]["max_s"] < 0.05, meta["twin_lag"]
     hold = json.loads(out)["segments"][1]
     assert 0.3 < hold["twin_tip_radius_m"] < 0.6              # the twin observed, through the child
+
+
+def test_the_threaded_twin_survives_its_child_dying_mid_run():
+    """Killed without waiting (as the OOM killer does): the worker thread lives on, counts one
+    restart, and a fresh child observes again; what the dead one said is dropped."""
+    import time
+    twin = LockstepTwin(CFG, threaded=True, twin=TwinProcess(CFG))
+    try:
+        def feed(k0, k1):
+            for k in range(k0, k1):
+                twin.post(k * 0.01, 0.1 * k, 10.0)
+                time.sleep(0.01)
+        feed(1, 30)
+        assert twin.latest is not None
+        twin.twin._proc.kill()
+        feed(30, 60)
+        deadline = time.monotonic() + 60
+        while (twin.resets == 0 or twin.latest is None) and time.monotonic() < deadline:
+            feed(60, 61)
+        assert twin.resets == 1 and twin.latest is not None and twin._thread.is_alive(), twin.last_error
+    finally:
+        twin.close()

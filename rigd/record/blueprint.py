@@ -5,10 +5,20 @@ superposition of the last 2 s of shapes (front and bottom view, with the node; t
 ends there are the tip's path over those 2 s); tip radius and verticality against time and, in a tab beside them, against speed (a
 point per hold); the twin's lag.
 
-A run folder's recording opens **paused** (Rerun then puts the cursor at the end of the
-data, so the plots show everything and the 3D views the final state). It carries no time
-selection: a second blueprint sent at close to select the whole run made rerun 0.41's web
-viewer open on its welcome page. A live view (`serve_port`) follows the data instead."""
+A run folder's recording opens **following** its data, as a live view (`serve_port`) does:
+the time cursor rides the newest data the viewer has taken in and, once it has all of it,
+stays on the recording's last time, the end of the run's last segment (a run's recording
+ends there: the last hold's end for a schedule that ends on a hold, as the thesis staircase
+does); the 3D views draw the tether there and every time-series view spans the whole
+recording (`WHOLE_RUN`, not a window around the cursor). Clicking the time line pauses it.
+
+Not paused: rerun 0.41's viewer puts a paused cursor where the data it had when the
+blueprint arrived ended, and a file's blueprint comes before its data, so the web viewer
+(which takes a file in over seconds to minutes) opened on t = 0: the line hanging at the
+start, or no tether at all, and plots around 0. The blueprint cannot place the cursor
+(TimePanel has no time field in 0.41), and a second blueprint sent at close (to carry the
+whole run as the time selection) made the web viewer open on its welcome page, so the file
+keeps one blueprint, sent when it is opened."""
 from __future__ import annotations
 
 import math
@@ -20,6 +30,8 @@ from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
 ERROR_RANGE_RAD_S = 0.2          # the error plot's y range, +-: ramps lag ~0.1, holds ~0.01; steps clip
 GRID_SPACING_M = 0.1             # the ground grid's squares: the 3D view's scale
 SUPERPOSITION_S = 2.0            # the superposition views show the shapes of the last 2 s
+# every time-series view's x axis: the whole recording on the `time` timeline, whatever the cursor
+WHOLE_RUN = rrb.VisibleTimeRange("time", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
 CURVES = "/curves"               # hold points against speed (rigd.record.hold_curves)
 CURVE_X_PER_RAD_S = 10.0         # the curves view's x: 10 units per rad/s against y in cm
 MEASURED_SHAPE = "/rig/shape/tether"   # a measured line, where a run records one
@@ -82,19 +94,21 @@ def run_blueprint(duration_s: float | None = None, live: bool = False,
                   tow_radius_m: float = DEFAULT_TOW_RADIUS_M,
                   line_length_m: float = DEFAULT_LINE_LENGTH_M, cameras: tuple[str, ...] = ()) -> rrb.Blueprint:
     """`duration_s`: the run's length on the `time` timeline, once known: the time selection
-    spans it. `live`: follow the data (a viewer attached to a running service). `cameras`:
+    spans it. `live`: a viewer attached to a running service (it follows the data, as a
+    recorded run's viewer does; kept for the callers that say which they are). `cameras`:
     a tab per camera beside the tether, its images with the detection drawn over them."""
     selection = None
     if duration_s is not None and duration_s > 0:
         selection = rr.encodings.AbsoluteTimeRange(min=0, max=int(round(duration_s * 1e9)))
     speed = rrb.TimeSeriesView(
         name="speed (rad/s)", origin="/rig",
-        contents=["/rig/speed_rad_s", "/rig/setpoint_rad_s", "/rig/true_speed_rad_s"])
+        contents=["/rig/speed_rad_s", "/rig/setpoint_rad_s", "/rig/true_speed_rad_s"], time_ranges=[WHOLE_RUN])
     error = rrb.TimeSeriesView(
         name="speed error (rad/s): measured and true minus setpoint", origin="/rig",
         contents=["/rig/speed_error_rad_s", "/rig/true_speed_error_rad_s"],
-        axis_y=rrb.ScalarAxis(range=(-ERROR_RANGE_RAD_S, ERROR_RANGE_RAD_S), zoom_lock=False))
-    duty = rrb.TimeSeriesView(name="duty", origin="/rig", contents=["/rig/duty"])
+        axis_y=rrb.ScalarAxis(range=(-ERROR_RANGE_RAD_S, ERROR_RANGE_RAD_S), zoom_lock=False),
+        time_ranges=[WHOLE_RUN])
+    duty = rrb.TimeSeriesView(name="duty", origin="/rig", contents=["/rig/duty"], time_ranges=[WHOLE_RUN])
     events = rrb.TextLogView(
         name="events", origin="/rig/events",
         # the run's time and the text, nothing else: the entity path and level columns
@@ -125,14 +139,16 @@ def run_blueprint(duration_s: float | None = None, live: bool = False,
                                             origin="/twin",
                                             contents=["/twin/tip_radius_m", "/twin/verticality_m",
                                                       "/twin/node_radius_m", f"{MEASURED_ROOT}/tip_radius_m",
-                                                      f"{MEASURED_ROOT}/verticality_m"]),
+                                                      f"{MEASURED_ROOT}/verticality_m"],
+                                            time_ranges=[WHOLE_RUN]),
                          curves, active_tab=0),
-                rrb.TimeSeriesView(name="twin lag behind the rig (s)", origin="/twin", contents=["/twin/lag_s"]),
+                rrb.TimeSeriesView(name="twin lag behind the rig (s)", origin="/twin", contents=["/twin/lag_s"],
+                                   time_ranges=[WHOLE_RUN]),
                 row_shares=[4, 2, 1],
             ),
         ),
-        # seconds since run start (MCU clock); paused on the whole run, or following a live one
-        rrb.TimePanel(timeline="time", play_state="following" if live else "paused",
-                      loop_mode="off", time_selection=selection),
+        # seconds since run start (MCU clock); following, a recorded run and a live one alike:
+        # the cursor ends on the run's last time (see the module's docstring)
+        rrb.TimePanel(timeline="time", play_state="following", loop_mode="off", time_selection=selection),
         collapse_panels=True,
     )

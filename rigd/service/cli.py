@@ -358,7 +358,8 @@ def _run(schedule, session, settings, loop, signals, on_segment=None, **hooks):
     from rigd.service.engine import run_schedule
     ending = run_schedule(schedule, session, settings, loop, on_segment, **hooks)
     ending.signum = signals.signal
-    if ending.error is not None:
+    if ending.error is not None:              # what the motor did, before the bug's report
+        say(f"rigd: {ending.line}")
         raise ending.error
     return ending
 

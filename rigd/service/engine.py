@@ -155,7 +155,7 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
     t0 = loop.time_s
     undo = _watching(loop, watch) if watch is not None else None
     try:
-        if watch is not None:
+        if watch is not None and watch.t0 is None:   # a resume's lead-in started its clock already
             watch.t0 = t0
         end_sp = loop.setpoint
         cut = None                                # the segment under way, for a trip's report
@@ -178,11 +178,11 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
             stats["elapsed_s"] = round(loop.time_s - t0, 3)
             stats["remaining_s"] = span(*rest[index])
             segments.append(stats)
+            cut = None                            # finished: what follows cuts nothing of it
             if on_segment:
                 on_segment(stats)
             end_sp = next_setpoint(seg, stats_start)
-            cut = None
-    except Exception as exc:                      # a trip, a preempt, a lost link, a bug
+    except BaseException as exc:                  # a trip, a preempt, a lost link, a bug, Ctrl-C
         exc.segments, exc.cut = segments, cut
         raise
     finally:
@@ -300,12 +300,20 @@ def _lead_in(loop, job: Job, hooks: Hooks) -> dict | None:
     if job.lead_in is None:
         return None
     path, seg = job.primitives[job.start]
+    watch = job.watch                      # the schedule's [abort] holds through the lead-in too
+    undo = _watching(loop, watch) if watch is not None else None
     try:
+        if watch is not None:
+            watch.t0 = loop.time_s
+            watch.enter(LEAD_IN_PATH, job.lead_in)
         stats = loop.run_segment(-1, LEAD_IN_PATH, job.lead_in)
-    except (RunAborted, Preempted) as exc:
+    except BaseException as exc:
         exc.segments, exc.cut = [], {"index": job.start, "segment": path, "kind": seg.kind,
                                      "of": len(job.primitives)}
         raise
+    finally:
+        if undo is not None:
+            undo()
     if hooks.on_lead_in is not None:
         hooks.on_lead_in(stats)
     return stats
@@ -320,7 +328,10 @@ def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False)
     hooks = hooks or Hooks()
     own = loop.s.max_speed_rad_s
     segments: list[dict] = []
-    driven = False                            # a refused arm drove nothing: its ending says so
+    lead_in = None
+    # armed already (the daemon's hold), the motor turns: however it ends, it is stopped and
+    # confirmed; a refused arm from rest drove nothing, and its ending says so
+    driven = loop.armed
     try:
         if job.speed_limit is not None and job.speed_limit < own:
             loop.set_speed_limit(job.speed_limit)
@@ -350,7 +361,7 @@ def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False)
                 hooks.on_trip(cause)      # an abort condition ends the job; it is not a trip
         if not driven:                    # start() stopped it already; nothing was driven
             return Ending(status, cause, None, segments=segments)
-        return conclude(loop, status, cause, segments=segments, cut=cut)
+        return conclude(loop, status, cause, segments=segments, cut=cut, lead_in=lead_in)
     except Exception as exc:              # a bug or a link fault: stop, say so, never leave the motor turning
         cause = describe_exception(exc)
         if not cause.startswith("link lost"):
@@ -359,11 +370,13 @@ def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False)
             hooks.on_trip(cause)
         # execute() tells what finished and what it cut on any exception (a LinkError too)
         ending = conclude(loop, "aborted", f"{job.name}: {cause}", segments=list(getattr(exc, "segments", segments)),
-                          cut=getattr(exc, "cut", None))
+                          cut=getattr(exc, "cut", None), lead_in=lead_in)
         ending.error, exc.ending = exc, ending    # the caller reports it once the motor stopped
         return ending
     except BaseException as exc:          # KeyboardInterrupt, SystemExit: stop, then go on up
-        exc.ending = conclude(loop, "aborted", f"{type(exc).__name__}: {exc}", segments=segments)
+        exc.ending = conclude(loop, "aborted", f"{type(exc).__name__}: {exc}",
+                              segments=list(getattr(exc, "segments", segments)), cut=getattr(exc, "cut", None),
+                              lead_in=lead_in)
         raise
     finally:
         if loop.s.max_speed_rad_s != own:

@@ -47,12 +47,19 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
     """The segment `schedule` resumes at after the run folder `run_dir`, or one ConfigError."""
     meta = _read(run_dir)
     fingerprint = schedule.fingerprint()
-    paths = [p for p, _ in schedule.primitives()]
+    primitives = schedule.primitives()
+    paths = [p for p, _ in primitives]
+    from rigd.record.run_folder import is_live
+    died = meta.get("status") in (None, "running") and not is_live(Path(run_dir))
     if isinstance(meta.get("jobs"), list):                 # a daemon session: its jobs
+        if died:                                           # its last job may be missing from jobs
+            raise ConfigError(f"--resume {run_dir}: the daemon ended without closing this session (killed?), "
+                              "so its last job may be missing from its record; --from SEGMENT starts the "
+                              "schedule part-way")
         runs = [j for j in meta["jobs"] if isinstance(j, dict) and isinstance(j.get("schedule"), dict)]
         mine = [j for j in runs if j["schedule"].get("sha256") == fingerprint]
         if not mine:
-            ran = sorted({str(j["schedule"].get("name")) for j in runs})
+            ran = sorted({repr(j["schedule"].get("name")) for j in runs})
             raise ConfigError(f"--resume {run_dir}: no job of schedule {schedule.name!r} in this daemon session"
                               + (f" (it ran {', '.join(ran)})" if ran else " (it ran no schedule)")
                               + "; --from SEGMENT starts it part-way")
@@ -60,6 +67,10 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
         start, finished = last["schedule"].get("from_index") or 0, last.get("segments_finished") or 0
         status, cut = last.get("status"), last.get("cut_segment")
     else:                                                   # a standalone run
+        if died:                                           # its figures are written as it closes
+            raise ConfigError(f"--resume {run_dir}: that run did not end (killed?), so its run.json lists no "
+                              "finished segments; --from SEGMENT starts the schedule part-way (its progress "
+                              "lines said where it was)")
         stored = meta.get("schedule")
         if not isinstance(stored, dict) or schedule_fingerprint(stored) != fingerprint:
             name = stored.get("name") if isinstance(stored, dict) else None
@@ -76,7 +87,7 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
     if not 0 <= index < len(paths):
         raise ConfigError(f"--resume {run_dir}: its last segment ({index} of {len(paths)}) is the schedule's "
                           "end: nothing to resume")
-    kind = schedule.primitives()[index][1].kind
+    kind = primitives[index][1].kind
     why = "which it cut" if isinstance(cut, dict) else f"after the segments it finished ({status or 'no status'})"
     return ResumePoint(paths[index], index, str(run_dir),
                        f"from segment {paths[index]} ({kind}), {why} in {Path(run_dir).name}")

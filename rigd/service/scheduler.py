@@ -89,8 +89,9 @@ class Work:
 
     def emit(self, event: dict) -> None:
         """A progress event from the loop thread: queued for the client's thread (never blocks)."""
-        if self.progress is not None:
-            self.progress.put(event)
+        q = self.progress                # once: the client's thread may drop it meanwhile
+        if q is not None:
+            q.put(event)
 
     def finish(self, reply: dict) -> None:
         if self.state != "cancelled":
@@ -109,6 +110,7 @@ class RigService:
         self.twin_preset = twin_preset    # the twin's preset name for status (else found from its config)
         self.threaded = threaded
         self._user_on_sample = on_sample
+        self.max_speed_rad_s = settings.max_speed_rad_s   # the daemon's own, whatever a job lowers
         self.loop = ControlLoop(session, settings, on_sample=self._on_sample,
                                 on_event=recorded.on_event if recorded else None)
         # a late host: in the journal at once, and in status
@@ -688,11 +690,12 @@ class RigService:
             schedule = load_text(req.schedule, "run: schedule")
         except ScheduleError as exc:
             raise P.BadRequest("; ".join(str(exc).splitlines())) from None
-        limit = min(self.loop.s.max_speed_rad_s, schedule.max_speed_rad_s)
-        over = schedule.first_speed_above(self.loop.s.max_speed_rad_s)   # named as the file wrote it
+        # the daemon's own limit, not the loop's now (a running job may have lowered it)
+        own = self.max_speed_rad_s
+        limit = min(own, schedule.max_speed_rad_s)
+        over = schedule.first_speed_above(own)     # named as the file wrote it
         if over:
-            raise P.BadRequest(f"run: schedule: {over} exceeds the daemon's control.max_speed_rad_s "
-                               f"{self.loop.s.max_speed_rad_s:g}")
+            raise P.BadRequest(f"run: schedule: {over} exceeds the daemon's control.max_speed_rad_s {own:g}")
         primitives = schedule.primitives()
         for path, seg in primitives:
             for f in ("speed_rad_s", "to_rad_s", "h0", "h1"):
@@ -729,6 +732,12 @@ class RigService:
         """A job through the one engine (rigd.service.engine), from this daemon's gate; its
         reply from its Ending. An `end = "hold"` job hands the motor over to the loop's hold
         between jobs, until the next job or stop."""
+        if (self.loop.armed and job.speed_limit is not None
+                and max(self.hold_speed, self.loop.setpoint) > job.speed_limit):
+            # lowering the limits under a faster hold would trip the rig's own overspeed
+            return P.error(f"{label}: the motor holds {max(self.hold_speed, self.loop.setpoint):g} rad/s, above "
+                           f"this schedule's max_speed_rad_s {job.speed_limit:g}: `rigd stop` first (or a "
+                           "job that slows it)")
         refused = self._ready(label)
         if refused:
             return refused

@@ -525,11 +525,18 @@ class Client:
         if on_progress is None:
             return self._roundtrip({"cmd": cmd, **args})
         self.send({"cmd": cmd, **args, "progress": True})
+        failed = None
         while True:
             obj = self.readline()
             if isinstance(obj, dict) and set(obj) == {"progress"}:
-                on_progress(obj["progress"])
+                if failed is None:
+                    try:
+                        on_progress(obj["progress"])
+                    except Exception as exc:      # read on to the reply: the connection stays in step
+                        failed = exc
                 continue
+            if failed is not None:
+                raise failed
             return obj
 
     def close(self):

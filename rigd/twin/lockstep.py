@@ -149,11 +149,14 @@ class LockstepTwin:
                 self.latest = self.twin.observe()
         except TwinUnstable as exc:
             # the twin must never take the rig down with it: restart it hanging at rest,
-            # on the rig's clock, and count it
+            # on the rig's clock, and count it; what it said before is not the rig's now
             self.resets += 1
             self.last_error = str(exc)
-            self.twin.reset_to_rest(t, angle, omega)
             self.latest = None
+            try:
+                self.twin.reset_to_rest(t, angle, omega)
+            except Exception as again:       # no twin for now: the next post tries again
+                self.last_error = f"{exc}; its restart failed: {again}"
         self._twin_t = float(self.twin.time)
         self.busy_s += time.perf_counter() - w0
 
@@ -165,7 +168,11 @@ class LockstepTwin:
                 if self._stop:
                     return
                 item, self._post = self._post, None
-            self._advance(*item)
+            try:
+                self._advance(*item)
+            except Exception as exc:         # the worker never dies: the twin would freeze
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self.latest = None
 
     def load_torque(self) -> float | None:
         """The latest predicted load on the arm (for feedforward), N m."""
