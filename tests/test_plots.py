@@ -152,7 +152,7 @@ def test_twin_run_draws_the_superposition_of_its_last_seconds(tmp_path):
 @pytest.mark.parametrize("args, says", [
     (["superposition", "{nowhere}"], "not a run folder"),
     (["superposition", "{run}", "--speed", "7"], "no hold segment at 7 rad/s (holds at: 5, 8.7, 12 rad/s)"),
-    (["superposition", "{run}", "--segment", "3"], "--segment 3: no hold segment by that path (holds: 2, 4, 6)"),
+    (["superposition", "{run}", "--segment", "3"], "--segment 3: no hold segment by that name (holds: 2, 4, 6)"),
     (["superposition", "{run}", "--speed", "nan"], "--speed nan: not a number"),
     (["superposition", "{run}", "--from-s", "40", "--to-s", "50"], "no tether shapes in 40 s to 50 s"),
     (["tip-path", "{run}", "--from-s", "5", "--to-s", "2"], "the window needs from < to"),

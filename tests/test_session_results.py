@@ -206,9 +206,10 @@ def test_the_report_shows_each_job_every_trip_and_the_true_status(session, tmp_p
     rows = re.findall(r'<tr class="segment">(.*?)</tr>', seg)
     named = [re.search(r'<td class="segment"[^>]*>([^<]*)</td>', r).group(1) for r in rows]
     assert named[:4] == ["1/1", "1/2", "2/1", "2/2"]
+    # both trips cut their hold (the lost link's too: the engine says what any exception cut)
     cut = [r for r in rows if "cut short" in r]
-    assert len(cut) == 1 and 'data-value="8.0"' in cut[0] and "tach" in cut[0]
-    assert '<td class="setpoint_rad_s num" data-value="0.0"' not in cut[0]
+    assert len(cut) == 2 and 'data-value="8.0"' in cut[0] and "tach" in cut[0] and "link lost" in cut[1]
+    assert all('<td class="setpoint_rad_s num" data-value="0.0"' not in r for r in cut)
     facts = page[page.index("<h3>What ran</h3>"):page.index("<h3>How it ended</h3>")]
     version = session[2]["firmware_version"]
     assert f"<td>{version}</td>" in facts
