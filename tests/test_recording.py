@@ -323,14 +323,16 @@ def _views(bp: dict) -> dict:
     return views
 
 
-def test_the_run_opens_paused(recorded):
-    # one blueprint, paused (a second one at close, to select the whole run, made rerun 0.41's
-    # web viewer open on its welcome page: tests/test_viewer_browser.py)
+def test_the_run_opens_following_on_its_end(recorded):
+    # one blueprint, following: the cursor ends on the run's last time (a paused one stayed
+    # where the web viewer's first data ended, t = 0; a second blueprint at close, to select
+    # the whole run, made rerun 0.41's web viewer open on its welcome page:
+    # tests/test_viewer_browser.py)
     from rerun.blueprint.components import LoopMode, PlayState
     bps = _blueprints(recorded / "run.rrd")
     assert len(bps) == 1
     panel = bps[0]["/time_panel"]
-    assert panel["TimePanelBlueprint:play_state"] == [PlayState.Paused.value]
+    assert panel["TimePanelBlueprint:play_state"] == [PlayState.Following.value]
     assert panel["TimePanelBlueprint:loop_mode"] == [LoopMode.Off.value]
     assert panel["TimePanelBlueprint:timeline"] == ["time"]
 
