@@ -74,7 +74,7 @@ def test_the_recording_opens_following(tmp_path):
 
 VIEWPORT = (1400, 900)
 SPEED_PLOT = (0.08, 0.27, 0.0, 0.5)      # (top, bottom, left, right), fractions of the page
-TETHER_3D = (0.07, 0.47, 0.51, 1.0)
+TETHER_3D = (0.08, 0.40, 0.51, 1.0)     # above the tip-radius plot, whatever the time panel's height
 
 
 def _region(png: Path, box):
