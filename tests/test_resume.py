@@ -84,9 +84,13 @@ def test_a_tripped_standalone_run_resumes_at_the_segment_it_cut(tmp_path):
     assert [cell(r, "segment")["text"] for r in rows] == ["1", "2", "3"]
     assert [cell(r, "run")["text"] for r in rows] == [tripped.name] * cut["index"] + ["this run"] * (3 - cut["index"])
     assert f"This run resumed {tripped.name} at segment {cut['segment']}" in page.text
+    # latest: the newest run of this schedule (another schedule's newer run is passed over)
+    other = tmp_path / "other.toml"
+    other.write_text(THREE.format(d=1).replace("three holds", "other"))
+    assert rigd("run", other, *common).returncode == 0
     # the resumed run completed: nothing left to resume; an edited schedule is refused
     done = rigd("run", f, *common, "--resume", "latest")
-    assert done.returncode == 2 and "completed: nothing to resume" in done.stderr
+    assert done.returncode == 2 and "completed: nothing to resume" in done.stderr, done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
     # a run that never ended (killed: run.json still "running", no segments) is refused, not
     # silently restarted from its first segment
@@ -116,7 +120,8 @@ def test_from_a_segment_and_its_errors(tmp_path):
     for part, full in zip(out["segments"], whole[1:]):
         assert part["mean_rad_s"] == pytest.approx(full["mean_rad_s"], rel=0.003), (part, full)
         assert part["mean_rad_s"] == pytest.approx(part["setpoint_rad_s"], rel=0.003), part
-    for args, words in [(("--from", "7"), "--from 7: "), (("--from", "1", "--resume", "latest"), "give one")]:
+    for args, words in [(("--from", "7"), "--from 7: "), (("--from", "1", "--resume", "latest"), "give one"),
+                        (("--resume", ""), "--resume: empty"), (("--from", " "), "--from: empty")]:
         bad = rigd("run", f, "--sim", "--no-record", *args)
         assert bad.returncode == 2 and words in bad.stderr and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
     assert "its segments: 1, 2, 3" in rigd("run", f, "--sim", "--no-record", "--from", "7").stderr
@@ -147,7 +152,9 @@ def test_a_daemon_run_cut_by_a_stop_resumes_on_the_daemon_in_real_time(bench, tm
     wait_for(lambda: any(j.get("cut_segment") for j in meta(session).get("jobs", [])), 10, "the job in run.json")
     f = tmp_path / "three.toml"
     f.write_text(text)
-    p = rigd("run", f, "--socket", bench.sock, "--resume", session, "--json", timeout=60)
+    # `latest` handed to the daemon: the newest run of this schedule where the daemon records
+    # (its status' run_folder), not under this client's default --runs-dir
+    p = rigd("run", f, "--socket", bench.sock, "--resume", "latest", "--json", timeout=60)
     assert p.returncode == 0, p.stderr
     reply = json.loads(p.stdout)
     assert [s["segment"] for s in reply["segments"]] == ["2", "3"]

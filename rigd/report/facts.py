@@ -409,6 +409,8 @@ def resumed_parts(meta: dict, depth: int = 0) -> tuple[list[dict], list[str]]:
         return [], [f"{words}; its run.json says nothing of its segments."]
     before, lines = resumed_parts(prev, depth + 1)
     mine = [dict(s, run=path.name) for s in segments(prev) if isinstance(s.get("index"), int) and s["index"] < at]
+    if depth:                                    # a part further back: named, not "this run"
+        words = words.replace("This run", "The run it resumed" if depth == 1 else "An earlier part", 1)
     return before + mine, lines + [f"{words}: the {len(mine)} rows marked {path.name} ran there."]
 
 

@@ -124,13 +124,18 @@ def cmd_export(args) -> int:
 def _start_point(args, schedule):
     """Where the run starts: --resume RUN (after the last segment it completed), --from
     SEGMENT, else None (the beginning). One line for anything wrong, before anything moves."""
-    from rigd.service.resume import ResumePoint, resume_point
-    if args.from_segment and args.resume:
+    from rigd.service.resume import ResumePoint, latest_of, resume_point
+    for flag, value in (("--resume", args.resume), ("--from", args.from_segment)):
+        if value is not None and not value.strip():       # an empty "$RUN" must not run it all
+            raise ConfigError(f"{flag}: empty; give {'a run folder, its name or latest' if flag == '--resume' else 'a segment path'}")
+    if args.from_segment is not None and args.resume is not None:
         raise ConfigError("--from and --resume: give one (--resume works out the segment itself)")
-    if args.resume:
-        from rigd.record.run_names import resolve
+    if args.resume is not None:
+        from rigd.record.run_names import resolve, runs_root
+        if args.resume == "latest":                        # the newest run of this schedule
+            return resume_point(latest_of(runs_root(args.runs_dir), schedule), schedule)
         return resume_point(resolve(args.resume, args.runs_dir), schedule)
-    if args.from_segment:
+    if args.from_segment is not None:
         from rigd.service.engine import segment_index
         try:
             index = segment_index(schedule.primitives(), args.from_segment)
@@ -189,6 +194,9 @@ def cmd_run(args) -> int:
         schedule = load_schedule(args.schedule)         # validated before anything moves
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
+    if args.resume and not (args.sim or args.port or args.runs_dir or args.dry_run):
+        from rigd.service.serve_cli import daemon_runs_dir    # a daemon's runs are where it records
+        args.runs_dir = daemon_runs_dir(args)
     start = _start_point(args, schedule)               # --from / --resume, checked before anything moves
     from rigd.display_units import chosen
     units = chosen(args)                               # a bad --units: one line, nothing moved
@@ -198,6 +206,9 @@ def cmd_run(args) -> int:
         for c in camera_plan(args)[0]:             # a dry run checks the whole command line
             c.close()
         plan = dry_run(schedule)
+        if start:                                  # what the run would run, and from where
+            plan["starts_at"] = {"segment": start.segment, "index": start.index, "words": start.words}
+            say(f"rigd: the run would start {start.words}, after a lead-in settle: segments before it are skipped")
         if args.json:
             print(json.dumps(plan, indent=2))
         else:

@@ -16,6 +16,8 @@ motor on it. Nothing here raises an OSError, and close() never raises.
 """
 from __future__ import annotations
 
+import re
+import sys
 import time
 
 from rigd.control.loop import RunAborted
@@ -49,6 +51,7 @@ class RecordedRun:
         self._pending_holds: list[dict] = []  # holds whose camera fit is still running (a few at most)
         self.twin = twin
         self._last_twin_t = None
+        self._twin_resets_said = 0
         self._last_rel: float | None = None  # the latest time seen, on that timeline
         self._t0: float | None = None       # timeline "time": seconds since run start, MCU clock
         self.link_summary = link_summary
@@ -245,6 +248,9 @@ class RecordedRun:
         return {"twin_lag": self.twin.lag_summary()} if self.twin is not None else {}
 
     def _note_trip(self, t_rel: float, cause: str) -> None:
+        # the stop's own event repeats the cause with what the rig said of the stop (not
+        # confirmed yet, then confirmed on the retry): one trip, its cause only
+        cause = re.sub(r"; (e-)?stop NOT confirmed.*$", "", cause)
         job = self._job
         if job is not None:
             job["tripped"] = True
@@ -318,6 +324,12 @@ class RecordedRun:
             self.cameras.on_tick(s.t, tel, s.angle, host_s)
         if self.twin is not None:
             self.twin.post(s.t, s.angle, s.estimate)
+            if self.twin.resets != self._twin_resets_said:     # said at once, not only in run.json
+                self._twin_resets_said = self.twin.resets
+                text = (f"the live twin restarted ({self.twin.resets} so far): {self.twin.last_error}; its "
+                        "tip radius and verticality around now are from a tether restarted at rest")
+                self.on_event(s.t, f"warning: {text}")
+                print(f"rigd: warning: {text}", file=sys.stderr, flush=True)
             rec.lag(t, self.twin.lag_s)
             if job is not None:
                 job["lag_max_s"] = max(job["lag_max_s"] or 0.0, self.twin.lag_s)

@@ -43,6 +43,29 @@ def _read(run_dir: str) -> dict:
     return meta
 
 
+def ran_this(meta: dict, fingerprint: str) -> bool:
+    """Whether a run folder's run.json is of a run (or a daemon session) of that schedule."""
+    if isinstance(meta.get("jobs"), list):
+        return any(isinstance(j, dict) and isinstance(j.get("schedule"), dict)
+                   and j["schedule"].get("sha256") == fingerprint for j in meta["jobs"])
+    stored = meta.get("schedule")
+    return isinstance(stored, dict) and schedule_fingerprint(stored) == fingerprint
+
+
+def latest_of(root: Path, schedule) -> str:
+    """`--resume latest`: the newest run folder under `root` that ran this schedule (a run,
+    or a daemon session with a job of it), or one ConfigError line."""
+    from rigd.record.run_names import read_runs
+    if not root.is_dir():
+        raise ConfigError(f"--resume latest: {root}: no such folder (--runs-dir)")
+    fingerprint = schedule.fingerprint()
+    for folder, meta in reversed(read_runs(root)):
+        if isinstance(meta, dict) and ran_this(meta, fingerprint):
+            return str(folder)
+    raise ConfigError(f"--resume latest: no run of schedule {schedule.name!r} as it is now under {root} "
+                      "(rigd runs lists them; --from SEGMENT starts it part-way)")
+
+
 def resume_point(run_dir: str, schedule) -> ResumePoint:
     """The segment `schedule` resumes at after the run folder `run_dir`, or one ConfigError."""
     meta = _read(run_dir)
@@ -50,7 +73,8 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
     primitives = schedule.primitives()
     paths = [p for p, _ in primitives]
     from rigd.record.run_folder import is_live
-    died = meta.get("status") in (None, "running") and not is_live(Path(run_dir))
+    # a run still "running" with no process, or one a later start marked interrupted
+    died = (meta.get("status") in (None, "running") and not is_live(Path(run_dir))) or "finalized_at" in meta
     if isinstance(meta.get("jobs"), list):                 # a daemon session: its jobs
         if died:                                           # its last job may be missing from jobs
             raise ConfigError(f"--resume {run_dir}: the daemon ended without closing this session (killed?), "
@@ -60,8 +84,10 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
         mine = [j for j in runs if j["schedule"].get("sha256") == fingerprint]
         if not mine:
             ran = sorted({repr(j["schedule"].get("name")) for j in runs})
-            raise ConfigError(f"--resume {run_dir}: no job of schedule {schedule.name!r} in this daemon session"
-                              + (f" (it ran {', '.join(ran)})" if ran else " (it ran no schedule)")
+            same_name = repr(schedule.name) in ran
+            raise ConfigError(f"--resume {run_dir}: no job of schedule {schedule.name!r} as it is now in this daemon "
+                              "session" + (" (one of that name ran: edited since?)" if same_name else
+                                           f" (it ran {', '.join(ran)})" if ran else " (it ran no schedule)")
                               + "; --from SEGMENT starts it part-way")
         last = mine[-1]
         start, finished = last["schedule"].get("from_index") or 0, last.get("segments_finished") or 0

@@ -337,6 +337,8 @@ class RigService:
                 "last_warning": loop.last_warning[1] if loop.last_warning else None,
                 "time_s": loop.time_s, "job": current.req.cmd if current else None, "queued": queued,
                 "progress": self.progress_status() if current is not None else None,
+                # where this session records (`rigd run --resume NAME` looks for runs beside it)
+                "run_folder": str(self.recorded.folder.path) if self.recorded is not None else None,
                 "paused": self.paused,
                 "holding_rad_s": self.hold_speed if loop.armed and current is None else None,
                 "holding": (f"holding {self.hold_speed:g} rad/s after {self.holding_after} (end = hold): "

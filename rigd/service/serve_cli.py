@@ -13,7 +13,7 @@ from rigd.service.ending import EXIT_SIGNAL, EXIT_STOP_UNCONFIRMED
 from rigd.service.status_text import speed_words as _speed, status_lines
 
 EXIT_REFUSED = 1          # the daemon answered ok: false (or did not confirm a stop)
-EXIT_RUN_FAILED = 3       # `rigd run` handed to the daemon: aborted, preempted, refused
+EXIT_RUN_FAILED = 3       # `rigd run` handed to the daemon: it ran and was aborted or preempted (refused: 1)
 
 
 def _connect(args, timeout: float | None = None):
@@ -60,7 +60,12 @@ def run_on_daemon(args, start=None) -> int:
     from rigd.service.lines import RunProgress, lead_in_text, say
     shown = RunProgress()
 
+    said = []
+
     def progress(event: dict) -> None:            # as standalone: a line as each segment ends
+        if start and not said and event.get("event") in ("start", "lead_in"):
+            said.append(True)
+            say(f"rigd: resuming {start.words}")       # once it runs, not before a refusal
         if args.json:
             return
         if event.get("event") == "start":
@@ -84,8 +89,6 @@ def run_on_daemon(args, start=None) -> int:
     try:
         try:
             fields = {"from_segment": start.segment} if start else {}
-            if start:
-                say(f"rigd: resuming {start.words}")
             reply = client.call("run", schedule=text, on_progress=progress, **fields)
         except (ConnectionError, OSError) as exc:  # the daemon died mid-job: nobody confirms a stop
             print(f"rigd: run: {_no_answer('stop', exc)['error']}", file=sys.stderr)
@@ -110,7 +113,10 @@ def run_on_daemon(args, start=None) -> int:
         if cut:                                    # what to resume from (the run folder says so too)
             print(f"rigd: it cut segment {cut['segment']} ({cut['kind']}, index {cut['index']}); "
                   f"{cut['index']} of {cut['of']} segments finished before it", file=sys.stderr)
-        return EXIT_STOP_UNCONFIRMED if reply.get("stop_confirmed") is False else EXIT_RUN_FAILED
+        if reply.get("stop_confirmed") is False:
+            return EXIT_STOP_UNCONFIRMED
+        # refused or cancelled before it started (no status: nothing ran) is a refusal
+        return EXIT_RUN_FAILED if reply.get("status") else EXIT_REFUSED
     late = reply.get("tick_lateness") or {}
     if late.get("ticks_over_warn"):                # the daemon's warnings went to its journal
         print(f"rigd: warning: the daemon's host was late: {late['ticks_over_warn']} ticks over "
@@ -121,6 +127,17 @@ def run_on_daemon(args, start=None) -> int:
         print(f"rigd: run completed on the daemon: {n} segment{'s' if n != 1 else ''}"
               + (f"; {reply['stopped']}" if reply.get("stopped") else "") + held, file=sys.stderr)
     return 0
+
+
+def daemon_runs_dir(args) -> str | None:
+    """The root the daemon records its sessions under (its status' run_folder), where `rigd
+    run --resume NAME` handed to it looks; None when it records nothing or does not answer."""
+    try:
+        st = _call(args, "status", timeout=STATUS_WAIT_S)
+    except ConfigError:
+        return None
+    folder = st.get("run_folder") if st.get("ok") else None
+    return str(Path(folder).parent) if folder else None
 
 
 def _stop_after_signal(args, got: list[int]) -> int:
@@ -518,9 +535,12 @@ def cmd_status(args) -> int:
             raise ConfigError(f"--count {args.count}: at least 1")
         from rigd.service.watch_cli import watch
 
+        # a frozen daemon is shown within a redraw or two, not after the 10 s status wait
+        wait_s = min(STATUS_WAIT_S, max(1.0, 2 * args.interval))
+
         def poll() -> dict:                       # a daemon gone (restarting) is shown, not fatal
             try:
-                return _call(args, "status", timeout=STATUS_WAIT_S)
+                return _call(args, "status", timeout=wait_s)
             except ConfigError as exc:
                 return {"ok": False, "error": str(exc)}
         return watch(poll, args.interval, args.count)
