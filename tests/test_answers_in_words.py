@@ -162,7 +162,9 @@ def test_native_viewer_listens_on_loopback_only(run_dir):
                             stderr=subprocess.PIPE, text=True)
     try:
         xserver.settimeout(60)
-        xserver.accept()                                   # rigd has become the viewer, server up
+        # rigd has become the viewer, server up; the connection kept open (dropped, the viewer
+        # saw its display close and exited, sometimes before its server listened)
+        xconn, _ = xserver.accept()
         viewer = psutil.Process(proc.pid)
         deadline = time.monotonic() + 30
         while not (listening := [c.laddr for c in viewer.net_connections("tcp") if c.status == psutil.CONN_LISTEN]):
@@ -179,4 +181,6 @@ def test_native_viewer_listens_on_loopback_only(run_dir):
     finally:
         proc.kill()
         proc.communicate(timeout=30)
+        if "xconn" in locals():
+            xconn.close()
         xserver.close()

@@ -22,7 +22,7 @@ class FakeService:
     def __init__(self):
         self.seen = []
 
-    def handle(self, obj, alive=None):
+    def handle(self, obj, alive=None, on_progress=None):
         self.seen.append(obj)
         return {"ok": True, "echo": obj.get("cmd") if isinstance(obj, dict) else None}
 

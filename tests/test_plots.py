@@ -174,8 +174,11 @@ def test_the_run_blueprint_has_superposition_views_on_the_last_two_seconds(tmp_p
     ranges = [c.to_record_batch().column("VisibleTimeRanges:ranges").to_pylist()[-1]
               for b in reader.blueprints() for c in reader.stream(store=b)
               if "VisibleTimeRanges:ranges" in c.to_record_batch().schema.names]
-    assert len(ranges) == 2 and all(r == [{"timeline": "time", "range": {"start": -2_000_000_000, "end": 0}}]
-                                    for r in ranges)
+    # the two superposition views on the last 2 s; every other view (the time series) on the
+    # whole recording (open bounds), so the plots show the whole run
+    last_two = [r for r in ranges if r == [{"timeline": "time", "range": {"start": -2_000_000_000, "end": 0}}]]
+    whole = [r for r in ranges if r == [{"timeline": "time", "range": {"start": None, "end": None}}]]
+    assert len(last_two) == 2 and len(whole) == len(ranges) - 2 and whole, ranges
 
 
 def in_process(capsys, *args) -> tuple[int, str]:

@@ -148,8 +148,10 @@ class _Recorded:
     """What RigService uses of a RecordedRun: the twin, fed from the loop's samples."""
 
     def __init__(self, twin):
+        from types import SimpleNamespace
         self.twin = twin
         self.on_event = None
+        self.folder = SimpleNamespace(path="/nowhere/recorded")   # status names the session's folder
 
     def on_sample(self, sample):
         self.twin.post(sample.t, sample.angle, sample.estimate)

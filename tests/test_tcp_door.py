@@ -26,7 +26,7 @@ RIGD = [sys.executable, "-m", "rigd.cli"]
 class FakeService:
     """Answers every request ok: the listener is what is under test."""
 
-    def handle(self, obj, alive=None):
+    def handle(self, obj, alive=None, on_progress=None):
         return {"ok": True, "echo": obj.get("cmd") if isinstance(obj, dict) else None}
 
 
