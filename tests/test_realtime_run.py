@@ -175,7 +175,9 @@ def test_tach_absent_from_the_start_trips_within_2_s(rig, tmp_path, fil):
 
 
 def test_tach_lost_mid_hold_keeps_the_true_speed_within_10_percent(rig, tmp_path):
-    r = rig(False, ["tach-dropout=5:100"])
+    # at 14 s of device time: in the hold even when rigd took 9 s to start and arm (beside two
+    # busy loops it armed after 5 s, and the tach was gone before its first edge)
+    r = rig(False, ["tach-dropout=14:100"])
     p = run_port(tmp_path, r, SETTLE_HOLD.format(w=15, hold=20))
     no_traceback(p)
     assert p.returncode == 3 and "tach lost: no tach edge for" in p.stderr, p.stderr
