@@ -299,7 +299,9 @@ def test_capture_stop_is_not_an_event():
     stops = []
     src = ListSource(range(10 ** 6), delay=0.001)
     cap = CaptureThread(src, on_stop=stops.append, cv_threads=None)
-    time.sleep(0.05)
+    deadline = time.monotonic() + 30                  # frames flowing (a loaded machine: slower)
+    while cap.frames <= 5 and time.monotonic() < deadline:
+        time.sleep(0.01)
     cap.stop()
     assert not cap.alive and stops == [] and cap.error is None and src.closed == 1
     assert cap.frames > 5

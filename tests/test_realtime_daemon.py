@@ -67,7 +67,7 @@ class Bench:
         args += ["--runs-dir", str(self.tmp / "runs"), "--serve-port", str(free_port())] if record else ["--no-record"]
         p = subprocess.Popen([*args, *extra], stderr=open(self.tmp / f"serve{len(self.procs)}.log", "w"))
         self.procs.append(p)
-        wait_for(lambda: self.sock.exists() and Rig.connect(socket=self.sock).status()["connected"], 30,
+        wait_for(lambda: self.sock.exists() and Rig.connect(socket=self.sock).status()["connected"], 90,
                  "the daemon's socket")
         return p
 
