@@ -50,15 +50,22 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int | None:
     return None
 
 
-def _main(fd: int, parent_pid: int, nice: int | None, module: str, function: str) -> None:
-    try:                                          # SIGTERM when the thread that started us ends
+def detach(parent_pid: int) -> bool:
+    """In a child: SIGTERM when the thread that started it ends (PR_SET_PDEATHSIG), Ctrl-C
+    left to rigd. False when the parent ended before that took (the child should return)."""
+    try:
         import ctypes
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
     except Exception:
         pass
     if os.getppid() != parent_pid:                # it ended before prctl took
-        return
+        return False
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is rigd's to handle; it stops us
+    return True
+
+
+def normal_scheduling(nice: int | None) -> None:
+    """In a child: SCHED_OTHER (a real-time creator's class is not ours), and `nice`."""
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, OSError):
@@ -68,6 +75,12 @@ def _main(fd: int, parent_pid: int, nice: int | None, module: str, function: str
             os.setpriority(os.PRIO_PROCESS, 0, nice)
         except OSError:
             pass
+
+
+def _main(fd: int, parent_pid: int, nice: int | None, module: str, function: str) -> None:
+    if not detach(parent_pid):
+        return
+    normal_scheduling(nice)
     import importlib
     conn = Connection(fd)
     try:

@@ -39,7 +39,6 @@ from rigd.camera.frames import CameraError
 
 log = logging.getLogger("rigd.camera")
 
-PR_SET_PDEATHSIG = 1
 START_TIMEOUT_S = 60.0            # a spawned interpreter importing numpy and cv2 on a loaded machine
 
 
@@ -287,30 +286,17 @@ class CaptureProcess:
 # ---------------------------------------------------------------------- the child
 def _main(data_fd: int, ctrl_fd: int, parent_pid: int) -> None:
     """The child's entry (`python -c`): the settings from the control pipe, then frames."""
-    import signal
     from multiprocessing.connection import Connection
-    try:                                          # SIGTERM when the thread that started us ends
-        import ctypes
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-    except Exception:
-        pass
-    if os.getppid() != parent_pid:                # it ended before prctl took
+
+    from rigd.child import detach, normal_scheduling
+    if not detach(parent_pid):                    # SIGTERM when the thread that started us ends
         return
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is rigd's to handle; it stops us
     data, ctrl = Connection(data_fd, readable=False), Connection(ctrl_fd, writable=False)
     try:
         spec, settings, image_period, jpeg_quality, nice, cv_threads = ctrl.recv()
     except (EOFError, OSError):                   # stopped before it began
         return
-    try:                                          # a real-time creator's class is not ours
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-    if nice is not None:
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, nice)
-        except OSError:
-            pass
+    normal_scheduling(nice)
     name = spec[1].get("name", "camera")
     try:
         reason = _capture(data, ctrl, spec, settings, image_period, jpeg_quality, cv_threads, name)
