@@ -202,6 +202,12 @@ def add_daemon_parsers(sub) -> None:
     p.add_argument("--token-file", metavar="FILE", help="the TCP token, in a file only you can read (else "
                                         "$RIGD_TOKEN, else a fresh one written next to the socket)")
     p.add_argument("--token", help="refused: a token in argv is visible to every user (use --token-file)")
+    from rigd.web import DEFAULT_PORT
+    p.add_argument("--web", nargs="?", type=int, const=DEFAULT_PORT, metavar="PORT",
+                   help=f"also serve the web page on 127.0.0.1:PORT (default port {DEFAULT_PORT}; 0: any free "
+                        "one); it prints the URL with the token (the --tcp token)")
+    p.add_argument("--web-bind", default="127.0.0.1", metavar="ADDR",
+                   help="the page's address (another than loopback opens it to the network: warned)")
     p.add_argument("--runs-dir", help="root of run folders (default ~/.local/share/rigd/runs)")
     p.add_argument("--no-record", action="store_true", help="no run folder")
     p.add_argument("--record-budget-mb", type=float, default=4096.0, metavar="MB",
@@ -287,16 +293,21 @@ def _server_token(args, socket_dir: Path) -> tuple[str, str, Path | None]:
     return secrets.token_urlsafe(32), str(path), path
 
 
-def _listen(sock_path: Path, tcp: int | None, token) -> list:
+def _listen(sock_path: Path, tcp: int | None, token, web: tuple[str, int] | None = None) -> list:
     """The control listeners, bound before the daemon does anything else: the bind is what
     refuses a second daemon (its socket, its port), so a refused one has written no token,
     made no run folder and not opened the rig (opening an Arduino's port resets it). Their
-    service is attached once it exists; they serve nothing before."""
+    service is attached once it exists; they serve nothing before. `web`: (address, port)
+    of the page (rigd.web)."""
     from rigd.service.servers import TcpControlServer, UnixControlServer
     servers, where = [], f"127.0.0.1:{tcp}"
     try:
         if tcp is not None:                     # first: a busy port leaves no socket file behind
             servers.append(TcpControlServer(tcp, None, token[0]))
+        if web is not None:
+            from rigd.web.server import WebServer
+            where = f"{web[0]}:{web[1]}"
+            servers.append(WebServer(web[1], token[0], web[0]))
         where = str(sock_path)
         servers.append(UnixControlServer(sock_path, None))
     except (RuntimeError, OSError) as exc:
@@ -340,12 +351,18 @@ def cmd_serve(args) -> int:
         raise ConfigError("--viewer: " + ("--no-record has no stream to view" if args.no_record else
                           "no Rerun viewer (`rerun`) on PATH; pip install rerun-sdk, or leave out --viewer "
                           "and attach one later with the `rerun URL` this prints"))
+    if args.web is not None and not 0 <= args.web <= 65535:
+        raise ConfigError(f"--web {args.web}: a TCP port, 1 to 65535 (0: any free one)")
     try:
         sock_path = prepare_socket_path(Path(args.socket) if args.socket else None)
-        token = _server_token(args, sock_path.parent) if args.tcp is not None else None
+        token = _server_token(args, sock_path.parent) if args.tcp is not None or args.web is not None else None
     except SocketSecurityError as exc:
         raise ConfigError(str(exc)) from None
-    servers = _listen(sock_path, args.tcp, token)
+    if args.web is not None:
+        from rigd.web.server import bind_warning
+        if (warning := bind_warning(args.web_bind)):
+            print(f"rigd serve: warning: {warning}", file=sys.stderr, flush=True)
+    servers = _listen(sock_path, args.tcp, token, (args.web_bind, args.web) if args.web is not None else None)
     try:
         return _serve(args, sock_path, servers, token, viewer)
     except BaseException:
@@ -401,7 +418,12 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
             subprocess.Popen([viewer, "--bind", "127.0.0.1", "--port", "auto", recorded.recording.url])
     if args.tcp is not None:
         print(f"rigd serve: tcp 127.0.0.1:{args.tcp}, token from {token[1]}", file=sys.stderr, flush=True)
+    from rigd.web.server import WebServer
     for s in servers:
+        if isinstance(s, WebServer):              # the page: the same service, where it records
+            s.attach(service, recorded.folder.path.parent if recorded else None,
+                     recorded.recording.url if recorded else None)
+            print(f"rigd serve: web page {s.url} (token from {token[1]})", file=sys.stderr, flush=True)
         s.service = service
         threading.Thread(target=s.serve_forever, daemon=True).start()
     # the first signal ends a running job and stops the motor; a second makes it an e-stop.

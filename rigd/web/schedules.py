@@ -1,0 +1,120 @@
+"""Schedules the page sends to the daemon: the examples beside the package, or a TOML file
+the person uploads, checked as `rigd run FILE --dry-run` checks a file (the same one-line
+errors naming the file, the same plan: rigd.schedule.profile.dry_run) before the page offers
+to start it, and asked where it would resume after a run of it that did not finish
+(rigd.service.resume, as `rigd run FILE --resume RUN`). The texts checked are kept (a few,
+by fingerprint) so a run in the history can be resumed with the very schedule that ran."""
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from pathlib import Path
+
+from rigd.config import ConfigError
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"   # a checkout's examples/
+KEPT_TEXTS = 32
+KEPT_BYTES = 16 * 1024 * 1024
+FIELDS = ("example", "schedule", "name", "sha256", "run")
+
+
+class Schedules:
+    def __init__(self, max_speed_rad_s: float, runs_root: Path | None, examples: Path | None = EXAMPLES):
+        self.max_speed_rad_s = max_speed_rad_s      # the daemon's own control.max_speed_rad_s
+        self.runs_root = runs_root
+        self.examples_dir = examples if examples is not None and examples.is_dir() else None
+        self._texts: OrderedDict[str, tuple[str, str]] = OrderedDict()   # sha256 -> (name, text)
+        self._lock = threading.Lock()                # the page's requests come on threads of their own
+
+    def examples(self) -> list[str]:
+        return sorted(p.name for p in self.examples_dir.glob("*.toml")) if self.examples_dir else []
+
+    def known(self, sha256: str) -> bool:
+        with self._lock:
+            return sha256 in self._texts
+
+    def plan(self, body) -> dict:
+        """The dry run of the schedule a request names ({"example": NAME} | {"schedule": TEXT,
+        "name": FILE} | {"sha256": one checked before}; "run": the run folder to resume after,
+        else the latest that ran it), or {"ok": false, "error": one line}."""
+        try:
+            name, text = self._source(body)
+            return self._plan(name, text, body.get("run"))
+        except ConfigError as exc:
+            return {"ok": False, "error": str(exc)}
+
+    def _source(self, body) -> tuple[str, str]:
+        if not isinstance(body, dict):
+            raise ConfigError("plan: a JSON object with \"example\", \"schedule\" or \"sha256\"")
+        unknown = sorted(set(body) - set(FIELDS))
+        if unknown:
+            raise ConfigError(f"plan: {unknown[0]}: unknown field (" + ", ".join(FIELDS) + ")")
+        given = [k for k in ("example", "schedule", "sha256") if body.get(k) is not None]
+        if len(given) != 1:
+            raise ConfigError("plan: give one of \"example\", \"schedule\" (with \"name\") or \"sha256\"")
+        key, value = given[0], body[given[0]]
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"plan: {key}: a non-empty string")
+        if key == "example":
+            if value not in self.examples():
+                raise ConfigError(f"plan: example {value!r}: no such example (" + ", ".join(self.examples()) + ")")
+            from rigd.schedule.model import ScheduleError, read_schedule_text
+            path = self.examples_dir / value
+            try:
+                return str(path), read_schedule_text(path)
+            except ScheduleError as exc:
+                raise ConfigError(str(exc)) from None
+        if key == "sha256":
+            with self._lock:
+                kept = self._texts.get(value)
+            if kept is None:
+                raise ConfigError(f"plan: sha256 {value[:12]}...: not a schedule this page has checked "
+                                  "since the daemon started; load its file again")
+            return kept
+        name = body.get("name") or "schedule"
+        if not isinstance(name, str) or len(name) > 200 or "\n" in name:
+            raise ConfigError("plan: name: the file's name, one line of at most 200 characters")
+        return Path(name).name, value                 # as the CLI names a file given in its folder
+
+    def _plan(self, name: str, text: str, run) -> dict:
+        from rigd.schedule.model import ScheduleError, load_text
+        from rigd.schedule.profile import dry_run
+        try:
+            schedule = load_text(text, name)
+        except ScheduleError as exc:               # as the CLI prints it: a line per error, each naming the file
+            raise ConfigError(str(exc)) from None
+        over = schedule.first_speed_above(self.max_speed_rad_s)     # rigd run's own refusal
+        if over:
+            raise ConfigError(f"{name}: {over} exceeds control.max_speed_rad_s {self.max_speed_rad_s:g}")
+        sha = schedule.fingerprint()
+        self._keep(sha, name, text)
+        resume, refused = self._resume(schedule, run)
+        return {"ok": True, "name": name, "schedule": text, "sha256": sha, "plan": dry_run(schedule),
+                "resume": resume, "resume_refused": refused}
+
+    def _resume(self, schedule, run) -> tuple[dict | None, str | None]:
+        """Where a run of this schedule would resume (ResumePoint's fields), or why not."""
+        from rigd.service.resume import latest_of, resume_point
+        root = self.runs_root
+        if root is None:
+            return None, "this daemon records no runs (--no-record): nothing to resume from"
+        try:
+            if run is None:
+                run_dir = latest_of(root, schedule)
+            else:
+                if not isinstance(run, str) or Path(run).name != run or not (root / run / "run.json").is_file():
+                    raise ConfigError(f"plan: run {run!r}: no run folder of that name under {root}")
+                run_dir = str(root / run)
+            point = resume_point(run_dir, schedule)
+        except ConfigError as exc:
+            return None, str(exc).replace("--resume latest: ", "").replace("--resume ", "")
+        return {"segment": point.segment, "index": point.index, "words": point.words,
+                "run": Path(point.run_dir).name}, None
+
+    def _keep(self, sha: str, name: str, text: str) -> None:
+        with self._lock:
+            self._texts[sha] = (name, text)
+            self._texts.move_to_end(sha)
+            while len(self._texts) > KEPT_TEXTS or (
+                    len(self._texts) > 1 and sum(len(t) for _, t in self._texts.values()) > KEPT_BYTES):
+                self._texts.popitem(last=False)

@@ -1,0 +1,342 @@
+"""The daemon's web server: the page and its API, on the standard library's
+http.server.ThreadingHTTPServer (a thread per connection; the live view is server-sent
+events, plain HTTP that every browser reads with EventSource), so a lab PC needs nothing more
+than the daemon already has. Every command goes through the service's handle(), as the
+control socket's do: the same requests (rigd.service.protocol), the same checks and replies.
+
+Routes; each needs the token (the cookie the first visit sets, or `Authorization: token T`),
+else 401 (403 for a wrong token in the URL):
+  GET  /?token=T              the token checked, the cookie set, redirected to /
+  GET  /, /static/NAME        the page (static/)
+  GET  /api/status            the socket's status reply: what `rigd status --json` prints
+  GET  /api/events            server-sent events, RATE_HZ a second: {"seq", "wall_s", "status"}
+  GET  /api/info              the daemon's facts for the page: examples, viewer, runs_dir, limits
+  GET  /api/runs              the job history (history.py)
+  POST /api/plan              the dry run of a schedule (schedules.py)
+  POST /api/CMD               a control command (protocol.COMMANDS but telemetry): the JSON
+                              body is the socket request's fields; the reply is the socket's
+  GET  /runs/NAME/report      the run's report (`rigd report`, made when asked)
+  GET  /runs/NAME/FILE.rrd    one of the run's recordings, as a download
+  GET  /viewer                Rerun's web viewer on the live stream (redirect)
+"""
+from __future__ import annotations
+
+import errno
+import ipaddress
+import json
+import shutil
+import socket
+import tempfile
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib.resources import files
+from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
+
+from rigd.service import protocol as P
+from rigd.web import DEFAULT_PORT  # noqa: F401  (the CLI's default, here beside the server)
+from rigd.web.access import Access
+from rigd.web.feed import RATE_HZ, Feed
+from rigd.web.history import Reports, history, run_folder
+from rigd.web.schedules import Schedules
+from rigd.web.viewer import LiveViewer
+
+STATIC = Path(str(files("rigd.web") / "static"))
+TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
+         ".css": "text/css; charset=utf-8"}
+PAGE_CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
+            "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
+REPORT_CSP = "default-src 'none'; style-src 'unsafe-inline'; img-src data:; frame-ancestors 'none'"
+COMMANDS = tuple(c for c in P.COMMANDS if c != "telemetry")   # telemetry streams lines: /api/events here
+REPORT_WAIT_S = 90.0
+KEEPALIVE_S = 1.0
+
+
+def bind_warning(host: str) -> str | None:
+    """What to tell the person who asked for the page on an address other than loopback."""
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if loopback:
+        return None
+    return (f"--web-bind {host}: the page is open beyond this machine: anyone who reaches it with the token can "
+            "move the motor, and plain HTTP carries the token unencrypted")
+
+
+class WebServer(ThreadingHTTPServer):
+    daemon_threads = True
+    allow_reuse_address = True
+    request_queue_size = 64
+
+    def __init__(self, port: int, token: str, host: str = "127.0.0.1"):
+        self.token = token
+        self.service = None
+        self.feed: Feed | None = None
+        self.viewer = LiveViewer(None)
+        self.schedules: Schedules | None = None
+        self.runs_root: Path | None = None
+        self.reports: Reports | None = None
+        self.closing = threading.Event()
+        try:
+            super().__init__((host, port), _Handler)       # a failed bind closes the server
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise RuntimeError(f"--web {host}:{port}: in use (another rigd daemon, or another program): "
+                                   "choose another --web port") from None
+            raise RuntimeError(f"--web-bind {host}: {exc.strerror or exc}") from None
+        self.host, self.port = host, self.server_address[1]
+        self.access = Access(token, self.port)
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        return f"http://{host}:{self.port}/?token={self.token}"
+
+    def attach(self, service, runs_root: Path | None, stream_url: str | None) -> None:
+        """The daemon's service, where it records (None: --no-record) and its Rerun stream."""
+        self.runs_root = runs_root
+        self.schedules = Schedules(service.max_speed_rad_s, runs_root)
+        self.reports = Reports(Path(tempfile.mkdtemp(prefix="rigd-web-reports-")))
+        self.viewer = LiveViewer(stream_url)
+        self.feed = Feed(lambda: service.handle({"cmd": "status"}))
+        self.service = service
+
+    def server_close(self) -> None:
+        self.closing.set()
+        if self.feed is not None:
+            self.feed.close()
+        self.viewer.close()
+        super().server_close()
+        if self.reports is not None:
+            shutil.rmtree(self.reports.cache, ignore_errors=True)
+
+
+class _Handler(BaseHTTPRequestHandler):
+    protocol_version = "HTTP/1.1"
+    server_version = "rigd"
+    sys_version = ""
+    timeout = 30                        # an idle or stalled connection's thread ends after this
+    server: WebServer
+
+    def log_message(self, format, *args):   # the daemon's journal is for the rig, not each request
+        pass
+
+    # ------------------------------------------------------------------ replies
+    def _send(self, code: int, body: bytes, ctype: str, headers: dict | None = None) -> None:
+        self.send_response(code)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.send_header("X-Content-Type-Options", "nosniff")
+        self.send_header("Referrer-Policy", "no-referrer")
+        self.send_header("X-Frame-Options", "DENY")
+        for k, v in (headers or {}).items():
+            self.send_header(k, v)
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    def _json(self, code: int, obj) -> None:
+        self._send(code, (json.dumps(obj) + "\n").encode(), "application/json")
+
+    def _error(self, code: int, message: str) -> None:
+        if self.path.startswith("/api/"):
+            self._json(code, P.error(message))
+        else:
+            from html import escape
+            self._send(code, f"<!DOCTYPE html><meta charset=utf-8><title>rigd</title><p>{escape(message)}</p>\n"
+                       .encode(), "text/html; charset=utf-8")
+
+    # ------------------------------------------------------------------ access
+    def _admitted(self, query: dict) -> bool:
+        """The token or the cookie; else refused (and answered) here."""
+        given = query.get("token")
+        if given is not None:
+            if not self.server.access.token_ok(given[-1]):
+                self._error(403, "wrong token: open the URL `rigd serve --web` printed")
+                return False
+            if self.command == "GET":                # set the cookie, and the token out of the URL
+                self._send(302, b"", "text/plain", {"Location": urlsplit(self.path).path,
+                                                   "Set-Cookie": self.server.access.set_cookie()})
+                return False
+        if self.server.access.allowed(self.headers):
+            return True
+        self._error(401, "no token: open the URL `rigd serve --web` printed (http://HOST:PORT/?token=...), "
+                         "or send the header `Authorization: token TOKEN`")
+        return False
+
+    def _route(self) -> tuple[str, dict] | None:
+        url = urlsplit(self.path)
+        query = parse_qs(url.query)
+        if not self._admitted(query):
+            return None
+        if self.server.service is None:
+            self._error(503, "the daemon is starting: try again in a moment")
+            return None
+        return url.path, query
+
+    # ------------------------------------------------------------------ GET
+    def do_GET(self):
+        routed = self._route()
+        if routed is None:
+            return
+        path, query = routed
+        if path == "/":
+            return self._static("index.html")
+        if path.startswith("/static/"):
+            return self._static(path.removeprefix("/static/"))
+        if path == "/api/status":
+            return self._json(200, self.server.service.handle({"cmd": "status"}))
+        if path == "/api/events":
+            return self._events()
+        if path == "/api/info":
+            return self._json(200, self._info())
+        if path == "/api/runs":
+            return self._json(200, {"ok": True, **history(self.server.runs_root, self.server.schedules.known)})
+        if path == "/viewer":
+            url, why = self.server.viewer.url()
+            return self._send(302, b"", "text/plain", {"Location": url}) if url else self._error(503, why)
+        parts = path.split("/")
+        if len(parts) == 4 and parts[1] == "runs":
+            return self._run_file(parts[2], parts[3])
+        self._error(404, f"{path}: no such page")
+
+    def _static(self, name: str) -> None:
+        target = STATIC / name
+        if "/" in name or name.startswith(".") or target.suffix not in TYPES or not target.is_file():
+            return self._error(404, f"/static/{name}: no such file")
+        self._send(200, target.read_bytes(), TYPES[target.suffix], {"Content-Security-Policy": PAGE_CSP})
+
+    def _info(self) -> dict:
+        from rigd import __version__
+        s = self.server
+        return {"ok": True, "version": __version__, "examples": s.schedules.examples(),
+                "viewer": s.viewer.stream_url is not None, "stream_url": s.viewer.stream_url,
+                "runs_dir": str(s.runs_root) if s.runs_root else None,
+                "max_speed_rad_s": s.service.max_speed_rad_s, "rate_hz": RATE_HZ, "commands": list(COMMANDS)}
+
+    def _events(self) -> None:
+        """Server-sent events until the browser goes (a write fails or times out) or the
+        daemon closes: each snapshot the feed queued, a comment each second if none."""
+        self.close_connection = True
+        self.send_response(200)
+        self.send_header("Content-Type", "text/event-stream")
+        self.send_header("Cache-Control", "no-store")
+        self.send_header("Connection", "close")
+        self.end_headers()
+        feed = self.server.feed
+        listener = feed.listen()
+        try:
+            self.wfile.write(b"retry: 1000\n\n")
+            while not listener.closed and not self.server.closing.is_set():
+                events = listener.take(KEEPALIVE_S)
+                body = "".join(f"data: {e}\n\n" for e in events) if events else ": idle\n\n"
+                self.wfile.write(body.encode())
+        except OSError:
+            pass                                       # the browser went away, or stalled past `timeout`
+        finally:
+            feed.leave(listener)
+
+    def _run_file(self, name: str, file: str) -> None:
+        folder = run_folder(self.server.runs_root, name)
+        if folder is None:
+            return self._error(404, f"run {name}: no such run folder under {self.server.runs_root}")
+        if file == "report":
+            report, why = self.server.reports.report(folder, REPORT_WAIT_S)
+            if report is None:
+                if why == "the report is still being made":
+                    return self._send(202, f"<!DOCTYPE html><meta charset=utf-8><meta http-equiv=refresh content=3>"
+                                      f"<title>rigd report</title><p>The report of {name} is still being made; this "
+                                      "page reloads.</p>\n".encode(), "text/html; charset=utf-8")
+                return self._error(500, f"report of {name}: {why}")
+            return self._send(200, report.read_bytes(), "text/html; charset=utf-8",
+                              {"Content-Security-Policy": REPORT_CSP})
+        from rigd.record.run_folder import recording_files
+        paths = {p.name: p for p in recording_files(folder)}
+        if file not in paths:
+            return self._error(404, f"run {name}: no recording {file} (it has {', '.join(paths) or 'none'})")
+        try:
+            fh = open(paths[file], "rb")
+        except OSError as exc:
+            return self._error(404, f"run {name}: {file}: {exc.strerror}")
+        with fh:
+            size = fh.seek(0, 2)                      # a live recording grows: what it holds now
+            fh.seek(0)
+            self.send_response(200)
+            self.send_header("Content-Type", "application/octet-stream")
+            self.send_header("Content-Length", str(size))
+            self.send_header("Content-Disposition", f'attachment; filename="{name}-{file}"')
+            self.send_header("Cache-Control", "no-store")
+            self.end_headers()
+            left = size
+            while left > 0:
+                chunk = fh.read(min(left, 1 << 20))
+                if not chunk:
+                    break
+                self.wfile.write(chunk)
+                left -= len(chunk)
+
+    # ------------------------------------------------------------------ POST
+    def do_POST(self):
+        routed = self._route()
+        if routed is None:
+            return
+        path, _ = routed
+        name = path.removeprefix("/api/") if path.startswith("/api/") else None
+        if name != "plan" and name not in COMMANDS:
+            return self._error(404, f"{path}: no such command (POST /api/plan, or /api/CMD for CMD one of "
+                                    + ", ".join(COMMANDS) + ")")
+        body = self._body()
+        if body is None:
+            return
+        if name == "plan":
+            return self._json(200, self.server.schedules.plan(body))
+        if not isinstance(body, dict):
+            return self._json(400, self.server.service.handle(body))   # the protocol's own one line
+        if "cmd" in body and body["cmd"] != name:
+            return self._json(400, P.error(f"cmd {body['cmd']!r} in the body, {name!r} in the URL: give one"))
+        # the one protocol: the socket's request, its checks and its reply
+        reply = self.server.service.handle({**body, "cmd": name}, alive=self._alive)
+        self._json(200, reply)
+
+    def _body(self):
+        """The request's JSON (an empty body is {}), or None once refused in one line."""
+        try:
+            length = int(self.headers.get("Content-Length") or 0)
+        except ValueError:
+            length = -1
+        if length < 0:
+            self._json(400, P.error("Content-Length: not a length"))
+            return None
+        if length > P.MAX_LINE:
+            self.close_connection = True            # the body is not read: the connection cannot go on
+            self._json(413, P.error(f"request longer than {P.MAX_LINE // 1024} KB"))
+            return None
+        ctype = (self.headers.get("Content-Type") or "").split(";")[0].strip().lower()
+        raw = self.rfile.read(length) if length else b""
+        if length and ctype != "application/json":
+            self._json(415, P.error(f"Content-Type {ctype or 'none'}: send application/json"))
+            return None
+        if not raw.strip():
+            return {}
+        try:
+            return json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            self._json(400, P.error("not JSON"))
+            return None
+
+    def _alive(self) -> bool:
+        """False once the browser closed its end (checked while a job waits to start)."""
+        sock = self.connection
+        try:
+            sock.setblocking(False)
+            try:
+                data = sock.recv(1, socket.MSG_PEEK)
+            finally:
+                sock.settimeout(self.timeout)
+            return data != b""
+        except BlockingIOError:
+            return True
+        except OSError:
+            return False

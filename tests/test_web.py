@@ -1,0 +1,348 @@
+"""Issue 26: `rigd serve --web`, the page's HTTP API, in plain Python against `rigd serve --sim
+--web 0` (real time through the virtual rig's pty): the token (URL, cookie, header) or 401/403;
+every command through the socket's own request handling (the same reply for the same request);
+/api/status the very fields of `rigd status --json`; the live stream at 10+ snapshots a second
+whatever a stalled browser does; the dry run's one-line errors those of `rigd run --dry-run`;
+a run stopped from the API resumed from the segment it cut; recordings served, nothing outside
+the run folders. One daemon for the module (it starts in seconds; each test leaves it stopped
+and disarmed)."""
+import http.client
+import json
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from rigd.service.servers import Client
+from rigd.web.feed import Feed
+from rigd.web.server import bind_warning
+
+ROOT = Path(__file__).resolve().parents[1]
+RIGD = [sys.executable, "-m", "rigd.cli"]
+SHORT = ('name = "web short"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 6\nduration_s = 1\n'
+         '[[segment]]\nkind = "hold"\nspeed_rad_s = 7\nduration_s = 30\n')
+
+
+def wait_for(cond, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = cond()
+        if got:
+            return got
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Daemon:
+    """`rigd serve --sim --web 0` in a folder of its own; its URL read from its journal."""
+
+    def __init__(self, tmp: Path, *extra: str):
+        self.tmp = tmp
+        tmp.chmod(0o700)                    # the token file goes beside the socket
+        self.sock = tmp / "rigd.sock"
+        self.log = tmp / "serve.log"
+        self.proc = subprocess.Popen([*RIGD, "serve", "--sim", "--web", "0", "--socket", str(self.sock),
+                                      "--runs-dir", str(tmp / "runs"), "--serve-port", str(free_port()),
+                                      "--twin-preset", "russell-anderson-1977", *extra],
+                                     stderr=open(self.log, "w"), stdin=subprocess.DEVNULL)
+        line = wait_for(lambda: re.search(r"web page (http://\S+)", self.log.read_text()) or self.proc.poll(), 90,
+                        "the daemon's web page line")
+        assert not isinstance(line, int), self.log.read_text()
+        self.url = line.group(1)
+        self.base, self.token = self.url.split("/?token=")
+        self.port = int(self.base.rsplit(":", 1)[1])
+        wait_for(lambda: self.get("/api/status")[1].get("connected"), 60, "the rig's link")
+
+    def request(self, method: str, path: str, body=None, headers=None, auth: bool = True, timeout_s: float = 30):
+        """(status, headers, raw body) of one request on a fresh connection."""
+        conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=timeout_s)
+        h = dict(headers or {})
+        if auth:
+            h["Authorization"] = f"token {self.token}"
+        if body is not None and not isinstance(body, bytes):
+            body = json.dumps(body).encode()
+        if body is not None:
+            h.setdefault("Content-Type", "application/json")
+        conn.request(method, path, body=body, headers=h)
+        r = conn.getresponse()
+        out = r.status, dict(r.getheaders()), r.read()
+        conn.close()
+        return out
+
+    def get(self, path: str, **kw):
+        status, _, raw = self.request("GET", path, **kw)
+        return status, json.loads(raw)
+
+    def post(self, cmd: str, body=None, **kw):
+        status, _, raw = self.request("POST", f"/api/{cmd}", {} if body is None else body, **kw)
+        return status, json.loads(raw)
+
+    def socket_call(self, obj: dict) -> dict:
+        c = Client(self.sock, timeout=30)
+        try:
+            c.send(obj)
+            return c.readline()
+        finally:
+            c.close()
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    d = Daemon(tmp_path_factory.mktemp("web"))
+    yield d
+    d.close()
+
+
+def stopped(daemon):
+    status, reply = daemon.post("stop")
+    assert status == 200 and reply["ok"], reply
+
+
+def test_without_the_token_the_page_and_the_api_refuse(daemon):
+    for path in ("/", "/static/app.js", "/api/status", "/api/events", "/api/runs", "/viewer"):
+        status, _, _ = daemon.request("GET", path, auth=False)
+        assert status == 401, path
+    status, _, raw = daemon.request("POST", "/api/set_speed", {"rad_s": 5}, auth=False)
+    assert status == 401 and json.loads(raw)["ok"] is False
+    assert daemon.get("/api/status")[1]["armed"] is False          # the refused command moved nothing
+    status, _, _ = daemon.request("GET", "/?token=" + "x" * 43, auth=False)
+    assert status == 403
+    assert daemon.request("GET", "/", auth=False, headers={"Cookie": f"rigd_web_{daemon.port}=forged"})[0] == 401
+    # the printed URL: its token becomes a cookie (HttpOnly, SameSite=Strict) and leaves the URL
+    status, headers, _ = daemon.request("GET", f"/?token={daemon.token}", auth=False)
+    assert status == 302 and headers["Location"] == "/"
+    cookie = headers["Set-Cookie"]
+    assert "HttpOnly" in cookie and "SameSite=Strict" in cookie and daemon.token not in cookie
+    status, headers, page = daemon.request("GET", "/", auth=False, headers={"Cookie": cookie.split(";")[0]})
+    assert status == 200 and b'id="estop"' in page and "script-src 'self'" in headers["Content-Security-Policy"]
+
+
+def test_commands_are_the_sockets_own_bad_json_is_one_line(daemon):
+    for body, words in ((b"{bad", "not JSON"), (b"[1, 2]", "a request is a JSON object")):
+        status, _, raw = daemon.request("POST", "/api/hold", body)
+        reply = json.loads(raw)
+        assert status == 400 and reply["ok"] is False and reply["error"].startswith(words), reply
+        assert "\n" not in reply["error"]
+    status, reply = daemon.post("fly")
+    assert status == 404 and "no such command" in reply["error"] and "set_speed" in reply["error"]
+    status, _, raw = daemon.request("POST", "/api/stop", b"{}", headers={"Content-Type": "text/plain"})
+    assert status == 415
+    # the same bad request through the socket and through the page: the same one-line reply
+    for fields in ({"speed_rad_s": "fast", "duration_s": 1}, {"speed_rad_s": 1e6, "duration_s": 1},
+                   {"speed_rad_s": 5, "duration_s": 1, "colour": "red"}):
+        status, web = daemon.post("hold", fields)
+        assert status == 200 and web["ok"] is False
+        assert web == daemon.socket_call({"cmd": "hold", **fields}), fields
+    status, reply = daemon.post("hold", {"cmd": "ramp"})
+    assert status == 400 and "give one" in reply["error"]
+
+
+def shape(obj):
+    """The keys of a JSON value, nested (what must match, whatever the values now)."""
+    if isinstance(obj, dict):
+        return {k: shape(v) for k, v in obj.items()}
+    return type(obj).__name__ if isinstance(obj, (list, str, bool)) else "number-or-null"
+
+
+def test_api_status_is_rigd_status_json(daemon):
+    cli = subprocess.run([*RIGD, "status", "--json", "--socket", str(daemon.sock)], capture_output=True, text=True,
+                         timeout=60)
+    assert cli.returncode == 0, cli.stderr
+    status, web = daemon.get("/api/status")
+    cli = json.loads(cli.stdout)
+    assert status == 200 and shape(web).keys() == shape(cli).keys()
+    assert web["twin"].keys() == cli["twin"].keys() and web["link"].keys() == cli["link"].keys()
+    for key in ("run_folder", "rig_state", "connected", "estop", "armed"):
+        assert web[key] == cli[key], key
+    assert web["twin"]["preset"] == cli["twin"]["preset"] == "russell-anderson-1977"
+
+
+def test_hold_stop_and_estop_from_the_api_are_confirmed_by_the_rig(daemon):
+    status, reply = daemon.post("set_speed", {"rad_s": 8.0})
+    assert status == 200 and reply["ok"], reply
+    wait_for(lambda: abs(daemon.get("/api/status")[1]["speed_rad_s"] - 8.0) < 0.2, 20, "the motor at 8 rad/s")
+    status, reply = daemon.post("stop")
+    assert reply["ok"] and re.fullmatch(r"stop confirmed by the rig in \d+ ms", reply["text"]), reply
+    st = daemon.get("/api/status")[1]
+    assert not st["armed"] and st["setpoint_rad_s"] == 0.0 and st["stop_confirmed"] is True
+    status, reply = daemon.post("estop")
+    assert reply["ok"] and re.fullmatch(r"e-stop confirmed by the rig in \d+ ms", reply["text"]), reply
+    assert daemon.get("/api/status")[1]["estop"] is True
+    assert "e-stop latched" in daemon.post("hold", {"speed_rad_s": 5, "duration_s": 1})[1]["error"]
+    assert daemon.post("arm")[1]["ok"] is False
+    assert daemon.post("clear_estop")[1]["ok"] is True
+    reply = daemon.post("arm")[1]
+    assert reply["ok"] and reply["text"] == "armed (confirmed by the rig)"
+    stopped(daemon)
+
+
+def read_events(daemon, n: int, timeout_s: float = 30) -> list[dict]:
+    conn = http.client.HTTPConnection("127.0.0.1", daemon.port, timeout=timeout_s)
+    conn.request("GET", "/api/events", headers={"Authorization": f"token {daemon.token}"})
+    r = conn.getresponse()
+    assert r.status == 200 and r.getheader("Content-Type") == "text/event-stream"
+    events = []
+    while len(events) < n:
+        line = r.fp.readline()
+        assert line, "the stream ended"
+        if line.startswith(b"data: "):
+            events.append(json.loads(line[6:]))
+    conn.close()
+    return events
+
+
+def test_the_live_stream_keeps_its_rate_beside_a_stalled_browser(daemon):
+    """A browser that stops reading (its socket's buffers full) holds up neither the stream
+    of another page nor the daemon's jobs: at least 10 snapshots a second by the daemon's own
+    stamps, and a job started meanwhile runs to its end."""
+    stalled = socket.socket()
+    stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    stalled.connect(("127.0.0.1", daemon.port))
+    stalled.sendall(f"GET /api/events HTTP/1.1\r\nHost: x\r\nAuthorization: token {daemon.token}\r\n\r\n".encode())
+    try:
+        reply = {}
+        job = threading.Thread(target=lambda: reply.update(daemon.post("hold", {"speed_rad_s": 6.0, "duration_s": 1.0,
+                                                                                "end": "stop"})[1]))
+        job.start()
+        events = read_events(daemon, 40)
+        job.join(60)
+        assert reply.get("ok") and reply["segments"][0]["setpoint_rad_s"] == 6.0, reply
+        stamps = [e["wall_s"] for e in events]
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        assert rate >= 10.0, rate
+        assert [e["seq"] for e in events] == sorted(e["seq"] for e in events)
+        assert events[-1]["status"].keys() == daemon.get("/api/status")[1].keys()
+    finally:
+        stalled.close()
+
+
+def test_a_listener_that_never_reads_keeps_only_the_newest_snapshots():
+    n = {"calls": 0}
+
+    def status():
+        n["calls"] += 1
+        return {"n": n["calls"]}
+    feed = Feed(status, rate_hz=200.0, kept=4)
+    try:
+        idle = feed.listen()
+        wait_for(lambda: idle.dropped >= 20, 20, "snapshots to pile up")
+        kept = [json.loads(e)["status"]["n"] for e in idle.take(0)]
+        assert len(kept) == 4 and kept == list(range(kept[0], kept[0] + 4))
+        assert kept[-1] >= idle.dropped + 4 - 1                 # the newest, not the first
+    finally:
+        feed.close()
+
+
+def cli_error(tmp: Path, name: str, text: str) -> str:
+    (tmp / name).write_text(text)
+    p = subprocess.run([*RIGD, "run", name, "--dry-run"], cwd=tmp, capture_output=True, text=True, timeout=60)
+    error = p.stderr.strip().removeprefix("rigd: error: ")
+    assert p.returncode == 2 and all(line.startswith(f"{name}: ") for line in error.splitlines()), p.stderr
+    return error
+
+
+def test_the_dry_run_is_rigd_runs_with_its_errors_line_for_line(daemon, tmp_path):
+    for name, text in (("broken.toml", "name = 'x'\n[[segment]\n"),
+                       ("typo.toml", "name = 'x'\n[[segment]]\nkind = 'hold'\nspeed_rad_s = 5\nduraton_s = 1\n"),
+                       ("fast.toml", "name = 'x'\n[[segment]]\nkind = 'hold'\nspeed_rad_s = 500\nduration_s = 1\n")):
+        reply = daemon.post("plan", {"schedule": text, "name": name})[1]
+        assert reply == {"ok": False, "error": cli_error(tmp_path, name, text)}, name
+    example = ROOT / "examples" / "thesis-experiment.toml"
+    cli = subprocess.run([*RIGD, "run", str(example), "--dry-run", "--json"], capture_output=True, text=True,
+                         timeout=60)
+    reply = daemon.post("plan", {"example": example.name})[1]
+    assert reply["ok"] and reply["plan"] == json.loads(cli.stdout) and len(reply["plan"]["segments"]) == 42
+    assert example.name in daemon.get("/api/info")[1]["examples"]
+    assert "no such example" in daemon.post("plan", {"example": "../pyproject.toml"})[1]["error"]
+
+
+def test_a_stopped_run_resumes_from_the_segment_it_cut(daemon):
+    plan = daemon.post("plan", {"schedule": SHORT, "name": "short.toml"})[1]
+    assert plan["ok"], plan
+    replies = []
+
+    def run(**fields):
+        t = threading.Thread(target=lambda: replies.append(daemon.post("run", {"schedule": SHORT, **fields})[1]))
+        t.start()
+        return t
+
+    def at_segment(path):
+        p = daemon.get("/api/status")[1]["progress"]
+        return p is not None and p["segment"] == path and p["segment_elapsed_s"] > 0.3
+
+    t = run()
+    wait_for(lambda: at_segment("2"), 30, "the run's second hold")
+    stopped(daemon)
+    t.join(30)
+    assert replies[0]["ok"] is False and replies[0]["cut_segment"]["segment"] == "2", replies
+    folder = Path(daemon.get("/api/status")[1]["run_folder"]).name
+    again = daemon.post("plan", {"sha256": plan["sha256"], "run": folder})[1]
+    assert again["resume"]["segment"] == "2" and "which it cut" in again["resume"]["words"], again
+    t = run(from_segment=again["resume"]["segment"])
+    wait_for(lambda: at_segment("2"), 90, "the resumed run at its second hold")
+    stopped(daemon)
+    t.join(30)
+    assert replies[1]["schedule"]["from_index"] == 1 and replies[1]["cut_segment"]["segment"] == "2", replies[1]
+    jobs = daemon.get("/api/runs")[1]["runs"][0]["jobs"]
+    assert [j["schedule"]["from_index"] for j in jobs[:2]] == [1, 0] and jobs[1]["schedule"]["known"]
+
+
+def test_history_serves_the_recordings_and_nothing_outside_the_run_folders(daemon):
+    runs = daemon.get("/api/runs")[1]["runs"]
+    session = runs[0]
+    assert session["folder"] == Path(daemon.get("/api/status")[1]["run_folder"]).name
+    rrd = session["recordings"][-1]
+    status, headers, raw = daemon.request("GET", rrd["url"])
+    assert status == 200 and "attachment" in headers["Content-Disposition"]
+    assert len(raw) == int(headers["Content-Length"]) > 0 and raw[:4] == (daemon.tmp / "runs" / session["folder"]
+                                                                            / rrd["name"]).read_bytes()[:4]
+    for path in (f"/runs/{session['folder']}/run.json", f"/runs/{session['folder']}/..%2Frun.json",
+                 "/runs/../report", "/runs/nope/report", "/static/../server.py", "/static/.hidden.js"):
+        assert daemon.request("GET", path)[0] == 404, path
+
+
+def test_a_busy_or_bad_web_port_is_one_line_and_other_addresses_are_warned(tmp_path):
+    tmp_path.chmod(0o700)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        for web, words in ((str(port), f"127.0.0.1:{port}: in use"), ("70000", "--web 70000: a TCP port")):
+            p = subprocess.run([*RIGD, "serve", "--sim", "--web", web, "--socket", str(tmp_path / "s.sock"),
+                                "--runs-dir", str(tmp_path / "runs")], capture_output=True, text=True, timeout=60)
+            assert p.returncode == 2 and words in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "rigd.token").exists()
+    assert bind_warning("127.0.0.1") is None and bind_warning("localhost") is None
+    assert "open beyond this machine" in bind_warning("0.0.0.0") and "unencrypted" in bind_warning("192.168.1.5")
+
+
+def test_the_wheel_carries_the_page():
+    """pyproject's package data names every file of the page (tests/test_packaging.py builds
+    the wheel from that list)."""
+    import fnmatch
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    globs = meta["package-data"]["rigd.web"]
+    static = sorted(p.relative_to(ROOT / "rigd" / "web").as_posix() for p in (ROOT / "rigd" / "web" / "static").iterdir())
+    assert "rigd.web" in meta["packages"] and static == ["static/app.js", "static/index.html", "static/style.css"]
+    assert all(any(fnmatch.fnmatch(f, g) for g in globs) for f in static)
