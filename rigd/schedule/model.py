@@ -8,6 +8,8 @@ kinds: hold (speed, duration_s)               ramp (to, duration_s | rate)
        mark (text)                            repeat (count, [[segment.segment]] body)
        staircase (from, to, step | speeds, [[segment.segment]] body, run once per speed)
        pause (text, stop=false: wait for the operator; `rigd resume` or Enter)
+       shape (verticality | tip_radius, duration_s, branch = auto|wide|narrow, rate: hold a
+              shape, not a speed; resolved at load against the twin, rigd.schedule.shape)
 
 Units. SI inside, converted once here. A speed is given either in a field named for its
 unit (`speed_rad_s`, `to_rad_s`, `max_speed_rad_s`, `rate_rad_s2`: always rad/s, as
@@ -110,6 +112,13 @@ class ScheduleAbort(SegmentAbort):
 class _Seg(_Strict):
     note: str | None = None
     abort: SegmentAbort | None = None
+    # a primitive a shape segment expanded into: {"segment": its path, "role": ..., and on its
+    # final hold what was asked and planned} (rigd.schedule.shape); never read from a file
+    _shape: dict | None = PrivateAttr(default=None)
+
+    @property
+    def shape_tag(self) -> dict | None:
+        return self._shape
 
 
 class Hold(_Seg):
@@ -183,6 +192,46 @@ class Pause(_Seg):
     stop: bool = False                                # True: motor stopped while paused
 
 
+SHAPE_RATE = 2.0           # rad/s^2: a shape segment's ramps unless it gives `rate`
+
+
+class Shape(_Seg):
+    """Hold a shape: the speed comes from the twin's steady branch (rigd.schedule.shape
+    resolves it at load into ramps and holds, the `plan`)."""
+    kind: Literal["shape"]
+    verticality_m: float | None = Field(None, gt=0, le=100)
+    tip_radius_m: float | None = Field(None, gt=0, le=100)
+    speed_rad_s: float | None = Field(None, gt=0)     # a speed on a branch ("narrow at 7 rad/s")
+    duration_s: float = Field(ge=MIN_SEGMENT_S, le=MAX_SEGMENT_S)      # at the target speed
+    branch: Literal["auto", "wide", "narrow"] = "auto"
+    rate_rad_s2: float = Field(SHAPE_RATE, gt=0, le=1000)              # of its ramps
+    tolerance_frac: float = Field(0.02, gt=0, le=0.5)                  # "reached": the twin within this
+    _plan: list | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _one_shape(self):
+        if sum(v is not None for v in (self.verticality_m, self.tip_radius_m, self.speed_rad_s)) != 1:
+            raise ValueError("give verticality, tip_radius or speed, one of them (e.g. verticality = \"60 cm\", "
+                             "or speed = 7 with branch = \"narrow\")")
+        return self
+
+    @property
+    def quantity(self) -> str:
+        return "verticality" if self.verticality_m is not None else (
+            "tip_radius" if self.tip_radius_m is not None else "speed")
+
+    @property
+    def target(self) -> float:
+        """What it asks: m (a shape) or rad/s (a speed on a branch)."""
+        return {"verticality": self.verticality_m, "tip_radius": self.tip_radius_m,
+                "speed": self.speed_rad_s}[self.quantity]
+
+    @property
+    def plan(self) -> list | None:
+        """The primitives it runs as (set by rigd.schedule.shape.resolve; None before)."""
+        return self._plan
+
+
 class Repeat(_Seg):
     kind: Literal["repeat"]
     count: int = Field(ge=1, le=10000)
@@ -244,12 +293,12 @@ class Staircase(_Seg):
                 "speed_rpm": f"{v / RPM:.10g}"}
 
 
-Segment = Annotated[Union[Hold, Ramp, Step, Settle, AdamsStep, Mark, Pause, Repeat, Staircase],
+Segment = Annotated[Union[Hold, Ramp, Step, Settle, AdamsStep, Mark, Pause, Shape, Repeat, Staircase],
                     Field(discriminator="kind")]
 Repeat.model_rebuild()
 Staircase.model_rebuild()
 KINDS = {c.model_fields["kind"].annotation.__args__[0]: c
-         for c in (Hold, Ramp, Step, Settle, AdamsStep, Mark, Pause, Repeat, Staircase)}
+         for c in (Hold, Ramp, Step, Settle, AdamsStep, Mark, Pause, Shape, Repeat, Staircase)}
 SPEED_FIELDS = ("speed_rad_s", "to_rad_s", "h0", "h1")
 
 
@@ -273,6 +322,10 @@ class Schedule(BaseModel):
         over = self.first_speed_above(self.max_speed_rad_s)
         if over:
             raise ValueError(f"{over} exceeds max_speed_rad_s {self.max_speed_rad_s}")
+        for i, seg in enumerate(self.segment, 1):
+            if isinstance(seg, (Repeat, Staircase)) and any(isinstance(s, Shape) for _, s in _unique(seg.segment)):
+                raise ValueError(f"segment {i} ({seg.kind}): a shape segment goes at the top level of the schedule "
+                                 "(its path depends on the speed it starts from)")
         for place, seg, stairs in _places(self.segment):
             if isinstance(seg, Settle) and seg.speed_rad_s == 0:
                 raise ValueError(f"{place}: {_field_words('speed_rad_s', stairs)}: a settle needs a speed above 0 "
@@ -307,6 +360,10 @@ class Schedule(BaseModel):
             out.append((path, seg))
             sp = next_setpoint(seg, sp)
         return out
+
+    def shapes(self) -> list[tuple[str, "Shape"]]:
+        """The shape segments (top level only), with their paths."""
+        return [(str(i), s) for i, s in enumerate(self.segment, 1) if isinstance(s, Shape)]
 
     def has_pause(self) -> bool:
         return any(isinstance(s, Pause) for _, s in _unique(self.segment))
@@ -366,6 +423,12 @@ def flatten(segments, prefix: str = "", stair: float | None = None, label: dict 
             for k, v in enumerate(seg.stairs, 1):
                 for p, s in flatten(seg.segment, f"{path}.", v, seg.label(v), inner):
                     yield (f"{p}#{k}" if "#" not in p else p), s
+        elif isinstance(seg, Shape):
+            if seg.plan is None:
+                raise ScheduleError(f"segment {path} (shape): not resolved against a twin yet "
+                                    "(rigd.schedule.shape.resolve)")
+            for k, s in enumerate(seg.plan, 1):
+                yield f"{path}.{k}", _fill(s, None, None, inner)
         else:
             yield path, _fill(seg, stair, label, abort)
 
@@ -431,6 +494,8 @@ def size(segments) -> tuple[int, float]:
             count, longest = count + k * n, longest + k * t
         elif isinstance(seg, Ramp) and seg.duration_s is None:
             count, longest = count + 1, longest + MAX_SPEED / seg.rate_rad_s2
+        elif isinstance(seg, Shape):            # at most: down or up past a fold, its dwell, back, the hold
+            count, longest = count + 4, longest + seg.duration_s + 60.0 + 3 * MAX_SPEED / seg.rate_rad_s2
         else:
             count, longest = count + 1, longest + nominal_duration(seg)[1]
     return count, longest
@@ -449,6 +514,8 @@ _NEUTRAL = {   # kind -> {neutral field: (SI field, quantity)}
     "adams-step": {"h0": ("h0", "speed"), "h1": ("h1", "speed")},
     "staircase": {"from": ("from_rad_s", "speed"), "to": ("to_rad_s", "speed"),
                   "step": ("step_rad_s", "speed"), "speeds": ("speeds_rad_s", "speeds")},
+    "shape": {"verticality": ("verticality_m", "length"), "tip_radius": ("tip_radius_m", "length"),
+              "speed": ("speed_rad_s", "speed"), "rate": ("rate_rad_s2", "rate")},
 }
 _ABORT_NEUTRAL = {"speed_error": ("speed_error_rad_s", "speed")}
 _TOP_NEUTRAL = {"max_speed": ("max_speed_rad_s", "speed")}
@@ -462,8 +529,35 @@ class _UnitError(ValueError):
     pass
 
 
+def _length(value) -> float:
+    """A length as a string with its unit ("60 cm", "24 in", "0.6 m") -> m. A bare number is
+    refused: the file's `units` are of speeds, and a length has no default unit."""
+    from rigd.units import LENGTH
+    known = ", ".join(LENGTH)
+    if isinstance(value, str):
+        try:
+            value = float(value)           # "60": a number with no unit (the regex would read "6" "0")
+        except ValueError:
+            pass
+    if isinstance(value, str):
+        m = _VALUE.match(value)
+        if not m:
+            raise _UnitError(f"{value!r}: expected a length with its unit ({known}), e.g. \"60 cm\"")
+        unit = m.group(2).lower()
+        if unit not in LENGTH:
+            raise _UnitError(f"{value!r}: unknown unit {unit!r} ({known})")
+        return float(m.group(1)) * LENGTH[unit]
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        raise _UnitError(f"{value!r}: give the unit, e.g. \"{value:g} cm\" or \"{value:g} m\" (or the field "
+                         "in metres, with _m after its name)")
+    raise _UnitError(f"expected a string with a length unit, got {type(value).__name__}")
+
+
 def _si(value, quantity: str, units: str):
-    """A number in the file's units, or a string "120 rpm" -> rad/s (or rad/s^2)."""
+    """A number in the file's units, or a string "120 rpm" -> rad/s (or rad/s^2); a length
+    string "60 cm" -> m."""
+    if quantity == "length":
+        return _length(value)
     kind = "rate" if quantity == "rate" else "speed"
     if isinstance(value, bool):
         raise _UnitError(f"expected a number or a string with a unit, got {value!r}")
@@ -655,8 +749,8 @@ def _check_speeds_given(schedule: Schedule, source: str) -> None:
 
 
 def _speeds_given(seg, path: str, source: str) -> None:
-    if isinstance(seg, Staircase):
-        return                                       # its body takes the stair's speed
+    if isinstance(seg, (Staircase, Shape)):
+        return                                       # its body takes the stair's speed; a shape may give none
     if isinstance(seg, Repeat):
         for j, s in enumerate(seg.segment, 1):
             _speeds_given(s, f"{path}.{j}", source)

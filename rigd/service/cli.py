@@ -145,6 +145,26 @@ def _start_point(args, schedule):
     return None
 
 
+def _resolve_shapes(args, schedule) -> None:
+    """Shape segments inverted on the twin this run runs with (--twin-preset), within the
+    schedule's and the rig's speed limit; one line (exit 2) for a shape that cannot be held.
+    A job for the daemon is resolved again there, against the daemon's twin."""
+    if not schedule.shapes():
+        return
+    from rigd.schedule.model import ScheduleError
+    from rigd.schedule.shape import resolve, speed_limit
+    from rigd.service.target import settings_of
+    cfg = None
+    if args.twin_preset != "none":
+        from rigd.twin.presets import load_twin_config
+        cfg = load_twin_config(args.twin_preset)
+    try:
+        resolve(schedule, cfg, speed_limit(schedule, settings_of(args).control.max_speed_rad_s), args.twin_preset,
+                str(args.schedule))
+    except ScheduleError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def _refuse_unrunnable(args, schedule, twin_cfg) -> None:
     """What a standalone run could never do, refused before anything moves."""
     if schedule.has_pause() and not sys.stdin.isatty():
@@ -194,6 +214,7 @@ def cmd_run(args) -> int:
         schedule = load_schedule(args.schedule)         # validated before anything moves
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
+    _resolve_shapes(args, schedule)                     # shape segments -> speeds, or refused in one line
     if args.resume and not (args.sim or args.port or args.runs_dir or args.dry_run):
         from rigd.service.serve_cli import daemon_runs_dir    # a daemon's runs are where it records
         args.runs_dir = daemon_runs_dir(args)
@@ -206,6 +227,9 @@ def cmd_run(args) -> int:
         for c in camera_plan(args)[0]:             # a dry run checks the whole command line
             c.close()
         plan = dry_run(schedule)
+        from rigd.schedule.shape import plan_lines, plan_rows
+        if schedule.shapes():
+            plan["shapes"] = plan_rows(schedule)
         if start:                                  # what the run would run, and from where
             plan["starts_at"] = {"segment": start.segment, "index": start.index, "words": start.words}
             say(f"rigd: the run would start {start.words}, after a lead-in settle: segments before it are skipped")
@@ -213,6 +237,8 @@ def cmd_run(args) -> int:
             print(json.dumps(plan, indent=2))
         else:
             print_plan(plan)
+            for line in plan_lines(plan.get("shapes", [])):
+                print(line)
         return 0
     if not args.sim and not args.port:
         given = [o for o, v in (("--camera", args.camera), ("--camera-cal", args.camera_cal),
@@ -305,6 +331,9 @@ def cmd_run(args) -> int:
         print(json.dumps(out, indent=2))
     else:
         print_table(outcome.segments, units=units)
+        from rigd.record.shape_results import result_lines
+        for line in result_lines(outcome.segments):
+            print(line)
         print(outcome.line + (f"; {outcome.held}" if outcome.held else "")
               + (f"; run folder {folder}" if folder else ""))
     return outcome.exit_code

@@ -40,11 +40,30 @@ class Watch:
         self.where = ""
         self.t0: float | None = None
         self._since: dict = {}
+        self.shape = None                 # the shape segment under way (rigd.record.shape_results)
+        self._shape_obs_t = None
 
-    def enter(self, path: str, seg) -> None:
+    def enter(self, path: str, seg, t: float | None = None) -> None:
         self.seg = seg.abort
         self.where = f"segment {path} ({seg.kind})"
         self._since = {k: v for k, v in self._since.items() if k[0] == "top"}
+        self._enter_shape(seg, t)
+
+    def _enter_shape(self, seg, t: float | None) -> None:
+        """A shape segment's primitives share one ShapeProgress, its hold marks the settled part."""
+        from rigd.record.shape_results import ShapeProgress
+        tag = seg.shape_tag
+        if tag is None:
+            self.shape = None
+            return
+        if self.shape is None or self.shape.info["segment"] != tag["segment"]:
+            self.shape = ShapeProgress(tag)
+            if t is not None:
+                self.shape.start(t)
+        if tag["role"] == "hold":
+            self.shape.info = tag
+            if t is not None:
+                self.shape.hold(t, seg.duration_s)
 
     def check_time(self, t: float) -> None:
         if self.t0 is None:
@@ -57,6 +76,9 @@ class Watch:
         t = sample.t
         self.check_time(t)
         obs = self.twin.latest if self.twin is not None else None
+        if self.shape is not None and obs is not None and obs.time_s != self._shape_obs_t:
+            self._shape_obs_t = obs.time_s
+            self.shape.add(t, obs.tip_radius_m, obs.verticality_m)
         for scope, ab in (("top", self.top), ("segment", self.seg)):
             if ab is None:
                 continue
@@ -170,11 +192,14 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
             if isinstance(seg, Ramp):
                 seg = seg.resolved(end_sp)
             if watch is not None:
-                watch.enter(path, seg)
+                watch.enter(path, seg, loop.time_s)
+            _announce_shape(loop, seg, primitives[index - 1][1] if index > start else None)
             if isinstance(seg, Pause):
                 stats = _pause(loop, index, path, seg, resume, on_pause, watch)
             else:
                 stats = loop.run_segment(index, path, seg)
+            if seg.shape_tag is not None:
+                stats["shape"] = _shape_stats(seg.shape_tag, watch)
             stats["elapsed_s"] = round(loop.time_s - t0, 3)
             stats["remaining_s"] = span(*rest[index])
             segments.append(stats)
@@ -189,6 +214,25 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
         if undo is not None:
             undo()
     return segments, end_sp
+
+
+def _announce_shape(loop, seg, before) -> None:
+    """An event as a shape segment begins: what it asks, the speed and how it is controlled."""
+    tag = seg.shape_tag
+    if tag is None or (before is not None and (before.shape_tag or {}).get("segment") == tag["segment"]):
+        return
+    from rigd.schedule.shape import CONTROL_WORDS, asked_words
+    loop.event(f"shape segment {tag['segment']}: {asked_words(tag)}: {CONTROL_WORDS}")
+
+
+def _shape_stats(tag: dict, watch) -> dict:
+    """A shape primitive's figures: its role; the hold's carry the shape segment's results."""
+    if tag["role"] != "hold":
+        return {"segment": tag["segment"], "role": tag["role"]}
+    if watch is not None and watch.shape is not None:
+        return watch.shape.result()
+    from rigd.record.shape_results import ShapeProgress
+    return ShapeProgress(tag).result()              # no twin watched it: the plan, no figures
 
 
 def describe_exception(exc: BaseException) -> str:
@@ -245,7 +289,7 @@ def job_of(schedule, twin=None, **fields) -> Job:
     if where and twin is None:
         raise ValueError(f"{where}: the twin's tip radius or verticality needs the lockstep twin")
     primitives = schedule.primitives()
-    watch = Watch(schedule.abort, twin) if (schedule.abort is not None or where or any(
+    watch = Watch(schedule.abort, twin) if (schedule.abort is not None or where or schedule.shapes() or any(
         s.abort is not None for _, s in primitives)) else None
     return Job(f"schedule {schedule.name!r}", primitives, schedule.end, watch,
                speed_limit=schedule.max_speed_rad_s, **fields)

@@ -88,6 +88,19 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_branch)
 
+    p = tsub.add_parser("invert", help="the speed(s) that give a shape (verticality or tip radius), their "
+                                       "stability, and the path to reach each")
+    _add_config_args(p)
+    shape = p.add_mutually_exclusive_group(required=True)
+    shape.add_argument("--verticality", metavar="LENGTH", help='with its unit: "60 cm", "24 in", "0.6 m"')
+    shape.add_argument("--tip-radius", metavar="LENGTH", help='with its unit: "21 cm", "8 in", "0.21 m"')
+    p.add_argument("--branch", choices=["auto", "wide", "narrow"], default="auto",
+                   help="which whirl where the line has a jump (auto: the stable one at the lowest speed)")
+    p.add_argument("--max-speed", type=_positive, default=30.0, metavar="RAD_S",
+                   help="the speed limit the speed and its path must keep, rad/s (default 30: control.max_speed_rad_s)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_invert)
+
     p = tsub.add_parser("converge", help="discretisation error of steady results: N, 2N, 4N links, "
                                          "observed order, Richardson extrapolation")
     _add_config_args(p)
@@ -261,6 +274,61 @@ def _print_branch(points, short: str | None) -> None:
     print("stability along the branch: " + ", ".join(
         f"{'stable' if st else 'UNSTABLE'} {a:.3f} -> {b:.3f} rad/s" for st, a, b in stability_runs(points)))
     print(short or f"traced to {points[-1].omega_rad_s:.3f} rad/s, as asked")
+
+
+def _length_arg(flag: str, text: str) -> float:
+    from rigd.schedule.model import _length, _UnitError
+    try:
+        v = _length(text.strip())
+    except _UnitError as exc:
+        raise ConfigError(f"{flag} {text}: {exc}") from None
+    if not (math.isfinite(v) and 0 < v <= 100):
+        raise ConfigError(f"{flag} {text}: a length above 0, at most 100 m")
+    return v
+
+
+def cmd_invert(args) -> int:
+    from rigd.twin.invert import BranchMap, ShapeError, ceiling_for, check_path, choose, inversion_report, plan_path
+    quantity, flag, text = (("verticality", "--verticality", args.verticality) if args.verticality is not None
+                            else ("tip_radius", "--tip-radius", args.tip_radius))
+    target = _length_arg(flag, text)
+    if args.max_speed > MAX_OMEGA:
+        raise ConfigError(f"--max-speed {args.max_speed:g}: at most {MAX_OMEGA:g} rad/s")
+    cfg = _load(args)
+    name = args.preset or (Path(args.config).name if args.config else None)
+    bmap = BranchMap(cfg, ceiling_for(args.max_speed))
+    report = inversion_report(bmap, quantity, target, args.max_speed, name)
+    try:                                   # the one a schedule would hold, or why none
+        chosen = choose(bmap.invert(quantity, target), args.branch, bmap, quantity, target, args.max_speed, name)
+        chosen.path = plan_path(chosen, bmap, 0.0)
+        check_path(chosen, args.max_speed, quantity, target)
+    except ShapeError as exc:
+        raise ConfigError(f"{flag} {text}: {exc}") from None
+    report["chosen_rad_s"] = chosen.omega_rad_s
+    report["branch_asked"] = args.branch
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    words = quantity.replace("_", " ")
+    band = report["band_rad_s"]
+    print(f"{words} {target:.4g} m on {name}: {len(report['solutions'])} steady whirl(s) up to "
+          f"{bmap.ceiling:g} rad/s" + (f"; the jump's hysteresis band {band[0]:.3f}-{band[1]:.3f} rad/s"
+                                       if band else "; no jump (one steady whirl at each speed)"))
+    for s in report["solutions"]:
+        mark = "  <- chosen" if s["omega_rad_s"] == chosen.omega_rad_s else ""
+        state = "stable" if s["stable"] else "UNSTABLE"
+        limit = "" if s["within_limit"] else f", above the limit {args.max_speed:g} rad/s"
+        print(f"  {s['omega_rad_s']:8.4f} rad/s  {s['branch']} branch{' (in the band)' if s['in_band'] else ''}, "
+              f"{state} (growth rate {s['growth_rate_1_s']:+.3g} 1/s){limit}; tip radius {s['tip_radius_m']:.4f} m, "
+              f"verticality {s['verticality_m']:.4f} m{mark}")
+        if s["stable"] and s["within_limit"]:
+            steps = " -> ".join(["0"] + [f"{w['speed_rad_s']:.3f}" + (f" (hold {w['dwell_s']:g} s)" if w["dwell_s"]
+                                                                       else "") for w in s["path"]])
+            why = "; ".join(w["why"] for w in s["path"])
+            past = "" if s["path_within_limit"] else " (past the speed limit: refused)"
+            print(f"      path from rest (rad/s): {steps}: {why}{past}")
+    print(bmap.reachable_text(quantity, args.max_speed, name))
+    return 0
 
 
 def cmd_converge(args) -> int:

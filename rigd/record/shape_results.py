@@ -1,0 +1,89 @@
+"""What a shape segment did as it ran (rigd.schedule.shape plans it): the results its hold's
+statistics carry into run.json, the final table and the report.
+
+Fed the lockstep twin's shape every control tick by the engine, from the shape segment's
+first primitive to its hold's end: the time to reach the shape is when the twin's value last
+came within `tolerance_frac` of the asked one and stayed there to the hold's end; the twin's
+shape is the mean over the hold's settled part (rigd.record.hold_curves' definition); the
+branch it ended on is the one whose steady tip radius at that speed is nearest the twin's.
+The measured shape is the cameras' (`measured_*` of the same hold), where they measured it.
+"""
+from __future__ import annotations
+
+from rigd.record.hold_curves import settled_start
+from rigd.schedule.events import SETTLED_FRACTION
+
+
+class ShapeProgress:
+    """One shape segment while it runs: fed (t, tip radius, verticality) of the twin from
+    its first primitive to its hold's end."""
+
+    def __init__(self, info: dict):
+        self.info = info
+        self.t0: float | None = None          # the shape segment's start
+        self.hold_window: tuple[float, float] | None = None    # the hold's settled part
+        self.entered: float | None = None     # when the twin last came within tolerance
+        self._sums = [0.0, 0.0, 0]
+
+    def start(self, t: float) -> None:
+        if self.t0 is None:
+            self.t0 = t
+
+    def hold(self, t: float, duration_s: float) -> None:
+        self.hold_window = (settled_start(t, t + duration_s, SETTLED_FRACTION), t + duration_s)
+
+    def add(self, t: float, tip_radius_m: float, verticality_m: float) -> None:
+        if self.t0 is None:
+            self.t0 = t
+        value = verticality_m if self.info["track_quantity"] == "verticality" else tip_radius_m
+        goal = self.info["track_m"]
+        inside = abs(value - goal) <= self.info["tolerance_frac"] * goal
+        self.entered = (self.entered if self.entered is not None else t) if inside else None
+        if self.hold_window is not None and t >= self.hold_window[0]:
+            self._sums[0] += tip_radius_m
+            self._sums[1] += verticality_m
+            self._sums[2] += 1
+
+    def result(self) -> dict:
+        """What the shape segment did, for its hold's statistics (run.json, table, report)."""
+        info = {k: v for k, v in self.info.items() if k != "role"}
+        n = self._sums[2]
+        tip = self._sums[0] / n if n else None
+        vert = self._sums[1] / n if n else None
+        ended = None
+        if tip is not None and info["tip_radius_by_branch_m"]:
+            ended = min(info["tip_radius_by_branch_m"].items(), key=lambda kv: abs(kv[1] - tip))[0]
+        got = vert if info["track_quantity"] == "verticality" else tip
+        info.update(twin_tip_radius_m=tip, twin_verticality_m=vert, ended_on_branch=ended,
+                    twin_error_m=(got - info["track_m"]) if got is not None else None,
+                    reached_s=round(self.entered - self.t0, 3) if self.entered is not None and self.t0 is not None
+                    else None)
+        return info
+
+
+def result_lines(segments: list[dict]) -> list[str]:
+    """After a run: a line per shape segment (asked, the twin's and the measured shape, the
+    branch it ended on, the speed it needed, the time to reach it, and how it was controlled)."""
+    from rigd.schedule.shape import asked_words
+    out = []
+    for s in segments:
+        r = s.get("shape")
+        if not r or r.get("role") is not None:
+            continue
+        key = "verticality_m" if r["track_quantity"] == "verticality" else "tip_radius_m"
+        goal, words = r["track_m"], r["track_quantity"].replace("_", " ")
+        twin, measured = r.get(f"twin_{key}"), s.get(f"measured_{key}")
+        parts = [f"shape segment {r['segment']}: asked {asked_words(r)} on branch {r['branch_asked']}",
+                 f"speed {r['speed_rad_s']:.4f} rad/s (planned: {r['branch']} branch, {words} {goal:.4f} m)"]
+        parts.append(f"twin {twin:.4f} m ({(twin - goal) / goal:+.2%})" if twin is not None else "twin: none ran")
+        parts.append(f"measured {measured:.4f} m ({(measured - goal) / goal:+.2%})" if measured is not None
+                     else "measured: no camera measured it")
+        ended = r.get("ended_on_branch")
+        parts.append((f"ended on the {ended} branch" + ("" if ended == r["branch"] else " (NOT the planned one)"))
+                     if ended else "branch at the end: unknown (no twin)")
+        reached = r.get("reached_s")
+        parts.append(f"reached within {r['tolerance_frac']:.0%} after {reached:.1f} s" if reached is not None
+                     else f"NOT within {r['tolerance_frac']:.0%} at the end" if twin is not None else "reach: unknown")
+        parts.append(r["control"])
+        out.append("; ".join(parts))
+    return out

@@ -1,0 +1,132 @@
+"""Shape segments: resolved at load against the twin into the ramps and holds the engine
+runs, and their results as the run ends.
+
+At load (`resolve`) each `kind = "shape"` segment is inverted on the twin's steady branch
+(rigd.twin.invert): the speed that gives the asked verticality or tip radius on the asked
+branch, its stability, and the path that lands the line on that branch from the speed the
+segment starts at. It becomes primitives (a ramp to each waypoint, a dwell where the line
+must jump, a ramp to the target, the hold of `duration_s`), each tagged with its shape
+segment (`shape_tag`), the final hold with what was asked and planned. What cannot be held
+(unreachable, unstable, a path past the speed limit) is a ScheduleError in one line.
+
+What it did as it ran: rigd.record.shape_results.
+
+Feedforward only: the speed comes from the twin's inversion; nothing corrects it from a
+measurement (the cameras' outer loop is not built), and every result says so.
+"""
+from __future__ import annotations
+
+from rigd.schedule.model import Hold, Ramp, Schedule, ScheduleError, Shape, flatten, next_setpoint
+
+CONTROL = "feedforward only"
+CONTROL_WORDS = ("feedforward only: the speed is the twin's inversion; no measurement corrects it "
+                 "(the cameras' outer loop is not built)")
+
+
+def _tagged(seg, tag: dict):
+    seg._shape = tag
+    return seg
+
+
+def expand(path: str, seg: Shape, sol, preset: str | None, start_rad_s: float) -> list:
+    """The primitives of a resolved shape segment (sol: its rigd.twin.invert.Solution with its path)."""
+    # what "reached" is judged on: the asked shape, or for a speed on a branch that branch's tip radius there
+    track = ("tip_radius", sol.tip_radius_m) if seg.quantity == "speed" else (seg.quantity, seg.target)
+    base = {"segment": path, "quantity": seg.quantity, "asked": seg.target,
+            "asked_unit": "rad/s" if seg.quantity == "speed" else "m", "track_quantity": track[0],
+            "track_m": track[1], "tolerance_frac": seg.tolerance_frac}
+    out = []
+    for w in sol.path[:-1]:
+        out.append(_tagged(Ramp(kind="ramp", to_rad_s=w.speed_rad_s, rate_rad_s2=seg.rate_rad_s2), base | {"role": w.why}))
+        if w.dwell_s > 0:
+            out.append(_tagged(Hold(kind="hold", speed_rad_s=w.speed_rad_s, duration_s=w.dwell_s),
+                               base | {"role": f"dwell: {w.why}"}))
+    last = sol.path[-1]
+    out.append(_tagged(Ramp(kind="ramp", to_rad_s=last.speed_rad_s, rate_rad_s2=seg.rate_rad_s2), base | {"role": last.why}))
+    info = base | {
+        "role": "hold", "branch_asked": seg.branch,
+        "branch": sol.branch, "speed_rad_s": sol.omega_rad_s, "stable": sol.stable,
+        "growth_rate_1_s": sol.growth_rate_1_s, "in_band": sol.in_band,
+        "expected_tip_radius_m": sol.tip_radius_m, "expected_verticality_m": sol.verticality_m,
+        "tip_radius_by_branch_m": dict(sol.tip_radius_by_branch_m), "tolerance_frac": seg.tolerance_frac,
+        "start_rad_s": start_rad_s,
+        "path_rad_s": [round(w.speed_rad_s, 6) for w in sol.path], "twin_preset": preset, "control": CONTROL}
+    out.append(_tagged(Hold(kind="hold", speed_rad_s=sol.omega_rad_s, duration_s=seg.duration_s), info))
+    return out
+
+
+def resolve(schedule: Schedule, twin_cfg, limit: float, preset: str | None = None, source: str = "schedule",
+            branch_map=None) -> Schedule:
+    """Each shape segment of `schedule` given its plan (in place; returned for chaining),
+    within `limit` rad/s. ScheduleError in one line naming the segment and the reachable range."""
+    shapes = schedule.shapes()
+    if not shapes:
+        return schedule
+    if twin_cfg is None:
+        path, _ = shapes[0]
+        raise ScheduleError(f"{source}: segment {path} (shape): the speed comes from the twin's steady branch, and "
+                            "this run has none (--twin-preset none): give --twin-preset PRESET")
+    from rigd.twin.errors import SolverFailed
+    from rigd.twin.invert import BranchMap, ShapeError, ceiling_for, check_path, choose, plan_path
+    try:
+        bmap = branch_map or BranchMap(twin_cfg, ceiling_for(limit))
+    except SolverFailed as exc:
+        raise ScheduleError(f"{source}: segment {shapes[0][0]} (shape): the twin's steady branch: {exc}") from None
+    sp = 0.0
+    for i, seg in enumerate(schedule.segment, 1):
+        if not isinstance(seg, Shape):
+            for _, prim in flatten([seg]):
+                sp = next_setpoint(prim.resolved(sp) if isinstance(prim, Ramp) else prim, sp)
+            continue
+        try:
+            sol = choose(bmap.invert(seg.quantity, seg.target), seg.branch, bmap, seg.quantity, seg.target,
+                         limit, preset)
+            sol.path = plan_path(sol, bmap, sp)
+            check_path(sol, limit, seg.quantity, seg.target)
+        except ShapeError as exc:
+            raise ScheduleError(f"{source}: segment {i} (shape): {exc}") from None
+        seg._plan = expand(str(i), seg, sol, preset, sp)
+        sp = sol.omega_rad_s
+    return schedule
+
+
+def speed_limit(schedule: Schedule, control_max_rad_s: float) -> float:
+    """The limit a shape's path must keep: the schedule's own and the rig's, the lower."""
+    return min(schedule.max_speed_rad_s, control_max_rad_s)
+
+
+def plan_rows(schedule: Schedule) -> list[dict]:
+    """For the dry run: each shape segment's plan (what it asks, the speed, the expected
+    shape and the speeds it goes through)."""
+    rows = []
+    for path, seg in schedule.shapes():
+        info = seg.plan[-1].shape_tag
+        rows.append({k: info[k] for k in ("segment", "quantity", "asked", "asked_unit", "branch_asked", "branch",
+                                          "speed_rad_s",
+                                          "stable", "growth_rate_1_s", "in_band", "expected_tip_radius_m",
+                                          "expected_verticality_m", "tip_radius_by_branch_m", "start_rad_s", "path_rad_s",
+                                          "control")}
+                    | {"primitives": [f"{path}.{k}" for k in range(1, len(seg.plan) + 1)],
+                       "roles": [p.shape_tag["role"] for p in seg.plan], "duration_s": seg.duration_s})
+    return rows
+
+
+def asked_words(info: dict) -> str:
+    """What a shape segment asks, in words: "verticality 0.6 m", "speed 7 rad/s"."""
+    return f"{info['quantity'].replace('_', ' ')} {info['asked']:.4g} {info['asked_unit']}"
+
+
+def plan_lines(rows: list[dict]) -> list[str]:
+    out = []
+    for r in rows:
+        asked = asked_words(r)
+        branch = r["branch"] if r["branch_asked"] == "auto" else f"{r['branch']} (asked)"
+        band = ", inside the hysteresis band" if r["in_band"] else ""
+        out.append(f"shape segment {r['segment']}: {asked} -> {r['speed_rad_s']:.4f} rad/s on the {branch} branch"
+                   f"{band}, stable (growth rate {r['growth_rate_1_s']:+.3g} 1/s); expected tip radius "
+                   f"{r['expected_tip_radius_m']:.4f} m, verticality {r['expected_verticality_m']:.4f} m; "
+                   f"{r['control']}")
+        steps = " -> ".join(f"{w:.3f}" for w in [r["start_rad_s"]] + r["path_rad_s"])
+        roles = "; ".join(f"{p} {role}" for p, role in zip(r["primitives"], r["roles"]))
+        out.append(f"  speed path (rad/s) {steps}, held {r['duration_s']:g} s: {roles}")
+    return out

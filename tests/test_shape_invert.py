@@ -1,0 +1,157 @@
+"""Issue 25: a shape asked, the speed that gives it (rigd.twin.invert, `rigd twin invert`),
+and shape segments refused or planned at load (`rigd run --dry-run`): no motor moves here."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from fil_support import ROOT
+
+BENCH = "russell-anderson-1977"
+
+
+def _rigd(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "rigd.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def bench_map():
+    from rigd.twin.invert import BranchMap, ceiling_for
+    from rigd.twin.presets import load_twin_config
+    return BranchMap(load_twin_config(BENCH), ceiling_for(30.0))
+
+
+def test_the_inverted_speed_gives_the_asked_shape_on_the_branch_solver(bench_map):
+    """Each solution is an equilibrium of the branch solver with the asked value (to 1e-6 m),
+    and the band is the folds' (7.13 and 6.82 rad/s, README)."""
+    from rigd.twin.branch import SteadySolver, refine_at, trace_branch
+    lower, upper = bench_map.band
+    assert upper == pytest.approx(7.1307, abs=2e-3) and lower == pytest.approx(6.8196, abs=2e-3)
+    sols = bench_map.invert("tip_radius", 0.43)
+    # the wide branch rises to 0.507 m and falls back: 0.43 m twice on it, and nowhere else
+    assert [s.branch for s in sols] == ["wide", "wide"]
+    assert [s.in_band for s in sols] == [False, True]
+    for s in sols:
+        assert s.tip_radius_m == pytest.approx(0.43, abs=1e-6) and s.stable
+    # independently: the branch solver's own equilibria at the speed found
+    cfg = bench_map.cfg
+    solver, raw = SteadySolver(cfg), []
+    trace_branch(cfg, 0.0, 8.0, solver=solver, raw=raw, stability=False)
+    y = refine_at(solver, raw, sols[1].omega_rad_s)[0]
+    assert solver.observe(y[:-1], y[-1]).tip_radius_m == pytest.approx(0.43, abs=1e-5)
+
+
+def test_inside_the_band_the_narrow_whirl_goes_past_the_upper_fold_and_the_wide_comes_from_below(bench_map):
+    from rigd.twin.invert import plan_path
+    narrow, = [s for s in bench_map.invert("speed", 7.0) if s.branch == "narrow"]
+    wide, = [s for s in bench_map.invert("speed", 7.0) if s.branch == "wide"]
+    middle, = [s for s in bench_map.invert("speed", 7.0) if s.branch == "middle"]
+    assert narrow.stable and wide.stable and not middle.stable
+    assert narrow.tip_radius_m == pytest.approx(0.2109, abs=5e-4) and wide.tip_radius_m == pytest.approx(0.4457, abs=5e-4)
+    lower, upper = bench_map.band
+    up = plan_path(narrow, bench_map, 0.0)
+    assert [w.speed_rad_s for w in up] == pytest.approx([upper * 1.08, 7.0]) and up[0].dwell_s > 0
+    assert [w.speed_rad_s for w in plan_path(narrow, bench_map, 8.0)] == pytest.approx([7.0])   # already past it
+    assert [w.speed_rad_s for w in plan_path(wide, bench_map, 0.0)] == pytest.approx([7.0])     # from below
+    down = plan_path(wide, bench_map, 8.0)                       # from the narrow side: below the band first
+    assert [w.speed_rad_s for w in down] == pytest.approx([lower * 0.92, 7.0]) and down[0].dwell_s > 0
+
+
+def test_twin_invert_in_words_and_json():
+    p = _rigd("twin", "invert", "--preset", BENCH, "--tip-radius", "21 cm")
+    assert p.returncode == 0, p.stderr
+    assert "narrow branch (in the band), stable" in p.stdout and "<- chosen" in p.stdout
+    assert "past the upper fold (7.131 rad/s)" in p.stdout and "hysteresis band 6.820-7.131" in p.stdout
+    p = _rigd("twin", "invert", "--preset", BENCH, "--tip-radius", "8.27 in", "--json")
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert out["target_m"] == pytest.approx(0.210058) and len(out["solutions"]) == 1
+    s = out["solutions"][0]
+    assert s["branch"] == "narrow" and s["stable"] and s["in_band"] and s["path_within_limit"]
+    assert [w["speed_rad_s"] for w in s["path"]][-1] == pytest.approx(out["chosen_rad_s"])
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--preset", BENCH, "--tip-radius", "30 cm", "--branch", "narrow"),
+     "tip radius 0.3 m on the narrow branch: no steady whirl gives it; the reachable tip radius of "
+     "russell-anderson-1977 up to 30 rad/s: wide branch 0.229-0.507 m"),
+    # the narrow branch's traced points straddle 9 cm between 10.262 rad/s (0.0905 m) and 10.378
+    # (0.0895 m); at 10.0 rad/s its whirl is 0.0930 m wide: 10.32 is the speed, 10.0 was not
+    (("--preset", BENCH, "--tip-radius", "9 cm", "--max-speed", "9"),
+     "tip radius 0.09 m: needs 10.321 rad/s, above the speed limit 9 rad/s (refused, not clipped)"),
+    (("--preset", BENCH, "--tip-radius", "60"), "give the unit"),
+    (("--preset", BENCH, "--tip-radius", "21 cm", "--max-speed", "7.5"), "the path goes to 7.701 rad/s"),
+])
+def test_twin_invert_refuses_in_one_line(args, words):
+    p = _rigd("twin", "invert", *args)
+    assert p.returncode == 2 and p.stdout == ""
+    assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+    assert words in p.stderr, p.stderr
+
+
+SHAPE = """name = "shape"
+max_speed_rad_s = {limit}
+[[segment]]
+kind = "shape"
+{ask}
+duration_s = 10
+{extra}
+"""
+
+
+def _dry(tmp_path, text, *more):
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    return _rigd("run", f, "--sim", "--dry-run", "--twin-preset", BENCH, *more)
+
+
+def test_dry_run_prints_the_planned_speed_path_and_the_expected_shape(tmp_path):
+    p = _dry(tmp_path, SHAPE.format(limit=30, ask='speed = 7.0', extra='branch = "narrow"'), "--json")
+    assert p.returncode == 0, p.stderr
+    plan = json.loads(p.stdout)
+    rows = [(r["segment"], r["kind"], round(r["to_rad_s"], 3)) for r in plan["segments"]]
+    assert rows == [("1.1", "ramp", 7.701), ("1.2", "hold", 7.701), ("1.3", "ramp", 7.0), ("1.4", "hold", 7.0)]
+    shape, = plan["shapes"]
+    assert shape["branch"] == "narrow" and shape["in_band"] and shape["control"] == "feedforward only"
+    assert shape["expected_tip_radius_m"] == pytest.approx(0.2109, abs=5e-4)
+    p = _dry(tmp_path, SHAPE.format(limit=30, ask='speed = 7.0', extra='branch = "narrow"'))
+    assert "shape segment 1: speed 7 rad/s -> 7.0000 rad/s on the narrow (asked) branch, inside the hysteresis " \
+           "band" in p.stdout
+    assert "speed path (rad/s) 0.000 -> 7.701 -> 7.000, held 10 s" in p.stdout
+
+
+@pytest.mark.parametrize("limit, ask, extra, words", [
+    (30, 'tip_radius = "60 cm"', "", "tip radius 0.6 m: no steady whirl gives it; the reachable tip radius"),
+    (30, 'tip_radius = "36.7 cm"', 'branch = "narrow"', "on the narrow branch: no steady whirl gives it"),
+    (30, 'speed = 20', 'branch = "narrow"', "is unstable (growth rate +"),
+    (7.5, 'speed = 7.0', 'branch = "narrow"', "the path goes to 7.701 rad/s (past the upper fold (7.131 rad/s)"),
+    (30, 'verticality = 0.5', "", "verticality: 0.5: give the unit"),
+    (30, 'verticality = "50 cm"\ntip_radius = "20 cm"', "", "give verticality, tip_radius or speed, one of them"),
+])
+def test_a_shape_that_cannot_be_held_is_refused_at_dry_run_in_one_line(tmp_path, limit, ask, extra, words):
+    p = _dry(tmp_path, SHAPE.format(limit=limit, ask=ask, extra=extra))
+    assert p.returncode == 2 and p.stdout == "", p.stdout
+    assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+    assert words in p.stderr and str(tmp_path / "s.toml") in p.stderr, p.stderr
+
+
+def test_a_target_past_control_max_speed_is_refused_not_clipped(tmp_path):
+    """The rig's own limit counts too: 9 cm of tip radius needs 10.321 rad/s on the benchmark."""
+    p = _dry(tmp_path, SHAPE.format(limit=60, ask='tip_radius = "9 cm"', extra=""), "--set", "control.max_speed_rad_s=9")
+    assert p.returncode == 2 and "above the speed limit 9 rad/s (refused, not clipped)" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_a_shape_inside_a_repeat_or_without_a_twin_is_refused(tmp_path):
+    f = tmp_path / "r.toml"
+    f.write_text('name = "r"\n[[segment]]\nkind = "repeat"\ncount = 2\n'
+                 'segment = [{ kind = "shape", verticality = "60 cm", duration_s = 5 }]\n')
+    p = _rigd("run", f, "--sim", "--dry-run")
+    assert p.returncode == 2 and "a shape segment goes at the top level" in p.stderr, p.stderr
+    f.write_text(SHAPE.format(limit=30, ask='verticality = "60 cm"', extra=""))
+    p = _rigd("run", f, "--sim", "--dry-run", "--twin-preset", "none")
+    assert p.returncode == 2 and "give --twin-preset PRESET" in p.stderr, p.stderr
