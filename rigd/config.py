@@ -122,6 +122,10 @@ class DragConfig(Strict):
         "crossflow",
         description="adams: isotropic on the COM velocity, applied at the link's lower end "
         "(as the thesis's ADAMS dataset); crossflow: Hoerner cross-flow at the COM")
+    applied_at: Literal["lower-end", "com"] | None = Field(
+        None, description="where each link's drag acts: lower-end (the ADAMS dataset's: the load "
+        "shifted half a link down the line, a first-order discretisation error) or com (second "
+        "order); unset: the model's own (adams: lower-end, crossflow: com)")
     cd: float = Field(1.2, ge=0, description="isotropic (adams) or normal (crossflow) coefficient on D*l "
                       "(the constant law's)")
     law: Literal["constant", "white"] = Field(
@@ -137,6 +141,8 @@ class DragConfig(Strict):
         if self.law != "constant" and self.model != "crossflow":
             raise ValueError(f"law {self.law!r} is a cylinder's normal coefficient: it needs model 'crossflow'")
         _check_law_factor(self.law, self.law_factor)
+        if self.applied_at == "lower-end" and self.model != "adams":
+            raise ValueError(f"applied_at 'lower-end' is the adams form's; {self.model!r} drag acts at the COM")
         return self
 
 

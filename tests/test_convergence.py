@@ -36,3 +36,21 @@ def test_the_narrow_branch_past_the_jump_is_found_and_converged():
     # [RA77] published 5.15 in; the physical model 5.18 in at every link count (within 0.03 %)
     assert all(r / INCH == pytest.approx(5.18, abs=0.01) for r in c.tip_radius_m), c
     assert math.isfinite(c.tip_radius_error_m) and abs(c.tip_radius_error_m) < 1e-4
+
+
+def test_the_rigs_line_converges_at_second_order_with_its_drag_at_each_links_com():
+    """Issue 24: the rig's line has no end mass, so the way each link's drag is placed shows.
+    The ADAMS dataset's records put it at the link's lower end, half a link down the line: an
+    error of first order in the link length (29/58/116 links: order 0.66). At the COM, as the
+    preset now has it, the chain converges at second order (29/58/116: 1.95-1.96, 10-25 rad/s)."""
+    cfg = load_twin_config("spiderwire-58in")
+    assert cfg.drag.applied_at == "com"
+    (c,) = converge(cfg, [18.0], links=8)                          # 8, 16, 32 links
+    assert c.order == pytest.approx(1.8, abs=0.15), c              # measured 1.77 at 8 links
+    lower_end = cfg.model_copy(update={"drag": cfg.drag.model_copy(update={"applied_at": "lower-end"})})
+    (e,) = converge(lower_end, [18.0], links=8)
+    # not converging at all in this range (8/16/32: 0.4518/0.4502/0.4538 m): no order claimed
+    assert e.order is None or e.order < 1.0, e
+    # both tend to the same line: the lower end's 32 links are still 2 % short of the COM's limit
+    assert e.tip_radius_m[2] == pytest.approx(c.tip_radius_extrapolated_m, rel=0.025)
+    assert (c.tip_radius_extrapolated_m - e.tip_radius_m[2]) / c.tip_radius_extrapolated_m > 0.01

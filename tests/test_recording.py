@@ -96,9 +96,9 @@ def test_export_csv_on_a_common_time_base(recorded, tmp_path):
     assert float(last["rig.setpoint_rad_s"]) == 10.0
     assert float(last["rig.speed_rad_s"]) == pytest.approx(10.0, rel=0.01)
     # the live twin is the rig's own line, which whirls well outside its 9 in tow radius at 10
-    # rad/s (0.4507 m measured 3 s into the hold)
+    # rad/s (0.4585 m measured 3 s into the hold)
     print("twin tip radius at the end:", last["twin.tip_radius_m"])
-    assert float(last["twin.tip_radius_m"]) == pytest.approx(0.4507, abs=0.005)
+    assert float(last["twin.tip_radius_m"]) == pytest.approx(0.4585, abs=0.005)
 
 
 def test_aborted_run_says_why(tmp_path):

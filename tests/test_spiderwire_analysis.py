@@ -35,9 +35,9 @@ def test_verticality_falls_with_speed_and_rises_with_cd(curves):
     assert np.all(np.diff(lo) < 0)
     assert hi[1] > hi[0] and np.all(np.diff(hi[1:]) < 0)
     assert np.all(hi > lo)
-    # measured: 0.685 / 0.370 / 0.220 m (cd 0.25) and 0.799 / 0.706 / 0.463 m (cd 0.5) at 12/18/24
-    assert lo[[0, 3, 6]] == pytest.approx([0.6854, 0.3701, 0.2196], abs=0.002)
-    assert hi[[0, 3, 6]] == pytest.approx([0.7994, 0.7057, 0.4632], abs=0.002)
+    # measured: 0.688 / 0.374 / 0.223 m (cd 0.25) and 0.805 / 0.716 / 0.473 m (cd 0.5) at 12/18/24
+    assert lo[[0, 3, 6]] == pytest.approx([0.6881, 0.3740, 0.2227], abs=0.002)
+    assert hi[[0, 3, 6]] == pytest.approx([0.8046, 0.7160, 0.4734], abs=0.002)
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +51,10 @@ def branch():
 
 def test_branch_to_30_rad_s_has_a_jump_and_a_flutter_onset(branch):
     """cd 0.37: the jump (two folds near 14-15 rad/s) with its unstable middle branch, and the
-    narrow branch losing stability above 20 rad/s (measured 22.4 rad/s with the pinned tow end;
+    narrow branch losing stability above 20 rad/s (measured 20.28 rad/s with the pinned tow end and
+    the drag at each link's COM; 22.4 with it at the lower end;
     before it, 20.7, where the time domain at 22-25 rad/s swung 0.1-0.2 m peak to peak and
-    never settled). The onset moves with the damping and the tow end: checked loosely."""
+    never settled). The onset moves with the damping and the tow end: checked to 0.5 rad/s."""
     _, _, _, points, folds = branch
     om = np.array([p.omega_rad_s for p in points])
     g = np.array([p.max_growth_rate for p in points])
@@ -61,8 +62,8 @@ def test_branch_to_30_rad_s_has_a_jump_and_a_flutter_onset(branch):
     assert np.all(np.isfinite(g)) and om[-1] > 29.8
     assert len(folds) == 2
     up, down = folds
-    assert up["omega_rad_s"] == pytest.approx(15.15, abs=0.07)            # a point of the branch: ~ds
-    assert down["omega_rad_s"] == pytest.approx(14.15, abs=0.07)
+    assert up["omega_rad_s"] == pytest.approx(15.13, abs=0.07)            # a point of the branch: ~ds
+    assert down["omega_rad_s"] == pytest.approx(14.06, abs=0.07)
     i_up = int(np.argmin(np.abs(om - up["omega_rad_s"])))
     i_down = i_up + int(np.argmin(np.abs(om[i_up:] - down["omega_rad_s"])))
     assert all(p.stable for p in points[:i_up - 1])                 # rest up to the jump
@@ -70,14 +71,14 @@ def test_branch_to_30_rad_s_has_a_jump_and_a_flutter_onset(branch):
     narrow = points[i_down + 2:]
     onset = next(p.omega_rad_s for p in narrow if not p.stable)
     print(f"narrow branch unstable from {onset:.2f} rad/s; growth rate at 30 rad/s {g[-1]:.3f} 1/s")
-    assert 20.0 < onset < 24.0 and g[-1] > 0
+    assert onset == pytest.approx(20.3, abs=0.5) and g[-1] > 0
     assert all(p.stable for p in narrow if p.omega_rad_s < onset)
     assert all(not p.stable for p in narrow if p.omega_rad_s > onset + 0.2)
 
 
 def test_stable_branch_points_agree_with_the_time_domain(branch):
     """12 rad/s (wide branch) and 18 rad/s (narrow branch, reached by spinning up through the
-    jump): measured within 0.03 mm; the time domain's own steadiness tolerance is 1.5 mm."""
+    jump): measured within 0.01 mm; the time domain's own steadiness tolerance is 1.5 mm."""
     cfg, solver, ys, _, _ = branch
     timed = steady_points(cfg, [12.0, 18.0], workers=2)
     for t in timed:

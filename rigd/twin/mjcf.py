@@ -66,7 +66,9 @@ def drag_records(cfg: TwinConfig, body_ids: dict[str, int]) -> list[float]:
             bid = body_ids[link_name(i)]
             if cfg.drag.model == "adams":
                 k = 0.5 * rho * cfg.drag.cd * dia * l
-                records.append([bid, KIND_ADAMS, k, 0.0, -l, 0, 0, 0])
+                # the force's point along the link's axis, from the joint: its end or its COM
+                at = -l if cfg.drag.applied_at in (None, "lower-end") else -l / 2
+                records.append([bid, KIND_ADAMS, k, 0.0, at, 0, 0, 0])
             else:
                 kn = 0.5 * rho * (cfg.drag.law_factor if law != LAW_CONSTANT else cfg.drag.cd) * dia * l
                 kt = 0.5 * rho * cfg.drag.ct * math.pi * dia * l
