@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from rigd.record.hold_curves import settled_start
 from rigd.schedule.events import SETTLED_FRACTION
+from rigd.schedule.shape import asked_words
 
 
 class ShapeProgress:
@@ -61,27 +62,45 @@ class ShapeProgress:
         return info
 
 
+def result_rows(segments: list[dict]) -> list[dict]:
+    """Each shape segment's result from a run's segment statistics (run.json's `segments`):
+    asked, the twin's and the measured shape (the cameras' fit of its hold, where they
+    measured it), the branch it ended on, the speed it needed and the time to reach it."""
+    out = []
+    for s in segments:
+        r = s.get("shape") if isinstance(s, dict) else None
+        if not isinstance(r, dict) or r.get("role") is not None or "track_quantity" not in r:
+            continue
+        key = "verticality_m" if r["track_quantity"] == "verticality" else "tip_radius_m"
+        twin, measured = r.get(f"twin_{key}"), s.get(f"measured_{key}")
+        goal = r["track_m"]
+        out.append({"segment": r["segment"], "asked": asked_words(r), "branch_asked": r.get("branch_asked"),
+                    "planned_branch": r.get("branch"), "speed_rad_s": r.get("speed_rad_s"),
+                    "track_quantity": r["track_quantity"], "track_m": goal, f"twin_{key}": twin,
+                    f"measured_{key}": measured, "twin_error_frac": (twin - goal) / goal if twin is not None else None,
+                    "measured_error_frac": (measured - goal) / goal if measured is not None else None,
+                    "ended_on_branch": r.get("ended_on_branch"), "reached_s": r.get("reached_s"),
+                    "tolerance_frac": r.get("tolerance_frac"), "control": r.get("control")})
+    return out
+
+
 def result_lines(segments: list[dict]) -> list[str]:
     """After a run: a line per shape segment (asked, the twin's and the measured shape, the
     branch it ended on, the speed it needed, the time to reach it, and how it was controlled)."""
-    from rigd.schedule.shape import asked_words
     out = []
-    for s in segments:
-        r = s.get("shape")
-        if not r or r.get("role") is not None:
-            continue
+    for r in result_rows(segments):
         key = "verticality_m" if r["track_quantity"] == "verticality" else "tip_radius_m"
         goal, words = r["track_m"], r["track_quantity"].replace("_", " ")
-        twin, measured = r.get(f"twin_{key}"), s.get(f"measured_{key}")
-        parts = [f"shape segment {r['segment']}: asked {asked_words(r)} on branch {r['branch_asked']}",
-                 f"speed {r['speed_rad_s']:.4f} rad/s (planned: {r['branch']} branch, {words} {goal:.4f} m)"]
-        parts.append(f"twin {twin:.4f} m ({(twin - goal) / goal:+.2%})" if twin is not None else "twin: none ran")
-        parts.append(f"measured {measured:.4f} m ({(measured - goal) / goal:+.2%})" if measured is not None
+        twin, measured = r[f"twin_{key}"], r[f"measured_{key}"]
+        parts = [f"shape segment {r['segment']}: asked {r['asked']} on branch {r['branch_asked']}",
+                 f"speed {r['speed_rad_s']:.4f} rad/s (planned: {r['planned_branch']} branch, {words} {goal:.4f} m)"]
+        parts.append(f"twin {twin:.4f} m ({r['twin_error_frac']:+.2%})" if twin is not None else "twin: none ran")
+        parts.append(f"measured {measured:.4f} m ({r['measured_error_frac']:+.2%})" if measured is not None
                      else "measured: no camera measured it")
-        ended = r.get("ended_on_branch")
-        parts.append((f"ended on the {ended} branch" + ("" if ended == r["branch"] else " (NOT the planned one)"))
+        ended = r["ended_on_branch"]
+        parts.append((f"ended on the {ended} branch" + ("" if ended == r["planned_branch"] else " (NOT the planned one)"))
                      if ended else "branch at the end: unknown (no twin)")
-        reached = r.get("reached_s")
+        reached = r["reached_s"]
         parts.append(f"reached within {r['tolerance_frac']:.0%} after {reached:.1f} s" if reached is not None
                      else f"NOT within {r['tolerance_frac']:.0%} at the end" if twin is not None else "reach: unknown")
         parts.append(r["control"])

@@ -321,6 +321,12 @@ def segment_words(s: dict) -> str:
     elif kind == "pause":
         text = "pause for the operator" + (f" ({s['text']!r})" if isinstance(s.get("text"), str) else "") + \
             ("; the motor stopped meanwhile" if s.get("stop") else "")
+    elif kind == "shape":
+        asked = next(((w, s[f]) for w, f in (("verticality", "verticality_m"), ("tip radius", "tip_radius_m"))
+                      if _number(s.get(f))), None)
+        what = f"{asked[0]} {asked[1]:.4g} m" if asked else f"speed {_rad_s(s.get('speed_rad_s'))}"
+        text = (f"hold the shape {what} on the {plain(s.get('branch') or 'auto')} branch for "
+                f"{_s(s.get('duration_s'))} (its speed from the twin's steady branch)")
     elif kind in ("repeat", "staircase"):
         body = [b for b in s.get("segment") or [] if isinstance(b, dict)] if isinstance(s.get("segment"), list) else []
         steps = "; ".join(f"{i}. {segment_words(b)}" for i, b in enumerate(body, 1)) or "nothing"

@@ -114,6 +114,7 @@ def _segments(run: facts.Run, table_id: str) -> str:
                         "that (all of it when it never settles); overshoot is the peak past the setpoint, as a "
                         "fraction of it. True columns: the same of the simulated plant's own speed (--sim "
                         "only). Edges: tach edges in the segment.", "caption"))
+        out.append(_shapes(segs))
     else:
         out.append(segments_table([], table_id))
         begun = run.data.windows
@@ -124,6 +125,38 @@ def _segments(run: facts.Run, table_id: str) -> str:
             "; the recording shows these segments: "
             + "; ".join(f"{w.label} at {w.t0:.2f} s" for w in begun) if begun else ""), "missing"))
     return "".join(out)
+
+
+def _shapes(segs: list[dict]) -> str:
+    """The shape segments' results (rigd.record.shape_results): asked against the twin and the
+    cameras, the branch it ended on, the speed and the time to reach; nothing without one."""
+    from rigd.record.shape_results import result_rows
+    rows = result_rows(segs)
+    if not rows:
+        return ""
+    head = [row([cell(h, "th", scope="col") for h in (
+        "shape segment", "asked", "branch asked", "planned branch", "speed rad/s", "twin m", "twin error",
+        "measured m", "measured error", "ended on", "reached after s", "control")])]
+    body = []
+    for r in rows:
+        key = "verticality_m" if r["track_quantity"] == "verticality" else "tip_radius_m"
+        values = [(r["segment"], "segment"), (r["asked"], "asked"), (r["branch_asked"], "branch_asked"),
+                  (r["planned_branch"], "planned_branch"), (r["speed_rad_s"], "speed_rad_s"),
+                  (r[f"twin_{key}"], f"twin_{key}"), (r["twin_error_frac"], "twin_error_frac"),
+                  (r[f"measured_{key}"], f"measured_{key}"), (r["measured_error_frac"], "measured_error_frac"),
+                  (r["ended_on_branch"], "ended_on_branch"), (r["reached_s"], "reached_s"), (r["control"], "control")]
+        cells = []
+        for v, k in values:
+            spec = "+.2%" if k.endswith("_frac") else ".1f" if k == "reached_s" else ".4f"
+            text = facts.fmt(v, spec) if _num(v) else \
+                facts.plain(v if v is not None else "–")
+            cells.append(cell(text, class_=f"{k} num" if _num(v) else k, data_value=json.dumps(v)))
+        body.append(row(cells, class_="shape"))
+    return ("<h4>Shape segments</h4>" + table(head, body, class_="shapes")
+            + para("Asked against achieved: the twin's shape is its mean over the hold's settled part; the "
+                   "measured one the cameras' fit of the same hold; the branch ended on is the steady whirl at "
+                   "that speed whose tip radius is nearest the twin's; reached: when the twin last came within "
+                   "the tolerance and stayed, from the shape segment's start.", "caption"))
 
 
 def run_section(run: facts.Run, k: int, table_id: str, pictures: dict[str, Picture],

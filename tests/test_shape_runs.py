@@ -1,0 +1,151 @@
+"""Issue 25 on the virtual rig, in virtual time (--speedup max): shape segments run as planned,
+and what they did is in run.json, the final lines and the report. The twin's branch is the
+judge of the branch ended on; the true line (--sim-tether) differs from the twin."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from fil_support import ROOT
+
+BENCH = "russell-anderson-1977"
+TRUE_CD = 0.30                     # the virtual rig's line; the twin's preset has 0.25
+
+
+def _rigd(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "rigd.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+def _run(tmp_path, text, *more):
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    p = _rigd("run", f, "--sim", "--speedup", "max", "--runs-dir", tmp_path / "runs", *more)
+    assert p.returncode == 0, p.stderr
+    return p
+
+
+def _shape_holds(segments):
+    """The shape segments' holds: their `shape` has the results (the other primitives' only a role)."""
+    return [s for s in segments if s.get("shape") and "role" not in s["shape"]]
+
+
+V60 = """name = "hold 60 cm"
+max_speed_rad_s = 25
+[[segment]]
+kind = "shape"
+verticality = "60 cm"
+duration_s = 10
+"""
+
+
+def test_without_a_camera_60_cm_is_held_by_feedforward_within_the_twins_error(tmp_path):
+    """The rig's line with cd 0.30 against the twin's 0.25, no camera: the speed is the twin's
+    inversion (13.29 rad/s), the twin hangs at 60 cm, and the true line at the speed the rig
+    held hangs within the twin's error of it (its own steady whirl there: measured 60.8 cm,
+    +1.4 %); the run says feedforward only, in its events and its lines."""
+    from rigd.twin.invert import BranchMap
+    from rigd.twin.presets import load_twin_config
+    p = _run(tmp_path, V60, "--sim-tether", f"drag.cd={TRUE_CD}", "--json")
+    out = json.loads(p.stdout)
+    hold, = _shape_holds(out["segments"])
+    r = hold["shape"]
+    assert r["control"] == "feedforward only" and r["branch"] == "single" and r["ended_on_branch"] == "single"
+    assert r["speed_rad_s"] == pytest.approx(13.29, abs=0.05) and hold["setpoint_rad_s"] == r["speed_rad_s"]
+    assert hold["true_mean_rad_s"] == pytest.approx(r["speed_rad_s"], rel=2e-3)
+    assert r["twin_verticality_m"] == pytest.approx(0.60, rel=0.005)      # measured 0.6000
+    assert r["reached_s"] is not None and r["reached_s"] < 10.0
+    # the true line (the virtual rig's MuJoCo tether, cd 0.30) at the speed held: its steady whirl
+    true = BranchMap(load_twin_config("spiderwire-58in", overrides=[f"drag.cd={TRUE_CD}"]), 14.0)
+    s, = true.invert("speed", hold["true_mean_rad_s"])
+    twin_error = s.verticality_m - 0.60
+    print(f"\nheld {hold['true_mean_rad_s']:.4f} rad/s: true line {s.verticality_m:.4f} m ({twin_error / 0.6:+.2%})")
+    assert 0.005 < twin_error / 0.60 < 0.03             # more drag hangs lower: +1.4 % measured
+    from rigd.plots.run_data import RunData
+    from rigd.record.shape_results import result_lines
+    folder = next((tmp_path / "runs").iterdir())
+    run = RunData.load(folder)
+    assert _shape_holds(run.meta["segments"])[0]["shape"]["twin_verticality_m"] == \
+        pytest.approx(r["twin_verticality_m"])
+    said = [text for _, text in run.events if text.startswith("shape segment 1:")]
+    assert said and "feedforward only" in said[0], run.events
+    line, = result_lines(run.meta["segments"])        # what rigd run prints after its table
+    assert "measured: no camera measured it" in line and line.endswith("feedforward only"), line
+    assert "ended on the single branch" in line and "twin 0.6000 m" in line, line
+
+
+NARROW_WIDE = f"""name = "narrow then wide at 7"
+max_speed_rad_s = 25
+[[segment]]
+kind = "shape"
+speed = 7.0
+branch = "narrow"
+duration_s = 10
+[[segment]]
+kind = "shape"
+speed = 7.0
+branch = "wide"
+duration_s = 10
+"""
+
+
+@pytest.fixture(scope="module")
+def bench_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("shape-bench")
+    p = _run(tmp, NARROW_WIDE, "--twin-preset", BENCH, "--json")
+    folder = next((tmp / "runs").iterdir())
+    return json.loads(p.stdout), folder
+
+
+def test_inside_the_band_the_narrow_whirl_is_reached_from_above_and_the_wide_from_below(bench_run):
+    """At 7.0 rad/s, between the folds (6.82, 7.13): the narrow whirl (21.1 cm) past the upper
+    fold and back down, then the wide one (44.6 cm) at the same speed by going below the lower
+    fold first; the twin ends on each, and holds it within 1 % (measured +0.11 % both)."""
+    out, _ = bench_run
+    segs = out["segments"]
+    assert [s["segment"] for s in segs] == ["1.1", "1.2", "1.3", "1.4", "2.1", "2.2", "2.3", "2.4"]
+    above, below = segs[1], segs[5]               # the dwells: where the line jumps
+    assert above["kind"] == "hold" and above["true_mean_rad_s"] > 7.131 * 1.05
+    assert below["kind"] == "hold" and below["true_mean_rad_s"] < 6.820 * 0.95
+    narrow, wide = _shape_holds(segs)
+    for r, branch, tip in ((narrow["shape"], "narrow", 0.2108), (wide["shape"], "wide", 0.4457)):
+        assert r["branch"] == branch and r["ended_on_branch"] == branch and r["in_band"]
+        assert r["expected_tip_radius_m"] == pytest.approx(tip, abs=5e-4)
+        assert r["twin_tip_radius_m"] == pytest.approx(r["expected_tip_radius_m"], rel=0.01)
+        assert r["reached_s"] is not None
+    assert narrow["true_mean_rad_s"] == pytest.approx(7.0, rel=1e-3) == wide["true_mean_rad_s"]
+    # nothing above the path's top (the upper fold's 8 %), nothing past the limit
+    assert max(s["setpoint_rad_s"] for s in segs) == pytest.approx(7.131 * 1.08, abs=0.01)
+
+
+def test_the_report_carries_asked_against_achieved(bench_run, tmp_path):
+    import re
+    _, folder = bench_run
+    p = _rigd("report", folder, "-o", tmp_path / "r.html", "--no-branch")
+    assert p.returncode == 0, p.stderr
+    html = (tmp_path / "r.html").read_text()
+    rows = re.findall(r'<tr class="shape">(.*?)</tr>', html)
+    assert len(rows) == 2
+    cells = [re.findall(r'class="([a-z_]+)[^"]*" data-value="([^"]*)"', r) for r in rows]
+    got = [{k: json.loads(v.replace("&quot;", '"')) for k, v in c} for c in cells]
+    assert [g["ended_on_branch"] for g in got] == ["narrow", "wide"]
+    assert [g["asked"] for g in got] == ["speed 7 rad/s"] * 2
+    assert got[0]["twin_tip_radius_m"] == pytest.approx(0.2108, rel=0.01)
+    assert [g["control"] for g in got] == ["feedforward only"] * 2
+    assert "hold the shape speed 7 rad/s on the narrow branch for 10 s" in html
+
+
+@pytest.mark.parametrize("example, preset, words", [
+    ("shape-benchmark.toml", BENCH, ["verticality 0.6 m -> 2.9463 rad/s on the wide branch",
+                                     "speed 7 rad/s -> 7.0000 rad/s on the narrow (asked) branch",
+                                     "2.946 -> 7.701 -> 7.000, held 60 s"]),
+    ("shape-spiderwire.toml", "spiderwire-58in", ["verticality 0.6 m -> 13.29"]),
+])
+def test_the_examples_dry_run(example, preset, words):
+    p = _rigd("run", ROOT / "examples" / example, "--sim", "--dry-run", "--twin-preset", preset)
+    assert p.returncode == 0, p.stderr
+    for w in words:
+        assert w in p.stdout, p.stdout
