@@ -10,7 +10,8 @@ const TRACE_S = 60;
 const STALE_S = 1.0;                 // no snapshot for this long: everything shown is stale
 
 // what tests and people can read back: how many snapshots came, and when (the page's clock)
-window.rigd = { events: 0, times: [], last: null, plan: null };
+// stamps: [page_s, seq, daemon wall_s] of the last 200
+window.rigd = { events: 0, stamps: [], last: null, plan: null };
 
 let trace = [];                      // [wall_s, speed, setpoint, duty]
 let lastJob = null;
@@ -132,8 +133,8 @@ function listen() {
     const ev = JSON.parse(m.data);
     const now = performance.now() / 1000;
     window.rigd.events += 1;
-    window.rigd.times.push(now);
-    if (window.rigd.times.length > 200) window.rigd.times.shift();
+    window.rigd.stamps.push([now, ev.seq, ev.wall_s]);
+    if (window.rigd.stamps.length > 200) window.rigd.stamps.shift();
     window.rigd.last = ev.status;
     lastEventAt = now;
     $("conn").textContent = "live";
@@ -252,7 +253,7 @@ function jobLine(run, j) {
   div.className = "job";
   const name = j.schedule ? `“${j.schedule.name}”` : j.job;
   div.textContent = `#${j.job_no ?? "?"} ${name}: ${j.status}${j.ended ? ` (${j.ended})` : ""}, `
-    + `${j.segments_finished ?? 0} segments`;
+    + `${j.segments_finished ?? 0} segment${j.segments_finished === 1 ? "" : "s"} finished`;
   if (j.cut_segment) {
     div.append(`; cut segment ${j.cut_segment.segment}`);
     if (j.schedule && j.schedule.known) {

@@ -1,0 +1,95 @@
+// Drive the daemon's page (`rigd serve --web`) in Debian's Chromium, headless, through
+// playwright-core, one command at a time: the caller (tests/test_web_browser.py) sends a JSON
+// line on stdin and gets one JSON line back on stdout, so it waits on what the page shows
+// rather than on fixed sleeps; every command is bounded. Every request any page of the browser
+// makes is recorded (the page must make none outside loopback).
+//   {"wait": EXPR, "timeout_ms": N}  -> {"ok": true|false, "value": EXPR's last value}  (EXPR polled in the page until truthy)
+//   {"eval": EXPR}                   -> {"value": ...}
+//   {"click": SELECTOR}              -> {"clicked": SELECTOR}
+//   {"upload": SELECTOR, "name": FILE, "text": TEXT}  -> {"uploaded": FILE}   (a file input given that file)
+//   {"open": SELECTOR, "timeout_ms": N} -> {"url", "status", "title", "text"}   (click a link that opens a tab; read it, close it)
+//   {"fresh": URL}                   -> {"status", "api_status"}   (a browser context without the cookie)
+//   {"requests": true}               -> {"requests": [URL, ...]}
+//   {"quit": true}                   -> closes the browser
+// usage: node web.mjs URL [WIDTH HEIGHT]   (ready: {"ready": true, "url": ...} once the first snapshot is shown)
+import { createRequire } from "module";
+import readline from "readline";
+const require = createRequire(process.env.PLAYWRIGHT_CORE_DIR + "/");
+const { chromium } = require("playwright-core");
+
+const [url, width = "1200", height = "700"] = process.argv.slice(2);
+const browser = await chromium.launch({
+  executablePath: "/usr/bin/chromium",
+  args: ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+         "--disable-sync", "--no-first-run", "--disable-quic"],
+});
+const say = (o) => console.log(JSON.stringify(o));
+const requests = [];
+const errors = [];
+const watch = (context) => context.on("request", (r) => requests.push(r.url()));
+try {
+  const context = await browser.newContext({ viewport: { width: Number(width), height: Number(height) } });
+  watch(context);
+  const page = await context.newPage();
+  page.on("pageerror", (e) => errors.push(String(e)));
+  page.on("console", (m) => { if (m.type() === "error") errors.push(`console: ${m.text()}`); });
+  await page.goto(url, { waitUntil: "load", timeout: 60000 });
+  await page.waitForFunction(() => window.rigd && window.rigd.events > 0, null, { timeout: 60000 });
+  say({ ready: true, url: page.url(), errors });
+  const lines = readline.createInterface({ input: process.stdin });
+  for await (const line of lines) {
+    const cmd = JSON.parse(line);
+    if (cmd.quit) break;
+    try {
+      if (cmd.wait) {
+        // polled from here: the page's CSP refuses the string predicates of waitForFunction
+        const expr = `(() => (${cmd.wait}))()`;
+        const end = Date.now() + (cmd.timeout_ms ?? 20000);
+        let value = await page.evaluate(expr);
+        while (!value && Date.now() < end) {
+          await page.waitForTimeout(50);
+          value = await page.evaluate(expr);
+        }
+        say({ ok: !!value, value, errors });
+      } else if (cmd.eval) {
+        say({ value: await page.evaluate(`(() => (${cmd.eval}))()`), errors });
+      } else if (cmd.click) {
+        await page.click(cmd.click, { timeout: 10000 });
+        say({ clicked: cmd.click });
+      } else if (cmd.upload) {
+        await page.setInputFiles(cmd.upload, { name: cmd.name, mimeType: "text/plain", buffer: Buffer.from(cmd.text) },
+                                 { timeout: 10000 });
+        say({ uploaded: cmd.name });
+      } else if (cmd.open) {
+        const [tab] = await Promise.all([context.waitForEvent("page", { timeout: cmd.timeout_ms ?? 60000 }),
+                                         page.click(cmd.open, { timeout: 10000 })]);
+        await tab.waitForLoadState("load", { timeout: cmd.timeout_ms ?? 60000 });
+        const got = await tab.evaluate(() => ({
+          url: location.href, title: document.title, text: document.body ? document.body.innerText.slice(0, 20000) : "",
+          status: performance.getEntriesByType("navigation")[0]?.responseStatus,
+        }));
+        await tab.close();
+        say(got);
+      } else if (cmd.fresh) {
+        const other = await browser.newContext();
+        watch(other);
+        try {
+          const tab = await other.newPage();
+          const res = await tab.goto(cmd.fresh, { timeout: 30000 });
+          const api = await tab.evaluate(async () => (await fetch("/api/status")).status);
+          say({ status: res.status(), api_status: api });
+        } finally {
+          await other.close();
+        }
+      } else if (cmd.requests) {
+        say({ requests });
+      } else {
+        say({ error: `unknown command ${line}` });
+      }
+    } catch (e) {
+      say({ error: String(e) });
+    }
+  }
+} finally {
+  await browser.close();
+}

@@ -1,0 +1,199 @@
+"""Issue 26 item 5: the daemon's page (`rigd serve --sim --web`) in a real browser, Debian's
+Chromium headless, driven by playwright-core through tests/browser/web.mjs (one command and one
+answer at a time, each bounded), on the wall clock through the virtual rig's pty. As a person
+at the bench: open the printed URL (the token becomes a cookie and leaves the URL), see live
+snapshots (10+ a second by the daemon's stamps), upload a schedule (a bad one answered in the
+CLI's one line, a good one shown as a dry run), start it and see its progress move, press
+STOP and read the rig's confirmation, find the run in the history and open its report; E-STOP,
+clear-estop and arm from their buttons, STOP and E-STOP in view wherever the page is
+scrolled; values shown stale while the daemon is frozen and live again when it thaws, a STOP
+to a dead daemon NOT confirmed. Without the token the page and the API refuse; no request of
+any page leaves loopback."""
+import json
+import os
+import queue
+import re
+import shutil
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from test_web import Daemon
+
+ROOT = Path(__file__).resolve().parents[1]
+PW = Path(os.environ.get("PLAYWRIGHT_CORE_DIR", ROOT / ".ci" / "node" / "node_modules" / "playwright-core"))
+HAVE = shutil.which("node") and Path("/usr/bin/chromium").exists() and PW.exists()
+pytestmark = pytest.mark.skipif(not HAVE and not os.environ.get("CI"),
+                                reason="needs Debian's chromium and playwright-core (see .ci/run)")
+
+# a ramp and a long hold: STOP cuts the hold, so the run's length is the test's, not the schedule's
+SCHEDULE = ('name = "web browser"\n[[segment]]\nkind = "ramp"\nto_rad_s = 6\nduration_s = 1\n'
+            '[[segment]]\nkind = "hold"\nspeed_rad_s = 6\nduration_s = 60\n')
+BAD = 'name = "bad"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 6\nduraton_s = 1\n'
+
+
+class Page:
+    """tests/browser/web.mjs, each answer waited for with a bound."""
+
+    def __init__(self, url: str):
+        self.proc = subprocess.Popen(["node", str(ROOT / "tests" / "browser" / "web.mjs"), url],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env={**os.environ, "PLAYWRIGHT_CORE_DIR": str(PW)})
+        self.lines: queue.Queue = queue.Queue()
+        threading.Thread(target=lambda: [self.lines.put(x) for x in self.proc.stdout], daemon=True).start()
+
+    def ask(self, cmd: dict | None, timeout_s: float = 30) -> dict:
+        if cmd is not None:
+            self.proc.stdin.write(json.dumps(cmd) + "\n")
+            self.proc.stdin.flush()
+        try:
+            answer = json.loads(self.lines.get(timeout=timeout_s))
+        except queue.Empty:
+            raise AssertionError(f"web.mjs gave no answer to {cmd} in {timeout_s:g} s") from None
+        assert "error" not in answer, (cmd, answer)
+        return answer
+
+    def wait(self, expr: str, timeout_s: float = 20, errors: bool = False):
+        """EXPR's value once truthy in the page (polled there), else fail with its last value;
+        and no page error so far, unless `errors`."""
+        got = self.ask({"wait": expr, "timeout_ms": int(timeout_s * 1000)}, timeout_s + 30)
+        assert got["ok"], f"the page never showed {expr} in {timeout_s:g} s (last: {got['value']!r})"
+        assert errors or got["errors"] == [], got["errors"]
+        return got["value"]
+
+    def eval(self, expr: str):
+        return self.ask({"eval": expr})["value"]
+
+    def text(self, el_id: str) -> str:
+        return self.eval(f"document.getElementById({el_id!r}).textContent")
+
+    def click(self, selector: str) -> None:
+        self.ask({"click": selector})
+
+    def close(self) -> str:
+        try:
+            self.proc.stdin.write(json.dumps({"quit": True}) + "\n")
+            self.proc.stdin.close()             # node waits for the end of its stdin before it exits
+            self.proc.wait(30)
+        except (OSError, subprocess.TimeoutExpired):
+            self.proc.kill()
+        return self.proc.stderr.read()
+
+
+def text_matches(el_id: str, pattern: str) -> str:
+    """A page expression: the element's text once it matches `pattern` (a JS regex)."""
+    return f"(t => /{pattern}/.test(t) && t)(document.getElementById({el_id!r}).textContent)"
+
+
+def rate_seen(page) -> tuple[float, float, int]:
+    """Snapshots a second the page took in: by the daemon's stamps on them, by the page's own
+    clock, and how many of the daemon's were missed between the first and the last."""
+    stamps = page.eval("window.rigd.stamps")
+    (p0, s0, w0), (p1, s1, w1) = stamps[0], stamps[-1]
+    return (len(stamps) - 1) / (w1 - w0), (len(stamps) - 1) / (p1 - p0), (s1 - s0 + 1) - len(stamps)
+
+
+def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
+    daemon = Daemon(tmp_path)
+    base = daemon.base + "/"
+    page = None
+    try:
+        page = Page(daemon.url)
+        ready = page.ask(None, 120)
+        assert ready["ready"] and ready["url"] == base, ready          # the token went to a cookie
+        assert ready["errors"] == [], ready["errors"]
+
+        # live: 10+ snapshots a second; disarmed, the speed is an old estimate, shown stale
+        page.wait("window.rigd.stamps.length >= 40", 30)
+        by_daemon, by_page, missed = rate_seen(page)
+        print(f"snapshots: {by_daemon:.1f}/s by the daemon's stamps, {by_page:.1f}/s by the page's clock, {missed} missed")
+        assert by_daemon >= 10 and by_page >= 10, (by_daemon, by_page)
+        assert page.text("conn") == "live"
+        assert page.eval("document.getElementById('speed').classList.contains('stale')")
+        assert re.search(r"^connected, telemetry \d+ Hz; \d+ frames", page.text("link")), page.text("link")
+
+        # a bad upload: the CLI's lines, each naming the file; a good one: the dry run, then Start
+        page.ask({"upload": "#schedule-file", "name": "bad.toml", "text": BAD})
+        error = page.wait(text_matches("plan-error", "^bad\\.toml: "))
+        # as `rigd run bad.toml --dry-run` says it (tests/test_web.py: line for line): a line per error
+        assert all(x.startswith("bad.toml: segment 1 (hold): ") for x in error.splitlines()), error
+        assert "duraton_s: unknown field (did you mean duration_s?)" in error, error
+        page.ask({"upload": "#schedule-file", "name": "browser.toml", "text": SCHEDULE})
+        title = page.wait("!document.getElementById('plan-box').hidden && document.getElementById('plan-title').textContent")
+        assert "browser.toml" in title and "2 segments" in title, title
+        assert page.eval("document.querySelectorAll('#plan tbody tr').length") == 2
+        page.click("#start")
+
+        # the progress moves, the speed is live
+        first = page.wait("(p => p.value > 0 && Number(p.dataset.elapsed))(document.getElementById('progress'))", 30)
+        page.wait(f"(p => Number(p.dataset.elapsed) > {first} + 1 && Number(p.dataset.elapsed))"
+                          "(document.getElementById('progress'))", 30)
+        job = page.text("job")
+        assert re.search(r"segment 2 \(hold\), 2 of 2", job), job
+        assert re.search(r"elapsed .* s, left .* s", page.text("time-left"))
+        assert not page.eval("document.getElementById('speed').classList.contains('stale')")
+        assert re.search(r"^russell-anderson-1977: lag \d+\.\d ms, tip radius", page.text("twin")), page.text("twin")
+
+        # STOP: the rig's confirmation on the page; the job's end in its reply and the history
+        page.click("#stop")
+        page.wait(text_matches("stop-reply", "^stop confirmed by the rig in \\d+ ms$"), 20)
+        assert page.wait(text_matches("run-reply", "^web browser: (?!started)"), 20) == "web browser: preempted: stop"
+        folder = Path(daemon.get("/api/status")[1]["run_folder"]).name
+        job = page.wait(f"(r => r && r.dataset.folder === {folder!r} && r.querySelector('.job')?.textContent)"
+                        "(document.querySelector('#history tbody tr'))", 20)
+        assert re.fullmatch(r"#1 “web browser”: interrupted \(preempted: stop; motor stopped \(stop confirmed by the "
+                            r"rig in \d+ ms\)\), 1 segment finished; cut segment 2 resume…", job), job
+        # its report opens: rigd report of the daemon's session, this job in it
+        report = page.ask({"open": "#history tbody tr:first-child a[href$='/report']", "timeout_ms": 90000}, 150)
+        assert report["status"] == 200 and report["url"] == f"{base}runs/{folder}/report", report
+        assert report["title"].startswith("rigd report") and folder in report["text"], report
+        assert re.search(r"job 1: run 'web browser'\s+interrupted", report["text"]), report["text"]
+
+        # E-STOP latches (confirmed), clear-estop and arm from their buttons
+        page.click("#estop")
+        page.wait(text_matches("stop-reply", "^e-stop confirmed by the rig in \\d+ ms$"), 20)
+        page.wait(text_matches("safety", "E-STOP LATCHED"), 10)
+        page.click("#clear-estop")
+        page.wait(text_matches("command-reply", "^clear-estop: clear e-stop confirmed by the rig in \\d+ ms"), 20)
+        page.click("#arm")
+        page.wait(text_matches("command-reply", "^arm: armed \\(confirmed by the rig\\)$"), 20)
+
+        # STOP and E-STOP in view wherever the page is scrolled
+        assert page.eval("document.scrollingElement.scrollHeight > innerHeight + 200")
+        page.eval("window.scrollTo(0, document.scrollingElement.scrollHeight)")
+        for button in ("stop", "estop"):
+            assert page.eval(f"(b => {{ const r = b.getBoundingClientRect(); return r.top >= 0 && r.bottom <= innerHeight"
+                             f" && document.elementFromPoint((r.left + r.right) / 2, (r.top + r.bottom) / 2) === b }})"
+                             f"(document.getElementById({button!r}))"), button
+
+        # a frozen daemon: every value stale; thawed: live again
+        os.kill(daemon.proc.pid, signal.SIGSTOP)
+        try:
+            note = page.wait("(n => !n.hidden && n.textContent)(document.getElementById('stale-all'))", 10)
+            assert "all values stale" in note
+            for el in ("rig-state", "safety", "speed", "setpoint", "duty", "link", "twin"):
+                assert page.eval(f"document.getElementById({el!r}).classList.contains('stale')"), el
+        finally:
+            os.kill(daemon.proc.pid, signal.SIGCONT)
+        page.wait("document.getElementById('stale-all').hidden && document.getElementById('conn').textContent === 'live'", 20)
+
+        # without the token: the page and the API refuse
+        refused = page.ask({"fresh": base})
+        assert refused == {"status": 401, "api_status": 401}, refused
+        assert page.ask({"fresh": daemon.base + "/?token=wrong"})["status"] == 403
+
+        # a dead daemon: STOP is NOT confirmed, cut power
+        daemon.close()
+        page.click("#stop")
+        page.wait(text_matches("stop-reply", "^stop NOT confirmed: .*; cut power$"), 20, errors=True)
+
+        urls = page.ask({"requests": True})["requests"]
+        assert len(urls) > 10 and all(u.startswith(base) for u in urls), [u for u in urls if not u.startswith(base)]
+    finally:
+        if page is not None:
+            page.close()
+        daemon.close()
