@@ -155,3 +155,40 @@ def test_a_shape_inside_a_repeat_or_without_a_twin_is_refused(tmp_path):
     f.write_text(SHAPE.format(limit=30, ask='verticality = "60 cm"', extra=""))
     p = _rigd("run", f, "--sim", "--dry-run", "--twin-preset", "none")
     assert p.returncode == 2 and "give --twin-preset PRESET" in p.stderr, p.stderr
+
+
+def _service(recorded):
+    from rigd.control.loop import LoopSettings
+    from rigd.control.model import MotorModel
+    from rigd.service.daemon import RigService
+    from rigd.service.runner import SimSession
+    from rigd.sim_command import make_device
+    from sim.plant import MotorParams
+    device, _ = make_device(False)
+    settings = LoopSettings(model=MotorModel.from_plant_params(MotorParams()), max_speed_rad_s=30.0)
+    return RigService(SimSession(device, speedup=20.0), settings, recorded=recorded, threaded=False)
+
+
+def test_a_daemon_job_resolves_its_shapes_on_the_daemons_own_twin():
+    """`rigd run` without --sim or --port hands the file to the daemon, which inverts it on the
+    twin it runs (not the client's --twin-preset); without a twin it refuses in one line."""
+    from types import SimpleNamespace
+    from rigd.service import protocol as P
+    from rigd.twin.presets import load_twin_config
+    text = SHAPE.format(limit=30, ask="speed = 7.0", extra='branch = "narrow"')
+    twin = SimpleNamespace(twin=SimpleNamespace(cfg=load_twin_config(BENCH)), load_torque=lambda: None, latest=None)
+    service = _service(SimpleNamespace(twin=twin, on_event=lambda t, text: None))
+    service.twin_preset = BENCH
+    try:
+        _, job = service._prepare_run(SimpleNamespace(schedule=text, from_segment=None))
+    finally:
+        service.session.close()
+    assert [(p, s.kind, round(getattr(s, "to_rad_s", None) or s.speed_rad_s, 3)) for p, s in job.primitives] == \
+        [("1.1", "ramp", 7.701), ("1.2", "hold", 7.701), ("1.3", "ramp", 7.0), ("1.4", "hold", 7.0)]
+    assert job.primitives[-1][1].shape_tag["twin_preset"] == BENCH and job.watch is not None
+    service = _service(None)
+    try:
+        with pytest.raises(P.BadRequest, match="segment 1 \\(shape\\).*rigd serve --twin-preset PRESET"):
+            service._prepare_run(SimpleNamespace(schedule=text, from_segment=None))
+    finally:
+        service.session.close()

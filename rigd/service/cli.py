@@ -214,7 +214,8 @@ def cmd_run(args) -> int:
         schedule = load_schedule(args.schedule)         # validated before anything moves
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
-    _resolve_shapes(args, schedule)                     # shape segments -> speeds, or refused in one line
+    if args.dry_run or args.sim or args.port:           # a daemon's job: resolved there, on its own twin
+        _resolve_shapes(args, schedule)                 # shape segments -> speeds, or refused in one line
     if args.resume and not (args.sim or args.port or args.runs_dir or args.dry_run):
         from rigd.service.serve_cli import daemon_runs_dir    # a daemon's runs are where it records
         args.runs_dir = daemon_runs_dir(args)

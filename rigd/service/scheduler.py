@@ -698,6 +698,16 @@ class RigService:
         over = schedule.first_speed_above(own)     # named as the file wrote it
         if over:
             raise P.BadRequest(f"run: schedule: {over} exceeds the daemon's control.max_speed_rad_s {own:g}")
+        twin = self.recorded.twin if self.recorded is not None else None
+        if schedule.shapes():                      # their speeds from this daemon's own twin
+            from rigd.schedule.shape import resolve
+            cfg = getattr(getattr(twin, "twin", None), "cfg", None)
+            try:
+                resolve(schedule, cfg, limit, self._twin_preset_name(twin) if twin is not None else None,
+                        "run: schedule")
+            except ScheduleError as exc:
+                raise P.BadRequest(str(exc).replace("--twin-preset PRESET", "rigd serve --twin-preset PRESET, "
+                                                    "with a recording")) from None
         primitives = schedule.primitives()
         for path, seg in primitives:
             for f in ("speed_rad_s", "to_rad_s", "h0", "h1"):
@@ -708,7 +718,6 @@ class RigService:
             path = next(p for p, s in primitives if s.kind == "pause")
             raise P.BadRequest(f"run: schedule: segment {path} (pause): the in-process rig runs a job on the "
                                "caller's thread, so nothing could resume it; use `rigd serve` and `rigd resume`")
-        twin = self.recorded.twin if self.recorded is not None else None
         where = schedule.needs_twin()
         if where and twin is None:
             raise P.BadRequest(f"run: schedule: {where}: tip radius and verticality come from the lockstep "
