@@ -344,5 +344,6 @@ def test_the_wheel_carries_the_page():
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     globs = meta["package-data"]["rigd.web"]
     static = sorted(p.relative_to(ROOT / "rigd" / "web").as_posix() for p in (ROOT / "rigd" / "web" / "static").iterdir())
-    assert "rigd.web" in meta["packages"] and static == ["static/app.js", "static/index.html", "static/style.css"]
+    assert "rigd.web" in meta["packages"] and static == ["static/app.js", "static/feed-worker.js",
+                                                                  "static/index.html", "static/style.css"]
     assert all(any(fnmatch.fnmatch(f, g) for g in globs) for f in static)

@@ -162,6 +162,13 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         page.click("#arm")
         page.wait(text_matches("command-reply", "^arm: armed \\(confirmed by the rig\\)$"), 20)
 
+        # six tabs of the page in one browser (HTTP/1.1: 6 connections to a host): all live, and
+        # STOP goes (with a stream per tab the sixth never loaded and STOP waited for ever)
+        live = page.ask({"tabs": 5, "timeout_ms": 20000}, 120)["live"]
+        assert len(live) == 5 and min(live) > 0, live
+        page.click("#stop")
+        page.wait(text_matches("stop-reply", "^stop confirmed by the rig in \\d+ ms$"), 20)
+
         # STOP and E-STOP in view wherever the page is scrolled
         assert page.eval("document.scrollingElement.scrollHeight > innerHeight + 200")
         page.eval("window.scrollTo(0, document.scrollingElement.scrollHeight)")
@@ -177,6 +184,10 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
             assert "all values stale" in note
             for el in ("rig-state", "safety", "speed", "setpoint", "duty", "link", "twin"):
                 assert page.eval(f"document.getElementById({el!r}).classList.contains('stale')"), el
+            # STOP waits as `rigd stop` does (20 s), then says so
+            page.click("#stop")
+            page.wait(text_matches("stop-reply", "^stop NOT confirmed: the daemon did not answer in 20 s \\(is it "
+                                   "frozen\\?\\); cut power$"), 30)
         finally:
             os.kill(daemon.proc.pid, signal.SIGCONT)
         page.wait("document.getElementById('stale-all').hidden && document.getElementById('conn').textContent === 'live'", 20)
@@ -189,7 +200,8 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         # a dead daemon: STOP is NOT confirmed, cut power
         daemon.close()
         page.click("#stop")
-        page.wait(text_matches("stop-reply", "^stop NOT confirmed: .*; cut power$"), 20, errors=True)
+        page.wait(text_matches("stop-reply", "^stop NOT confirmed: the daemon did not answer \\(is it running\\?\\); "
+                               "cut power$"), 20, errors=True)
 
         urls = page.ask({"requests": True})["requests"]
         assert len(urls) > 10 and all(u.startswith(base) for u in urls), [u for u in urls if not u.startswith(base)]

@@ -9,6 +9,7 @@
 //   {"upload": SELECTOR, "name": FILE, "text": TEXT}  -> {"uploaded": FILE}   (a file input given that file)
 //   {"open": SELECTOR, "timeout_ms": N} -> {"url", "status", "title", "text"}   (click a link that opens a tab; read it, close it)
 //   {"fresh": URL}                   -> {"status", "api_status"}   (a browser context without the cookie)
+//   {"tabs": N, "timeout_ms": T}    -> {"live": [events seen by each]}   (N more tabs of the page, kept open)
 //   {"requests": true}               -> {"requests": [URL, ...]}
 //   {"quit": true}                   -> closes the browser
 // usage: node web.mjs URL [WIDTH HEIGHT]   (ready: {"ready": true, "url": ...} once the first snapshot is shown)
@@ -81,6 +82,22 @@ try {
         } finally {
           await other.close();
         }
+      } else if (cmd.tabs) {
+        const tabs = [];
+        for (let k = 0; k < cmd.tabs; k++) {
+          const tab = await context.newPage();
+          tab.on("pageerror", (e) => errors.push(`tab ${k}: ${e}`));
+          await tab.goto(page.url(), { waitUntil: "load", timeout: 30000 });
+          tabs.push(tab);
+        }
+        const end = Date.now() + (cmd.timeout_ms ?? 20000);
+        let live = [];
+        do {
+          live = await Promise.all(tabs.map((t) => t.evaluate(() => window.rigd.events)));
+          if (live.every((n) => n > 0)) break;
+          await page.waitForTimeout(100);
+        } while (Date.now() < end);
+        say({ live });
       } else if (cmd.requests) {
         say({ requests });
       } else {

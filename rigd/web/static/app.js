@@ -8,6 +8,7 @@ const $ = (id) => document.getElementById(id);
 const RPM = 60 / (2 * Math.PI);
 const TRACE_S = 60;
 const STALE_S = 1.0;                 // no snapshot for this long: everything shown is stale
+let urgentWaitS = 20;                // how long a STOP waits for the daemon (/api/info: rigd stop's own wait)
 
 // what tests and people can read back: how many snapshots came, and when (the page's clock)
 // stamps: [page_s, seq, daemon wall_s] of the last 200
@@ -33,10 +34,10 @@ function set(id, text, stale = false, alarm = false) {
   el.classList.toggle("alarm", alarm);
 }
 
-async function call(path, body) {
+async function call(path, body, timeoutS) {
   const res = await fetch(path, {
     method: "POST", headers: { "Content-Type": "application/json" }, credentials: "same-origin",
-    body: JSON.stringify(body ?? {}),
+    body: JSON.stringify(body ?? {}), signal: timeoutS ? AbortSignal.timeout(1000 * timeoutS) : undefined,
   });
   try { return await res.json(); } catch (e) { return { ok: false, error: `HTTP ${res.status}` }; }
 }
@@ -127,21 +128,35 @@ function draw() {
   line(1, top, "#1f5fbf");
 }
 
+function onSnapshot(data) {
+  const ev = JSON.parse(data);
+  const now = performance.now() / 1000;
+  window.rigd.events += 1;
+  window.rigd.stamps.push([now, ev.seq, ev.wall_s]);
+  if (window.rigd.stamps.length > 200) window.rigd.stamps.shift();
+  window.rigd.last = ev.status;
+  lastEventAt = now;
+  $("conn").textContent = "live";
+  $("conn").className = "pill ok";
+  show(ev.status, ev.wall_s);
+}
+function onStreamError() { $("conn").textContent = "reconnecting…"; $("conn").className = "pill bad"; }
+
 function listen() {
+  // one stream shared by the browser's tabs (feed-worker.js says why); a tab of its own without SharedWorker
+  if (typeof SharedWorker === "function") {
+    const worker = new SharedWorker("/static/feed-worker.js", { name: "rigd live status" });
+    worker.port.onmessage = (m) => (m.data.error ? onStreamError() : onSnapshot(m.data.data));
+    addEventListener("pagehide", () => worker.port.postMessage("bye"));
+    worker.port.start();
+    return;
+  }
   const source = new EventSource("/api/events");
-  source.onmessage = (m) => {
-    const ev = JSON.parse(m.data);
-    const now = performance.now() / 1000;
-    window.rigd.events += 1;
-    window.rigd.stamps.push([now, ev.seq, ev.wall_s]);
-    if (window.rigd.stamps.length > 200) window.rigd.stamps.shift();
-    window.rigd.last = ev.status;
-    lastEventAt = now;
-    $("conn").textContent = "live";
-    $("conn").className = "pill ok";
-    show(ev.status, ev.wall_s);
+  source.onmessage = (m) => onSnapshot(m.data);
+  source.onerror = () => {
+    onStreamError();
+    if (source.readyState === EventSource.CLOSED) setTimeout(listen, 2000);   // refused: try again
   };
-  source.onerror = () => { $("conn").textContent = "reconnecting…"; $("conn").className = "pill bad"; };
 }
 
 function watchStale() {                 // no snapshot for a while: nothing shown is current
@@ -157,13 +172,21 @@ function watchStale() {                 // no snapshot for a while: nothing show
 
 // ------------------------------------------------------------------ commands
 async function stopCommand(cmd) {
-  const out = $("stop-reply");
-  out.textContent = `${cmd === "estop" ? "e-stop" : "stop"} sent…`;
+  const out = $("stop-reply"), what = cmd === "estop" ? "e-stop" : "stop";
+  out.textContent = `${what} sent…`;
   out.className = "";
   let r;
-  try { r = await call(`/api/${cmd}`); }
-  catch (e) { r = { ok: false, text: `${cmd === "estop" ? "e-stop" : "stop"} NOT confirmed: the daemon did not answer (${e}); cut power` }; }
-  out.textContent = replyText(r);
+  // as `rigd stop` waits: the daemon answers a stop within its own bound, so no answer by
+  // then is a frozen or dead daemon, and the motor's state is unknown
+  try { r = await call(`/api/${cmd}`, {}, urgentWaitS); }
+  catch (e) {
+    const why = e.name === "TimeoutError" ? `did not answer in ${urgentWaitS} s (is it frozen?)`
+      : "did not answer (is it running?)";
+    r = { ok: false, text: `${what} NOT confirmed: the daemon ${why}; cut power` };
+  }
+  let text = replyText(r);
+  if (!r.ok && !text.includes("NOT confirmed")) text = `${what} NOT confirmed: ${text}; cut power`;   // refused (a new token?)
+  out.textContent = text;
   out.className = r.ok && r.confirmed !== false ? "ok" : "bad";
 }
 
@@ -316,6 +339,7 @@ async function start() {
     $("example").appendChild(o);
   }
   if (!info.viewer) $("viewer").hidden = true;
+  if (typeof info.urgent_wait_s === "number") urgentWaitS = info.urgent_wait_s;
   listen();
   loadHistory();
   setInterval(watchStale, 250);
