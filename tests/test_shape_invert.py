@@ -116,7 +116,7 @@ def test_dry_run_prints_the_planned_speed_path_and_the_expected_shape(tmp_path):
     rows = [(r["segment"], r["kind"], round(r["to_rad_s"], 3)) for r in plan["segments"]]
     assert rows == [("1.1", "ramp", 7.701), ("1.2", "hold", 7.701), ("1.3", "ramp", 7.0), ("1.4", "hold", 7.0)]
     shape, = plan["shapes"]
-    assert shape["branch"] == "narrow" and shape["in_band"] and shape["control"] == "feedforward only"
+    assert shape["branch"] == "narrow" and shape["in_band"] and shape["control"].startswith("the asked speed")
     assert shape["expected_tip_radius_m"] == pytest.approx(0.2109, abs=5e-4)
     p = _dry(tmp_path, SHAPE.format(limit=30, ask='speed = 7.0', extra='branch = "narrow"'))
     assert "shape segment 1: speed 7 rad/s -> 7.0000 rad/s on the narrow (asked) branch, inside the hysteresis " \
@@ -177,7 +177,7 @@ def test_a_daemon_job_resolves_its_shapes_on_the_daemons_own_twin():
     from rigd.twin.presets import load_twin_config
     text = SHAPE.format(limit=30, ask="speed = 7.0", extra='branch = "narrow"')
     twin = SimpleNamespace(twin=SimpleNamespace(cfg=load_twin_config(BENCH)), load_torque=lambda: None, latest=None)
-    service = _service(SimpleNamespace(twin=twin, on_event=lambda t, text: None))
+    service = _service(SimpleNamespace(twin=twin, on_event=lambda t, text: None, cameras=None))
     service.twin_preset = BENCH
     try:
         _, job = service._prepare_run(SimpleNamespace(schedule=text, from_segment=None))

@@ -77,6 +77,33 @@ def test_without_a_camera_60_cm_is_held_by_feedforward_within_the_twins_error(tm
     assert "ended on the single branch" in line and "twin 0.6000 m" in line, line
 
 
+def test_with_a_rendered_camera_the_outer_loop_brings_60_cm_to_the_cameras_accuracy(tmp_path):
+    """The same line, a rendered side camera (5 frames/s): the outer loop moves the speed off
+    the twin's inversion until the camera sees 60 cm, within 2 % (the issue's bar; measured
+    +0.10 %, the rendered truth +0.08 %, where feedforward alone left +1.4 %), never past the
+    speed limit, and the run says it was closed on the cameras' shape."""
+    pytest.importorskip("cv2")
+    from rigd.plots.run_data import RunData
+    _run(tmp_path, V60.replace("duration_s = 10", "duration_s = 30"), "--sim-tether", f"drag.cd={TRUE_CD}",
+         "--camera", "side=render:side,fps=5")
+    folder = next((tmp_path / "runs").iterdir())
+    run = RunData.load(folder)
+    hold, = _shape_holds(run.meta["segments"])
+    r, cam = hold["shape"], hold["camera"]
+    print(f"\nmeasured {hold['measured_verticality_m']:.5f} m, truth {cam['truth_verticality_m']:.5f} m, twin "
+          f"{r['twin_verticality_m']:.5f} m, speed {r['speed_rad_s_twin']:.4f} -> {r['speed_rad_s']:.4f} rad/s; "
+          f"{r['control']}")
+    assert hold["measured_verticality_m"] == pytest.approx(0.60, rel=0.02)
+    assert hold["measured_verticality_m"] == pytest.approx(0.60, rel=0.004)          # measured +0.10 %
+    assert cam["truth_verticality_m"] == pytest.approx(0.60, rel=0.004)              # the line itself: +0.08 %
+    first = r["outer_loop"]["corrections"][0]
+    assert first["measured_m"] == pytest.approx(0.6084, abs=0.002)     # what feedforward alone gave
+    assert r["speed_rad_s"] > r["speed_rad_s_twin"] + 0.05 and r["speed_rad_s"] <= 25.0    # more drag: faster
+    assert r["control"].startswith("closed on the cameras' shape") and r["reached_by"] == "cameras"
+    said = [text for _, text in run.events if text.startswith("shape segment 1:")]
+    assert "closed on the cameras' shape" in said[0] and any("setpoint 13.2920 ->" in x for x in said), said
+
+
 NARROW_WIDE = f"""name = "narrow then wide at 7"
 max_speed_rad_s = 25
 [[segment]]
@@ -134,7 +161,7 @@ def test_the_report_carries_asked_against_achieved(bench_run, tmp_path):
     assert [g["ended_on_branch"] for g in got] == ["narrow", "wide"]
     assert [g["asked"] for g in got] == ["speed 7 rad/s"] * 2
     assert got[0]["twin_tip_radius_m"] == pytest.approx(0.2108, rel=0.01)
-    assert [g["control"] for g in got] == ["feedforward only"] * 2
+    assert [g["control"] for g in got] == ["the asked speed (a speed on a branch: no shape to correct)"] * 2
     assert "hold the shape speed 7 rad/s on the narrow branch for 10 s" in html
 
 

@@ -62,6 +62,29 @@ class ShapeProgress:
         return info
 
 
+def closed_result(out: dict, trim, t0: float | None) -> dict:
+    """A shape hold's result where its outer loop ran (rigd.schedule.shape_trim): what it did,
+    and the time to reach judged on the cameras' measurements (the twin's shape is not the
+    line's there: the loop moved the speed off the twin's inversion)."""
+    from rigd.schedule.shape import CLOSED, CONTROL
+    s = trim.summary()
+    out["outer_loop"] = s
+    n, k = s["measurements"], len(s["corrections"])
+    out["control"] = (f"{CLOSED} ({n} measurements, {k} corrections)" if n else
+                      f"{CONTROL}: the cameras measured no shape in this hold")
+    out["speed_rad_s_twin"] = out["speed_rad_s"]
+    out["speed_rad_s"] = s["final_rad_s"]
+    if any(c["limited_by"] in ("speed limit", "fold") for c in s["corrections"]):
+        out["limited_by"] = next(c["limited_by"] for c in reversed(s["corrections"]) if c["limited_by"])
+    tol, goal = out["tolerance_frac"], out["track_m"]
+    inside = [abs(m - goal) <= tol * goal for _, m in trim.history]
+    first = next((i for i in range(len(inside)) if all(inside[i:])), None)
+    if n:
+        out["reached_s"] = round(trim.history[first][0] - t0, 3) if first is not None and t0 is not None else None
+        out["reached_by"] = "cameras"
+    return out
+
+
 def result_rows(segments: list[dict]) -> list[dict]:
     """Each shape segment's result from a run's segment statistics (run.json's `segments`):
     asked, the twin's and the measured shape (the cameras' fit of its hold, where they

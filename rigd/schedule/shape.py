@@ -11,16 +11,58 @@ segment (`shape_tag`), the final hold with what was asked and planned. What cann
 
 What it did as it ran: rigd.record.shape_results.
 
-Feedforward only: the speed comes from the twin's inversion; nothing corrects it from a
-measurement (the cameras' outer loop is not built), and every result says so.
+Without cameras the speed is the twin's inversion alone (feedforward only); with cameras
+that measure the line, the hold's setpoint is corrected from their measured shape by a slow
+outer loop (rigd.schedule.shape_trim) within the planned branch's stable stretch; every
+result says which.
 """
 from __future__ import annotations
 
 from rigd.schedule.model import Hold, Ramp, Schedule, ScheduleError, Shape, flatten, next_setpoint
 
 CONTROL = "feedforward only"
-CONTROL_WORDS = ("feedforward only: the speed is the twin's inversion; no measurement corrects it "
-                 "(the cameras' outer loop is not built)")
+CLOSED = "closed on the cameras' shape"
+ASKED_SPEED = "the asked speed (a speed on a branch: no shape to correct)"
+CONTROL_WORDS = {CONTROL: "feedforward only: the speed is the twin's inversion; no measurement corrects it "
+                          "(no camera)",
+                 CLOSED: "closed on the cameras' shape: the speed starts at the twin's inversion and a slow "
+                         "outer loop corrects it from the measured shape (bounded rate, within the branch and "
+                         "the speed limit)",
+                 ASKED_SPEED: ASKED_SPEED}
+FOLD_GUARD = 0.005            # the outer loop keeps this fraction of the speed inside a fold
+
+
+def control_of(quantity: str, cameras: bool) -> str:
+    if quantity == "speed":
+        return ASKED_SPEED
+    return CLOSED if cameras else CONTROL
+
+
+def trim_bounds(bmap, sol, limit: float, quantity: str) -> dict:
+    """What the outer loop may do at this solution: the speeds of the planned branch's stable
+    stretch around it (within `limit`), what ends it each side, and the twin's slope of the
+    asked shape against speed there (a central difference along the same branch)."""
+    key = "verticality_m" if quantity == "verticality" else "tip_radius_m"
+    w = sol.omega_rad_s
+    stretch = next(((w0, w1) for lab, _, _, w0, w1 in bmap.reachable(quantity, limit)
+                    if lab == sol.branch and w0 - 1e-6 <= w <= w1 + 1e-6), (w, w))
+    folds = [f.omega_rad_s for f in bmap.folds]
+
+    def end(x: float, side: int) -> tuple[float, str]:
+        if side > 0 and x >= 0.99 * limit:       # the last traced point below the limit: the limit
+            return limit, "speed limit"
+        if any(abs(f - x) <= 0.02 * x + 0.2 for f in folds):
+            return x * (1 - side * FOLD_GUARD), "fold"
+        return x, "stability" if x > 0 else "rest"
+    (lo, lo_is), (hi, hi_is) = end(stretch[0], -1), end(stretch[1], +1)
+    h = 0.005 * w
+    vals = []
+    for x in (w - h, w + h):
+        same = [s for s in bmap.invert("speed", x) if s.branch == sol.branch]
+        vals.append(min(same, key=lambda s: abs(s.tip_radius_m - sol.tip_radius_m)).value(quantity) if same else None)
+    slope = (vals[1] - vals[0]) / (2 * h) if None not in vals else 0.0
+    return {"slope_m_per_rad_s": slope, "trim_low_rad_s": min(lo, w), "trim_high_rad_s": max(hi, w),
+            "trim_low_is": lo_is, "trim_high_is": hi_is, "key": key}
 
 
 def _tagged(seg, tag: dict):
@@ -28,7 +70,8 @@ def _tagged(seg, tag: dict):
     return seg
 
 
-def expand(path: str, seg: Shape, sol, preset: str | None, start_rad_s: float) -> list:
+def expand(path: str, seg: Shape, sol, preset: str | None, start_rad_s: float, trim: dict | None = None,
+           cameras: bool = False) -> list:
     """The primitives of a resolved shape segment (sol: its rigd.twin.invert.Solution with its path)."""
     # what "reached" is judged on: the asked shape, or for a speed on a branch that branch's tip radius there
     track = ("tip_radius", sol.tip_radius_m) if seg.quantity == "speed" else (seg.quantity, seg.target)
@@ -50,15 +93,20 @@ def expand(path: str, seg: Shape, sol, preset: str | None, start_rad_s: float) -
         "expected_tip_radius_m": sol.tip_radius_m, "expected_verticality_m": sol.verticality_m,
         "tip_radius_by_branch_m": dict(sol.tip_radius_by_branch_m), "tolerance_frac": seg.tolerance_frac,
         "start_rad_s": start_rad_s,
-        "path_rad_s": [round(w.speed_rad_s, 6) for w in sol.path], "twin_preset": preset, "control": CONTROL}
+        "path_rad_s": [round(w.speed_rad_s, 6) for w in sol.path], "twin_preset": preset,
+        "control": control_of(seg.quantity, cameras)}
+    if trim is not None:
+        from rigd.schedule.shape_trim import settle_time
+        info |= {k: v for k, v in trim.items() if k != "key"} | {"settle_s": settle_time(sol.growth_rate_1_s)}
     out.append(_tagged(Hold(kind="hold", speed_rad_s=sol.omega_rad_s, duration_s=seg.duration_s), info))
     return out
 
 
 def resolve(schedule: Schedule, twin_cfg, limit: float, preset: str | None = None, source: str = "schedule",
-            branch_map=None) -> Schedule:
+            branch_map=None, cameras: bool = False) -> Schedule:
     """Each shape segment of `schedule` given its plan (in place; returned for chaining),
-    within `limit` rad/s. ScheduleError in one line naming the segment and the reachable range."""
+    within `limit` rad/s. ScheduleError in one line naming the segment and the reachable range.
+    `cameras`: the run has cameras (its plan then says the outer loop closes on them)."""
     shapes = schedule.shapes()
     if not shapes:
         return schedule
@@ -85,7 +133,8 @@ def resolve(schedule: Schedule, twin_cfg, limit: float, preset: str | None = Non
             check_path(sol, limit, seg.quantity, seg.target)
         except ShapeError as exc:
             raise ScheduleError(f"{source}: segment {i} (shape): {exc}") from None
-        seg._plan = expand(str(i), seg, sol, preset, sp)
+        trim = trim_bounds(bmap, sol, limit, seg.quantity) if seg.quantity != "speed" else None
+        seg._plan = expand(str(i), seg, sol, preset, sp, trim, cameras)
         sp = sol.omega_rad_s
     return schedule
 
@@ -106,6 +155,8 @@ def plan_rows(schedule: Schedule) -> list[dict]:
                                           "stable", "growth_rate_1_s", "in_band", "expected_tip_radius_m",
                                           "expected_verticality_m", "tip_radius_by_branch_m", "start_rad_s", "path_rad_s",
                                           "control")}
+                    | {k: info[k] for k in ("trim_low_rad_s", "trim_high_rad_s", "trim_low_is", "trim_high_is",
+                                            "slope_m_per_rad_s") if k in info}
                     | {"primitives": [f"{path}.{k}" for k in range(1, len(seg.plan) + 1)],
                        "roles": [p.shape_tag["role"] for p in seg.plan], "duration_s": seg.duration_s})
     return rows
@@ -129,4 +180,9 @@ def plan_lines(rows: list[dict]) -> list[str]:
         steps = " -> ".join(f"{w:.3f}" for w in [r["start_rad_s"]] + r["path_rad_s"])
         roles = "; ".join(f"{p} {role}" for p, role in zip(r["primitives"], r["roles"]))
         out.append(f"  speed path (rad/s) {steps}, held {r['duration_s']:g} s: {roles}")
+        if r["control"] == CLOSED:
+            out.append(f"  outer loop: the speed corrected from the cameras' {r['quantity'].replace('_', ' ')} "
+                       f"within {r['trim_low_rad_s']:.3f}-{r['trim_high_rad_s']:.3f} rad/s (the branch's stable "
+                       f"stretch: {r['trim_low_is']} to {r['trim_high_is']}), twin's slope "
+                       f"{r['slope_m_per_rad_s'] * 100:+.2f} cm per rad/s")
     return out

@@ -160,7 +160,7 @@ def _resolve_shapes(args, schedule) -> None:
         cfg = load_twin_config(args.twin_preset)
     try:
         resolve(schedule, cfg, speed_limit(schedule, settings_of(args).control.max_speed_rad_s), args.twin_preset,
-                str(args.schedule))
+                str(args.schedule), cameras=bool(args.camera))
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
 
@@ -293,6 +293,7 @@ def cmd_run(args) -> int:
                                      progress.segment(stats)),
         "resume": keys,
         "twin": recorded.twin if recorded else None,
+        "cameras": recorded.cameras if recorded else None,   # a shape hold's outer loop measures on them
         "on_pause": lambda what: (keys and keys.arm(), say(f"rigd: {what}: press Enter to resume")),
         "on_hold": lambda sp: (keys and keys.arm(), say(
             f"rigd: schedule done; holding {sp:g} rad/s (end = \"hold\"): "

@@ -34,8 +34,12 @@ class Watch:
     that segment runs. `twin`: the lockstep twin (its latest observation), for the tip radius
     and verticality ranges."""
 
-    def __init__(self, top: ScheduleAbort | None, twin=None):
+    def __init__(self, top: ScheduleAbort | None, twin=None, cameras=None):
         self.top, self.twin = top, twin
+        self.cameras = cameras            # a rigd.camera.run.CameraRun: a shape hold's outer loop measures on it
+        self.trim = None                  # that outer loop while a shape hold runs (rigd.schedule.shape_trim)
+        self._trim_seg = None             # the hold (a copy of the plan's) whose setpoint it moves
+        self.on_event = lambda text: None
         self.seg: SegmentAbort | None = None
         self.where = ""
         self.t0: float | None = None
@@ -60,10 +64,18 @@ class Watch:
             self.shape = ShapeProgress(tag)
             if t is not None:
                 self.shape.start(t)
+        self.trim = self._trim_seg = None
         if tag["role"] == "hold":
             self.shape.info = tag
             if t is not None:
                 self.shape.hold(t, seg.duration_s)
+            if self.cameras is not None and "slope_m_per_rad_s" in tag:
+                from rigd.schedule.shape_trim import ShapeTrim
+                self.trim = ShapeTrim(tag["track_quantity"], tag["track_m"], tag["speed_rad_s"],
+                                      tag["slope_m_per_rad_s"], tag["trim_low_rad_s"], tag["trim_high_rad_s"],
+                                      tag["trim_high_is"], tag["trim_low_is"], tag["settle_s"],
+                                      self.cameras.hold_result, self.on_event, f"shape segment {tag['segment']}")
+                self._trim_seg = seg
 
     def check_time(self, t: float) -> None:
         if self.t0 is None:
@@ -75,6 +87,8 @@ class Watch:
     def check(self, sample) -> None:
         t = sample.t
         self.check_time(t)
+        if self.trim is not None:         # the next tick's setpoint; the inner loop and its checks unchanged
+            self._trim_seg.speed_rad_s = self.trim.tick(t)
         obs = self.twin.latest if self.twin is not None else None
         if self.shape is not None and obs is not None and obs.time_s != self._shape_obs_t:
             self._shape_obs_t = obs.time_s
@@ -192,8 +206,12 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
             if isinstance(seg, Ramp):
                 seg = seg.resolved(end_sp)
             if watch is not None:
+                if watch.cameras is not None and (seg.shape_tag or {}).get("slope_m_per_rad_s") is not None:
+                    seg = seg.model_copy()        # the outer loop moves this run's copy, not the plan
+                watch.on_event = loop.event
                 watch.enter(path, seg, loop.time_s)
-            _announce_shape(loop, seg, primitives[index - 1][1] if index > start else None)
+            _announce_shape(loop, seg, primitives[index - 1][1] if index > start else None,
+                            watch is not None and watch.cameras is not None)
             if isinstance(seg, Pause):
                 stats = _pause(loop, index, path, seg, resume, on_pause, watch)
             else:
@@ -216,23 +234,28 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
     return segments, end_sp
 
 
-def _announce_shape(loop, seg, before) -> None:
+def _announce_shape(loop, seg, before, cameras: bool) -> None:
     """An event as a shape segment begins: what it asks, the speed and how it is controlled."""
     tag = seg.shape_tag
     if tag is None or (before is not None and (before.shape_tag or {}).get("segment") == tag["segment"]):
         return
-    from rigd.schedule.shape import CONTROL_WORDS, asked_words
-    loop.event(f"shape segment {tag['segment']}: {asked_words(tag)}: {CONTROL_WORDS}")
+    from rigd.schedule.shape import CONTROL_WORDS, asked_words, control_of
+    loop.event(f"shape segment {tag['segment']}: {asked_words(tag)}: "
+               f"{CONTROL_WORDS[control_of(tag['quantity'], cameras)]}")
 
 
 def _shape_stats(tag: dict, watch) -> dict:
     """A shape primitive's figures: its role; the hold's carry the shape segment's results."""
     if tag["role"] != "hold":
         return {"segment": tag["segment"], "role": tag["role"]}
-    if watch is not None and watch.shape is not None:
-        return watch.shape.result()
-    from rigd.record.shape_results import ShapeProgress
-    return ShapeProgress(tag).result()              # no twin watched it: the plan, no figures
+    from rigd.record.shape_results import ShapeProgress, closed_result
+    from rigd.schedule.shape import control_of
+    cameras = watch is not None and watch.cameras is not None
+    out = watch.shape.result() if watch is not None and watch.shape is not None else ShapeProgress(tag).result()
+    out["control"] = control_of(tag["quantity"], cameras)
+    if watch is not None and watch.trim is not None:
+        closed_result(out, watch.trim, watch.shape.t0 if watch.shape is not None else None)
+    return out
 
 
 def describe_exception(exc: BaseException) -> str:
@@ -282,15 +305,17 @@ class Hooks:
     on_lead_in: Callable | None = None
 
 
-def job_of(schedule, twin=None, **fields) -> Job:
+def job_of(schedule, twin=None, cameras=None, **fields) -> Job:
     """A schedule as a Job: its primitives expanded (it takes time: off the loop thread), its
-    abort conditions watched (with the lockstep twin's figures where it names them)."""
+    abort conditions watched (with the lockstep twin's figures where it names them), its shape
+    holds closed on `cameras` (a CameraRun) where it has them."""
     where = schedule.needs_twin()
     if where and twin is None:
         raise ValueError(f"{where}: the twin's tip radius or verticality needs the lockstep twin")
     primitives = schedule.primitives()
-    watch = Watch(schedule.abort, twin) if (schedule.abort is not None or where or schedule.shapes() or any(
-        s.abort is not None for _, s in primitives)) else None
+    shapes = bool(schedule.shapes())
+    watch = Watch(schedule.abort, twin, cameras if shapes else None) if (
+        schedule.abort is not None or where or shapes or any(s.abort is not None for _, s in primitives)) else None
     return Job(f"schedule {schedule.name!r}", primitives, schedule.end, watch,
                speed_limit=schedule.max_speed_rad_s, **fields)
 
@@ -428,13 +453,14 @@ def run_job(loop, job: Job, hooks: Hooks | None = None, hand_over: bool = False)
 
 
 def run_schedule(schedule, session, settings, loop=None, on_segment=None, resume=None, twin=None,
-                 on_pause=None, on_hold=None, from_segment: str | None = None, on_lead_in=None) -> Ending:
+                 on_pause=None, on_hold=None, from_segment: str | None = None, on_lead_in=None,
+                 cameras=None) -> Ending:
     """A whole schedule on a fresh loop (or `loop`) as `rigd run` runs it: run_job, the motor
     stopped at the end (an `end = "hold"` holds until resume() or a preempt first);
     `from_segment`: resumed there (see resumed)."""
     from rigd.control.loop import ControlLoop
     loop = loop or ControlLoop(session, settings)
-    job = job_of(schedule, twin)
+    job = job_of(schedule, twin, cameras)
     if from_segment is not None:
         job = resumed(job, from_segment)
     return run_job(loop, job, Hooks(on_segment=on_segment, resume=resume, on_pause=on_pause, on_hold=on_hold,

@@ -704,7 +704,7 @@ class RigService:
             cfg = getattr(getattr(twin, "twin", None), "cfg", None)
             try:
                 resolve(schedule, cfg, limit, self._twin_preset_name(twin) if twin is not None else None,
-                        "run: schedule")
+                        "run: schedule", cameras=self.recorded is not None and self.recorded.cameras is not None)
             except ScheduleError as exc:
                 raise P.BadRequest(str(exc).replace("--twin-preset PRESET", "rigd serve --twin-preset PRESET, "
                                                     "with a recording")) from None
@@ -723,7 +723,8 @@ class RigService:
             raise P.BadRequest(f"run: schedule: {where}: tip radius and verticality come from the lockstep "
                                "twin, and this daemon runs none (rigd serve --twin-preset PRESET, with a "
                                "recording)")
-        job = job_of(schedule, twin, rest=remaining(primitives))
+        job = job_of(schedule, twin, self.recorded.cameras if self.recorded is not None else None,
+                     rest=remaining(primitives))
         job.fingerprint = schedule.fingerprint()   # for the run folder: what a resume compares
         if req.from_segment is not None:
             try:

@@ -1,0 +1,138 @@
+"""The slow outer loop of a shape segment's hold: the speed setpoint corrected from the
+cameras' measured shape, so that a twin whose drag is wrong still brings the line to the
+asked shape. The inner speed loop and the safety chain are untouched: this only moves the
+setpoint the hold gives them, and only
+
+- after the line has settled at the current setpoint (a few of the branch's slowest time
+  constants, from its leading eigenvalue) and the cameras have measured it over a window;
+- by a Newton step on the twin's slope of the shape against speed, damped by `gain`;
+- at a bounded rate (rad/s^2), and by at most `max_step_frac` of the speed at once;
+- within the planned branch's stable stretch: never past control.max_speed_rad_s (the
+  schedule's limit), never across a fold (the line would jump to the other whirl). Where a
+  correction would, it stops short and says so in an event.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+MEASURE_WINDOW_S = 3.0        # the cameras' fit over this much of the settled line
+SETTLE_TIME_CONSTANTS = 4.0   # wait this many of the slowest mode's time constants after a move
+MIN_SETTLE_S, MAX_SETTLE_S = 2.0, 20.0
+GAIN = 0.8                    # of the Newton step: the twin's slope is not the line's
+MAX_RATE_RAD_S2 = 0.5         # the setpoint's slew while it corrects
+MAX_STEP_FRAC = 0.05          # of the speed, per correction
+DEADBAND_FRAC = 0.002         # no correction within this of the asked shape (or 3 sigma of the fit)
+
+
+@dataclass
+class Correction:
+    t_s: float
+    measured_m: float
+    from_rad_s: float
+    to_rad_s: float
+    limited_by: str | None = None      # "speed limit" | "fold" | "step" where the step was cut
+
+
+@dataclass
+class ShapeTrim:
+    """One shape hold's outer loop. `measure(t0, t1)`: the cameras' fit over [t0, t1] as
+    rigd.camera.run.CameraRun.hold_result gives it (over the window's last half; a dict that
+    may fill later: `pending` until it has)."""
+    quantity: str                      # verticality | tip_radius
+    target_m: float
+    speed_rad_s: float                 # the twin's inversion: where it starts
+    slope_m_per_rad_s: float           # d(shape)/d(speed) on the twin's branch there
+    low_rad_s: float                   # the planned branch's stable stretch, within the limit
+    high_rad_s: float
+    high_is: str                       # what bounds it above: "speed limit" | "fold" | "stability"
+    low_is: str
+    settle_s: float
+    measure: Callable[[float, float], dict]
+    on_event: Callable[[str], None] = lambda text: None
+    label: str = "shape"
+    gain: float = GAIN
+    max_rate_rad_s2: float = MAX_RATE_RAD_S2
+    corrections: list[Correction] = field(default_factory=list)
+    measurements: int = 0
+    history: list[tuple[float, float]] = field(default_factory=list)     # (t, measured)
+
+    def __post_init__(self):
+        self.sp = self.goal = self.speed_rad_s
+        self._moved_t: float | None = None      # when the setpoint last moved (None: at start)
+        self._pending: dict | None = None
+        self._t_prev: float | None = None
+
+    def tick(self, t: float) -> float:
+        """The hold's setpoint for this tick (rad/s)."""
+        dt = 0.0 if self._t_prev is None else max(t - self._t_prev, 0.0)
+        self._t_prev = t
+        if self._moved_t is None:
+            self._moved_t = t
+        if self.sp != self.goal:
+            step = self.max_rate_rad_s2 * dt
+            self.sp = self.goal if abs(self.goal - self.sp) <= step else self.sp + math.copysign(step, self.goal - self.sp)
+            self._moved_t = t
+            return self.sp
+        if self._pending is None and t - self._moved_t >= self.settle_s + MEASURE_WINDOW_S:
+            self._pending = self.measure(t - 2 * MEASURE_WINDOW_S, t)      # its last half: the window
+        if self._pending is not None and "pending" not in self._pending:
+            result, self._pending = self._pending, None
+            self._moved_t = t - self.settle_s      # measure again one window on, unless it moves
+            self._correct(t, result)
+        return self.sp
+
+    def _correct(self, t: float, result: dict) -> None:
+        m, unc = result.get(f"{self.quantity}_m"), result.get(f"{self.quantity}_unc_m")
+        if not result.get("measured") or m is None or not math.isfinite(m):
+            return
+        self.measurements += 1
+        self.history.append((t, m))
+        err = m - self.target_m
+        if abs(err) <= max(DEADBAND_FRAC * self.target_m, 3 * (unc or 0.0)) or self.slope_m_per_rad_s == 0:
+            return
+        step = -self.gain * err / self.slope_m_per_rad_s
+        limited = None
+        if abs(step) > MAX_STEP_FRAC * self.sp:
+            step, limited = math.copysign(MAX_STEP_FRAC * self.sp, step), "step"
+        new = self.sp + step
+        if new > self.high_rad_s:
+            new, limited = self.high_rad_s, self.high_is
+        elif new < self.low_rad_s:
+            new, limited = self.low_rad_s, self.low_is
+        if new == self.sp:
+            if limited in ("speed limit", "fold") and not any(c.limited_by == limited and c.to_rad_s == new
+                                                               for c in self.corrections):
+                self._say_held(m, new, limited)
+                self.corrections.append(Correction(t, m, self.sp, new, limited))
+            return
+        self.corrections.append(Correction(t, m, self.sp, new, limited))
+        words = self.quantity.replace("_", " ")
+        self.on_event(f"{self.label}: measured {words} {m:.4f} m (asked {self.target_m:.4f}): setpoint "
+                      f"{self.sp:.4f} -> {new:.4f} rad/s")
+        if limited in ("speed limit", "fold"):
+            self._say_held(m, new, limited)
+        self.goal = new
+
+    def _say_held(self, m: float, at: float, why: str) -> None:
+        where = ("the speed limit" if why == "speed limit" else
+                 "the fold, past which the line would jump to the other whirl" if why == "fold" else
+                 "the end of the branch's stable stretch")
+        self.on_event(f"{self.label}: the asked {self.quantity.replace('_', ' ')} needs a speed beyond {where}: "
+                      f"held at {at:.4f} rad/s, short of it (measured {m:.4f} m)")
+
+    def summary(self) -> dict:
+        """For the hold's results: what the outer loop did."""
+        return {"measurements": self.measurements, "corrections": [
+            {"t_s": round(c.t_s, 3), "measured_m": c.measured_m, "from_rad_s": c.from_rad_s, "to_rad_s": c.to_rad_s,
+             "limited_by": c.limited_by} for c in self.corrections],
+            "final_rad_s": self.goal, "bounds_rad_s": [self.low_rad_s, self.high_rad_s]}
+
+
+def settle_time(growth_rate_1_s: float) -> float:
+    """How long the line takes to settle after a small speed change: a few time constants of
+    the branch's slowest mode (its leading eigenvalue's real part), bounded."""
+    if not (growth_rate_1_s < 0):
+        return MAX_SETTLE_S
+    return min(max(SETTLE_TIME_CONSTANTS / -growth_rate_1_s, MIN_SETTLE_S), MAX_SETTLE_S)
