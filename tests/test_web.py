@@ -347,3 +347,22 @@ def test_the_wheel_carries_the_page():
     assert "rigd.web" in meta["packages"] and static == ["static/app.js", "static/feed-worker.js",
                                                                   "static/index.html", "static/style.css"]
     assert all(any(fnmatch.fnmatch(f, g) for g in globs) for f in static)
+
+
+def test_a_post_from_another_web_page_is_refused(daemon):
+    """The cookie goes with requests from any page on this host, whatever its port (cookies and
+    SameSite ignore ports), and a form's empty POST needs no preflight: another local web page
+    must not clear an e-stop, arm or resume a paused run through the person's browser. Browsers
+    name the page in Origin (and Sec-Fetch-Site) on such a request; this page's own pass."""
+    assert daemon.post("estop")[1]["ok"]
+    other = {"Origin": "http://127.0.0.1:1", "Sec-Fetch-Site": "same-site"}
+    for headers in (other, {"Sec-Fetch-Site": "cross-site"}, {"Origin": "null"}):
+        status, _, raw = daemon.request("POST", "/api/clear_estop", b"", headers=headers)
+        reply = json.loads(raw)
+        assert status == 403 and "another web page" in reply["error"] and "\n" not in reply["error"], (headers, reply)
+    assert daemon.get("/api/status")[1]["estop"] is True                    # nothing changed
+    own = {"Origin": daemon.base, "Sec-Fetch-Site": "same-origin"}
+    status, _, raw = daemon.request("POST", "/api/clear_estop", b"", headers=own)
+    assert status == 200 and json.loads(raw)["ok"], raw
+    assert daemon.get("/api/status")[1]["estop"] is False
+    stopped(daemon)

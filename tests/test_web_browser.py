@@ -18,6 +18,7 @@ import signal
 import subprocess
 import threading
 import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pytest
@@ -97,9 +98,24 @@ def rate_seen(page) -> tuple[float, float, int]:
     return (len(stamps) - 1) / (w1 - w0), (len(stamps) - 1) / (p1 - p0), (s1 - s0 + 1) - len(stamps)
 
 
+class _OtherPage(BaseHTTPRequestHandler):
+    def do_GET(self):
+        self.send_response(200)
+        self.send_header("Content-Type", "text/html")
+        self.send_header("Content-Length", "9")
+        self.end_headers()
+        self.wfile.write(b"<p>other\n")
+
+    def log_message(self, format, *args):
+        pass
+
+
 def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
     daemon = Daemon(tmp_path)
     base = daemon.base + "/"
+    foreign = ThreadingHTTPServer(("127.0.0.1", 0), _OtherPage)     # another web page on this machine
+    threading.Thread(target=foreign.serve_forever, daemon=True).start()
+    other = f"http://127.0.0.1:{foreign.server_address[1]}"
     page = None
     try:
         page = Page(daemon.url)
@@ -157,6 +173,10 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         page.click("#estop")
         page.wait(text_matches("stop-reply", "^e-stop confirmed by the rig in \\d+ ms$"), 20)
         page.wait(text_matches("safety", "E-STOP LATCHED"), 10)
+        # another web page on this machine cannot clear it through this browser (the cookie goes
+        # to every port of 127.0.0.1): the daemon refuses a POST from another origin
+        sent = page.ask({"foreign": f"{other}/", "post": f"{base}api/clear_estop"})["sent"]
+        assert sent == "sent" and daemon.get("/api/status")[1]["estop"] is True, sent
         page.click("#clear-estop")
         page.wait(text_matches("command-reply", "^clear-estop: clear e-stop confirmed by the rig in \\d+ ms"), 20)
         page.click("#arm")
@@ -204,8 +224,11 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
                                "cut power$"), 20, errors=True)
 
         urls = page.ask({"requests": True})["requests"]
-        assert len(urls) > 10 and all(u.startswith(base) for u in urls), [u for u in urls if not u.startswith(base)]
+        ours = [u for u in urls if not u.startswith(other)]           # the other page's own
+        assert len(ours) > 10 and all(u.startswith(base) for u in ours), [u for u in ours if not u.startswith(base)]
     finally:
         if page is not None:
             page.close()
         daemon.close()
+        foreign.shutdown()
+        foreign.server_close()

@@ -15,6 +15,7 @@ else 401 (403 for a wrong token in the URL):
   POST /api/plan              the dry run of a schedule (schedules.py)
   POST /api/CMD               a control command (protocol.COMMANDS but telemetry): the JSON
                               body is the socket request's fields; the reply is the socket's
+  (a POST from another web page, by its Origin or Sec-Fetch-Site: 403)
   GET  /runs/NAME/report      the run's report (`rigd report`, made when asked)
   GET  /runs/NAME/FILE.rrd    one of the run's recordings, as a download
   GET  /viewer                Rerun's web viewer on the live stream (redirect)
@@ -285,6 +286,10 @@ class _Handler(BaseHTTPRequestHandler):
         if routed is None:
             return
         path, _ = routed
+        if not self._from_this_page():
+            page = self.headers.get("Origin") or f"Sec-Fetch-Site: {self.headers.get('Sec-Fetch-Site')}"
+            return self._json(403, P.error(f"refused: a request from another web page ({page}); send commands "
+                                           "from this page, or from a script with the token header"))
         name = path.removeprefix("/api/") if path.startswith("/api/") else None
         if name != "plan" and name not in COMMANDS:
             return self._error(404, f"{path}: no such command (POST /api/plan, or /api/CMD for CMD one of "
@@ -301,6 +306,17 @@ class _Handler(BaseHTTPRequestHandler):
         # the one protocol: the socket's request, its checks and its reply
         reply = self.server.service.handle({**body, "cmd": name}, alive=self._alive)
         self._json(200, reply)
+
+    def _from_this_page(self) -> bool:
+        """False for a browser's POST from another page: the cookie goes with requests from any
+        page on this host whatever its port (cookies and SameSite ignore ports), and a form's
+        empty POST needs no preflight, so another local web page could clear an e-stop, arm or
+        resume a paused run through the person's browser. Browsers name the page in Origin and
+        Sec-Fetch-Site on such a request; a script that sends neither is not a browser."""
+        origin = self.headers.get("Origin")
+        if origin is not None and origin != f"http://{self.headers.get('Host', '')}":
+            return False
+        return self.headers.get("Sec-Fetch-Site") in (None, "same-origin", "none")
 
     def _body(self):
         """The request's JSON (an empty body is {}), or None once refused in one line."""

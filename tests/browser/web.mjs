@@ -10,6 +10,7 @@
 //   {"open": SELECTOR, "timeout_ms": N} -> {"url", "status", "title", "text"}   (click a link that opens a tab; read it, close it)
 //   {"fresh": URL}                   -> {"status", "api_status"}   (a browser context without the cookie)
 //   {"tabs": N, "timeout_ms": T}    -> {"live": [events seen by each]}   (N more tabs of the page, kept open)
+//   {"foreign": PAGE, "post": URL}  -> {"posted": URL, "sent": "sent" | why not}   (that page POSTs to URL as a form would)
 //   {"requests": true}               -> {"requests": [URL, ...]}
 //   {"quit": true}                   -> closes the browser
 // usage: node web.mjs URL [WIDTH HEIGHT]   (ready: {"ready": true, "url": ...} once the first snapshot is shown)
@@ -98,6 +99,19 @@ try {
           await page.waitForTimeout(100);
         } while (Date.now() < end);
         say({ live });
+      } else if (cmd.foreign) {
+        // a page of another origin (the caller serves it) that POSTs as a form would, with no body
+        const tab = await context.newPage();
+        try {
+          await tab.goto(cmd.foreign, { timeout: 30000 });
+          const sent = await tab.evaluate(async (u) => {
+            try { await fetch(u, { method: "POST", mode: "no-cors", credentials: "include" }); return "sent"; }
+            catch (e) { return String(e); }
+          }, cmd.post);
+          say({ posted: cmd.post, sent });
+        } finally {
+          await tab.close();
+        }
       } else if (cmd.requests) {
         say({ requests });
       } else {
