@@ -4,18 +4,23 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
 
-from fil_support import ROOT
 
 BENCH = "russell-anderson-1977"
 
 
-def _rigd(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "rigd.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT)
+@pytest.fixture
+def rigd_here(capsys):
+    """rigd's main in this process (no interpreter start per call), as a CompletedProcess."""
+    from rigd.cli import main
+
+    def call(*args):
+        rc = main([str(a) for a in args])
+        out = capsys.readouterr()
+        return subprocess.CompletedProcess(args, rc, out.out, out.err)
+    return call
 
 
 @pytest.fixture(scope="module")
@@ -61,12 +66,12 @@ def test_inside_the_band_the_narrow_whirl_goes_past_the_upper_fold_and_the_wide_
     assert [w.speed_rad_s for w in down] == pytest.approx([lower * 0.92, 7.0]) and down[0].dwell_s > 0
 
 
-def test_twin_invert_in_words_and_json():
-    p = _rigd("twin", "invert", "--preset", BENCH, "--tip-radius", "21 cm")
+def test_twin_invert_in_words_and_json(rigd_here):
+    p = rigd_here("twin", "invert", "--preset", BENCH, "--tip-radius", "21 cm")
     assert p.returncode == 0, p.stderr
     assert "narrow branch (in the band), stable" in p.stdout and "<- chosen" in p.stdout
     assert "past the upper fold (7.131 rad/s)" in p.stdout and "hysteresis band 6.820-7.131" in p.stdout
-    p = _rigd("twin", "invert", "--preset", BENCH, "--tip-radius", "8.27 in", "--json")
+    p = rigd_here("twin", "invert", "--preset", BENCH, "--tip-radius", "8.27 in", "--json")
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert out["target_m"] == pytest.approx(0.210058) and len(out["solutions"]) == 1
@@ -86,8 +91,8 @@ def test_twin_invert_in_words_and_json():
     (("--preset", BENCH, "--tip-radius", "60"), "give the unit"),
     (("--preset", BENCH, "--tip-radius", "21 cm", "--max-speed", "7.5"), "the path goes to 7.701 rad/s"),
 ])
-def test_twin_invert_refuses_in_one_line(args, words):
-    p = _rigd("twin", "invert", *args)
+def test_twin_invert_refuses_in_one_line(args, words, rigd_here):
+    p = rigd_here("twin", "invert", *args)
     assert p.returncode == 2 and p.stdout == ""
     assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
     assert words in p.stderr, p.stderr
@@ -103,14 +108,14 @@ duration_s = 10
 """
 
 
-def _dry(tmp_path, text, *more):
+def _dry(run, tmp_path, text, *more):
     f = tmp_path / "s.toml"
     f.write_text(text)
-    return _rigd("run", f, "--sim", "--dry-run", "--twin-preset", BENCH, *more)
+    return run("run", f, "--sim", "--dry-run", "--twin-preset", BENCH, *more)
 
 
-def test_dry_run_prints_the_planned_speed_path_and_the_expected_shape(tmp_path):
-    p = _dry(tmp_path, SHAPE.format(limit=30, ask='speed = 7.0', extra='branch = "narrow"'), "--json")
+def test_dry_run_prints_the_planned_speed_path_and_the_expected_shape(tmp_path, rigd_here):
+    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=30, ask='speed = 7.0', extra='branch = "narrow"'), "--json")
     assert p.returncode == 0, p.stderr
     plan = json.loads(p.stdout)
     rows = [(r["segment"], r["kind"], round(r["to_rad_s"], 3)) for r in plan["segments"]]
@@ -118,7 +123,7 @@ def test_dry_run_prints_the_planned_speed_path_and_the_expected_shape(tmp_path):
     shape, = plan["shapes"]
     assert shape["branch"] == "narrow" and shape["in_band"] and shape["control"].startswith("the asked speed")
     assert shape["expected_tip_radius_m"] == pytest.approx(0.2109, abs=5e-4)
-    p = _dry(tmp_path, SHAPE.format(limit=30, ask='speed = 7.0', extra='branch = "narrow"'))
+    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=30, ask='speed = 7.0', extra='branch = "narrow"'))
     assert "shape segment 1: speed 7 rad/s -> 7.0000 rad/s on the narrow (asked) branch, inside the hysteresis " \
            "band" in p.stdout
     assert "speed path (rad/s) 0.000 -> 7.701 -> 7.000, held 10 s" in p.stdout
@@ -132,28 +137,29 @@ def test_dry_run_prints_the_planned_speed_path_and_the_expected_shape(tmp_path):
     (30, 'verticality = 0.5', "", "verticality: 0.5: give the unit"),
     (30, 'verticality = "50 cm"\ntip_radius = "20 cm"', "", "give verticality, tip_radius or speed, one of them"),
 ])
-def test_a_shape_that_cannot_be_held_is_refused_at_dry_run_in_one_line(tmp_path, limit, ask, extra, words):
-    p = _dry(tmp_path, SHAPE.format(limit=limit, ask=ask, extra=extra))
+def test_a_shape_that_cannot_be_held_is_refused_at_dry_run_in_one_line(tmp_path, limit, ask, extra, words,
+                                                                      rigd_here):
+    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=limit, ask=ask, extra=extra))
     assert p.returncode == 2 and p.stdout == "", p.stdout
     assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
     assert words in p.stderr and str(tmp_path / "s.toml") in p.stderr, p.stderr
 
 
-def test_a_target_past_control_max_speed_is_refused_not_clipped(tmp_path):
+def test_a_target_past_control_max_speed_is_refused_not_clipped(tmp_path, rigd_here):
     """The rig's own limit counts too: 9 cm of tip radius needs 10.321 rad/s on the benchmark."""
-    p = _dry(tmp_path, SHAPE.format(limit=60, ask='tip_radius = "9 cm"', extra=""), "--set", "control.max_speed_rad_s=9")
+    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=60, ask='tip_radius = "9 cm"', extra=""), "--set", "control.max_speed_rad_s=9")
     assert p.returncode == 2 and "above the speed limit 9 rad/s (refused, not clipped)" in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
 
 
-def test_a_shape_inside_a_repeat_or_without_a_twin_is_refused(tmp_path):
+def test_a_shape_inside_a_repeat_or_without_a_twin_is_refused(tmp_path, rigd_here):
     f = tmp_path / "r.toml"
     f.write_text('name = "r"\n[[segment]]\nkind = "repeat"\ncount = 2\n'
                  'segment = [{ kind = "shape", verticality = "60 cm", duration_s = 5 }]\n')
-    p = _rigd("run", f, "--sim", "--dry-run")
+    p = rigd_here("run", f, "--sim", "--dry-run")
     assert p.returncode == 2 and "a shape segment goes at the top level" in p.stderr, p.stderr
     f.write_text(SHAPE.format(limit=30, ask='verticality = "60 cm"', extra=""))
-    p = _rigd("run", f, "--sim", "--dry-run", "--twin-preset", "none")
+    p = rigd_here("run", f, "--sim", "--dry-run", "--twin-preset", "none")
     assert p.returncode == 2 and "give --twin-preset PRESET" in p.stderr, p.stderr
 
 

@@ -150,9 +150,9 @@ def test_inside_the_band_the_narrow_whirl_is_reached_from_above_and_the_wide_fro
 
 def test_the_report_carries_asked_against_achieved(bench_run, tmp_path):
     import re
+    from rigd.cli import main
     _, folder = bench_run
-    p = _rigd("report", folder, "-o", tmp_path / "r.html", "--no-branch")
-    assert p.returncode == 0, p.stderr
+    assert main(["report", str(folder), "-o", str(tmp_path / "r.html"), "--no-branch"]) == 0
     html = (tmp_path / "r.html").read_text()
     rows = re.findall(r'<tr class="shape">(.*?)</tr>', html)
     assert len(rows) == 2
@@ -171,8 +171,9 @@ def test_the_report_carries_asked_against_achieved(bench_run, tmp_path):
                                      "2.946 -> 7.701 -> 7.000, held 60 s"]),
     ("shape-spiderwire.toml", "spiderwire-58in", ["verticality 0.6 m -> 13.29"]),
 ])
-def test_the_examples_dry_run(example, preset, words):
-    p = _rigd("run", ROOT / "examples" / example, "--sim", "--dry-run", "--twin-preset", preset)
-    assert p.returncode == 0, p.stderr
+def test_the_examples_dry_run(example, preset, words, capsys):
+    from rigd.cli import main
+    assert main(["run", str(ROOT / "examples" / example), "--sim", "--dry-run", "--twin-preset", preset]) == 0
+    out = capsys.readouterr().out
     for w in words:
-        assert w in p.stdout, p.stdout
+        assert w in out, out
