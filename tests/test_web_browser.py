@@ -98,6 +98,18 @@ def rate_seen(page) -> tuple[float, float, int]:
     return (len(stamps) - 1) / (w1 - w0), (len(stamps) - 1) / (p1 - p0), (s1 - s0 + 1) - len(stamps)
 
 
+def in_view(page) -> None:
+    """STOP and E-STOP wholly in the window, on top of anything else, the page scrolled to its end."""
+    page.eval("window.scrollTo(0, document.scrollingElement.scrollHeight)")
+    assert page.eval("document.scrollingElement.scrollWidth <= innerWidth"), "the page scrolls sideways"
+    for button in ("stop", "estop"):
+        box = page.eval(f"(b => {{ const r = b.getBoundingClientRect(); return [r.left, r.top, r.right, r.bottom,"
+                        f" innerWidth, innerHeight, document.elementFromPoint((r.left + r.right) / 2,"
+                        f" (r.top + r.bottom) / 2) === b] }})(document.getElementById({button!r}))")
+        left, top, right, bottom, width, height, on_top = box
+        assert 0 <= left and right <= width and 0 <= top and bottom <= height and on_top, (button, box)
+
+
 class _OtherPage(BaseHTTPRequestHandler):
     def do_GET(self):
         self.send_response(200)
@@ -191,11 +203,7 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
 
         # STOP and E-STOP in view wherever the page is scrolled
         assert page.eval("document.scrollingElement.scrollHeight > innerHeight + 200")
-        page.eval("window.scrollTo(0, document.scrollingElement.scrollHeight)")
-        for button in ("stop", "estop"):
-            assert page.eval(f"(b => {{ const r = b.getBoundingClientRect(); return r.top >= 0 && r.bottom <= innerHeight"
-                             f" && document.elementFromPoint((r.left + r.right) / 2, (r.top + r.bottom) / 2) === b }})"
-                             f"(document.getElementById({button!r}))"), button
+        in_view(page)
 
         # a frozen daemon: every value stale; thawed: live again
         os.kill(daemon.proc.pid, signal.SIGSTOP)
@@ -222,6 +230,11 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         page.click("#stop")
         page.wait(text_matches("stop-reply", "^stop NOT confirmed: the daemon did not answer \\(is it running\\?\\); "
                                "cut power$"), 20, errors=True)
+
+        # and in a phone's width, with the longest reply in the bar: the bar wraps, the page never
+        # scrolls sideways (which would carry the bar with it)
+        page.ask({"viewport": [360, 640]})
+        in_view(page)
 
         urls = page.ask({"requests": True})["requests"]
         ours = [u for u in urls if not u.startswith(other)]           # the other page's own

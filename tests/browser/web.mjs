@@ -11,6 +11,7 @@
 //   {"fresh": URL}                   -> {"status", "api_status"}   (a browser context without the cookie)
 //   {"tabs": N, "timeout_ms": T}    -> {"live": [events seen by each]}   (N more tabs of the page, kept open)
 //   {"foreign": PAGE, "post": URL}  -> {"posted": URL, "sent": "sent" | why not}   (that page POSTs to URL as a form would)
+//   {"viewport": [W, H]}            -> {"viewport": [W, H]}
 //   {"requests": true}               -> {"requests": [URL, ...]}
 //   {"quit": true}                   -> closes the browser
 // usage: node web.mjs URL [WIDTH HEIGHT]   (ready: {"ready": true, "url": ...} once the first snapshot is shown)
@@ -112,6 +113,9 @@ try {
         } finally {
           await tab.close();
         }
+      } else if (cmd.viewport) {
+        await page.setViewportSize({ width: cmd.viewport[0], height: cmd.viewport[1] });
+        say({ viewport: cmd.viewport });
       } else if (cmd.requests) {
         say({ requests });
       } else {
