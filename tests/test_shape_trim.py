@@ -69,3 +69,13 @@ def test_no_measurement_no_correction():
     trim = _trim(lambda t0, t1: {"measured": False, "reason": "no calibrated camera"}, events)
     state = {"sp": 13.3}
     assert set(_run(trim, state, 30.0)) == {13.3} and trim.measurements == 0 and not events
+
+
+def test_a_measurement_that_raises_ends_the_loop_not_the_run():
+    events = []
+
+    def broken(t0, t1):
+        raise RuntimeError("fit exploded")
+    trim = _trim(broken, events)
+    assert set(_run(trim, {"sp": 13.3}, 30.0)) == {13.3}
+    assert len(events) == 1 and "the outer loop stops, the speed stays at 13.3000 rad/s" in events[0]

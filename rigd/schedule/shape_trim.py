@@ -76,7 +76,14 @@ class ShapeTrim:
             self._moved_t = t
             return self.sp
         if self._pending is None and t - self._moved_t >= self.settle_s + MEASURE_WINDOW_S:
-            self._pending = self.measure(t - 2 * MEASURE_WINDOW_S, t)      # its last half: the window
+            try:
+                self._pending = self.measure(t - 2 * MEASURE_WINDOW_S, t)  # its last half: the window
+            except Exception as exc:       # a camera's failure is the loop's end, never the run's
+                self.on_event(f"{self.label}: the cameras' measurement failed ({type(exc).__name__}: {exc}): "
+                              f"the outer loop stops, the speed stays at {self.sp:.4f} rad/s")
+                self.measure = lambda t0, t1: {"measured": False, "reason": "the measurement failed"}
+                self._pending = None
+                self._moved_t = t
         if self._pending is not None and "pending" not in self._pending:
             result, self._pending = self._pending, None
             self._moved_t = t - self.settle_s      # measure again one window on, unless it moves
