@@ -100,6 +100,9 @@ def test_with_a_rendered_camera_the_outer_loop_brings_60_cm_to_the_cameras_accur
     assert first["measured_m"] == pytest.approx(0.6084, abs=0.002)     # what feedforward alone gave
     assert r["speed_rad_s"] > r["speed_rad_s_twin"] + 0.05 and r["speed_rad_s"] <= 25.0    # more drag: faster
     assert r["control"].startswith("closed on the cameras' shape") and r["reached_by"] == "cameras"
+    from rigd.plots.curves import hold_points
+    point, = hold_points(run)                         # the curves plot: asked against achieved
+    assert point["asked_verticality_m"] == 0.60 and point["measured_verticality_m"] == hold["measured_verticality_m"]
     said = [text for _, text in run.events if text.startswith("shape segment 1:")]
     assert "closed on the cameras' shape" in said[0] and any("setpoint 13.2920 ->" in x for x in said), said
 

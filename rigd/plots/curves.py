@@ -41,6 +41,9 @@ def hold_point(run: RunData, w: Window) -> dict:
         for q in ("tip_radius_m", "verticality_m"):
             key = f"{who}_{q}"
             out[key] = w.stats[key] if key in w.stats else recorded_mean(run, f"{root}/{q}", t0, w.t1)
+    shape = w.stats.get("shape")
+    if isinstance(shape, dict) and "role" not in shape and shape.get("quantity") in ("verticality", "tip_radius"):
+        out[f"asked_{shape['quantity']}_m"] = shape["track_m"]      # a shape segment's hold: what it asked
     return out
 
 
@@ -83,6 +86,14 @@ def plot_curves(points: list[dict], path, branch: dict | None = None, reference:
                 if pts:
                     ax.plot([p["speed_rad_s"] * kw for p in pts], [p[f"{who}_{q}"] * k for p in pts], marker,
                             color=COLORS[who], ms=6, ls="none", label=f"{who}, per hold")
+            asked = [p for p in points if p.get(f"asked_{q}") is not None and p.get("speed_rad_s") is not None]
+            for j, p in enumerate(asked):        # asked against achieved: the star, joined to what the line did
+                got = p.get(f"measured_{q}") if p.get(f"measured_{q}") is not None else p.get(f"twin_{q}")
+                x = p["speed_rad_s"] * kw
+                if got is not None:
+                    ax.plot([x, x], [p[f"asked_{q}"] * k, got * k], "-", color="black", lw=0.8)
+                ax.plot(x, p[f"asked_{q}"] * k, "*", color="black", ms=10, ls="none",
+                        label="asked (shape segment)" if j == 0 else None)
             if q == "tip_radius_m":
                 for col, marker, label in (("published_tip_radius_m", "D", "[RA77] published (Table A.1)"),
                                            ("adams_tip_radius_m", "^", "thesis ADAMS 5-link (Table A.1)")):
