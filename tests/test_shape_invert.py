@@ -198,3 +198,12 @@ def test_a_daemon_job_resolves_its_shapes_on_the_daemons_own_twin():
             service._prepare_run(SimpleNamespace(schedule=text, from_segment=None))
     finally:
         service.session.close()
+
+
+def test_a_daemon_job_with_shapes_is_not_resumed_part_way_from_the_client(tmp_path, rigd_here):
+    """Its parts are the daemon's plan (on the daemon's twin), not this side's: one line, exit 2."""
+    f = tmp_path / "s.toml"
+    f.write_text(SHAPE.format(limit=30, ask='verticality = "60 cm"', extra=""))
+    p = rigd_here("run", f, "--from", "1.2")
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+    assert "has shape segments, which the daemon plans on its own twin" in p.stderr, p.stderr

@@ -130,6 +130,11 @@ def _start_point(args, schedule):
             raise ConfigError(f"{flag}: empty; give {'a run folder, its name or latest' if flag == '--resume' else 'a segment path'}")
     if args.from_segment is not None and args.resume is not None:
         raise ConfigError("--from and --resume: give one (--resume works out the segment itself)")
+    if (args.resume or args.from_segment) and schedule.shapes() and not (args.dry_run or args.sim or args.port):
+        # the daemon plans its shape segments on its own twin: their parts here could differ
+        flag = "--resume" if args.resume else "--from"
+        raise ConfigError(f"{flag}: {args.schedule} has shape segments, which the daemon plans on its own twin; "
+                          "resume it with --sim or --port here, or run it whole")
     if args.resume is not None:
         from rigd.record.run_names import resolve, runs_root
         if args.resume == "latest":                        # the newest run of this schedule
