@@ -128,12 +128,17 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
     foreign = ThreadingHTTPServer(("127.0.0.1", 0), _OtherPage)     # another web page on this machine
     threading.Thread(target=foreign.serve_forever, daemon=True).start()
     other = f"http://127.0.0.1:{foreign.server_address[1]}"
+    t0, laps = time.monotonic(), {}
+
+    def lap(what):
+        laps[what] = round(time.monotonic() - t0, 1)
     page = None
     try:
         page = Page(daemon.url)
         ready = page.ask(None, 120)
         assert ready["ready"] and ready["url"] == base, ready          # the token went to a cookie
         assert ready["errors"] == [], ready["errors"]
+        lap("page open")
 
         # live: 10+ snapshots a second; disarmed, the speed is an old estimate, shown stale
         page.wait("window.rigd.stamps.length >= 40", 30)
@@ -144,6 +149,11 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         assert page.eval("document.getElementById('speed').classList.contains('stale')")
         assert re.search(r"^connected, telemetry \d+ Hz; \d+ frames", page.text("link")), page.text("link")
 
+        # the thesis's staircase from the examples: its dry run (the 42 segments of rigd run --dry-run)
+        page.ask({"select": "#example", "value": "thesis-experiment.toml"})
+        title = page.wait("!document.getElementById('plan-box').hidden && document.getElementById('plan-title').textContent")
+        assert "thesis-experiment.toml" in title and "42 segments" in title, title
+        assert page.eval("document.querySelectorAll('#plan tbody tr').length") == 42
         # a bad upload: the CLI's lines, each naming the file; a good one: the dry run, then Start
         page.ask({"upload": "#schedule-file", "name": "bad.toml", "text": BAD})
         error = page.wait(text_matches("plan-error", "^bad\\.toml: "))
@@ -151,10 +161,12 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         assert all(x.startswith("bad.toml: segment 1 (hold): ") for x in error.splitlines()), error
         assert "duraton_s: unknown field (did you mean duration_s?)" in error, error
         page.ask({"upload": "#schedule-file", "name": "browser.toml", "text": SCHEDULE})
-        title = page.wait("!document.getElementById('plan-box').hidden && document.getElementById('plan-title').textContent")
-        assert "browser.toml" in title and "2 segments" in title, title
+        title = page.wait("!document.getElementById('plan-box').hidden && "
+                          + text_matches("plan-title", "browser\\.toml"))
+        assert "2 segments" in title, title
         assert page.eval("document.querySelectorAll('#plan tbody tr').length") == 2
         page.click("#start")
+        lap("started")
 
         # the progress moves, the speed is live
         first = page.wait("(p => p.value > 0 && Number(p.dataset.elapsed))(document.getElementById('progress'))", 30)
@@ -166,6 +178,11 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         assert not page.eval("document.getElementById('speed').classList.contains('stale')")
         assert re.search(r"^russell-anderson-1977: lag \d+\.\d ms, tip radius", page.text("twin")), page.text("twin")
 
+        # the trace draws the speed (its blue) over the last minute
+        blue = page.eval("(c => { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0;"
+                         " for (let i = 0; i < d.length; i += 4) n += d[i] === 31 && d[i + 1] === 95 && d[i + 2] === 191;"
+                         " return n })(document.getElementById('trace'))")
+        assert blue > 50, blue
         # STOP: the rig's confirmation on the page; the job's end in its reply and the history
         page.click("#stop")
         page.wait(text_matches("stop-reply", "^stop confirmed by the rig in \\d+ ms$"), 20)
@@ -175,11 +192,13 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
                         "(document.querySelector('#history tbody tr'))", 20)
         assert re.fullmatch(r"#1 “web browser”: interrupted \(preempted: stop; motor stopped \(stop confirmed by the "
                             r"rig in \d+ ms\)\), 1 segment finished; cut segment 2 resume…", job), job
+        lap("stopped, in the history")
         # its report opens: rigd report of the daemon's session, this job in it
         report = page.ask({"open": "#history tbody tr:first-child a[href$='/report']", "timeout_ms": 90000}, 150)
         assert report["status"] == 200 and report["url"] == f"{base}runs/{folder}/report", report
         assert report["title"].startswith("rigd report") and folder in report["text"], report
         assert re.search(r"job 1: run 'web browser'\s+interrupted", report["text"]), report["text"]
+        lap("report")
 
         # E-STOP latches (confirmed), clear-estop and arm from their buttons
         page.click("#estop")
@@ -200,30 +219,32 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         assert len(live) == 5 and min(live) > 0, live
         page.click("#stop")
         page.wait(text_matches("stop-reply", "^stop confirmed by the rig in \\d+ ms$"), 20)
+        page.ask({"close_tabs": True})                  # six pages drawing 20 times a second: the test's CPU
+        lap("six tabs")
 
-        # STOP and E-STOP in view wherever the page is scrolled
-        assert page.eval("document.scrollingElement.scrollHeight > innerHeight + 200")
-        in_view(page)
+        # without the token: the page and the API refuse
+        refused = page.ask({"fresh": base})
+        assert refused == {"status": 401, "api_status": 401}, refused
+        assert page.ask({"fresh": daemon.base + "/?token=wrong"})["status"] == 403
 
-        # a frozen daemon: every value stale; thawed: live again
+        # a frozen daemon: every value stale, a STOP waits as `rigd stop` does (20 s) and then says
+        # NOT confirmed; thawed: live again
         os.kill(daemon.proc.pid, signal.SIGSTOP)
         try:
             note = page.wait("(n => !n.hidden && n.textContent)(document.getElementById('stale-all'))", 10)
             assert "all values stale" in note
             for el in ("rig-state", "safety", "speed", "setpoint", "duty", "link", "twin"):
                 assert page.eval(f"document.getElementById({el!r}).classList.contains('stale')"), el
-            # STOP waits as `rigd stop` does (20 s), then says so
             page.click("#stop")
+            # meanwhile: STOP and E-STOP in view wherever the page is scrolled
+            assert page.eval("document.scrollingElement.scrollHeight > innerHeight + 200")
+            in_view(page)
             page.wait(text_matches("stop-reply", "^stop NOT confirmed: the daemon did not answer in 20 s \\(is it "
                                    "frozen\\?\\); cut power$"), 30)
         finally:
             os.kill(daemon.proc.pid, signal.SIGCONT)
         page.wait("document.getElementById('stale-all').hidden && document.getElementById('conn').textContent === 'live'", 20)
-
-        # without the token: the page and the API refuse
-        refused = page.ask({"fresh": base})
-        assert refused == {"status": 401, "api_status": 401}, refused
-        assert page.ask({"fresh": daemon.base + "/?token=wrong"})["status"] == 403
+        lap("frozen")
 
         # a dead daemon: STOP is NOT confirmed, cut power
         daemon.close()
@@ -239,6 +260,8 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         urls = page.ask({"requests": True})["requests"]
         ours = [u for u in urls if not u.startswith(other)]           # the other page's own
         assert len(ours) > 10 and all(u.startswith(base) for u in ours), [u for u in ours if not u.startswith(base)]
+        lap("end")
+        print("seconds since the daemon started:", laps)
     finally:
         if page is not None:
             page.close()

@@ -6,10 +6,12 @@
 //   {"wait": EXPR, "timeout_ms": N}  -> {"ok": true|false, "value": EXPR's last value}  (EXPR polled in the page until truthy)
 //   {"eval": EXPR}                   -> {"value": ...}
 //   {"click": SELECTOR}              -> {"clicked": SELECTOR}
+//   {"select": SELECTOR, "value": V} -> {"selected": V}
 //   {"upload": SELECTOR, "name": FILE, "text": TEXT}  -> {"uploaded": FILE}   (a file input given that file)
 //   {"open": SELECTOR, "timeout_ms": N} -> {"url", "status", "title", "text"}   (click a link that opens a tab; read it, close it)
 //   {"fresh": URL}                   -> {"status", "api_status"}   (a browser context without the cookie)
 //   {"tabs": N, "timeout_ms": T}    -> {"live": [events seen by each]}   (N more tabs of the page, kept open)
+//   {"close_tabs": true}            -> {"closed": N}
 //   {"foreign": PAGE, "post": URL}  -> {"posted": URL, "sent": "sent" | why not}   (that page POSTs to URL as a form would)
 //   {"viewport": [W, H]}            -> {"viewport": [W, H]}
 //   {"requests": true}               -> {"requests": [URL, ...]}
@@ -28,6 +30,7 @@ const browser = await chromium.launch({
 });
 const say = (o) => console.log(JSON.stringify(o));
 const requests = [];
+const tabs = [];
 const errors = [];
 const watch = (context) => context.on("request", (r) => requests.push(r.url()));
 try {
@@ -59,6 +62,9 @@ try {
       } else if (cmd.click) {
         await page.click(cmd.click, { timeout: 10000 });
         say({ clicked: cmd.click });
+      } else if (cmd.select) {
+        await page.selectOption(cmd.select, cmd.value, { timeout: 10000 });
+        say({ selected: cmd.value });
       } else if (cmd.upload) {
         await page.setInputFiles(cmd.upload, { name: cmd.name, mimeType: "text/plain", buffer: Buffer.from(cmd.text) },
                                  { timeout: 10000 });
@@ -85,7 +91,6 @@ try {
           await other.close();
         }
       } else if (cmd.tabs) {
-        const tabs = [];
         for (let k = 0; k < cmd.tabs; k++) {
           const tab = await context.newPage();
           tab.on("pageerror", (e) => errors.push(`tab ${k}: ${e}`));
@@ -113,6 +118,10 @@ try {
         } finally {
           await tab.close();
         }
+      } else if (cmd.close_tabs) {
+        const n = tabs.length;
+        for (const t of tabs.splice(0)) await t.close();
+        say({ closed: n });
       } else if (cmd.viewport) {
         await page.setViewportSize({ width: cmd.viewport[0], height: cmd.viewport[1] });
         say({ viewport: cmd.viewport });
