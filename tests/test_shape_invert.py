@@ -207,3 +207,25 @@ def test_a_daemon_job_with_shapes_is_not_resumed_part_way_from_the_client(tmp_pa
     p = rigd_here("run", f, "--from", "1.2")
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
     assert "has shape segments, which the daemon plans on its own twin" in p.stderr, p.stderr
+
+
+def test_the_daemons_page_plans_a_shape_example_on_the_daemons_twin():
+    """The page's dry run (rigd.web.schedules) of examples/shape-benchmark.toml: the daemon's
+    twin plans it as a job's would be; a daemon with no twin says so in one line."""
+    from types import SimpleNamespace
+    from rigd.twin.presets import load_twin_config
+    from rigd.web.schedules import Schedules
+    twin = SimpleNamespace(twin=SimpleNamespace(cfg=load_twin_config(BENCH)), load_torque=lambda: None, latest=None)
+    for recorded in (SimpleNamespace(twin=twin, on_event=lambda t, text: None, cameras=None), None):
+        service = _service(recorded)
+        service.twin_preset = BENCH
+        try:
+            got = Schedules(30.0, None, shapes=service.resolve_shapes).plan({"example": "shape-benchmark.toml"})
+        finally:
+            service.session.close()
+        if recorded is not None:
+            assert got["ok"], got
+            assert [round(s["to_rad_s"], 3) for s in got["plan"]["segments"]][:6] == \
+                [2.946, 2.946, 7.701, 7.701, 7.0, 7.0]
+        else:
+            assert not got["ok"] and "segment 1 (shape)" in got["error"] and "rigd serve --twin-preset" in got["error"]

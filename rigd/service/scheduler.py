@@ -699,15 +699,10 @@ class RigService:
         if over:
             raise P.BadRequest(f"run: schedule: {over} exceeds the daemon's control.max_speed_rad_s {own:g}")
         twin = self.recorded.twin if self.recorded is not None else None
-        if schedule.shapes():                      # their speeds from this daemon's own twin
-            from rigd.schedule.shape import resolve
-            cfg = getattr(getattr(twin, "twin", None), "cfg", None)
-            try:
-                resolve(schedule, cfg, limit, self._twin_preset_name(twin) if twin is not None else None,
-                        "run: schedule", cameras=self.recorded is not None and self.recorded.cameras is not None)
-            except ScheduleError as exc:
-                raise P.BadRequest(str(exc).replace("--twin-preset PRESET", "rigd serve --twin-preset PRESET, "
-                                                    "with a recording")) from None
+        try:
+            self.resolve_shapes(schedule, "run: schedule")
+        except ScheduleError as exc:
+            raise P.BadRequest(str(exc)) from None
         primitives = schedule.primitives()
         for path, seg in primitives:
             for f in ("speed_rad_s", "to_rad_s", "h0", "h1"):
@@ -732,6 +727,22 @@ class RigService:
             except ValueError as exc:
                 raise P.BadRequest(f"run: from_segment {req.from_segment}: {exc}") from None
         return schedule.name, job
+
+    def resolve_shapes(self, schedule, source: str) -> None:
+        """A schedule's shape segments planned on this daemon's own twin, within its limit and
+        the schedule's (rigd.schedule.shape); ScheduleError in one line where one cannot be held."""
+        if not schedule.shapes():
+            return
+        from rigd.schedule.shape import resolve
+        twin = self.recorded.twin if self.recorded is not None else None
+        cfg = getattr(getattr(twin, "twin", None), "cfg", None)
+        try:
+            resolve(schedule, cfg, min(self.max_speed_rad_s, schedule.max_speed_rad_s),
+                    self._twin_preset_name(twin) if twin is not None else None, source,
+                    cameras=self.recorded is not None and self.recorded.cameras is not None)
+        except ScheduleError as exc:
+            raise ScheduleError(str(exc).replace("--twin-preset PRESET", "rigd serve --twin-preset PRESET, "
+                                                 "with a recording")) from None
 
     def _do_run(self, req, prepared=None) -> dict:
         name, job = prepared or self._prepare_run(req)

@@ -19,8 +19,10 @@ FIELDS = ("example", "schedule", "name", "sha256", "run")
 
 
 class Schedules:
-    def __init__(self, max_speed_rad_s: float, runs_root: Path | None, examples: Path | None = EXAMPLES):
+    def __init__(self, max_speed_rad_s: float, runs_root: Path | None, examples: Path | None = EXAMPLES,
+                 shapes=None):
         self.max_speed_rad_s = max_speed_rad_s      # the daemon's own control.max_speed_rad_s
+        self.shapes = shapes                        # (schedule, source): shape segments planned on the daemon's twin
         self.runs_root = runs_root
         self.examples_dir = examples if examples is not None and examples.is_dir() else None
         self._texts: OrderedDict[str, tuple[str, str]] = OrderedDict()   # sha256 -> (name, text)
@@ -86,6 +88,13 @@ class Schedules:
         over = schedule.first_speed_above(self.max_speed_rad_s)     # rigd run's own refusal
         if over:
             raise ConfigError(f"{name}: {over} exceeds control.max_speed_rad_s {self.max_speed_rad_s:g}")
+        if schedule.shapes():                       # their speeds from the daemon's twin, as a job's are
+            try:
+                if self.shapes is None:
+                    raise ScheduleError(f"{name}: shape segments need the daemon's twin to plan them")
+                self.shapes(schedule, name)
+            except ScheduleError as exc:
+                raise ConfigError(str(exc)) from None
         sha = schedule.fingerprint()
         self._keep(sha, name, text)
         resume, refused = self._resume(schedule, run)
