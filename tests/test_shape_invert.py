@@ -227,5 +227,6 @@ def test_the_daemons_page_plans_a_shape_example_on_the_daemons_twin():
             assert got["ok"], got
             assert [round(s["to_rad_s"], 3) for s in got["plan"]["segments"]][:6] == \
                 [2.946, 2.946, 7.701, 7.701, 7.0, 7.0]
+            assert [s["branch"] for s in got["plan"]["shapes"]] == ["wide", "narrow", "wide"]
         else:
             assert not got["ok"] and "segment 1 (shape)" in got["error"] and "rigd serve --twin-preset" in got["error"]

@@ -98,7 +98,11 @@ class Schedules:
         sha = schedule.fingerprint()
         self._keep(sha, name, text)
         resume, refused = self._resume(schedule, run)
-        return {"ok": True, "name": name, "schedule": text, "sha256": sha, "plan": dry_run(schedule),
+        plan = dry_run(schedule)
+        if schedule.shapes():                       # as rigd run --dry-run --json gives them
+            from rigd.schedule.shape import plan_rows
+            plan["shapes"] = plan_rows(schedule)
+        return {"ok": True, "name": name, "schedule": text, "sha256": sha, "plan": plan,
                 "resume": resume, "resume_refused": refused}
 
     def _resume(self, schedule, run) -> tuple[dict | None, str | None]:
