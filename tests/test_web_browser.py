@@ -193,6 +193,10 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         assert re.fullmatch(r"#1 “web browser”: interrupted \(preempted: stop; motor stopped \(stop confirmed by the "
                             r"rig in \d+ ms\)\), 1 segment finished; cut segment 2 resume…", job), job
         lap("stopped, in the history")
+        # "resume…" on the cut job: the dry run again, offering to go on from the segment it cut
+        page.click("#history tbody tr:first-child button.resume")
+        offer = page.wait("(b => !b.hidden && b.textContent)(document.getElementById('resume-run'))", 20)
+        assert re.fullmatch(r"Resume from segment 2 .*which it cut.*", offer), offer
         # its report opens: rigd report of the daemon's session, this job in it
         report = page.ask({"open": "#history tbody tr:first-child a[href$='/report']", "timeout_ms": 90000}, 150)
         assert report["status"] == 200 and report["url"] == f"{base}runs/{folder}/report", report
