@@ -107,6 +107,26 @@ def test_with_a_rendered_camera_the_outer_loop_brings_60_cm_to_the_cameras_accur
     assert "closed on the cameras' shape" in said[0] and any("setpoint 13.2920 ->" in x for x in said), said
 
 
+def test_the_outer_loop_stops_at_the_speed_limit_and_says_so(tmp_path):
+    """A limit of 13.35 rad/s: the twin's 13.292 is within it, the true line's 60 cm (13.42)
+    is not. The loop goes to the limit and no further, and the event and the result say so."""
+    pytest.importorskip("cv2")
+    from rigd.plots.run_data import RunData
+    from rigd.record.shape_results import result_lines
+    text = V60.replace("max_speed_rad_s = 25", "max_speed_rad_s = 13.35").replace("duration_s = 10", "duration_s = 14")
+    _run(tmp_path, text, "--sim-tether", f"drag.cd={TRUE_CD}", "--camera", "side=render:side,fps=5")
+    run = RunData.load(next((tmp_path / "runs").iterdir()))
+    hold, = _shape_holds(run.meta["segments"])
+    r = hold["shape"]
+    assert r["speed_rad_s"] == pytest.approx(13.35) and r["limited_by"] == "speed limit"
+    assert max(s["setpoint_rad_s"] for s in run.meta["segments"]) <= 13.35
+    assert max(run.series("/rig/setpoint_rad_s")[1]) <= 13.35 + 1e-9
+    said = [text for _, text in run.events if "beyond the speed limit" in text]
+    assert len(said) == 1 and "held at 13.3500 rad/s, short of it" in said[0], run.events
+    line, = result_lines(run.meta["segments"])
+    assert "stopped short at the speed limit" in line, line
+
+
 NARROW_WIDE = f"""name = "narrow then wide at 7"
 max_speed_rad_s = 25
 [[segment]]

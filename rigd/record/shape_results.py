@@ -103,7 +103,8 @@ def result_rows(segments: list[dict]) -> list[dict]:
                     f"measured_{key}": measured, "twin_error_frac": (twin - goal) / goal if twin is not None else None,
                     "measured_error_frac": (measured - goal) / goal if measured is not None else None,
                     "ended_on_branch": r.get("ended_on_branch"), "reached_s": r.get("reached_s"),
-                    "tolerance_frac": r.get("tolerance_frac"), "control": r.get("control")})
+                    "tolerance_frac": r.get("tolerance_frac"), "control": r.get("control"),
+                    "limited_by": r.get("limited_by")})
     return out
 
 
@@ -127,5 +128,7 @@ def result_lines(segments: list[dict]) -> list[str]:
         parts.append(f"reached within {r['tolerance_frac']:.0%} after {reached:.1f} s" if reached is not None
                      else f"NOT within {r['tolerance_frac']:.0%} at the end" if twin is not None else "reach: unknown")
         parts.append(r["control"])
+        if r["limited_by"]:
+            parts.append(f"the outer loop stopped short at the {r['limited_by']} (the asked shape is beyond it)")
         out.append("; ".join(parts))
     return out
