@@ -2,13 +2,16 @@
 Chromium headless, driven by playwright-core through tests/browser/web.mjs (one command and one
 answer at a time, each bounded), on the wall clock through the virtual rig's pty. As a person
 at the bench: open the printed URL (the token becomes a cookie and leaves the URL), see live
-snapshots (10+ a second by the daemon's stamps), upload a schedule (a bad one answered in the
-CLI's one line, a good one shown as a dry run), start it and see its progress move, press
-STOP and read the rig's confirmation, find the run in the history and open its report; E-STOP,
-clear-estop and arm from their buttons, STOP and E-STOP in view wherever the page is
-scrolled; values shown stale while the daemon is frozen and live again when it thaws, a STOP
-to a dead daemon NOT confirmed. Without the token the page and the API refuse; no request of
-any page leaves loopback."""
+snapshots (10+ a second by the daemon's stamps), the thesis staircase's dry run from the
+examples, upload a schedule (a bad one answered in the CLI's lines, a good one shown as a dry
+run), start it and see its progress move, press STOP and read the rig's confirmation, find the
+run in the history with its resume offer and open its report; E-STOP, clear-estop and arm from
+their buttons (another loopback page cannot clear the e-stop through the browser); six tabs
+open and STOP still goes; values shown stale while the daemon is frozen, a STOP to it NOT
+confirmed after `rigd stop`'s 20 s, live again when it thaws; a STOP to a dead daemon NOT
+confirmed; STOP and E-STOP in view however the page is scrolled, wide or phone-narrow. Without
+the token the page and the API refuse; no request of any page leaves loopback. About 40 s here
+(20 of them the frozen daemon's STOP)."""
 import json
 import os
 import queue
