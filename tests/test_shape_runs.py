@@ -39,6 +39,7 @@ max_speed_rad_s = 25
 kind = "shape"
 verticality = "60 cm"
 duration_s = 10
+rate = 4
 """
 
 
@@ -80,11 +81,11 @@ def test_without_a_camera_60_cm_is_held_by_feedforward_within_the_twins_error(tm
 def test_with_a_rendered_camera_the_outer_loop_brings_60_cm_to_the_cameras_accuracy(tmp_path):
     """The same line, a rendered side camera (5 frames/s): the outer loop moves the speed off
     the twin's inversion until the camera sees 60 cm, within 2 % (the issue's bar; measured
-    +0.10 %, the rendered truth +0.08 %, where feedforward alone left +1.4 %), never past the
+    +0.14 %, the rendered truth +0.16 %, where feedforward alone left +1.4 %), never past the
     speed limit, and the run says it was closed on the cameras' shape."""
     pytest.importorskip("cv2")
     from rigd.plots.run_data import RunData
-    _run(tmp_path, V60.replace("duration_s = 10", "duration_s = 30"), "--sim-tether", f"drag.cd={TRUE_CD}",
+    _run(tmp_path, V60.replace("duration_s = 10", "duration_s = 24"), "--sim-tether", f"drag.cd={TRUE_CD}",
          "--camera", "side=render:side,fps=5")
     folder = next((tmp_path / "runs").iterdir())
     run = RunData.load(folder)
@@ -94,8 +95,8 @@ def test_with_a_rendered_camera_the_outer_loop_brings_60_cm_to_the_cameras_accur
           f"{r['twin_verticality_m']:.5f} m, speed {r['speed_rad_s_twin']:.4f} -> {r['speed_rad_s']:.4f} rad/s; "
           f"{r['control']}")
     assert hold["measured_verticality_m"] == pytest.approx(0.60, rel=0.02)
-    assert hold["measured_verticality_m"] == pytest.approx(0.60, rel=0.004)          # measured +0.10 %
-    assert cam["truth_verticality_m"] == pytest.approx(0.60, rel=0.004)              # the line itself: +0.08 %
+    assert hold["measured_verticality_m"] == pytest.approx(0.60, rel=0.004)          # measured +0.14 %
+    assert cam["truth_verticality_m"] == pytest.approx(0.60, rel=0.004)              # the line itself: +0.16 %
     first = r["outer_loop"]["corrections"][0]
     assert first["measured_m"] == pytest.approx(0.6084, abs=0.002)     # what feedforward alone gave
     assert r["speed_rad_s"] > r["speed_rad_s_twin"] + 0.05 and r["speed_rad_s"] <= 25.0    # more drag: faster
@@ -133,12 +134,12 @@ max_speed_rad_s = 25
 kind = "shape"
 speed = 7.0
 branch = "narrow"
-duration_s = 10
+duration_s = 8
 [[segment]]
 kind = "shape"
 speed = 7.0
 branch = "wide"
-duration_s = 10
+duration_s = 8
 """
 
 
@@ -153,7 +154,7 @@ def bench_run(tmp_path_factory):
 def test_inside_the_band_the_narrow_whirl_is_reached_from_above_and_the_wide_from_below(bench_run):
     """At 7.0 rad/s, between the folds (6.82, 7.13): the narrow whirl (21.1 cm) past the upper
     fold and back down, then the wide one (44.6 cm) at the same speed by going below the lower
-    fold first; the twin ends on each, and holds it within 1 % (measured +0.11 % both)."""
+    fold first; the twin ends on each, and holds it within 1 % (measured +0.00 % and +0.20 %)."""
     out, _ = bench_run
     segs = out["segments"]
     assert [s["segment"] for s in segs] == ["1.1", "1.2", "1.3", "1.4", "2.1", "2.2", "2.3", "2.4"]
@@ -162,6 +163,8 @@ def test_inside_the_band_the_narrow_whirl_is_reached_from_above_and_the_wide_fro
     assert below["kind"] == "hold" and below["true_mean_rad_s"] < 6.820 * 0.95
     narrow, wide = _shape_holds(segs)
     for r, branch, tip in ((narrow["shape"], "narrow", 0.2108), (wide["shape"], "wide", 0.4457)):
+        print(f"\n{branch}: twin {r['twin_tip_radius_m']:.4f} m against {r['expected_tip_radius_m']:.4f} "
+              f"({r['twin_tip_radius_m'] / r['expected_tip_radius_m'] - 1:+.2%}), reached after {r['reached_s']} s")
         assert r["branch"] == branch and r["ended_on_branch"] == branch and r["in_band"]
         assert r["expected_tip_radius_m"] == pytest.approx(tip, abs=5e-4)
         assert r["twin_tip_radius_m"] == pytest.approx(r["expected_tip_radius_m"], rel=0.01)
@@ -185,7 +188,7 @@ def test_the_report_carries_asked_against_achieved(bench_run, tmp_path):
     assert [g["asked"] for g in got] == ["speed 7 rad/s"] * 2
     assert got[0]["twin_tip_radius_m"] == pytest.approx(0.2108, rel=0.01)
     assert [g["control"] for g in got] == ["the asked speed (a speed on a branch: no shape to correct)"] * 2
-    assert "hold the shape speed 7 rad/s on the narrow branch for 10 s" in html
+    assert "hold the shape speed 7 rad/s on the narrow branch for 8 s" in html
 
 
 @pytest.mark.parametrize("example, preset, words", [

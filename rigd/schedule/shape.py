@@ -133,7 +133,8 @@ def resolve(schedule: Schedule, twin_cfg, limit: float, preset: str | None = Non
             check_path(sol, limit, seg.quantity, seg.target)
         except ShapeError as exc:
             raise ScheduleError(f"{source}: segment {i} (shape): {exc}") from None
-        trim = trim_bounds(bmap, sol, limit, seg.quantity) if seg.quantity != "speed" else None
+        # the outer loop's bounds: the costly part (stability along the branch), only where it will run
+        trim = trim_bounds(bmap, sol, limit, seg.quantity) if cameras and seg.quantity != "speed" else None
         seg._plan = expand(str(i), seg, sol, preset, sp, trim, cameras)
         sp = sol.omega_rad_s
     return schedule
