@@ -130,7 +130,7 @@ class Viewer:
     def close(self) -> str:
         try:
             self.proc.stdin.write(json.dumps({"quit": True}) + "\n")
-            self.proc.stdin.flush()
+            self.proc.stdin.close()        # node ends at the end of its input: without this, wait() timed out (30 s)
             self.proc.wait(30)
         except (OSError, subprocess.TimeoutExpired):
             self.proc.kill()
