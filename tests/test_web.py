@@ -247,9 +247,10 @@ def test_a_listener_that_never_reads_keeps_only_the_newest_snapshots():
     try:
         idle = feed.listen()
         wait_for(lambda: idle.dropped >= 20, 20, "snapshots to pile up")
+        feed.close()                        # nothing more put: what it kept and dropped stay as read
         kept = [json.loads(e)["status"]["n"] for e in idle.take(0)]
         assert len(kept) == 4 and kept == list(range(kept[0], kept[0] + 4))
-        assert kept[-1] >= idle.dropped + 4 - 1                 # the newest, not the first
+        assert kept[-1] == idle.dropped + 4                     # the newest, not the first
     finally:
         feed.close()
 
@@ -330,7 +331,8 @@ def test_a_busy_or_bad_web_port_is_one_line_and_other_addresses_are_warned(tmp_p
         port = busy.getsockname()[1]
         for web, words in ((str(port), f"127.0.0.1:{port}: in use"), ("70000", "--web 70000: a TCP port")):
             p = subprocess.run([*RIGD, "serve", "--sim", "--web", web, "--socket", str(tmp_path / "s.sock"),
-                                "--runs-dir", str(tmp_path / "runs")], capture_output=True, text=True, timeout=60)
+                                "--runs-dir", str(tmp_path / "runs"), "--serve-port", str(free_port())],
+                               capture_output=True, text=True, timeout=60)
             assert p.returncode == 2 and words in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
     assert not (tmp_path / "runs").exists() and not (tmp_path / "rigd.token").exists()
     assert bind_warning("127.0.0.1") is None and bind_warning("localhost") is None

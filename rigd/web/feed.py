@@ -72,6 +72,8 @@ class Feed:
             self._closed = True
             listeners, self._listeners = self._listeners, []
             self._lock.notify()
+        if threading.current_thread() is not self._thread:
+            self._thread.join()             # no snapshot is put after close (it sleeps at most a period)
         for listener in listeners:
             listener.close()
 
