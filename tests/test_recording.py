@@ -220,7 +220,9 @@ def test_recorded_values_are_what_the_loop_produced(tmp_path):
 def test_a_viewer_that_connects_late_gets_the_whole_run(tmp_path):
     import time
     sched = tmp_path / "s.toml"
-    sched.write_text('name = "late"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 8\nduration_s = 6\n')
+    # a hold long enough that the run is still serving whenever the viewer gets to connect (on a
+    # loaded machine it took more than the 3 s left of a 6 s hold); ended once the viewer has it
+    sched.write_text('name = "late"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 8\nduration_s = 120\n')
     proc = subprocess.Popen([sys.executable, "-m", "rigd.cli", "run", str(sched), "--sim", "--speedup", "1",
                              "--runs-dir", str(tmp_path / "runs"), "--serve-port", "9471"],
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
@@ -231,14 +233,12 @@ def test_a_viewer_that_connects_late_gets_the_whole_run(tmp_path):
                 url = line.split("live view: rerun ", 1)[1].strip()
                 break
         assert url == "rerun+http://127.0.0.1:9471/proxy"
-        time.sleep(3.0)                                # the viewer comes half-way through (wall time:
-                                                       # at --speedup 1 the 6 s hold is still running)
+        time.sleep(3.0)                                # the viewer joins ~3 s into the run
         late = tmp_path / "late.rrd"
         viewer = subprocess.Popen([str(Path(sys.executable).parent / "rerun"), url, "--save", str(late)],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        proc.wait(60)
-        deadline = time.monotonic() + 60                 # the viewer saves at its own pace (a loaded
-        t = []                                           # machine): wait for the run's end in the file
+        deadline = time.monotonic() + 90                 # the viewer saves at its own pace (a loaded
+        t = []                                           # machine): wait for 5.5 s of the run in the file
         while time.monotonic() < deadline and not (t and max(t) > 5.5):
             time.sleep(0.5)
             try:
