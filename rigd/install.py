@@ -266,12 +266,14 @@ def _model_problem(root, model: Path) -> str | None:
     return None
 
 
-def next_steps(user_unit: bool, account: str | None, model: Path, model_missing: bool) -> list[str]:
-    """The commands that start the installed unit and show that it runs."""
+def next_steps(user_unit: bool, account: str | None, model: Path, model_missing: bool,
+               port: str = "auto") -> list[str]:
+    """The commands that start the installed unit and show that it runs; a missing motor model
+    is identified on the unit's own port."""
     ctl = "systemctl --user" if user_unit else "sudo systemctl"
     steps = []
     if model_missing:
-        steps.append((f"rigd identify --port auto -o {shlex.quote(str(model))}",
+        steps.append((f"rigd identify --port {shlex.quote(port)} -o {shlex.quote(str(model))}",
                       "first the motor model the unit names"))
     steps += [(f"{ctl} daemon-reload", "systemd reads the new unit"),
               (f"{ctl} enable --now rigd", "start it now and at every " + ("login" if user_unit else "boot"))]
@@ -302,7 +304,7 @@ def cmd_service(args) -> int:
     live = Path(args.root) == Path("/")
     if problem and live and not args.force:       # a unit that can only crash-loop: not installed
         fix = ("give --rigd the path of an installed rigd" if program_problem else
-               f"make it with rigd identify --port auto -o {shlex.quote(str(model))}")
+               f"make it with rigd identify --port {shlex.quote(args.port)} -o {shlex.quote(str(model))}")
         print(f"rigd install: refused: {problem}, so the unit would restart every 5 s; {fix} "
               "(or --force to install it anyway)", file=sys.stderr)
         return 1
@@ -317,6 +319,6 @@ def cmd_service(args) -> int:
     else:
         print(f"rigd install: written under {args.root} only, nothing is installed; installed, the next steps "
               "would be:")
-    print("\n".join(next_steps(args.user, account, model, model_problem is not None)))
+    print("\n".join(next_steps(args.user, account, model, model_problem is not None, args.port)))
     log.info("unit %s", path)
     return 0

@@ -233,3 +233,12 @@ def test_serve_reads_the_xdg_config_file_by_default(tmp_path):
     r = rigd("serve", "--sim", "--no-record", "--config", str(tmp_path / "none.toml"),
              "--socket", str(tmp_path / "s" / "rigd.sock"), env=env)
     assert r.returncode != 0 and str(cfg) not in r.stderr
+
+
+def test_the_next_steps_identify_the_motor_on_the_units_own_port():
+    # a unit installed for /dev/rigd: its missing motor model is made on /dev/rigd, not on
+    # whatever `--port auto` finds (another board, or none, on a PC with two)
+    from rigd.install import next_steps
+    lines = next_steps(True, None, Path("/home/lab/.config/rigd/motor.toml"), True, port="/dev/rigd")
+    assert "rigd identify --port /dev/rigd -o /home/lab/.config/rigd/motor.toml" in lines[0]
+    assert "--port auto" in next_steps(True, None, Path("m.toml"), True, port="auto")[0]
