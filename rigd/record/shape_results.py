@@ -5,7 +5,9 @@ Fed the lockstep twin's shape every control tick by the engine, from the shape s
 first primitive to its hold's end: the time to reach the shape is when the twin's value last
 came within `tolerance_frac` of the asked one and stayed there to the hold's end; the twin's
 shape is the mean over the hold's settled part (rigd.record.hold_curves' definition); the
-branch it ended on is the one whose steady tip radius at that speed is nearest the twin's.
+branch it ended on is the one whose steady tip radius at that speed is within
+BRANCH_TOLERANCE_FRAC of the line's (the cameras' where they measured it, else the twin's);
+a line near none of them is on no steady whirl (not settled), and says so.
 The measured shape is the cameras' (`measured_*` of the same hold), where they measured it.
 """
 from __future__ import annotations
@@ -13,6 +15,19 @@ from __future__ import annotations
 from rigd.record.hold_curves import settled_start
 from rigd.schedule.events import SETTLED_FRACTION
 from rigd.schedule.shape import asked_words
+from rigd.twin.quantities import field_of
+
+BRANCH_TOLERANCE_FRAC = 0.05      # a whirl's tip radius this near a branch's steady one is on that branch
+NO_WHIRL = "no steady whirl"      # ended_on_branch where it is near none
+
+
+def ended_branch(by_branch: dict, tip_radius_m: float | None) -> str | None:
+    """The branch whose steady whirl (tip radius by branch, at the speed held) the line is
+    within BRANCH_TOLERANCE_FRAC of; NO_WHIRL if none; None where nothing measured it."""
+    if tip_radius_m is None or not by_branch:
+        return None
+    name, whirl = min(by_branch.items(), key=lambda kv: abs(kv[1] - tip_radius_m))
+    return name if abs(tip_radius_m - whirl) <= BRANCH_TOLERANCE_FRAC * whirl else NO_WHIRL
 
 
 class ShapeProgress:
@@ -45,17 +60,18 @@ class ShapeProgress:
             self._sums[1] += verticality_m
             self._sums[2] += 1
 
-    def result(self) -> dict:
-        """What the shape segment did, for its hold's statistics (run.json, table, report)."""
+    def result(self, measured_tip_radius_m: float | None = None) -> dict:
+        """What the shape segment did, for its hold's statistics (run.json, table, report);
+        the branch ended on judged on the cameras' tip radius where given, else the twin's."""
         info = {k: v for k, v in self.info.items() if k != "role"}
         n = self._sums[2]
         tip = self._sums[0] / n if n else None
         vert = self._sums[1] / n if n else None
-        ended = None
-        if tip is not None and info["tip_radius_by_branch_m"]:
-            ended = min(info["tip_radius_by_branch_m"].items(), key=lambda kv: abs(kv[1] - tip))[0]
+        judged = measured_tip_radius_m if measured_tip_radius_m is not None else tip
+        ended = ended_branch(info["tip_radius_by_branch_m"], judged)
         got = vert if info["track_quantity"] == "verticality" else tip
         info.update(twin_tip_radius_m=tip, twin_verticality_m=vert, ended_on_branch=ended,
+                    ended_judged_on="cameras" if measured_tip_radius_m is not None else "twin", reached_by="twin",
                     twin_error_m=(got - info["track_m"]) if got is not None else None,
                     reached_s=round(self.entered - self.t0, 3) if self.entered is not None and self.t0 is not None
                     else None)
@@ -74,8 +90,11 @@ def closed_result(out: dict, trim, t0: float | None) -> dict:
                       f"{CONTROL}: the cameras measured no shape in this hold")
     out["speed_rad_s_twin"] = out["speed_rad_s"]
     out["speed_rad_s"] = s["final_rad_s"]
-    if any(c["limited_by"] in ("speed limit", "fold") for c in s["corrections"]):
-        out["limited_by"] = next(c["limited_by"] for c in reversed(s["corrections"]) if c["limited_by"])
+    from rigd.schedule.shape_trim import HELD
+    if any(c["limited_by"] in HELD for c in s["corrections"]):
+        out["limited_by"] = next(c["limited_by"] for c in reversed(s["corrections"]) if c["limited_by"] in HELD)
+    if s["stopped"]:
+        out["outer_loop_stopped"] = s["stopped"]
     tol, goal = out["tolerance_frac"], out["track_m"]
     inside = [abs(m - goal) <= tol * goal for _, m in trim.history]
     first = next((i for i in range(len(inside)) if all(inside[i:])), None)
@@ -94,7 +113,7 @@ def result_rows(segments: list[dict]) -> list[dict]:
         r = s.get("shape") if isinstance(s, dict) else None
         if not isinstance(r, dict) or r.get("role") is not None or "track_quantity" not in r:
             continue
-        key = "verticality_m" if r["track_quantity"] == "verticality" else "tip_radius_m"
+        key = field_of(r["track_quantity"])
         twin, measured = r.get(f"twin_{key}"), s.get(f"measured_{key}")
         goal = r["track_m"]
         out.append({"segment": r["segment"], "asked": asked_words(r), "branch_asked": r.get("branch_asked"),
@@ -104,7 +123,8 @@ def result_rows(segments: list[dict]) -> list[dict]:
                     "measured_error_frac": (measured - goal) / goal if measured is not None else None,
                     "ended_on_branch": r.get("ended_on_branch"), "reached_s": r.get("reached_s"),
                     "tolerance_frac": r.get("tolerance_frac"), "control": r.get("control"),
-                    "limited_by": r.get("limited_by")})
+                    "limited_by": r.get("limited_by"), "reached_by": r.get("reached_by", "twin"),
+                    "outer_loop_stopped": r.get("outer_loop_stopped"), "cut": bool(s.get("cut"))})
     return out
 
 
@@ -113,7 +133,7 @@ def result_lines(segments: list[dict]) -> list[str]:
     branch it ended on, the speed it needed, the time to reach it, and how it was controlled)."""
     out = []
     for r in result_rows(segments):
-        key = "verticality_m" if r["track_quantity"] == "verticality" else "tip_radius_m"
+        key = field_of(r["track_quantity"])
         goal, words = r["track_m"], r["track_quantity"].replace("_", " ")
         twin, measured = r[f"twin_{key}"], r[f"measured_{key}"]
         parts = [f"shape segment {r['segment']}: asked {r['asked']} on branch {r['branch_asked']}",
@@ -122,13 +142,16 @@ def result_lines(segments: list[dict]) -> list[str]:
         parts.append(f"measured {measured:.4f} m ({r['measured_error_frac']:+.2%})" if measured is not None
                      else "measured: no camera measured it")
         ended = r["ended_on_branch"]
-        parts.append((f"ended on the {ended} branch" + ("" if ended == r["planned_branch"] else " (NOT the planned one)"))
+        parts.append("ended on no steady whirl (not settled: near no branch's)" if ended == NO_WHIRL else
+                     (f"ended on the {ended} branch" + ("" if ended == r["planned_branch"] else " (NOT the planned one)"))
                      if ended else "branch at the end: unknown (no twin)")
-        reached = r["reached_s"]
-        parts.append(f"reached within {r['tolerance_frac']:.0%} after {reached:.1f} s" if reached is not None
-                     else f"NOT within {r['tolerance_frac']:.0%} at the end" if twin is not None else "reach: unknown")
+        reached, by = r["reached_s"], "camera" if r["reached_by"] == "cameras" else "twin"
+        parts.append(f"{by} reached within {r['tolerance_frac']:.0%} after {reached:.1f} s" if reached is not None
+                     else f"{by} NOT within {r['tolerance_frac']:.0%} at the end" if twin is not None else "reach: unknown")
         parts.append(r["control"])
         if r["limited_by"]:
             parts.append(f"the outer loop stopped short at the {r['limited_by']} (the asked shape is beyond it)")
+        if r["outer_loop_stopped"]:
+            parts.append(f"the outer loop stopped: {r['outer_loop_stopped']}")
         out.append("; ".join(parts))
     return out

@@ -19,6 +19,7 @@ result says which.
 from __future__ import annotations
 
 from rigd.schedule.model import Hold, Ramp, Schedule, ScheduleError, Shape, flatten, next_setpoint
+from rigd.twin.quantities import QUANTITIES
 
 CONTROL = "feedforward only"
 CLOSED = "closed on the cameras' shape"
@@ -30,39 +31,55 @@ CONTROL_WORDS = {CONTROL: "feedforward only: the speed is the twin's inversion; 
                          "the speed limit)",
                  ASKED_SPEED: ASKED_SPEED}
 FOLD_GUARD = 0.005            # the outer loop keeps this fraction of the speed inside a fold
+MIN_SENSITIVITY = 0.05        # d(ln shape)/d(ln speed) below this: closed loop refused (feedforward)
 
 
-def control_of(quantity: str, cameras: bool) -> str:
-    if quantity == "speed":
+def control_of(tag: dict, cameras: bool) -> str:
+    """How a shape hold is controlled (its tag: the plan's shape_tag): the asked speed, closed
+    on the cameras, or feedforward (no camera, or the outer loop refused there: why)."""
+    if tag["quantity"] == "speed":
         return ASKED_SPEED
+    if cameras and tag.get("open_reason"):
+        return f"{CONTROL} (closed loop refused: {tag['open_reason']})"
     return CLOSED if cameras else CONTROL
 
 
-def trim_bounds(bmap, sol, limit: float, quantity: str) -> dict:
-    """What the outer loop may do at this solution: the speeds of the planned branch's stable
-    stretch around it (within `limit`), what ends it each side, and the twin's slope of the
-    asked shape against speed there (a central difference along the same branch)."""
-    key = "verticality_m" if quantity == "verticality" else "tip_radius_m"
-    w = sol.omega_rad_s
-    stretch = next(((w0, w1) for lab, _, _, w0, w1 in bmap.reachable(quantity, limit)
-                    if lab == sol.branch and w0 - 1e-6 <= w <= w1 + 1e-6), (w, w))
-    folds = [f.omega_rad_s for f in bmap.folds]
+def control_words(tag: dict, cameras: bool) -> str:
+    """The control in a sentence, for the event as a shape segment begins."""
+    how = control_of(tag, cameras)
+    return CONTROL_WORDS.get(how, how)
 
-    def end(x: float, side: int) -> tuple[float, str]:
-        if side > 0 and x >= 0.99 * limit:       # the last traced point below the limit: the limit
-            return limit, "speed limit"
-        if any(abs(f - x) <= 0.02 * x + 0.2 for f in folds):
-            return x * (1 - side * FOLD_GUARD), "fold"
-        return x, "stability" if x > 0 else "rest"
-    (lo, lo_is), (hi, hi_is) = end(stretch[0], -1), end(stretch[1], +1)
+
+def trim_bounds(bmap, sol, limit: float, quantity: str) -> dict:
+    """What the outer loop may do at this solution: the speeds around it over which the asked
+    shape moves one way with speed on the planned branch, stable, within `limit`
+    (BranchMap.stretch), what ends it each side, and the twin's slope of the asked shape
+    against speed there. Where the slope is ~0 (a turning point: a correction's sign is not
+    known) or the range has no width, `open_reason` says why the hold stays feedforward."""
+    key = QUANTITIES[quantity]
+    w = sol.omega_rad_s
+    lo, lo_is, hi, hi_is = bmap.stretch(sol, quantity, limit)
+    if lo_is == "fold":
+        lo = min(lo * (1 + FOLD_GUARD), w)
+    if hi_is == "fold":
+        hi = max(hi * (1 - FOLD_GUARD), w)
     h = 0.005 * w
     vals = []
-    for x in (w - h, w + h):
+    for x in (max(w - h, lo), min(w + h, hi)):
         same = [s for s in bmap.invert("speed", x) if s.branch == sol.branch]
         vals.append(min(same, key=lambda s: abs(s.tip_radius_m - sol.tip_radius_m)).value(quantity) if same else None)
-    slope = (vals[1] - vals[0]) / (2 * h) if None not in vals else 0.0
-    return {"slope_m_per_rad_s": slope, "trim_low_rad_s": min(lo, w), "trim_high_rad_s": max(hi, w),
-            "trim_low_is": lo_is, "trim_high_is": hi_is, "key": key}
+    dx = min(w + h, hi) - max(w - h, lo)
+    slope = (vals[1] - vals[0]) / dx if None not in vals and dx > 0 else 0.0
+    out = {"slope_m_per_rad_s": slope, "trim_low_rad_s": lo, "trim_high_rad_s": hi,
+           "trim_low_is": lo_is, "trim_high_is": hi_is, "key": key}
+    # a 1 % speed change moving the shape by under 0.05 %: a turning point, no sign to correct by
+    if abs(slope) * w < MIN_SENSITIVITY * sol.value(quantity):
+        out["open_reason"] = (f"the twin's {quantity.replace('_', ' ')} hardly changes with speed there "
+                              f"({slope * 100:+.3f} cm per rad/s, a turning point): no correction's sign is known")
+    elif hi - lo < 1e-3 * w:
+        out["open_reason"] = (f"no room to correct: the stretch is {lo:.5f}-{hi:.5f} rad/s "
+                              f"({lo_is} to {hi_is})")
+    return out
 
 
 def _tagged(seg, tag: dict):
@@ -94,10 +111,11 @@ def expand(path: str, seg: Shape, sol, preset: str | None, start_rad_s: float, t
         "tip_radius_by_branch_m": dict(sol.tip_radius_by_branch_m), "tolerance_frac": seg.tolerance_frac,
         "start_rad_s": start_rad_s,
         "path_rad_s": [round(w.speed_rad_s, 6) for w in sol.path], "twin_preset": preset,
-        "control": control_of(seg.quantity, cameras)}
+        "control": None}
     if trim is not None:
         from rigd.schedule.shape_trim import settle_time
         info |= {k: v for k, v in trim.items() if k != "key"} | {"settle_s": settle_time(sol.growth_rate_1_s)}
+    info["control"] = control_of(info, cameras)
     out.append(_tagged(Hold(kind="hold", speed_rad_s=sol.omega_rad_s, duration_s=seg.duration_s), info))
     return out
 
@@ -157,7 +175,7 @@ def plan_rows(schedule: Schedule) -> list[dict]:
                                           "expected_verticality_m", "tip_radius_by_branch_m", "start_rad_s", "path_rad_s",
                                           "control")}
                     | {k: info[k] for k in ("trim_low_rad_s", "trim_high_rad_s", "trim_low_is", "trim_high_is",
-                                            "slope_m_per_rad_s") if k in info}
+                                            "slope_m_per_rad_s", "open_reason") if k in info}
                     | {"primitives": [f"{path}.{k}" for k in range(1, len(seg.plan) + 1)],
                        "roles": [p.shape_tag["role"] for p in seg.plan], "duration_s": seg.duration_s})
     return rows
@@ -183,7 +201,7 @@ def plan_lines(rows: list[dict]) -> list[str]:
         out.append(f"  speed path (rad/s) {steps}, held {r['duration_s']:g} s: {roles}")
         if r["control"] == CLOSED:
             out.append(f"  outer loop: the speed corrected from the cameras' {r['quantity'].replace('_', ' ')} "
-                       f"within {r['trim_low_rad_s']:.3f}-{r['trim_high_rad_s']:.3f} rad/s (the branch's stable "
-                       f"stretch: {r['trim_low_is']} to {r['trim_high_is']}), twin's slope "
-                       f"{r['slope_m_per_rad_s'] * 100:+.2f} cm per rad/s")
+                       f"within {r['trim_low_rad_s']:.4f}-{r['trim_high_rad_s']:.4f} rad/s (where it moves one way "
+                       f"with speed on the branch, stable: from {r['trim_low_is']} to {r['trim_high_is']}), "
+                       f"twin's slope {r['slope_m_per_rad_s'] * 100:+.2f} cm per rad/s")
     return out

@@ -7,9 +7,13 @@ setpoint the hold gives them, and only
   constants, from its leading eigenvalue) and the cameras have measured it over a window;
 - by a Newton step on the twin's slope of the shape against speed, damped by `gain`;
 - at a bounded rate (rad/s^2), and by at most `max_step_frac` of the speed at once;
-- within the planned branch's stable stretch: never past control.max_speed_rad_s (the
-  schedule's limit), never across a fold (the line would jump to the other whirl). Where a
-  correction would, it stops short and says so in an event.
+- within the stretch of the planned branch around the solution where the shape moves one way
+  with speed, stable (rigd.twin.invert.BranchMap.stretch): never past control.max_speed_rad_s
+  (the schedule's limit), never across a fold (the line would jump to the other whirl), never
+  past the shape's turning point (the correction's sign would be wrong). Where a correction
+  would, it stops short and says so in an event;
+- and while each move does what the twin's slope says: where the measured shape moved the
+  other way, or its error grew, the loop stops (an event), back at the speed it measured best.
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ MIN_SETTLE_S, MAX_SETTLE_S = 2.0, 20.0
 GAIN = 0.8                    # of the Newton step: the twin's slope is not the line's
 MAX_RATE_RAD_S2 = 0.5         # the setpoint's slew while it corrects
 MAX_STEP_FRAC = 0.05          # of the speed, per correction
+HELD = ("speed limit", "fold", "turning point", "stability")    # ends the loop says it stopped short at
 DEADBAND_FRAC = 0.002         # no correction within this of the asked shape (or 3 sigma of the fit)
 
 
@@ -32,7 +37,7 @@ class Correction:
     measured_m: float
     from_rad_s: float
     to_rad_s: float
-    limited_by: str | None = None      # "speed limit" | "fold" | "step" where the step was cut
+    limited_by: str | None = None      # "speed limit" | "fold" | "turning point" | "stability" | "step": cut there
 
 
 @dataclass
@@ -46,7 +51,7 @@ class ShapeTrim:
     slope_m_per_rad_s: float           # d(shape)/d(speed) on the twin's branch there
     low_rad_s: float                   # the planned branch's stable stretch, within the limit
     high_rad_s: float
-    high_is: str                       # what bounds it above: "speed limit" | "fold" | "stability"
+    high_is: str                       # what bounds it above: "speed limit" | "fold" | "turning point" | "stability"
     low_is: str
     settle_s: float
     measure: Callable[[float, float], dict]
@@ -57,12 +62,14 @@ class ShapeTrim:
     corrections: list[Correction] = field(default_factory=list)
     measurements: int = 0
     history: list[tuple[float, float]] = field(default_factory=list)     # (t, measured)
+    stopped: str | None = None         # why the loop stopped before the hold's end (the shape misbehaved)
 
     def __post_init__(self):
         self.sp = self.goal = self.speed_rad_s
         self._moved_t: float | None = None      # when the setpoint last moved (None: at start)
         self._pending: dict | None = None
         self._t_prev: float | None = None
+        self._at: list[tuple[float, float]] = []      # (setpoint, measured) of each measurement
 
     def tick(self, t: float) -> float:
         """The hold's setpoint for this tick (rad/s)."""
@@ -94,10 +101,16 @@ class ShapeTrim:
         m, unc = result.get(f"{self.quantity}_m"), result.get(f"{self.quantity}_unc_m")
         if not result.get("measured") or m is None or not math.isfinite(m):
             return
+        if self.stopped is not None:
+            return
         self.measurements += 1
         self.history.append((t, m))
+        self._at.append((self.sp, m))
         err = m - self.target_m
-        if abs(err) <= max(DEADBAND_FRAC * self.target_m, 3 * (unc or 0.0)) or self.slope_m_per_rad_s == 0:
+        noise = max(DEADBAND_FRAC * self.target_m, 3 * (unc or 0.0))
+        if self._misbehaved(noise):
+            return
+        if abs(err) <= noise or self.slope_m_per_rad_s == 0:
             return
         step = -self.gain * err / self.slope_m_per_rad_s
         limited = None
@@ -109,7 +122,7 @@ class ShapeTrim:
         elif new < self.low_rad_s:
             new, limited = self.low_rad_s, self.low_is
         if new == self.sp:
-            if limited in ("speed limit", "fold") and not any(c.limited_by == limited and c.to_rad_s == new
+            if limited in HELD and not any(c.limited_by == limited and c.to_rad_s == new
                                                                for c in self.corrections):
                 self._say_held(m, new, limited)
                 self.corrections.append(Correction(t, m, self.sp, new, limited))
@@ -118,14 +131,38 @@ class ShapeTrim:
         words = self.quantity.replace("_", " ")
         self.on_event(f"{self.label}: measured {words} {m:.4f} m (asked {self.target_m:.4f}): setpoint "
                       f"{self.sp:.4f} -> {new:.4f} rad/s")
-        if limited in ("speed limit", "fold"):
+        if limited in HELD:
             self._say_held(m, new, limited)
         self.goal = new
+
+    def _misbehaved(self, noise: float) -> bool:
+        """After a move: did the measured shape change the way the twin's slope says, and its
+        error shrink? If not (the line's shape turns, or the twin's slope is wrong there) the
+        loop stops, back at the setpoint it measured closest, and says so."""
+        if len(self._at) < 2 or self._at[-1][0] == self._at[-2][0]:
+            return False
+        (sp0, m0), (sp1, m1) = self._at[-2], self._at[-1]
+        expected = math.copysign(1.0, self.slope_m_per_rad_s * (sp1 - sp0))
+        wrong_way = (m1 - m0) * expected < -noise
+        grew = abs(m1 - self.target_m) > abs(m0 - self.target_m) + noise
+        if not (wrong_way or grew):
+            return False
+        best_sp, best_m = min(self._at, key=lambda a: abs(a[1] - self.target_m))
+        words = self.quantity.replace("_", " ")
+        how = (f"moved the other way from what the twin's slope says ({m0:.4f} -> {m1:.4f} m)" if wrong_way
+               else f"moved away from the asked {self.target_m:.4f} m ({m0:.4f} -> {m1:.4f} m)")
+        self.stopped = f"the measured {words} {how} as the setpoint went {sp0:.4f} -> {sp1:.4f} rad/s"
+        self.on_event(f"{self.label}: {self.stopped}: the outer loop stops, back at {best_sp:.4f} rad/s "
+                      f"(measured closest, {best_m:.4f} m)")
+        self.corrections.append(Correction(self._t_prev or 0.0, m1, sp1, best_sp, "error grew"))
+        self.goal = best_sp
+        return True
 
     def _say_held(self, m: float, at: float, why: str) -> None:
         where = ("the speed limit" if why == "speed limit" else
                  "the fold, past which the line would jump to the other whirl" if why == "fold" else
-                 "the end of the branch's stable stretch")
+                 f"the twin's turning point of the {self.quantity.replace('_', ' ')}, past which more speed "
+                 "moves it back" if why == "turning point" else "the end of the branch's stable stretch")
         self.on_event(f"{self.label}: the asked {self.quantity.replace('_', ' ')} needs a speed beyond {where}: "
                       f"held at {at:.4f} rad/s, short of it (measured {m:.4f} m)")
 
@@ -134,7 +171,7 @@ class ShapeTrim:
         return {"measurements": self.measurements, "corrections": [
             {"t_s": round(c.t_s, 3), "measured_m": c.measured_m, "from_rad_s": c.from_rad_s, "to_rad_s": c.to_rad_s,
              "limited_by": c.limited_by} for c in self.corrections],
-            "final_rad_s": self.goal, "bounds_rad_s": [self.low_rad_s, self.high_rad_s]}
+            "final_rad_s": self.goal, "bounds_rad_s": [self.low_rad_s, self.high_rad_s], "stopped": self.stopped}
 
 
 def settle_time(growth_rate_1_s: float) -> float:

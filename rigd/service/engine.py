@@ -69,7 +69,7 @@ class Watch:
             self.shape.info = tag
             if t is not None:
                 self.shape.hold(t, seg.duration_s)
-            if self.cameras is not None and "slope_m_per_rad_s" in tag:
+            if self.cameras is not None and "slope_m_per_rad_s" in tag and not tag.get("open_reason"):
                 from rigd.schedule.shape_trim import ShapeTrim
                 self.trim = ShapeTrim(tag["track_quantity"], tag["track_m"], tag["speed_rad_s"],
                                       tag["slope_m_per_rad_s"], tag["trim_low_rad_s"], tag["trim_high_rad_s"],
@@ -206,7 +206,8 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
             if isinstance(seg, Ramp):
                 seg = seg.resolved(end_sp)
             if watch is not None:
-                if watch.cameras is not None and (seg.shape_tag or {}).get("slope_m_per_rad_s") is not None:
+                if watch.cameras is not None and (seg.shape_tag or {}).get("slope_m_per_rad_s") is not None \
+                        and not seg.shape_tag.get("open_reason"):
                     seg = seg.model_copy()        # the outer loop moves this run's copy, not the plan
                 watch.on_event = loop.event
                 watch.enter(path, seg, loop.time_s)
@@ -217,7 +218,7 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
             else:
                 stats = loop.run_segment(index, path, seg)
             if seg.shape_tag is not None:
-                stats["shape"] = _shape_stats(seg.shape_tag, watch)
+                stats["shape"] = _shape_stats(seg.shape_tag, watch, stats)
             stats["elapsed_s"] = round(loop.time_s - t0, 3)
             stats["remaining_s"] = span(*rest[index])
             segments.append(stats)
@@ -239,20 +240,21 @@ def _announce_shape(loop, seg, before, cameras: bool) -> None:
     tag = seg.shape_tag
     if tag is None or (before is not None and (before.shape_tag or {}).get("segment") == tag["segment"]):
         return
-    from rigd.schedule.shape import CONTROL_WORDS, asked_words, control_of
+    from rigd.schedule.shape import asked_words, control_words
     loop.event(f"shape segment {tag['segment']}: {asked_words(tag)}: "
-               f"{CONTROL_WORDS[control_of(tag['quantity'], cameras)]}")
+               f"{control_words(tag, cameras)}")
 
 
-def _shape_stats(tag: dict, watch) -> dict:
+def _shape_stats(tag: dict, watch, stats: dict) -> dict:
     """A shape primitive's figures: its role; the hold's carry the shape segment's results."""
     if tag["role"] != "hold":
         return {"segment": tag["segment"], "role": tag["role"]}
     from rigd.record.shape_results import ShapeProgress, closed_result
     from rigd.schedule.shape import control_of
     cameras = watch is not None and watch.cameras is not None
-    out = watch.shape.result() if watch is not None and watch.shape is not None else ShapeProgress(tag).result()
-    out["control"] = control_of(tag["quantity"], cameras)
+    progress = watch.shape if watch is not None and watch.shape is not None else ShapeProgress(tag)
+    out = progress.result(stats.get("measured_tip_radius_m"))
+    out["control"] = control_of(tag, cameras)
     if watch is not None and watch.trim is not None:
         closed_result(out, watch.trim, watch.shape.t0 if watch.shape is not None else None)
     return out

@@ -21,8 +21,8 @@ import numpy as np
 
 from rigd.config import TwinConfig
 from rigd.twin.branch import BranchPoint, SteadySolver, fold_jumps, one_blas_thread, trace_branch
+from rigd.twin.quantities import QUANTITIES
 
-QUANTITIES = {"verticality": "verticality_m", "tip_radius": "tip_radius_m"}   # and "speed": a speed on a branch
 BRANCHES = ("auto", "wide", "narrow")
 CEILING_FACTOR = 1.25         # the branch is traced to this times the speed limit
 MAX_CEILING = 200.0           # rad/s
@@ -53,6 +53,7 @@ class Solution:
     # the steady whirls at this speed, by branch: their tip radius (which one a line is on)
     tip_radius_by_branch_m: dict = field(default_factory=dict)
     path: list[Waypoint] = field(default_factory=list)
+    trace_index: int = -1   # the traced segment it lies on (from point i to i + 1)
 
     def value(self, quantity: str) -> float:
         return getattr(self, QUANTITIES[quantity])
@@ -84,6 +85,7 @@ class BranchMap:
         self._fold_index = [j.index for j in jumps]
         self.folds = [Fold(j.kind, j.omega_rad_s, j.tip_radius_m, j.verticality_m) for j in jumps]
         self._stable: tuple[float, list[bool]] | None = None
+        self._stable_k: dict[int, bool] = {}
 
     # ------------------------------------------------------------ branches
     @property
@@ -150,14 +152,14 @@ class BranchMap:
                 side = 1
         return best
 
-    def _solution(self, y: np.ndarray, branch: str) -> Solution:
+    def _solution(self, y: np.ndarray, branch: str, i: int = -1) -> Solution:
         obs = self._observe(y)
         lam = self.solver.leading_eigenvalue(y[:-1], y[-1])
         omega = float(y[-1])
         band = self.band
         return Solution(omega, float(obs.tip_radius_m), float(obs.verticality_m), branch, lam.real < 1e-6,
                         float(lam.real), band is not None and band[0] < omega < band[1],
-                        self.tip_radius_by_branch(omega))
+                        self.tip_radius_by_branch(omega), trace_index=i)
 
     def _at_speed(self, omega: float) -> list[tuple[int, np.ndarray]]:
         """(segment, state) of each steady whirl at exactly `omega` on the traced branch."""
@@ -187,7 +189,7 @@ class BranchMap:
         """Every steady whirl on the branch (up to the ceiling) with `quantity` == target
         (a speed: every whirl at that speed), in order along the branch."""
         if quantity == "speed":
-            return [self._solution(y, self.label(i)) for i, y in self._at_speed(target)]
+            return [self._solution(y, self.label(i), i) for i, y in self._at_speed(target)]
         key = QUANTITIES[quantity]
         out = []
         for i in range(len(self.points) - 1):
@@ -196,7 +198,7 @@ class BranchMap:
             if f0 == 0 or f0 * f1 < 0:
                 y = self.raw[i] if f0 == 0 else self._solve_crossing(i, key, target)
                 if y is not None:
-                    out.append(self._solution(y, self.label(i)))
+                    out.append(self._solution(y, self.label(i), i))
         return out
 
     # ------------------------------------------------------------ what can be reached
@@ -208,6 +210,52 @@ class BranchMap:
             self._stable = (limit, [y[-1] <= limit + 1e-9 and self.solver.growth_rate(y[:-1], y[-1]) < 1e-6
                                     for y in self.raw])
         return self._stable[1]
+
+    def _stable_at(self, k: int) -> bool:
+        if k not in self._stable_k:
+            y = self.raw[k]
+            self._stable_k[k] = self.solver.growth_rate(y[:-1], y[-1]) < 1e-6
+        return self._stable_k[k]
+
+    @one_blas_thread()
+    def stretch(self, sol: Solution, quantity: str, limit: float) -> tuple[float, str, float, str]:
+        """The speeds around `sol` over which `quantity` moves one way with speed on its branch,
+        stable and within `limit`: (low, what ends it, high, what ends it). An end is the
+        quantity's turning point (past it a correction's sign is wrong), a fold (the line would
+        jump), the limit (solved there, not the last traced point), instability or rest. Only the
+        points walked are checked for stability (the costly part)."""
+        key, i, w = QUANTITIES[quantity], sol.trace_index, sol.omega_rad_s
+        om = [p.omega_rad_s for p in self.points]
+        val = [getattr(p, key) for p in self.points]
+        if not 0 <= i < len(om) - 1:
+            return w, "the solution", w, "the solution"
+        sign = np.sign((val[i + 1] - val[i]) * (om[i + 1] - om[i]))
+
+        def same_way(k: int) -> bool:          # segment k goes up in speed, the quantity the same way
+            return om[k + 1] > om[k] and self.label(k) == sol.branch and \
+                np.sign((val[k + 1] - val[k]) * (om[k + 1] - om[k])) == sign
+
+        def why_not(k: int) -> str:
+            return "fold" if om[k + 1] <= om[k] or self.label(k) != sol.branch else "turning point"
+        hi, hi_is, k = None, None, i
+        while hi is None:
+            if om[k + 1] > limit:
+                hi, hi_is = limit, "speed limit"
+            elif not self._stable_at(k + 1):
+                hi, hi_is = om[k] if k > i else w, "stability"
+            elif k + 2 >= len(om) or not same_way(k + 1):
+                hi, hi_is = om[k + 1], ("turning point" if k + 2 >= len(om) else why_not(k + 1))
+            k += 1
+        lo, lo_is, k = None, None, i
+        while lo is None:
+            if k == 0:
+                lo, lo_is = 0.0, "rest"
+            elif not self._stable_at(k):
+                lo, lo_is = om[k + 1] if k < i else w, "stability"
+            elif not same_way(k - 1):
+                lo, lo_is = om[k], why_not(k - 1)
+            k -= 1
+        return min(lo, w), lo_is, max(hi, w), hi_is
 
     def reachable(self, quantity: str, limit: float) -> list[tuple[str, float, float, float, float]]:
         """(branch, lowest and highest value, lowest and highest speed) of each stretch of
