@@ -21,7 +21,7 @@ import pytest
 
 from rigd.service.servers import Client
 from rigd.web.feed import Feed
-from rigd.web.server import bind_warning
+from rigd.web.server import WebServer, bind_warning
 
 ROOT = Path(__file__).resolve().parents[1]
 RIGD = [sys.executable, "-m", "rigd.cli"]
@@ -281,31 +281,32 @@ def test_the_dry_run_is_rigd_runs_with_its_errors_line_for_line(daemon, tmp_path
 def test_a_stopped_run_resumes_from_the_segment_it_cut(daemon):
     plan = daemon.post("plan", {"schedule": SHORT, "name": "short.toml"})[1]
     assert plan["ok"], plan
-    replies = []
 
     def run(**fields):
-        t = threading.Thread(target=lambda: replies.append(daemon.post("run", {"schedule": SHORT, **fields})[1]))
-        t.start()
-        return t
+        status, reply = daemon.post("run", {"schedule": SHORT, **fields})
+        assert status == 200 and reply["ok"] and reply["started"], reply
 
     def at_segment(path):
         p = daemon.get("/api/status")[1]["progress"]
         return p is not None and p["segment"] == path and p["segment_elapsed_s"] > 0.3
 
-    t = run()
+    def ended(n):                               # the run's end: in the history, as the page reads it
+        jobs = daemon.get("/api/runs")[1]["runs"][0]["jobs"]
+        return len(jobs) >= n and jobs[0]["status"] not in (None, "running") and jobs
+
+    run()
     wait_for(lambda: at_segment("2"), 30, "the run's second hold")
     stopped(daemon)
-    t.join(30)
-    assert replies[0]["ok"] is False and replies[0]["cut_segment"]["segment"] == "2", replies
+    jobs = wait_for(lambda: ended(1), 30, "the stopped run in the history")
+    assert jobs[0]["cut_segment"]["segment"] == "2", jobs
     folder = Path(daemon.get("/api/status")[1]["run_folder"]).name
     again = daemon.post("plan", {"sha256": plan["sha256"], "run": folder})[1]
     assert again["resume"]["segment"] == "2" and "which it cut" in again["resume"]["words"], again
-    t = run(from_segment=again["resume"]["segment"])
+    run(from_segment=again["resume"]["segment"])
     wait_for(lambda: at_segment("2"), 90, "the resumed run at its second hold")
     stopped(daemon)
-    t.join(30)
-    assert replies[1]["schedule"]["from_index"] == 1 and replies[1]["cut_segment"]["segment"] == "2", replies[1]
-    jobs = daemon.get("/api/runs")[1]["runs"][0]["jobs"]
+    jobs = wait_for(lambda: ended(2), 30, "the resumed run in the history")
+    assert jobs[0]["cut_segment"]["segment"] == "2", jobs
     assert [j["schedule"]["from_index"] for j in jobs[:2]] == [1, 0] and jobs[1]["schedule"]["known"]
 
 
@@ -368,3 +369,106 @@ def test_a_post_from_another_web_page_is_refused(daemon):
     assert status == 200 and json.loads(raw)["ok"], raw
     assert daemon.get("/api/status")[1]["estop"] is False
     stopped(daemon)
+
+
+def test_stop_gets_through_beside_a_run_a_report_and_more_runs(daemon):
+    """No request is held for long (a browser keeps 6 connections to a host, shared by its
+    tabs): a run is answered once it starts, a second one refused rather than queued, a
+    report not yet made answered 202 at once; STOP meanwhile confirmed."""
+    long = 'name = "web long"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 6\nduration_s = 600\n'
+    daemon.post("arm")                                  # whatever the test before left latched
+    t0 = time.monotonic()
+    status, reply = daemon.post("run", {"schedule": long}, timeout_s=20)
+    assert status == 200 and reply["ok"] and reply["started"], reply
+    assert daemon.get("/api/status")[1]["job"] == "run"
+    folder = Path(daemon.get("/api/status")[1]["run_folder"]).name
+    status, _, page = daemon.request("GET", f"/runs/{folder}/report", timeout_s=10)
+    assert status in (200, 202), status                 # 202: "still being made; this page reloads"
+    for _ in range(5):
+        status, reply = daemon.post("run", {"schedule": long}, timeout_s=10)
+        assert status == 409 and "busy with run" in reply["error"], reply
+    status, reply = daemon.post("stop", timeout_s=10)
+    assert reply["ok"] and reply["confirmed"] and "stop confirmed by the rig" in reply["text"], reply
+    wait_for(lambda: daemon.get("/api/status")[1]["job"] is None, 20, "the run's end")
+    assert time.monotonic() - t0 < 60
+
+
+def test_a_full_page_still_answers_stop_and_status(daemon):
+    """Requests past the token at once are capped; beyond the cap only stop, estop and status
+    are served (a full page must never keep the owner from stopping the motor)."""
+    streams = []
+    try:
+        for _ in range(WebServer.max_connections):
+            c = http.client.HTTPConnection("127.0.0.1", daemon.port, timeout=30)
+            c.request("GET", "/api/events", headers={"Authorization": f"token {daemon.token}"})
+            r = c.getresponse()                     # the stream's socket is the response's
+            assert r.status == 200
+            streams.append(r)
+        status, reply = daemon.get("/api/runs")
+        assert status == 503 and "too many connections" in reply["error"], reply
+        assert daemon.get("/api/status")[0] == 200
+        status, reply = daemon.post("stop")
+        assert status == 200 and reply["ok"] and reply["confirmed"], reply
+    finally:
+        for c in streams:
+            c.close()
+    wait_for(lambda: daemon.get("/api/runs")[0] == 200, 20, "a slot free again")
+
+
+class _Tiny(WebServer):
+    head_s = 0.5
+    max_threads = 4
+
+
+def test_a_trickled_request_ends_at_its_deadline_and_threads_are_capped(capsys):
+    """One deadline for a request's line and headers (a socket timeout restarts with each
+    byte, so one byte every few seconds held a thread for ever), and no more threads than
+    max_threads: one more connection is answered 503 at once."""
+    server = _Tiny(0, "t" * 43)
+    threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True).start()
+    try:
+        slow = socket.create_connection(("127.0.0.1", server.port), timeout=10)
+        t0 = time.monotonic()
+        closed = False
+        while time.monotonic() - t0 < 10 and not closed:
+            try:
+                slow.sendall(b"G")
+                slow.settimeout(0.1)
+                closed = slow.recv(1) == b""
+            except TimeoutError:
+                pass
+            except OSError:
+                closed = True
+        assert closed and time.monotonic() - t0 < 5, "the trickled request was not cut at its deadline"
+        slow.close()
+        wait_for(lambda: threading.active_count() < 10 and server.threads._value == server.max_threads, 10,
+                 "its thread gone")
+        idle = [socket.create_connection(("127.0.0.1", server.port), timeout=10) for _ in range(server.max_threads)]
+        one_more = socket.create_connection(("127.0.0.1", server.port), timeout=10)
+        assert one_more.recv(100).startswith(b"HTTP/1.1 503"), "past max_threads: 503 at once"
+        for s in (one_more, *idle):
+            s.close()
+        # a client gone mid-reply is no traceback in the journal; anything else one line
+        for exc in (ConnectionResetError(104, "reset"), BrokenPipeError(32, "pipe"), ValueError("odd")):
+            try:
+                raise exc
+            except Exception:
+                server.handle_error(None, ("127.0.0.1", 1))
+        err = capsys.readouterr().err
+        assert err == "rigd serve: warning: web request from 127.0.0.1: ValueError: odd\n", err
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_a_get_from_another_web_page_is_refused_but_a_link_to_the_page(daemon):
+    """The GETs that do something (a report made, the viewer started) are refused from another
+    page, as POSTs are; a link from elsewhere to the page itself opens it."""
+    folder = Path(daemon.get("/api/status")[1]["run_folder"]).name
+    for path, headers in ((f"/runs/{folder}/report", {"Sec-Fetch-Site": "same-site", "Sec-Fetch-Mode": "navigate"}),
+                          ("/viewer", {"Sec-Fetch-Site": "cross-site", "Sec-Fetch-Mode": "no-cors"}),
+                          ("/api/status", {"Origin": "http://127.0.0.1:1"})):
+        status, _, raw = daemon.request("GET", path, headers=headers)
+        assert status == 403 and b"another web page" in raw, (path, status, raw)
+    status, _, _ = daemon.request("GET", "/", headers={"Sec-Fetch-Site": "cross-site", "Sec-Fetch-Mode": "navigate"})
+    assert status == 200

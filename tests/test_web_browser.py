@@ -169,6 +169,8 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         assert "2 segments" in title, title
         assert page.eval("document.querySelectorAll('#plan tbody tr').length") == 2
         page.click("#start")
+        # answered once the job starts, not held for its length (a browser's 6 connections)
+        page.wait(text_matches("run-reply", "^web browser: started: its end shows"), 30)
         lap("started")
 
         # the progress moves, the speed is live
@@ -180,6 +182,8 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         assert re.search(r"elapsed .* s, left .* s", page.text("time-left"))
         assert not page.eval("document.getElementById('speed').classList.contains('stale')")
         assert re.search(r"^russell-anderson-1977: lag \d+\.\d ms, tip radius", page.text("twin")), page.text("twin")
+        page.click("#start")                # a second run is refused while one runs, not queued
+        page.wait(text_matches("run-reply", "^web browser: not started: a run job is running; STOP it"), 10)
 
         # the trace draws the speed (its blue) over the last minute
         blue = page.eval("(c => { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0;"
@@ -189,7 +193,6 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         # STOP: the rig's confirmation on the page; the job's end in its reply and the history
         page.click("#stop")
         page.wait(text_matches("stop-reply", "^stop confirmed by the rig in \\d+ ms$"), 20)
-        assert page.wait(text_matches("run-reply", "^web browser: (?!started)"), 20) == "web browser: preempted: stop"
         folder = Path(daemon.get("/api/status")[1]["run_folder"]).name
         job = page.wait(f"(r => r && r.dataset.folder === {folder!r} && r.querySelector('.job')?.textContent)"
                         "(document.querySelector('#history tbody tr'))", 20)
@@ -234,13 +237,17 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         assert refused == {"status": 401, "api_status": 401}, refused
         assert page.ask({"fresh": daemon.base + "/?token=wrong"})["status"] == 403
 
-        # a frozen daemon: every value stale, a STOP waits as `rigd stop` does (20 s) and then says
-        # NOT confirmed; thawed: live again
+        # a daemon frozen mid-run: every value stale, the job's too; a STOP waits as `rigd stop`
+        # does (20 s) and then says NOT confirmed; thawed: live again (and the STOP goes)
+        status, reply = daemon.post("run", {"schedule": SCHEDULE})
+        assert status == 200 and reply["started"], reply
+        page.wait(text_matches("job", "segment"), 20)
         os.kill(daemon.proc.pid, signal.SIGSTOP)
         try:
             note = page.wait("(n => !n.hidden && n.textContent)(document.getElementById('stale-all'))", 10)
             assert "all values stale" in note
-            for el in ("rig-state", "safety", "speed", "setpoint", "duty", "link", "twin"):
+            for el in ("rig-state", "safety", "speed", "setpoint", "duty", "link", "twin", "job", "progress",
+                       "time-left"):
                 assert page.eval(f"document.getElementById({el!r}).classList.contains('stale')"), el
             page.click("#stop")
             # meanwhile: STOP and E-STOP in view wherever the page is scrolled
@@ -251,6 +258,7 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         finally:
             os.kill(daemon.proc.pid, signal.SIGCONT)
         page.wait("document.getElementById('stale-all').hidden && document.getElementById('conn').textContent === 'live'", 20)
+        page.wait(text_matches("job", "^none"), 20)     # the STOP queued while frozen ended the run
         lap("frozen")
 
         # a dead daemon: STOP is NOT confirmed, cut power

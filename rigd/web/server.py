@@ -23,12 +23,15 @@ else 401 (403 for a wrong token in the URL):
 from __future__ import annotations
 
 import errno
+import io
 import ipaddress
 import json
 import shutil
 import socket
+import sys
 import tempfile
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib.resources import files
 from pathlib import Path
@@ -49,8 +52,14 @@ PAGE_CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 's
             "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
 REPORT_CSP = "default-src 'none'; style-src 'unsafe-inline'; img-src data:; frame-ancestors 'none'"
 COMMANDS = tuple(c for c in P.COMMANDS if c != "telemetry")   # telemetry streams lines: /api/events here
-REPORT_WAIT_S = 90.0
+REPORT_WAIT_S = 1.0                 # a report not made by then: 202 and a page that reloads
 KEEPALIVE_S = 1.0
+HEAD_S = 10.0                       # a request's line and headers, from accept (or the last reply)
+MAX_THREADS = 96                    # connections at once, a thread each; beyond, 503 at accept
+MAX_CONNECTIONS = 32                # requests past the token at once; beyond, only URGENT
+URGENT = (("POST", "/api/stop"), ("POST", "/api/estop"), ("GET", "/api/status"))
+RUN_START_S = 15.0
+VIEWER_WAIT_S = 3.0                 # not listening by then: 202 and a page that reloads                  # /api/run answers once its job started, or after this
 
 
 def bind_warning(host: str) -> str | None:
@@ -69,9 +78,15 @@ class WebServer(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
     request_queue_size = 64
+    head_s = HEAD_S
+    max_threads = MAX_THREADS
+    max_connections = MAX_CONNECTIONS
 
     def __init__(self, port: int, token: str, host: str = "127.0.0.1"):
         self.token = token
+        self.threads = threading.BoundedSemaphore(self.max_threads)
+        self.slots = threading.BoundedSemaphore(self.max_connections)
+        self.starting = threading.Lock()       # one /api/run at a time past the busy check
         self.service = None
         self.feed: Feed | None = None
         self.viewer = LiveViewer(None)
@@ -79,6 +94,7 @@ class WebServer(ThreadingHTTPServer):
         self.runs_root: Path | None = None
         self.reports: Reports | None = None
         self.closing = threading.Event()
+        self.run_pending = False               # a run accepted and not yet started
         try:
             super().__init__((host, port), _Handler)       # a failed bind closes the server
         except OSError as exc:
@@ -103,6 +119,37 @@ class WebServer(ThreadingHTTPServer):
         self.feed = Feed(lambda: service.handle({"cmd": "status"}))
         self.service = service
 
+    def process_request(self, request, client_address) -> None:
+        """A thread for the connection, if fewer than max_threads run (each ends within head_s
+        of a stalled request, so a client trickling bytes cannot pile them up), else 503 now."""
+        if not self.threads.acquire(blocking=False):
+            try:
+                request.setblocking(False)
+                request.send(b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n\r\n")
+            except OSError:
+                pass
+            self.shutdown_request(request)
+            return
+        threading.Thread(target=self._serve, args=(request, client_address), daemon=True).start()
+
+    def _serve(self, request, client_address) -> None:
+        try:
+            self.finish_request(request, client_address)
+        except Exception:
+            self.handle_error(request, client_address)
+        finally:
+            self.shutdown_request(request)
+            self.threads.release()
+
+    def handle_error(self, request, client_address) -> None:
+        """A browser that went away mid-request is no news; anything else, one line in the
+        journal (socketserver's default prints a traceback per connection)."""
+        exc = sys.exc_info()[1]
+        if isinstance(exc, OSError):
+            return
+        print(f"rigd serve: warning: web request from {client_address[0]}: {type(exc).__name__}: {exc}",
+              file=sys.stderr, flush=True)
+
     def server_close(self) -> None:
         self.closing.set()
         if self.feed is not None:
@@ -113,15 +160,53 @@ class WebServer(ThreadingHTTPServer):
             shutil.rmtree(self.reports.cache, ignore_errors=True)
 
 
+class _Deadline(io.RawIOBase):
+    """The connection's reads, with one deadline for a request's line and headers: a socket
+    timeout alone restarts with each byte, so a byte every few seconds would hold the thread."""
+
+    def __init__(self, sock: socket.socket, idle_s: float):
+        self.sock, self.idle_s = sock, idle_s
+        self.until: float | None = None
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        wait = self.idle_s
+        if self.until is not None:
+            wait = min(wait, self.until - time.monotonic())
+            if wait <= 0:
+                raise TimeoutError("the request's line and headers took too long")
+        self.sock.settimeout(wait)
+        return self.sock.recv_into(b)
+
+
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     server_version = "rigd"
     sys_version = ""
-    timeout = 30                        # an idle or stalled connection's thread ends after this
+    timeout = 30                        # a stalled body or reply: its thread ends after this
     server: WebServer
 
     def log_message(self, format, *args):   # the daemon's journal is for the rig, not each request
         pass
+
+    def setup(self) -> None:
+        super().setup()
+        self.rfile.close()
+        self._reader = _Deadline(self.connection, self.timeout)
+        self.rfile = io.BufferedReader(self._reader)
+        self._slot = False
+
+    def handle_one_request(self) -> None:
+        self._reader.until = time.monotonic() + self.server.head_s
+        try:
+            super().handle_one_request()
+        finally:
+            self._reader.until = None
+            if self._slot:
+                self._slot = False
+                self.server.slots.release()
 
     # ------------------------------------------------------------------ replies
     def _send(self, code: int, body: bytes, ctype: str, headers: dict | None = None) -> None:
@@ -168,9 +253,23 @@ class _Handler(BaseHTTPRequestHandler):
         return False
 
     def _route(self) -> tuple[str, dict] | None:
+        self._reader.until = None               # the headers are in: a body reads at `timeout`
         url = urlsplit(self.path)
         query = parse_qs(url.query)
         if not self._admitted(query):
+            return None
+        if not self._from_this_page() and not (self.command == "GET" and url.path == "/"
+                                               and self.headers.get("Sec-Fetch-Mode") == "navigate"):
+            # the cookie goes with another page's requests too: only a link to the page itself
+            page = self.headers.get("Origin") or f"Sec-Fetch-Site: {self.headers.get('Sec-Fetch-Site')}"
+            self._error(403, f"refused: a request from another web page ({page}); send commands "
+                             "from this page, or from a script with the token header")
+            return None
+        self._slot = self.server.slots.acquire(blocking=False)
+        if not self._slot and (self.command, url.path) not in URGENT:
+            self.close_connection = True
+            self._error(503, f"too many connections (at most {self.server.max_connections}): only stop, estop "
+                             "and status are served now; try again later")
             return None
         if self.server.service is None:
             self._error(503, "the daemon is starting: try again in a moment")
@@ -196,7 +295,11 @@ class _Handler(BaseHTTPRequestHandler):
         if path == "/api/runs":
             return self._json(200, {"ok": True, **history(self.server.runs_root, self.server.schedules.known)})
         if path == "/viewer":
-            url, why = self.server.viewer.url()
+            url, why = self.server.viewer.url(VIEWER_WAIT_S)
+            if why == LiveViewer.STARTING:
+                return self._send(202, b"<!DOCTYPE html><meta charset=utf-8><meta http-equiv=refresh content=2>"
+                                  b"<title>rigd viewer</title><p>The Rerun web viewer is starting; this page "
+                                  b"reloads.</p>\n", "text/html; charset=utf-8")
             return self._send(302, b"", "text/plain", {"Location": url}) if url else self._error(503, why)
         parts = path.split("/")
         if len(parts) == 4 and parts[1] == "runs":
@@ -286,10 +389,6 @@ class _Handler(BaseHTTPRequestHandler):
         if routed is None:
             return
         path, _ = routed
-        if not self._from_this_page():
-            page = self.headers.get("Origin") or f"Sec-Fetch-Site: {self.headers.get('Sec-Fetch-Site')}"
-            return self._json(403, P.error(f"refused: a request from another web page ({page}); send commands "
-                                           "from this page, or from a script with the token header"))
         name = path.removeprefix("/api/") if path.startswith("/api/") else None
         if name != "plan" and name not in COMMANDS:
             return self._error(404, f"{path}: no such command (POST /api/plan, or /api/CMD for CMD one of "
@@ -303,9 +402,40 @@ class _Handler(BaseHTTPRequestHandler):
             return self._json(400, self.server.service.handle(body))   # the protocol's own one line
         if "cmd" in body and body["cmd"] != name:
             return self._json(400, P.error(f"cmd {body['cmd']!r} in the body, {name!r} in the URL: give one"))
+        if name == "run":
+            return self._json(*self._start_run(body))
         # the one protocol: the socket's request, its checks and its reply
         reply = self.server.service.handle({**body, "cmd": name}, alive=self._alive)
         self._json(200, reply)
+
+    def _start_run(self, body: dict) -> tuple[int, dict]:
+        """A run is answered once its job starts (its end shows in the status stream and the
+        history), never held for the run's length: a browser keeps 6 connections to a host, and
+        runs held open would keep a STOP waiting for one. Refused, not queued, while a job runs."""
+        server, service = self.server, self.server.service
+        started, ended = threading.Event(), {}
+        with server.starting:
+            st = service.status()
+            busy = st.get("job") or (st.get("queued") and "a queued job") or (server.run_pending and "a run starting")
+            if busy:
+                return 409, P.error(f"run: the daemon is busy with {busy}: STOP it, or wait for its end")
+            server.run_pending = True
+
+        def job():
+            try:
+                ended.update(service.handle({**body, "cmd": "run", "progress": True},
+                                            on_progress=lambda event: started.set()))
+            finally:
+                server.run_pending = False
+                started.set()
+        threading.Thread(target=job, name="rigd-web-run", daemon=True).start()
+        started.wait(RUN_START_S)
+        if ended:                                   # refused, or over before a first segment
+            return 200, ended
+        if started.is_set():
+            return 200, {"ok": True, "started": True, "text": "started: its end shows in the status and the history"}
+        return 202, {"ok": True, "started": False, "text": f"accepted, not started within {RUN_START_S:g} s (a "
+                                                          "big schedule being prepared): it shows in the status"}
 
     def _from_this_page(self) -> bool:
         """False for a browser's POST from another page: the cookie goes with requests from any

@@ -18,7 +18,7 @@ def _free_port() -> int:
 
 
 class LiveViewer:
-    START_WAIT_S = 30.0
+    STARTING = "the Rerun web viewer is starting"
 
     def __init__(self, stream_url: str | None):
         self.stream_url = stream_url            # rerun+http://127.0.0.1:PORT/proxy
@@ -26,8 +26,9 @@ class LiveViewer:
         self._port: int | None = None
         self._lock = threading.Lock()
 
-    def url(self) -> tuple[str | None, str | None]:
-        """(the viewer's URL, None) with the viewer started and listening, or (None, why not)."""
+    def url(self, wait_s: float) -> tuple[str | None, str | None]:
+        """(the viewer's URL, None) with the viewer started and listening, or (None, why not):
+        STARTING when it has not listened within `wait_s` (ask again)."""
         if self.stream_url is None:
             return None, "this daemon records nothing (--no-record): no live stream to view"
         from rigd.service.serve_cli import _viewer_binary
@@ -42,15 +43,14 @@ class LiveViewer:
                                                str(self._port), self.stream_url], stdin=subprocess.DEVNULL,
                                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             port, proc = self._port, self._proc
-        deadline = time.monotonic() + self.START_WAIT_S
+        deadline = time.monotonic() + wait_s
         while time.monotonic() < deadline and proc.poll() is None:
             try:
                 with socket.create_connection(("127.0.0.1", port), timeout=1.0):
                     return (f"http://127.0.0.1:{port}/?url={quote(self.stream_url, safe='')}&renderer=webgl"), None
             except OSError:
                 time.sleep(0.1)
-        return None, ("the Rerun web viewer did not start" if proc.poll() is not None
-                      else f"the Rerun web viewer did not listen within {self.START_WAIT_S:g} s")
+        return None, "the Rerun web viewer did not start" if proc.poll() is not None else self.STARTING
 
     def close(self) -> None:
         with self._lock:

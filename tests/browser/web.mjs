@@ -8,7 +8,7 @@
 //   {"click": SELECTOR}              -> {"clicked": SELECTOR}
 //   {"select": SELECTOR, "value": V} -> {"selected": V}
 //   {"upload": SELECTOR, "name": FILE, "text": TEXT}  -> {"uploaded": FILE}   (a file input given that file)
-//   {"open": SELECTOR, "timeout_ms": N} -> {"url", "status", "title", "text"}   (click a link that opens a tab; read it, close it)
+//   {"open": SELECTOR, "timeout_ms": N} -> {"url", "status", "title", "text", "reloads"}   (click a link that opens a tab; read it once it is no 202 that reloads; close it)
 //   {"fresh": URL}                   -> {"status", "api_status"}   (a browser context without the cookie)
 //   {"tabs": N, "timeout_ms": T}    -> {"live": [events seen by each]}   (N more tabs of the page, kept open)
 //   {"close_tabs": true}            -> {"closed": N}
@@ -72,11 +72,20 @@ try {
       } else if (cmd.open) {
         const [tab] = await Promise.all([context.waitForEvent("page", { timeout: cmd.timeout_ms ?? 60000 }),
                                          page.click(cmd.open, { timeout: 10000 })]);
+        const until = Date.now() + (cmd.timeout_ms ?? 60000);
         await tab.waitForLoadState("load", { timeout: cmd.timeout_ms ?? 60000 });
-        const got = await tab.evaluate(() => ({
-          url: location.href, title: document.title, text: document.body ? document.body.innerText.slice(0, 20000) : "",
-          status: performance.getEntriesByType("navigation")[0]?.responseStatus,
-        }));
+        let got, reloads = 0;
+        for (;;) {
+          got = await tab.evaluate(() => ({
+            url: location.href, title: document.title, text: document.body ? document.body.innerText.slice(0, 20000) : "",
+            status: performance.getEntriesByType("navigation")[0]?.responseStatus,
+          }));
+          // 202: "still being made; this page reloads": read it again once it has
+          if (got.status !== 202 || Date.now() >= until) break;
+          await tab.waitForEvent("load", { timeout: Math.max(until - Date.now(), 1) }).catch(() => {});
+          reloads += 1;
+        }
+        got.reloads = reloads;
         await tab.close();
         say(got);
       } else if (cmd.fresh) {

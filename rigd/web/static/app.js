@@ -78,12 +78,14 @@ function showJob(st) {
     $("job").textContent = st.holding || (st.queued ? `none, ${st.queued} queued` : "none");
     $("progress").value = 0;
     $("time-left").textContent = "";
+    for (const id of ["job", "progress", "time-left"]) $(id).classList.remove("stale");
     return;
   }
   let text = `${st.job} running`;
   if (p) text = `${p.job}: segment ${p.segment} (${p.kind}), ${p.index + 1} of ${p.of}`;
   if (st.paused) text += ` — PAUSED (${st.paused}): Resume goes on`;
   $("job").textContent = text;
+  for (const id of ["job", "progress", "time-left"]) $(id).classList.remove("stale");
   if (!p) return;
   const left = Array.isArray(p.remaining_s) ? p.remaining_s : [p.remaining_s, p.remaining_s];
   const total = p.elapsed_s + left[1];
@@ -164,7 +166,7 @@ function watchStale() {                 // no snapshot for a while: nothing show
   const stale = lastEventAt > 0 && quiet > STALE_S;
   $("stale-all").hidden = !stale;
   $("stale-all").textContent = stale ? `no update from the daemon for ${quiet.toFixed(0)} s: all values stale` : "";
-  for (const id of ["rig-state", "safety", "speed", "setpoint", "duty", "link", "twin"]) {
+  for (const id of ["rig-state", "safety", "speed", "setpoint", "duty", "link", "twin", "job", "progress", "time-left"]) {
     if (stale) $(id).classList.add("stale");
   }
   if (stale) { $("conn").textContent = "no updates"; $("conn").className = "pill bad"; }
@@ -239,12 +241,19 @@ async function dryRun(body) {
 
 async function startRun(fromSegment) {
   if (!plan) return;
+  const st = window.rigd.last;
+  if (st && (st.job || st.queued)) {              // one run at a time: never queued behind another
+    $("run-reply").textContent = `${plan.plan.name}: not started: a ${st.job || "queued"} job is running; STOP it, or wait for its end`;
+    return;
+  }
   const body = { schedule: plan.schedule };
   if (fromSegment) body.from_segment = fromSegment;
-  $("run-reply").textContent = `${plan.plan.name}: started${fromSegment ? ` from segment ${fromSegment}` : ""}…`;
+  $("run-reply").textContent = `${plan.plan.name}: starting${fromSegment ? ` from segment ${fromSegment}` : ""}…`;
   $("start").disabled = true;
   $("resume-run").hidden = true;
-  const r = await call("/api/run", body);         // answered when the job ends
+  let r;
+  // answered once the job starts (its end shows in the status and the history)
+  try { r = await call("/api/run", body, 30); } catch (e) { r = { ok: false, error: "the daemon did not answer" }; }
   $("run-reply").textContent = `${plan.plan.name}: ${replyText(r)}`;
   $("start").disabled = false;
   loadHistory();
