@@ -220,7 +220,7 @@ def test_the_daemons_page_plans_a_shape_example_on_the_daemons_twin():
         service = _service(recorded)
         service.twin_preset = BENCH
         try:
-            got = Schedules(30.0, None, shapes=service.resolve_shapes).plan({"example": "shape-benchmark.toml"})
+            got = Schedules(service.prepare_schedule, None).plan({"example": "shape-benchmark.toml"})
         finally:
             service.session.close()
         if recorded is not None:

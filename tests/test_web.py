@@ -472,3 +472,21 @@ def test_a_get_from_another_web_page_is_refused_but_a_link_to_the_page(daemon):
         assert status == 403 and b"another web page" in raw, (path, status, raw)
     status, _, _ = daemon.request("GET", "/", headers={"Sec-Fetch-Site": "cross-site", "Sec-Fetch-Mode": "navigate"})
     assert status == 200
+
+
+def test_the_dry_run_refuses_what_the_daemon_would(tmp_path):
+    """The page's dry run is the daemon's own run preparation: a schedule whose abort needs the
+    twin's tip radius, on a daemon that runs no twin (--no-record), is refused by both alike."""
+    text = ('name = "t"\n[abort]\ntip_radius_m = [0.2, 0.6]\n[[segment]]\nkind = "hold"\n'
+            'speed_rad_s = 5\nduration_s = 1\n')
+    bare = Daemon(tmp_path, "--no-record")
+    try:
+        plan = bare.post("plan", {"schedule": text, "name": "tip.toml"})[1]
+        run = bare.post("run", {"schedule": text})[1]
+        assert plan["ok"] is False and run["ok"] is False, (plan, run)
+        assert plan["error"].startswith("tip.toml: ") and run["error"].startswith("run: schedule: ")
+        assert plan["error"].removeprefix("tip.toml: ") == run["error"].removeprefix("run: schedule: ")
+        assert "lockstep twin" in plan["error"], plan
+        assert bare.get("/api/info")[1]["viewer"] is False and bare.request("GET", "/viewer")[0] == 503
+    finally:
+        bare.close()

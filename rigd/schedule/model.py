@@ -349,6 +349,12 @@ class Schedule(BaseModel):
                     return f"{place}: {_field_words(field, stairs)}: {v if len(repr(v)) <= 10 else f'{v:.6g}'}"
         return None
 
+    def speed_refusal(self, source: str, limit: float) -> str | None:
+        """The one line a run (`rigd run`, the daemon, the web page's dry run) is refused with
+        where the schedule asks for more than control.max_speed_rad_s `limit`; None if nowhere."""
+        over = self.first_speed_above(limit)
+        return f"{source}: {over} exceeds control.max_speed_rad_s {limit:g}" if over else None
+
     def primitives(self) -> list[tuple[str, object]]:
         """Repeats and staircases expanded, staircase speeds filled in, ramps by rate given
         their duration from the setpoint chain (from 0 at the start and after a stopping

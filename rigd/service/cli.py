@@ -207,9 +207,9 @@ class KeyResume:
 def _refuse_too_fast(args, schedule, limit: float) -> None:
     """A speed above control.max_speed_rad_s, refused in one line naming where the file asks
     for it (the schedule's own max_speed_rad_s is checked as it loads): a dry run and a run alike."""
-    over = schedule.first_speed_above(limit)
-    if over:
-        raise ConfigError(f"{args.schedule}: {over} exceeds control.max_speed_rad_s {limit:g}")
+    refused = schedule.speed_refusal(args.schedule, limit)
+    if refused:
+        raise ConfigError(refused)
 
 
 def cmd_run(args) -> int:

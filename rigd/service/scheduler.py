@@ -692,15 +692,27 @@ class RigService:
             schedule = load_text(req.schedule, "run: schedule")
         except ScheduleError as exc:
             raise P.BadRequest("; ".join(str(exc).splitlines())) from None
+        job = self.prepare_schedule(schedule, "run: schedule")
+        if req.from_segment is not None:
+            try:
+                job = resumed(job, req.from_segment)
+            except ValueError as exc:
+                raise P.BadRequest(f"run: from_segment {req.from_segment}: {exc}") from None
+        return schedule.name, job
+
+    def prepare_schedule(self, schedule, source: str) -> Job:
+        """A parsed schedule as this daemon would run it: its shapes resolved in place, every
+        rule a run is refused by checked (`source` naming it in the one-line BadRequest), the
+        Job built, nothing queued. The run's own checks, and the web page's dry run. Any thread."""
         # the daemon's own limit, not the loop's now (a running job may have lowered it)
         own = self.max_speed_rad_s
         limit = min(own, schedule.max_speed_rad_s)
-        over = schedule.first_speed_above(own)     # named as the file wrote it
-        if over:
-            raise P.BadRequest(f"run: schedule: {over} exceeds the daemon's control.max_speed_rad_s {own:g}")
+        refused = schedule.speed_refusal(source, own)     # named as the file wrote it
+        if refused:
+            raise P.BadRequest(refused)
         twin = self.recorded.twin if self.recorded is not None else None
         try:
-            self.resolve_shapes(schedule, "run: schedule")
+            self.resolve_shapes(schedule, source)
         except ScheduleError as exc:
             raise P.BadRequest(str(exc)) from None
         primitives = schedule.primitives()
@@ -711,22 +723,17 @@ class RigService:
                     P.check_speed("run", f"segment {path} ({seg.kind}): {f}", v, limit)
         if schedule.has_pause() and not self.threaded:
             path = next(p for p, s in primitives if s.kind == "pause")
-            raise P.BadRequest(f"run: schedule: segment {path} (pause): the in-process rig runs a job on the "
+            raise P.BadRequest(f"{source}: segment {path} (pause): the in-process rig runs a job on the "
                                "caller's thread, so nothing could resume it; use `rigd serve` and `rigd resume`")
         where = schedule.needs_twin()
         if where and twin is None:
-            raise P.BadRequest(f"run: schedule: {where}: tip radius and verticality come from the lockstep "
+            raise P.BadRequest(f"{source}: {where}: tip radius and verticality come from the lockstep "
                                "twin, and this daemon runs none (rigd serve --twin-preset PRESET, with a "
                                "recording)")
         job = job_of(schedule, twin, self.recorded.cameras if self.recorded is not None else None,
                      rest=remaining(primitives))
         job.fingerprint = schedule.fingerprint()   # for the run folder: what a resume compares
-        if req.from_segment is not None:
-            try:
-                job = resumed(job, req.from_segment)
-            except ValueError as exc:
-                raise P.BadRequest(f"run: from_segment {req.from_segment}: {exc}") from None
-        return schedule.name, job
+        return job
 
     def resolve_shapes(self, schedule, source: str) -> None:
         """A schedule's shape segments planned on this daemon's own twin, within its limit and

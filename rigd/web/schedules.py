@@ -19,10 +19,10 @@ FIELDS = ("example", "schedule", "name", "sha256", "run")
 
 
 class Schedules:
-    def __init__(self, max_speed_rad_s: float, runs_root: Path | None, examples: Path | None = EXAMPLES,
-                 shapes=None):
-        self.max_speed_rad_s = max_speed_rad_s      # the daemon's own control.max_speed_rad_s
-        self.shapes = shapes                        # (schedule, source): shape segments planned on the daemon's twin
+    def __init__(self, prepare, runs_root: Path | None, examples: Path | None = EXAMPLES):
+        # prepare(schedule, source): the daemon's own run checks (RigService.prepare_schedule):
+        # a schedule the page calls valid is one the daemon runs
+        self.prepare = prepare
         self.runs_root = runs_root
         self.examples_dir = examples if examples is not None and examples.is_dir() else None
         self._texts: OrderedDict[str, tuple[str, str]] = OrderedDict()   # sha256 -> (name, text)
@@ -81,20 +81,15 @@ class Schedules:
     def _plan(self, name: str, text: str, run) -> dict:
         from rigd.schedule.model import ScheduleError, load_text
         from rigd.schedule.profile import dry_run
+        from rigd.service.protocol import BadRequest
         try:
             schedule = load_text(text, name)
         except ScheduleError as exc:               # as the CLI prints it: a line per error, each naming the file
             raise ConfigError(str(exc)) from None
-        over = schedule.first_speed_above(self.max_speed_rad_s)     # rigd run's own refusal
-        if over:
-            raise ConfigError(f"{name}: {over} exceeds control.max_speed_rad_s {self.max_speed_rad_s:g}")
-        if schedule.shapes():                       # their speeds from the daemon's twin, as a job's are
-            try:
-                if self.shapes is None:
-                    raise ScheduleError(f"{name}: shape segments need the daemon's twin to plan them")
-                self.shapes(schedule, name)
-            except ScheduleError as exc:
-                raise ConfigError(str(exc)) from None
+        try:
+            self.prepare(schedule, name)            # shape segments resolved on the daemon's twin, in place
+        except BadRequest as exc:
+            raise ConfigError(str(exc)) from None
         sha = schedule.fingerprint()
         self._keep(sha, name, text)
         resume, refused = self._resume(schedule, run)

@@ -113,7 +113,7 @@ class WebServer(ThreadingHTTPServer):
     def attach(self, service, runs_root: Path | None, stream_url: str | None) -> None:
         """The daemon's service, where it records (None: --no-record) and its Rerun stream."""
         self.runs_root = runs_root
-        self.schedules = Schedules(service.max_speed_rad_s, runs_root, shapes=service.resolve_shapes)
+        self.schedules = Schedules(service.prepare_schedule, runs_root)
         self.reports = Reports(Path(tempfile.mkdtemp(prefix="rigd-web-reports-")))
         self.viewer = LiveViewer(stream_url)
         self.feed = Feed(lambda: service.handle({"cmd": "status"}))
