@@ -230,3 +230,36 @@ def test_the_daemons_page_plans_a_shape_example_on_the_daemons_twin():
             assert [s["branch"] for s in got["plan"]["shapes"]] == ["wide", "narrow", "wide"]
         else:
             assert not got["ok"] and "segment 1 (shape)" in got["error"] and "rigd serve --twin-preset" in got["error"]
+
+
+NARROW_AT_7 = SHAPE.format(limit=12, ask="speed = 7.0", extra='branch = "narrow"')
+
+
+@pytest.mark.parametrize("start", ["1.4", "1.3", "1"])
+def test_from_inside_a_shape_segment_starts_it_again_from_its_path(tmp_path, rigd_here, start):
+    """--from 1.4 (the hold of the narrow whirl at 7.0) led in from rest straight to 7.0 and
+    held the wide whirl: the path past the upper fold was skipped. A shape segment now starts
+    from its first part whatever part is named, and --from 1 names it whole."""
+    p = _dry(rigd_here, tmp_path, NARROW_AT_7, "--from", start, "--json")
+    assert p.returncode == 0, p.stderr
+    at = json.loads(p.stdout)["starts_at"]
+    assert at["segment"] == "1.1" and at["index"] == 0, at
+    assert start == "1.1" or "shape segment 1 from its start" in at["words"], at
+
+
+def test_resume_of_a_cut_shape_hold_starts_the_shape_segment_again(tmp_path):
+    """A run Ctrl-C'd in the hold (1.4) of the narrow whirl: --resume goes back to 1.1 (past
+    the upper fold and down), not to the hold from rest."""
+    from rigd.schedule.model import load_text
+    from rigd.schedule.shape import resolve
+    from rigd.service.resume import resume_point
+    from rigd.twin.presets import load_twin_config
+    sched = resolve(load_text(NARROW_AT_7, "n.toml"), load_twin_config(BENCH), 12.0, BENCH)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({
+        "schedule": sched.model_dump(), "status": "interrupted",
+        "segments": [{"index": i} for i in range(3)], "cut_segment": {"index": 3, "segment": "1.4"}}))
+    point = resume_point(str(run), sched)
+    assert (point.segment, point.index) == ("1.1", 0)
+    assert "1.4 was where it stopped" in point.words, point.words

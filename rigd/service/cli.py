@@ -143,10 +143,14 @@ def _start_point(args, schedule):
     if args.from_segment is not None:
         from rigd.service.engine import segment_index
         try:
-            index = segment_index(schedule.primitives(), args.from_segment)
+            primitives = schedule.primitives()
+            index = segment_index(primitives, args.from_segment)
         except ValueError as exc:
             raise ConfigError(f"--from {args.from_segment}: {args.schedule}: {exc}") from None
-        return ResumePoint(args.from_segment, index, None, f"from segment {args.from_segment}")
+        path = primitives[index][0]
+        again = "" if path == args.from_segment else f" (shape segment {primitives[index][1].shape_tag['segment']} " \
+            "from its start: its path lands the line on its branch)"
+        return ResumePoint(path, index, None, f"from segment {path}{again}")
     return None
 
 

@@ -342,12 +342,25 @@ LEAD_IN_PATH = "resume"
 
 
 def segment_index(primitives, segment: str) -> int:
-    """The index of the segment at path `segment`, or ValueError in one line."""
+    """The index of the segment at path `segment`, or ValueError in one line. A shape
+    segment (its number, or any of its parts) starts at its first part: its path is what
+    lands the line on its branch (past a fold and back), so no part of it runs alone."""
     paths = [p for p, _ in primitives]
+    shapes = [(seg.shape_tag or {}).get("segment") for _, seg in primitives]
+    if segment in shapes:
+        return shapes.index(segment)
     if segment not in paths:
         shown = ", ".join(paths[:12]) + (f", ... ({len(paths)} in all)" if len(paths) > 12 else "")
         raise ValueError(f"no segment {segment} in the schedule (its segments: {shown})")
-    return paths.index(segment)
+    return shape_start(primitives, paths.index(segment))
+
+
+def shape_start(primitives, index: int) -> int:
+    """`index`, or where it is a part of a shape segment that segment's first part."""
+    tag = primitives[index][1].shape_tag
+    if tag is None:
+        return index
+    return next(i for i, (_, seg) in enumerate(primitives) if (seg.shape_tag or {}).get("segment") == tag["segment"])
 
 
 def resumed(job: Job, segment: str) -> Job:

@@ -113,7 +113,12 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
     if not 0 <= index < len(paths):
         raise ConfigError(f"--resume {run_dir}: its last segment ({index} of {len(paths)}) is the schedule's "
                           "end: nothing to resume")
-    kind = primitives[index][1].kind
+    from rigd.service.engine import shape_start
+    where = paths[index]
     why = "which it cut" if isinstance(cut, dict) else f"after the segments it finished ({status or 'no status'})"
+    index = shape_start(primitives, index)          # a shape segment again from its path's start
+    kind = primitives[index][1].kind
+    again = "" if paths[index] == where else f" (shape segment {primitives[index][1].shape_tag['segment']} " \
+        f"from its start: its path lands the line on its branch; {where} was where it stopped)"
     return ResumePoint(paths[index], index, str(run_dir),
-                       f"from segment {paths[index]} ({kind}), {why} in {Path(run_dir).name}")
+                       f"from segment {paths[index]} ({kind}){again}, {why} in {Path(run_dir).name}")
