@@ -490,3 +490,17 @@ def test_the_dry_run_refuses_what_the_daemon_would(tmp_path):
         assert bare.get("/api/info")[1]["viewer"] is False and bare.request("GET", "/viewer")[0] == 503
     finally:
         bare.close()
+
+
+def test_a_resume_names_only_a_run_folder(daemon):
+    """`run` in a plan is a run folder's bare name: ".." is not the runs folder's parent, even
+    where that holds a run.json."""
+    (daemon.tmp / "run.json").write_text("{}")
+    try:
+        sha = daemon.post("plan", {"schedule": SHORT, "name": "short.toml"})[1]["sha256"]
+        for run in ("..", ".", "../runs"):
+            reply = daemon.post("plan", {"sha256": sha, "run": run})[1]
+            assert reply["ok"] and reply["resume"] is None, reply
+            assert reply["resume_refused"] == f"plan: run {run!r}: no run folder of that name under {daemon.tmp / 'runs'}"
+    finally:
+        (daemon.tmp / "run.json").unlink()

@@ -50,6 +50,8 @@ from rigd.schedule.model import MAX_TEXT_BYTES
 MAX_LINE = 2 * MAX_TEXT_BYTES + 64 * 1024
 MAX_DURATION_S = 24 * 3600.0    # one scripted segment; longer runs are schedules of holds
 MAX_TELEMETRY = 360_000         # lines per telemetry request (an hour at 100 Hz)
+URGENT_WAIT_S = 20.0            # a client's wait for stop/estop (rigd stop, the web page's STOP):
+                                # the daemon answers within its own 10 s, so none by then is a frozen one
 
 # strict: `true` is not a speed (it was 1 rad/s); ints are numbers still
 Speed = Annotated[float, Field(ge=0, allow_inf_nan=False, strict=True)]

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from rigd.config import ConfigError
 from rigd.service.ending import EXIT_SIGNAL, EXIT_STOP_UNCONFIRMED
+from rigd.service.protocol import URGENT_WAIT_S
 from rigd.service.status_text import speed_words as _speed, status_lines
 
 EXIT_REFUSED = 1          # the daemon answered ok: false (or did not confirm a stop)
@@ -159,8 +160,7 @@ def _stop_after_signal(args, got: list[int]) -> int:
 
 
 # how long a client waits for the daemon: a stop is answered within the daemon's own bound
-# (RigService.urgent_wait_s, 10 s) plus its confirmation; status at once
-URGENT_WAIT_S = 20.0
+# (RigService.urgent_wait_s, 10 s) plus its confirmation (protocol.URGENT_WAIT_S); status at once
 STATUS_WAIT_S = 10.0
 STOPPING = ("stop", "estop")
 
@@ -259,19 +259,6 @@ def add_daemon_parsers(sub) -> None:
     q.set_defaults(func=cmd_call)
 
 
-def _viewer_binary() -> str | None:
-    """The Rerun viewer: the binary rerun-sdk installs (found without PATH), else `rerun` on PATH."""
-    import shutil
-    try:
-        import rerun_cli
-        path = Path(rerun_cli.__file__).parent / "rerun"
-        if path.is_file() and os.access(path, os.X_OK):
-            return str(path)
-    except ImportError:
-        pass
-    return shutil.which("rerun")
-
-
 def _default_socket():
     from rigd.service.servers import default_socket
     return default_socket()
@@ -346,7 +333,8 @@ def cmd_serve(args) -> int:
                           "cannot run as fast as the CPU allows; give a number (1 = real time, the default)")
     if not args.sim and args.speedup not in ("1", "max"):
         raise ConfigError(f"--speedup {args.speedup}: only with --sim (a real rig runs in real time)")
-    viewer = _viewer_binary() if args.viewer else None
+    from rigd.record.rerun_viewer import viewer_binary
+    viewer = viewer_binary() if args.viewer else None
     if args.viewer and (args.no_record or viewer is None):
         raise ConfigError("--viewer: " + ("--no-record has no stream to view" if args.no_record else
                           "no Rerun viewer (`rerun`) on PATH; pip install rerun-sdk, or leave out --viewer "

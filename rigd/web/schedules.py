@@ -11,6 +11,7 @@ from collections import OrderedDict
 from pathlib import Path
 
 from rigd.config import ConfigError
+from rigd.web.history import run_folder
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"   # a checkout's examples/
 KEPT_TEXTS = 32
@@ -110,9 +111,10 @@ class Schedules:
             if run is None:
                 run_dir = latest_of(root, schedule)
             else:
-                if not isinstance(run, str) or Path(run).name != run or not (root / run / "run.json").is_file():
+                folder = run_folder(root, run) if isinstance(run, str) else None
+                if folder is None:
                     raise ConfigError(f"plan: run {run!r}: no run folder of that name under {root}")
-                run_dir = str(root / run)
+                run_dir = str(folder)
             point = resume_point(run_dir, schedule)
         except ConfigError as exc:
             return None, str(exc).replace("--resume latest: ", "").replace("--resume ", "")

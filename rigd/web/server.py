@@ -314,13 +314,12 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _info(self) -> dict:
         from rigd import __version__
-        from rigd.service.serve_cli import URGENT_WAIT_S     # the page's STOP waits as `rigd stop` does
         s = self.server
         return {"ok": True, "version": __version__, "examples": s.schedules.examples(),
                 "viewer": s.viewer.stream_url is not None, "stream_url": s.viewer.stream_url,
                 "runs_dir": str(s.runs_root) if s.runs_root else None,
                 "max_speed_rad_s": s.service.max_speed_rad_s, "rate_hz": RATE_HZ, "commands": list(COMMANDS),
-                "urgent_wait_s": URGENT_WAIT_S}
+                "urgent_wait_s": P.URGENT_WAIT_S}       # the page's STOP waits as `rigd stop` does
 
     def _events(self) -> None:
         """Server-sent events until the browser goes (a write fails or times out) or the

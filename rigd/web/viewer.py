@@ -31,10 +31,10 @@ class LiveViewer:
         STARTING when it has not listened within `wait_s` (ask again)."""
         if self.stream_url is None:
             return None, "this daemon records nothing (--no-record): no live stream to view"
-        from rigd.service.serve_cli import _viewer_binary
+        from rigd.record.rerun_viewer import viewer_binary
         with self._lock:
             if self._proc is None or self._proc.poll() is not None:
-                binary = _viewer_binary()
+                binary = viewer_binary()
                 if binary is None:
                     return None, "no Rerun viewer (`rerun`) on PATH: pip install rerun-sdk"
                 self._port = _free_port()
