@@ -504,3 +504,13 @@ def test_a_resume_names_only_a_run_folder(daemon):
             assert reply["resume_refused"] == f"plan: run {run!r}: no run folder of that name under {daemon.tmp / 'runs'}"
     finally:
         (daemon.tmp / "run.json").unlink()
+
+
+def test_a_cookie_lasts_only_as_long_as_the_daemon():
+    """The cookie is the token's HMAC with a secret of this start: a copied cookie is refused by
+    the next daemon, though it has the same token (its file outlives restarts)."""
+    from rigd.web.access import Access
+    first, again = Access("t" * 43, 8787), Access("t" * 43, 8787)
+    cookie = first.set_cookie().split(";")[0]
+    assert first.allowed({"Cookie": cookie}) and not again.allowed({"Cookie": cookie})
+    assert again.allowed({"Authorization": "token " + "t" * 43})

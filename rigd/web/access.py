@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import secrets
 from http.cookies import CookieError, SimpleCookie
 
 
@@ -16,7 +17,10 @@ class Access:
         self._token = token.encode()
         # one cookie per port: cookies do not tell two daemons on one host apart by port
         self.cookie_name = f"rigd_web_{port}"
-        self._cookie = hmac.new(self._token, b"rigd web session", hashlib.sha256).hexdigest().encode()
+        # a secret of this start mixed in: a copied cookie dies with the daemon, not only with
+        # the token (which outlives restarts in its file)
+        self._cookie = hmac.new(self._token, b"rigd web session " + secrets.token_bytes(32),
+                                hashlib.sha256).hexdigest().encode()
 
     def token_ok(self, given: str) -> bool:
         return hmac.compare_digest(given.encode(), self._token)
