@@ -263,3 +263,20 @@ def test_resume_of_a_cut_shape_hold_starts_the_shape_segment_again(tmp_path):
     point = resume_point(str(run), sched)
     assert (point.segment, point.index) == ("1.1", 0)
     assert "1.4 was where it stopped" in point.words, point.words
+
+
+def test_a_narrow_target_just_past_the_upper_fold_goes_past_it_by_the_margin_first(bench_map):
+    """7.16 rad/s narrow, 0.4 % past the upper fold (7.131): planned straight there, the line
+    stayed wide through the hold. Now it is planned as a band target: to 7.70, dwell, back."""
+    from rigd.twin.invert import plan_path
+    lower, upper = bench_map.band
+    narrow, = [s for s in bench_map.invert("speed", 7.16) if s.branch == "narrow"]
+    assert not narrow.in_band
+    path = plan_path(narrow, bench_map, 0.0)
+    assert [w.speed_rad_s for w in path] == pytest.approx([upper * 1.08, 7.16]) and path[0].dwell_s > 0
+    far, = [s for s in bench_map.invert("speed", 8.0) if s.branch == "narrow"]      # past the margin: straight
+    assert [w.speed_rad_s for w in plan_path(far, bench_map, 0.0)] == pytest.approx([8.0])
+    # and from the narrow side to a wide target just below the lower fold: below by the margin first
+    wide, = [s for s in bench_map.invert("speed", 6.8) if s.branch == "wide"]
+    assert [w.speed_rad_s for w in plan_path(wide, bench_map, 7.0)] == pytest.approx([lower * 0.92, 6.8])
+    assert [w.speed_rad_s for w in plan_path(wide, bench_map, 0.0)] == pytest.approx([6.8])

@@ -288,24 +288,25 @@ class BranchMap:
 def plan_path(sol: Solution, bmap: BranchMap, start_rad_s: float = 0.0, margin: float = FOLD_MARGIN,
               dwell_s: float = FOLD_DWELL_S) -> list[Waypoint]:
     """The speeds to go through from `start_rad_s` to the solution so that the line lands on
-    its branch. Inside the band: the narrow whirl past the upper fold and back down (unless
-    it starts above the upper fold), the wide one from below the lower fold (unless it starts
-    below it). Outside the band the speed alone decides: straight there."""
+    its branch. Inside the band, or just outside it within `margin` of a fold (where the jump
+    is too slow to count on during the hold: 7.16 against the upper fold's 7.131 did not
+    jump), the narrow whirl past the upper fold by `margin` and back down (unless it starts
+    above the upper fold), the wide one from below the lower fold (unless it starts below
+    it). Elsewhere the speed alone decides: straight there."""
     band = bmap.band
     target = Waypoint(sol.omega_rad_s, 0.0, "to the target")
-    if not sol.in_band or band is None:
+    if band is None:
         return [target]
     lower, upper = band
-    if sol.branch == "narrow":
+    top, bottom = upper * (1 + margin), lower * (1 - margin)
+    if sol.branch == "narrow" and sol.omega_rad_s < top:
         if start_rad_s >= upper:
             return [target]
-        top = upper * (1 + margin)
         return [Waypoint(top, dwell_s, f"past the upper fold ({upper:.3f} rad/s): the line jumps to the narrow whirl"),
                 Waypoint(sol.omega_rad_s, 0.0, "back down to the target on the narrow branch")]
-    if sol.branch == "wide":
+    if sol.branch == "wide" and sol.omega_rad_s > bottom and (sol.in_band or start_rad_s > lower):
         if start_rad_s <= lower:
             return [Waypoint(sol.omega_rad_s, 0.0, "up to the target from below the band, on the wide branch")]
-        bottom = lower * (1 - margin)
         return [Waypoint(bottom, dwell_s, f"below the lower fold ({lower:.3f} rad/s): the line jumps to the wide whirl"),
                 Waypoint(sol.omega_rad_s, 0.0, "up to the target from below, on the wide branch")]
     return [target]
