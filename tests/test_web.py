@@ -514,3 +514,22 @@ def test_a_cookie_lasts_only_as_long_as_the_daemon():
     cookie = first.set_cookie().split(";")[0]
     assert first.allowed({"Cookie": cookie}) and not again.allowed({"Cookie": cookie})
     assert again.allowed({"Authorization": "token " + "t" * 43})
+
+
+def test_the_history_reads_only_the_newest_run_folders(tmp_path, monkeypatch):
+    """A lab's runs folder holds thousands of runs: the page's history opens the run.json of
+    the newest LISTED only (by the folder's name, which starts with its start time), and lists
+    them as `rigd runs` orders them."""
+    from rigd.service.runs_cli import list_runs
+    from rigd.web.history import LISTED, history
+    for i in range(LISTED + 30):
+        folder = tmp_path / f"20260101-{i // 60:02d}{i % 60:02d}00-run"
+        folder.mkdir()
+        (folder / "run.json").write_text(json.dumps({"name": "run", "status": "completed", "start_wall": 1e9 + i,
+                                                     "end_wall": 1e9 + i + 1}))
+    expected = [r["folder"] for r in list_runs(tmp_path)[-LISTED:][::-1]]
+    reads = []
+    read_text = Path.read_text
+    monkeypatch.setattr(Path, "read_text", lambda self, *a, **k: (reads.append(self.name), read_text(self, *a, **k))[1])
+    rows = history(tmp_path, lambda sha: False)["runs"]
+    assert [r["folder"] for r in rows] == expected and reads.count("run.json") == LISTED, len(reads)

@@ -37,29 +37,30 @@ def experiment_s(meta: dict) -> float | None:
 
 
 def list_runs(root: Path) -> list[dict]:
-    from rigd.record.run_folder import is_live
     from rigd.record.run_names import read_runs
-    rows = []
-    for folder, meta in read_runs(root):        # newest last, as `latest` takes them
-        if isinstance(meta, str):
-            rows.append({"path": str(folder), "folder": folder.name, "name": None, "start": None,
-                         "target": None, "status": "unreadable", "duration_s": None, "experiment_s": None,
-                         "ended": meta})
-            continue
-        status = meta.get("status")
-        start, end = (v if isinstance(v, (int, float)) else None
-                      for v in (meta.get("start_wall"), meta.get("end_wall")))
-        if status == "running" and not is_live(folder):
-            status, end = "interrupted", None             # its process died; not yet marked
-        elif status == "running":
-            end = time.time()
-        duration = (end - start) if isinstance(start, (int, float)) and isinstance(end, (int, float)) else None
-        rows.append({"path": str(folder), "folder": folder.name, "name": meta.get("name"),
-                     "start": _iso(start), "start_wall": start, "target": meta.get("target"),
-                     "status": status, "duration_s": round(duration, 1) if duration is not None else None,
-                     "experiment_s": experiment_s(meta),
-                     "ended": meta.get("ended"), "exit_code": meta.get("exit_code")})
-    return rows
+    return [run_row(folder, meta) for folder, meta in read_runs(root)]   # newest last, as `latest` takes them
+
+
+def run_row(folder: Path, meta: dict | str) -> dict:
+    """One run folder's line of `rigd runs`, from its run.json (or why it cannot be read)."""
+    from rigd.record.run_folder import is_live
+    if isinstance(meta, str):
+        return {"path": str(folder), "folder": folder.name, "name": None, "start": None,
+                "target": None, "status": "unreadable", "duration_s": None, "experiment_s": None,
+                "ended": meta}
+    status = meta.get("status")
+    start, end = (v if isinstance(v, (int, float)) else None
+                  for v in (meta.get("start_wall"), meta.get("end_wall")))
+    if status == "running" and not is_live(folder):
+        status, end = "interrupted", None             # its process died; not yet marked
+    elif status == "running":
+        end = time.time()
+    duration = (end - start) if isinstance(start, (int, float)) and isinstance(end, (int, float)) else None
+    return {"path": str(folder), "folder": folder.name, "name": meta.get("name"),
+            "start": _iso(start), "start_wall": start, "target": meta.get("target"),
+            "status": status, "duration_s": round(duration, 1) if duration is not None else None,
+            "experiment_s": experiment_s(meta),
+            "ended": meta.get("ended"), "exit_code": meta.get("exit_code")}
 
 
 def _matches(row: dict, name: str | None, target: str | None) -> bool:

@@ -28,17 +28,27 @@ def history(root: Path | None, known: callable) -> dict:
     """The newest run folders with their jobs, recordings and report links. `known(sha256)`:
     whether the page holds that schedule's text (so the run can be resumed from the page)."""
     from rigd.record.run_folder import recording_files
-    from rigd.service.runs_cli import list_runs
+    from rigd.service.runs_cli import run_row
     if root is None or not root.is_dir():
         return {"runs_dir": str(root) if root else None, "runs": []}
-    rows = list_runs(root)[-LISTED:][::-1]
-    for row in rows:
-        folder = Path(row["path"])
+    # a run folder's name starts with its start time (YYYYMMDD-HHMMSS): the newest by name, and
+    # only their run.json read (a lab's runs folder holds thousands)
+    names = sorted((p.name for p in root.iterdir() if not p.name.startswith(".") and (p / "run.json").is_file()),
+                   reverse=True)[:LISTED]
+    runs = []
+    for name in names:
         try:
-            meta = json.loads((folder / "run.json").read_text())
-        except (OSError, ValueError):
-            meta = {}
-        meta = meta if isinstance(meta, dict) else {}
+            meta = json.loads((root / name / "run.json").read_text())
+            if not isinstance(meta, dict):
+                raise ValueError(f"a JSON {type(meta).__name__}, not an object")
+        except (OSError, ValueError) as exc:
+            meta = f"run.json: {exc}"
+        runs.append((run_row(root / name, meta), meta if isinstance(meta, dict) else {}))
+    runs.sort(key=lambda r: (r[0].get("start_wall") or 0, r[0]["folder"]), reverse=True)   # as `rigd runs`
+    rows = []
+    for row, meta in runs:
+        folder = Path(row["path"])
+        rows.append(row)
         row["jobs"] = _jobs(meta, known)
         row["cut_segment"] = meta.get("cut_segment") if isinstance(meta.get("cut_segment"), dict) else None
         row["schedule"] = _standalone_schedule(meta, known)
