@@ -280,3 +280,25 @@ def test_a_narrow_target_just_past_the_upper_fold_goes_past_it_by_the_margin_fir
     wide, = [s for s in bench_map.invert("speed", 6.8) if s.branch == "wide"]
     assert [w.speed_rad_s for w in plan_path(wide, bench_map, 7.0)] == pytest.approx([lower * 0.92, 6.8])
     assert [w.speed_rad_s for w in plan_path(wide, bench_map, 0.0)] == pytest.approx([6.8])
+
+
+def test_refusals_name_what_is_reachable_within_the_path_limit_and_enough_digits(tmp_path, rigd_here):
+    """max 7.5, narrow 47.8 cm: the reachable range listed the narrow branch (0.441-0.514 m),
+    though every narrow target needs the path to 7.70; the path refusal named no range nor
+    the limit that would do; a limit a hair under the speed read "needs 14.124 rad/s, above
+    the speed limit 14.1242 rad/s"."""
+    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=7.5, ask='verticality = "47.8 cm"', extra='branch = "narrow"'))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    err = p.stderr
+    assert "a limit >= 7.702 rad/s would do" in err and "the reachable verticality" in err, err
+    assert "narrow branch 0." not in err and "the narrow branch needs the path past the upper fold to 7.702" in err
+    f = tmp_path / "e.toml"
+    f.write_text(SHAPE.format(limit=14.1242, ask='verticality = "55 cm"', extra=""))
+    p = rigd_here("run", f, "--sim", "--dry-run", "--twin-preset", "spiderwire-58in")
+    assert p.returncode == 2 and "needs 14.12425 rad/s, above the speed limit 14.1242 rad/s" in p.stderr, p.stderr
+
+
+def test_a_reachable_stretch_cut_by_the_limit_ends_at_the_limit(bench_map):
+    """Its end is the whirl at the limit, not the last traced point below it."""
+    (lab, lo, hi, w0, w1), *_ = bench_map.reachable("speed", 5.05)
+    assert lab == "wide" and w1 == 5.05

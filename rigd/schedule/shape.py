@@ -19,7 +19,7 @@ result says which.
 from __future__ import annotations
 
 from rigd.schedule.model import Hold, Ramp, Schedule, ScheduleError, Shape, flatten, next_setpoint
-from rigd.twin.quantities import QUANTITIES
+from rigd.twin.quantities import QUANTITIES, asked_text
 
 CONTROL = "feedforward only"
 CLOSED = "closed on the cameras' shape"
@@ -148,7 +148,7 @@ def resolve(schedule: Schedule, twin_cfg, limit: float, preset: str | None = Non
             sol = choose(bmap.invert(seg.quantity, seg.target), seg.branch, bmap, seg.quantity, seg.target,
                          limit, preset)
             sol.path = plan_path(sol, bmap, sp)
-            check_path(sol, limit, seg.quantity, seg.target)
+            check_path(sol, limit, seg.quantity, seg.target, bmap, preset)
         except ShapeError as exc:
             raise ScheduleError(f"{source}: segment {i} (shape): {exc}") from None
         # the outer loop's bounds: the costly part (stability along the branch), only where it will run
@@ -183,7 +183,7 @@ def plan_rows(schedule: Schedule) -> list[dict]:
 
 def asked_words(info: dict) -> str:
     """What a shape segment asks, in words: "verticality 0.6 m", "speed 7 rad/s"."""
-    return f"{info['quantity'].replace('_', ' ')} {info['asked']:.4g} {info['asked_unit']}"
+    return asked_text(info["quantity"], info["asked"])
 
 
 def plan_lines(rows: list[dict]) -> list[str]:

@@ -301,7 +301,7 @@ def cmd_invert(args) -> int:
     try:                                   # the one a schedule would hold, or why none
         chosen = choose(bmap.invert(quantity, target), args.branch, bmap, quantity, target, args.max_speed, name)
         chosen.path = plan_path(chosen, bmap, 0.0)
-        check_path(chosen, args.max_speed, quantity, target)
+        check_path(chosen, args.max_speed, quantity, target, bmap, name)
     except ShapeError as exc:
         raise ConfigError(f"{flag} {text}: {exc}") from None
     report["chosen_rad_s"] = chosen.omega_rad_s

@@ -21,7 +21,7 @@ import numpy as np
 
 from rigd.config import TwinConfig
 from rigd.twin.branch import BranchPoint, SteadySolver, fold_jumps, one_blas_thread, trace_branch
-from rigd.twin.quantities import QUANTITIES
+from rigd.twin.quantities import QUANTITIES, apart, asked_text
 
 BRANCHES = ("auto", "wide", "narrow")
 CEILING_FACTOR = 1.25         # the branch is traced to this times the speed limit
@@ -257,21 +257,35 @@ class BranchMap:
             k -= 1
         return min(lo, w), lo_is, max(hi, w), hi_is
 
-    def reachable(self, quantity: str, limit: float) -> list[tuple[str, float, float, float, float]]:
+    def reachable(self, quantity: str, limit: float, margin: float = FOLD_MARGIN
+                  ) -> list[tuple[str, float, float, float, float]]:
         """(branch, lowest and highest value, lowest and highest speed) of each stretch of
-        stable whirls at or below `limit` rad/s, in order along the branch."""
+        stable whirls that a schedule can reach from rest within `limit` rad/s, in order along
+        the branch: at or below the limit (a stretch cut by it ends at the limit's own whirl,
+        not the last traced point), and the narrow branch only where the path past the upper
+        fold (by `margin`) is within the limit too."""
         key, stable = QUANTITIES.get(quantity, "omega_rad_s"), self.stable_points(limit)
+        upper = self.upper
+        narrow_ok = upper is None or upper.omega_rad_s * (1 + margin) <= limit + 1e-9
         runs: list[list] = []
         for i, p in enumerate(self.points):
-            if not (stable[i] and p.omega_rad_s <= limit + 1e-9):
+            lab = self.label(max(i - 1, 0))                    # a fold point ends the piece before it
+            if not (stable[i] and p.omega_rad_s <= limit + 1e-9) or (lab == "narrow" and not narrow_ok):
                 continue
-            lab, v = self.label(max(i - 1, 0)), getattr(p, key)     # a fold point ends the piece before it
+            v = getattr(p, key)
             if runs and runs[-1][0] == lab and runs[-1][5] == i - 1:
                 r = runs[-1]
                 r[1], r[2], r[3], r[4], r[5] = min(r[1], v), max(r[2], v), min(r[3], p.omega_rad_s), \
                     max(r[4], p.omega_rad_s), i
             else:
                 runs.append([lab, v, v, p.omega_rad_s, p.omega_rad_s, i])
+        for r in runs:                          # cut by the limit: its end is the whirl at the limit
+            j = r[5] + 1
+            if j < len(self.points) and self.points[j].omega_rad_s > limit and r[4] < limit:
+                at = [s for s in self.invert("speed", limit) if s.branch == r[0] and s.stable]
+                if at:
+                    v = at[0].value(quantity) if quantity != "speed" else limit
+                    r[1], r[2], r[4] = min(r[1], v), max(r[2], v), limit
         return [tuple(r[:5]) for r in runs if r[3] < r[4]]
 
     def reachable_text(self, quantity: str, limit: float, preset: str | None = None) -> str:
@@ -282,7 +296,19 @@ class BranchMap:
                          f"{name}{_fmt(lo)}-{_fmt(hi)} m ({w0:.2f}-{w1:.2f} rad/s)")
         of = f" of {preset}" if preset else ""
         words = "stable whirls" if quantity == "speed" else f"{quantity.replace('_', ' ')}"
-        return f"the reachable {words}{of} up to {limit:g} rad/s: " + (", ".join(parts) or "none (no stable whirl)")
+        up = self.upper
+        note = ""
+        if up is not None and up.omega_rad_s * (1 + FOLD_MARGIN) > limit + 1e-9:
+            note = (f" (the narrow branch needs the path past the upper fold to "
+                    f"{_ceil3(up.omega_rad_s * (1 + FOLD_MARGIN))} rad/s)")
+        return f"the reachable {words}{of} up to {limit:g} rad/s: " + (", ".join(parts) or "none (no stable whirl)") \
+            + note
+
+
+def _ceil3(x: float) -> str:
+    """`x` rounded up at the third decimal: a limit that works."""
+    import math
+    return f"{math.ceil(x * 1000 - 1e-6) / 1000:.3f}"
 
 
 def plan_path(sol: Solution, bmap: BranchMap, start_rad_s: float = 0.0, margin: float = FOLD_MARGIN,
@@ -316,7 +342,7 @@ def choose(solutions: list[Solution], branch: str, bmap: BranchMap, quantity: st
            limit: float, preset: str | None = None) -> Solution:
     """The solution a schedule holds: on the asked branch (auto: the stable one at the lowest
     speed), stable, within `limit`; ShapeError in one line naming the reachable range."""
-    words = f"speed {target:.4g} rad/s" if quantity == "speed" else f"{quantity.replace('_', ' ')} {target:.4g} m"
+    words = asked_text(quantity, target)
     if branch not in BRANCHES:
         raise ShapeError(f"branch {branch!r}: one of {', '.join(BRANCHES)}")
     if branch != "auto" and not bmap.folds:
@@ -335,7 +361,8 @@ def choose(solutions: list[Solution], branch: str, bmap: BranchMap, quantity: st
     within = [s for s in stable if s.omega_rad_s <= limit + 1e-9]
     if not within:
         s = min(stable, key=lambda x: x.omega_rad_s)
-        raise ShapeError(f"{words}: needs {s.omega_rad_s:.3f} rad/s, above the speed limit {limit:g} rad/s "
+        need, lim = apart(s.omega_rad_s, limit)
+        raise ShapeError(f"{words}: needs {need} rad/s, above the speed limit {lim} rad/s "
                          f"(refused, not clipped); {reach}")
     return min(within, key=lambda x: x.omega_rad_s)
 
@@ -352,14 +379,19 @@ def ceiling_for(limit: float) -> float:
     return min(MAX_CEILING, CEILING_FACTOR * limit)
 
 
-def check_path(sol: Solution, limit: float, quantity: str, target: float) -> None:
+def check_path(sol: Solution, limit: float, quantity: str, target: float, bmap: BranchMap | None = None,
+               preset: str | None = None) -> None:
+    """ShapeError where the path to `sol` goes above `limit`: naming the limit that would do
+    and (with `bmap`) the reachable range within this one."""
     top = max(w.speed_rad_s for w in sol.path)
     if top > limit + 1e-9:
         via = next(w for w in sol.path if w.speed_rad_s == top)
-        asked = f"speed {target:.4g} rad/s" if quantity == "speed" else f"{quantity.replace('_', ' ')} {target:.4g} m"
-        raise ShapeError(f"{asked} on the {sol.branch} branch at "
-                         f"{sol.omega_rad_s:.3f} rad/s: the path goes to {top:.3f} rad/s ({via.why}), above the "
-                         f"speed limit {limit:g} rad/s (refused, not clipped)")
+        reach = f"; {bmap.reachable_text(quantity, limit, preset)}" if bmap is not None else ""
+        hi, lim = apart(top, limit)
+        raise ShapeError(f"{asked_text(quantity, target)} on the {sol.branch} branch at "
+                         f"{sol.omega_rad_s:.3f} rad/s: the path goes to {hi} rad/s ({via.why}), above the "
+                         f"speed limit {lim} rad/s (refused, not clipped; a limit >= {_ceil3(top)} rad/s would "
+                         f"do){reach}")
 
 
 def solution_dict(sol: Solution) -> dict:
