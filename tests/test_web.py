@@ -533,3 +533,17 @@ def test_the_history_reads_only_the_newest_run_folders(tmp_path, monkeypatch):
     monkeypatch.setattr(Path, "read_text", lambda self, *a, **k: (reads.append(self.name), read_text(self, *a, **k))[1])
     rows = history(tmp_path, lambda sha: False)["runs"]
     assert [r["folder"] for r in rows] == expected and reads.count("run.json") == LISTED, len(reads)
+
+
+def test_a_dry_run_is_worked_out_once_per_text():
+    """A shape schedule's dry run takes seconds of a core: the same file again (the page
+    reloaded, a resume offered) is the kept plan; another file, or a refused one, is worked out."""
+    from rigd.web.schedules import Schedules
+    seen = []
+    schedules = Schedules(lambda schedule, source: seen.append(source), None)
+    first = schedules.plan({"schedule": SHORT, "name": "a.toml"})
+    again = schedules.plan({"schedule": SHORT, "name": "a.toml"})
+    assert first["ok"] and again == first and seen == ["a.toml"]
+    assert schedules.plan({"sha256": first["sha256"]})["plan"] == first["plan"] and seen == ["a.toml"]
+    assert schedules.plan({"schedule": SHORT, "name": "b.toml"})["ok"] and seen == ["a.toml", "b.toml"]
+    assert not schedules.plan({"schedule": "name = 'x'\n[[segment]\n", "name": "c.toml"})["ok"]

@@ -6,6 +6,7 @@ to start it, and asked where it would resume after a run of it that did not fini
 by fingerprint) so a run in the history can be resumed with the very schedule that ran."""
 from __future__ import annotations
 
+import hashlib
 import threading
 from collections import OrderedDict
 from pathlib import Path
@@ -16,6 +17,7 @@ from rigd.web.history import run_folder
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"   # a checkout's examples/
 KEPT_TEXTS = 32
 KEPT_BYTES = 16 * 1024 * 1024
+KEPT_PLANS = 8                  # dry runs kept by the text's sha256 (a shape schedule's takes seconds)
 FIELDS = ("example", "schedule", "name", "sha256", "run")
 
 
@@ -28,6 +30,8 @@ class Schedules:
         self.examples_dir = examples if examples is not None and examples.is_dir() else None
         self._texts: OrderedDict[str, tuple[str, str]] = OrderedDict()   # sha256 -> (name, text)
         self._lock = threading.Lock()                # the page's requests come on threads of their own
+        self._plans: OrderedDict[str, tuple] = OrderedDict()
+        self._planning = threading.Lock()
 
     def examples(self) -> list[str]:
         return sorted(p.name for p in self.examples_dir.glob("*.toml")) if self.examples_dir else []
@@ -80,6 +84,22 @@ class Schedules:
         return Path(name).name, value                 # as the CLI names a file given in its folder
 
     def _plan(self, name: str, text: str, run) -> dict:
+        key = hashlib.sha256(f"{name}\0{text}".encode()).hexdigest()
+        with self._planning:                        # one at a time (seconds of a core for shapes)
+            done = self._plans.get(key)
+            if done is None:
+                done = self._plans[key] = self._planned(name, text)
+                while len(self._plans) > KEPT_PLANS:
+                    self._plans.popitem(last=False)
+            self._plans.move_to_end(key)
+        schedule, sha, plan = done
+        self._keep(sha, name, text)
+        resume, refused = self._resume(schedule, run)   # the runs change: asked each time
+        return {"ok": True, "name": name, "schedule": text, "sha256": sha, "plan": plan,
+                "resume": resume, "resume_refused": refused}
+
+    def _planned(self, name: str, text: str) -> tuple:
+        """(the schedule, its fingerprint, its dry run) as the daemon would run it, or ConfigError."""
         from rigd.schedule.model import ScheduleError, load_text
         from rigd.schedule.profile import dry_run
         from rigd.service.protocol import BadRequest
@@ -91,15 +111,11 @@ class Schedules:
             self.prepare(schedule, name)            # shape segments resolved on the daemon's twin, in place
         except BadRequest as exc:
             raise ConfigError(str(exc)) from None
-        sha = schedule.fingerprint()
-        self._keep(sha, name, text)
-        resume, refused = self._resume(schedule, run)
         plan = dry_run(schedule)
         if schedule.shapes():                       # as rigd run --dry-run --json gives them
             from rigd.schedule.shape import plan_rows
             plan["shapes"] = plan_rows(schedule)
-        return {"ok": True, "name": name, "schedule": text, "sha256": sha, "plan": plan,
-                "resume": resume, "resume_refused": refused}
+        return schedule, schedule.fingerprint(), plan
 
     def _resume(self, schedule, run) -> tuple[dict | None, str | None]:
         """Where a run of this schedule would resume (ResumePoint's fields), or why not."""
