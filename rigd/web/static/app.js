@@ -342,6 +342,11 @@ async function start() {
   $("schedule-file").onchange = (e) => readFile(e.target);
   $("example").onchange = (e) => e.target.value && dryRun({ example: e.target.value });
   const info = await (await fetch("/api/info", { credentials: "same-origin" })).json();
+  if (!(info.examples || []).length) {           // examples/ is a checkout's: a wheel install has none
+    const o = document.createElement("option");
+    o.disabled = true; o.textContent = "(no examples in this install: upload a file)";
+    $("example").appendChild(o);
+  }
   for (const name of info.examples || []) {
     const o = document.createElement("option");
     o.value = name; o.textContent = name;
