@@ -45,3 +45,37 @@ def test_watch_options_are_checked_in_one_line(tmp_path):
         p = subprocess.run([*RIGD, "status", "--socket", str(tmp_path / "none.sock"), *args],
                            capture_output=True, text=True, timeout=30)
         assert p.returncode == 2 and words in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_status_just_after_a_frozen_daemon_thaws_never_says_armed_without_saying_since_when(bench):
+    """Probe finding: the first `status` after the daemon thawed from SIGSTOP could say "armed,
+    no trip", from before the freeze, while the rig's watchdog had stopped the motor. Every
+    reply now is either the trip the loop found or says how old its view of the rig is."""
+    import os
+    import signal
+    import time
+    bench.sim()
+    daemon = bench.serve()
+    rig = Rig.connect(socket=bench.sock)
+    rig.set_speed(6.0)
+    wait_for(lambda: abs(rig.status()["speed_rad_s"] - 6.0) < 0.3, 20, "the hold at 6 rad/s")
+    assert rig.status()["state_age_s"] < 0.25            # a loop that runs reads the rig every tick
+    os.kill(daemon.pid, signal.SIGSTOP)
+    time.sleep(1.5)                                      # past the rig's 0.5 s watchdog
+    os.kill(daemon.pid, signal.SIGCONT)
+    replies = [rig.status() for _ in range(5)]
+    for st in replies:
+        unconfirmed = st["state_age_s"] is not None and st["state_age_s"] > 0.25
+        assert not st["armed"] or st["tripped"] or unconfirmed, {k: st[k] for k in ("armed", "tripped", "state_age_s", "time_s", "tick_lateness")}
+    wait_for(lambda: rig.status()["tripped"], 20, "the trip the thawed loop finds")
+    p = subprocess.run([*RIGD, "status", "--socket", str(bench.sock)], capture_output=True, text=True, timeout=30)
+    assert "TRIPPED" in p.stdout and "no trip" not in p.stdout, p.stdout
+    rig.close()
+
+
+def test_an_old_view_of_an_armed_rig_is_said_to_be_unconfirmed():
+    from rigd.service.status_text import status_lines
+    fresh = {"armed": True, "state_age_s": 0.01, "link": {}}
+    assert "safety:    armed, no trip" in status_lines(fresh)
+    old = status_lines({**fresh, "state_age_s": 1.7})
+    assert any(line.startswith("safety:    armed as of 1.7 s ago, NOT confirmed since") for line in old), old

@@ -164,6 +164,8 @@ class ControlLoop:
         self.last_stop: Confirmation | None = None    # what the rig said of the latest stop or e-stop
         self._pending_seq: int | None = None
         self._last_clock: float | None = None
+        self._sensed_at: float | None = None   # the session's clock when the loop last read the rig
+        self._gap: tuple[float, float] | None = None   # (when, how long) the host was last away past the watchdog
         self.lateness = self._new_lateness()     # this run's (since the last arm) tick lateness
         self._idle_ticks = 0
         self.preempt = None               # set (from any thread) to a reason: the segment ends
@@ -395,6 +397,22 @@ class ControlLoop:
         """Tick lateness counted afresh (a daemon's job that starts while the motor is held)."""
         self.lateness = self._new_lateness()
 
+    GAP_SETTLE_S = 1.0                # after a gap past the watchdog, the rig's word takes this long
+
+    def state_age_s(self) -> float | None:
+        """How old the loop's view of the rig (armed, tripped) is, in s of the session's clock
+        (None before it has read the rig): the time since it last read the telemetry, or, for a
+        while after the host was away longer than the firmware's watchdog (a frozen daemon just
+        thawed), that gap: the telemetry that waited meanwhile is still being read, and the rig
+        has likely stopped the motor on its own. Status says so rather than "armed"."""
+        if self._sensed_at is None:
+            return None
+        now = self.session.clock()
+        age = max(0.0, now - self._sensed_at)
+        if self._gap is not None and now - self._gap[0] < self.GAP_SETTLE_S:
+            age = max(age, self._gap[1])
+        return age
+
     def _new_lateness(self) -> TickLateness:
         return TickLateness(self.s.tick_s, self.s.late_warn_s, self.s.watchdog_ms / 1e3)
 
@@ -422,7 +440,10 @@ class ControlLoop:
         tel = self.link.telemetry
         now = self.session.clock()
         dt, self._last_clock = (now - self._last_clock if self._last_clock is not None else self.s.tick_s), now
+        self._sensed_at = now
         warning = self.lateness.note(dt, now)
+        if self.lateness.last_s >= self.s.watchdog_ms / 1e3:
+            self._gap = (now, self.lateness.last_s)
         if warning:
             self.warn(warning)
         if tel is self._last_tel and self.lateness.last_s >= self.s.late_warn_s:

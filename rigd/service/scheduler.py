@@ -320,7 +320,11 @@ class RigService:
         current = self.current
         with self._lock:
             queued = len(self._jobs)
+        since = loop.state_age_s()
         return {"ok": True, "armed": loop.armed, "estop": self.estopped, "tripped": tripped,
+                # how old the loop's view of the rig is (armed, tripped): long only when the host
+                # was held up, and then the rig may have stopped on its own meanwhile
+                "state_age_s": round(since, 3) if since is not None else None,
                 "last_trip": tripped, "ready": not (tripped or self.estopped),
                 # disarmed, nothing is commanded and the duty is the rig's (0 once stopped); the
                 # speed figures are the last estimate while armed (the loop estimates only then)

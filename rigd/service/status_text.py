@@ -5,6 +5,10 @@ from __future__ import annotations
 import math
 
 
+# the loop reads the rig every 10 ms: a view older than this is the host's lateness, not the rig's
+STATE_STALE_S = 0.25
+
+
 def speed_words(rad_s) -> str:
     if not isinstance(rad_s, (int, float)):
         return "-"
@@ -35,6 +39,10 @@ def status_lines(st: dict) -> list[str]:
         safety = f"TRIPPED: {st['tripped']}; nothing moves until `rigd arm`"
     else:
         safety = ("armed" if st.get("armed") else "disarmed (the next job arms it)") + ", no trip"
+    age = st.get("state_age_s")
+    if st.get("armed") and isinstance(age, (int, float)) and age > STATE_STALE_S:
+        safety = (f"armed as of {age:.1f} s ago, NOT confirmed since: the control loop has not read the rig "
+                  "for that long (the daemon was held up); the rig's own watchdog may have stopped the motor")
     lines.append(f"safety:    {safety}")
     job = st.get("job")
     queued = st.get("queued") or 0
