@@ -182,7 +182,7 @@ def test_a_daemon_job_resolves_its_shapes_on_the_daemons_own_twin():
     from rigd.service import protocol as P
     from rigd.twin.presets import load_twin_config
     text = SHAPE.format(limit=30, ask="speed = 7.0", extra='branch = "narrow"')
-    twin = SimpleNamespace(twin=SimpleNamespace(cfg=load_twin_config(BENCH)), load_torque=lambda: None, latest=None)
+    twin = SimpleNamespace(cfg=load_twin_config(BENCH), load_torque=lambda: None, latest=None)
     service = _service(SimpleNamespace(twin=twin, on_event=lambda t, text: None, cameras=None))
     service.twin_preset = BENCH
     try:
@@ -215,7 +215,7 @@ def test_the_daemons_page_plans_a_shape_example_on_the_daemons_twin():
     from types import SimpleNamespace
     from rigd.twin.presets import load_twin_config
     from rigd.web.schedules import Schedules
-    twin = SimpleNamespace(twin=SimpleNamespace(cfg=load_twin_config(BENCH)), load_torque=lambda: None, latest=None)
+    twin = SimpleNamespace(cfg=load_twin_config(BENCH), load_torque=lambda: None, latest=None)
     for recorded in (SimpleNamespace(twin=twin, on_event=lambda t, text: None, cameras=None), None):
         service = _service(recorded)
         service.twin_preset = BENCH
@@ -302,3 +302,48 @@ def test_a_reachable_stretch_cut_by_the_limit_ends_at_the_limit(bench_map):
     """Its end is the whirl at the limit, not the last traced point below it."""
     (lab, lo, hi, w0, w1), *_ = bench_map.reachable("speed", 5.05)
     assert lab == "wide" and w1 == 5.05
+
+
+class _FakeDaemon:
+    """The client's side of a daemon: status names its twin, a run replies with what a shape
+    job's reply carries (its hold's shape result)."""
+
+    def __init__(self, preset, result):
+        self.preset, self.result = preset, result
+
+    def __call__(self, args, timeout=None):
+        return self
+
+    def call(self, cmd, on_progress=None, **fields):
+        if cmd == "status":
+            return {"ok": True, "twin": {"preset": self.preset}}
+        return {"ok": True, "segments": [{"segment": "1.2", "kind": "hold", "shape": self.result}]}
+
+    def close(self):
+        pass
+
+
+def test_a_daemons_shape_job_prints_its_result_and_names_the_daemons_twin(tmp_path, rigd_here, monkeypatch):
+    """`rigd run FILE` to a daemon printed no shape result line and ignored --twin-preset in
+    silence: now it says the daemon's twin before the run, and the result line after it; the
+    dry run names the twin it planned on (text and --json)."""
+    from rigd.record.shape_results import ShapeProgress
+    from rigd.service import serve_cli
+    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=30, ask="speed = 7.0", extra='branch = "narrow"'), "--json")
+    shape, = json.loads(p.stdout)["shapes"]
+    assert shape["twin_preset"] == BENCH
+    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=30, ask="speed = 7.0", extra='branch = "narrow"'))
+    assert f"  planned on the twin {BENCH} (its steady branch)" in p.stdout, p.stdout
+    info = {"segment": "1", "quantity": "speed", "asked": 7.0, "asked_unit": "rad/s", "track_quantity": "tip_radius",
+            "track_m": 0.2109, "tolerance_frac": 0.02, "tip_radius_by_branch_m": {"narrow": 0.2109, "wide": 0.4457},
+            "branch": "narrow", "branch_asked": "narrow", "speed_rad_s": 7.0, "control": "the asked speed",
+            "twin_preset": BENCH}
+    monkeypatch.setattr(serve_cli, "_connect", _FakeDaemon(BENCH, ShapeProgress(info).result()))
+    f = tmp_path / "s.toml"
+    f.write_text(SHAPE.format(limit=30, ask="speed = 7.0", extra='branch = "narrow"'))
+    p = rigd_here("run", f, "--twin-preset", "spiderwire-58in")
+    assert p.returncode == 0, p.stderr
+    assert f"the daemon plans the shape segments on its own twin ({BENCH}); this side's --twin-preset " \
+           "spiderwire-58in is not used" in p.stderr, p.stderr
+    line, = [x for x in p.stdout.splitlines() if x.startswith("shape segment 1:")]
+    assert "asked speed 7 rad/s on branch narrow" in line, p.stdout

@@ -173,7 +173,7 @@ def plan_rows(schedule: Schedule) -> list[dict]:
                                           "speed_rad_s",
                                           "stable", "growth_rate_1_s", "in_band", "expected_tip_radius_m",
                                           "expected_verticality_m", "tip_radius_by_branch_m", "start_rad_s", "path_rad_s",
-                                          "control")}
+                                          "control", "twin_preset")}
                     | {k: info[k] for k in ("trim_low_rad_s", "trim_high_rad_s", "trim_low_is", "trim_high_is",
                                             "slope_m_per_rad_s", "open_reason") if k in info}
                     | {"primitives": [f"{path}.{k}" for k in range(1, len(seg.plan) + 1)],
@@ -199,6 +199,7 @@ def plan_lines(rows: list[dict]) -> list[str]:
         steps = " -> ".join(f"{w:.3f}" for w in [r["start_rad_s"]] + r["path_rad_s"])
         roles = "; ".join(f"{p} {role}" for p, role in zip(r["primitives"], r["roles"]))
         out.append(f"  speed path (rad/s) {steps}, held {r['duration_s']:g} s: {roles}")
+        out.append(f"  planned on the twin {r['twin_preset'] or 'custom'} (its steady branch)")
         if r["control"] == CLOSED:
             out.append(f"  outer loop: the speed corrected from the cameras' {r['quantity'].replace('_', ' ')} "
                        f"within {r['trim_low_rad_s']:.4f}-{r['trim_high_rad_s']:.4f} rad/s (where it moves one way "

@@ -257,7 +257,7 @@ def cmd_run(args) -> int:
             raise ConfigError(f"{given[0]}: a job for the daemon uses the daemon's cameras (`rigd serve "
                               f"--camera ...`); give --sim or --port to run with cameras in this process")
         from rigd.service.serve_cli import run_on_daemon
-        return run_on_daemon(args, start)
+        return run_on_daemon(args, start, shapes=bool(schedule.shapes()))
     from rigd.control.loop import ControlLoop
     model = motor_model(args)
     settings = loop_settings(args, model)        # validated before anything moves

@@ -375,10 +375,9 @@ class RigService:
         """The preset given to the service, else the preset whose config the twin runs, else
         "custom" (a --twin-config file or overrides); looked up once."""
         if self.twin_preset is None:
-            cfg = getattr(getattr(twin, "twin", None), "cfg", None)
             try:
                 from rigd.twin.reference import preset_of
-                self.twin_preset = (preset_of(cfg) if cfg is not None else None) or "custom"
+                self.twin_preset = (preset_of(twin.cfg) if twin.cfg is not None else None) or "custom"
             except Exception:
                 self.twin_preset = "custom"
         return self.twin_preset
@@ -746,9 +745,8 @@ class RigService:
             return
         from rigd.schedule.shape import resolve
         twin = self.recorded.twin if self.recorded is not None else None
-        cfg = getattr(getattr(twin, "twin", None), "cfg", None)
         try:
-            resolve(schedule, cfg, min(self.max_speed_rad_s, schedule.max_speed_rad_s),
+            resolve(schedule, twin.cfg if twin is not None else None, min(self.max_speed_rad_s, schedule.max_speed_rad_s),
                     self._twin_preset_name(twin) if twin is not None else None, source,
                     cameras=self.recorded is not None and self.recorded.cameras is not None)
         except ScheduleError as exc:

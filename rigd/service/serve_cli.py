@@ -42,10 +42,13 @@ def _client_token(args) -> str:
     return token
 
 
-def run_on_daemon(args, start=None) -> int:
+def run_on_daemon(args, start=None, shapes: bool = False) -> int:
     """No --sim or --port: hand the schedule to the running daemon. The daemon uses its own
     settings and model, so options that would change them here are refused; Ctrl-C stops the
-    motor (the daemon's stop, on a fresh connection) rather than leave the job running."""
+    motor (the daemon's stop, on a fresh connection) rather than leave the job running.
+    `shapes`: the schedule has shape segments, which the daemon plans on its own twin (said
+    before it runs, since this side's --twin-preset is then not used), and whose results are
+    printed after it as a standalone run prints them."""
     local = [flag for flag, on in (("--set", args.overrides), ("--config", args.config), ("--model", args.model),
                                    ("--fault", args.fault), ("--fil", args.fil)) if on]
     if local:
@@ -56,9 +59,11 @@ def run_on_daemon(args, start=None) -> int:
         text = read_schedule_text(args.schedule)     # the daemon's request limit follows its size
     except ScheduleError as exc:
         raise ConfigError(str(exc)) from None
+    from rigd.service.lines import RunProgress, lead_in_text, say
+    if shapes:
+        say(_daemon_twin_words(args))
     client = _connect(args)
     got: list[int] = []
-    from rigd.service.lines import RunProgress, lead_in_text, say
     shown = RunProgress()
 
     said = []
@@ -108,6 +113,9 @@ def run_on_daemon(args, start=None) -> int:
         for seg in (reply.get("segments") or [])[shown.shown:]:   # any the lines missed
             shown.segment(seg)
         shown.close()
+        from rigd.record.shape_results import result_lines
+        for line in result_lines(reply.get("segments") or []):
+            print(line)
     if not reply.get("ok"):
         print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
         cut = reply.get("cut_segment")
@@ -128,6 +136,19 @@ def run_on_daemon(args, start=None) -> int:
         print(f"rigd: run completed on the daemon: {n} segment{'s' if n != 1 else ''}"
               + (f"; {reply['stopped']}" if reply.get("stopped") else "") + held, file=sys.stderr)
     return 0
+
+
+def _daemon_twin_words(args) -> str:
+    """Which twin the daemon plans a job's shape segments on (its status), against this side's
+    --twin-preset, which a daemon's job does not use."""
+    try:
+        st = _call(args, "status", timeout=STATUS_WAIT_S)
+    except ConfigError:
+        st = {}
+    preset = (st.get("twin") or {}).get("preset") if st.get("ok") else None
+    mine = getattr(args, "twin_preset", None)
+    other = "" if preset == mine or mine is None else f"; this side's --twin-preset {mine} is not used"
+    return (f"rigd: the daemon plans the shape segments on its own twin ({preset or 'none it reported'}){other}")
 
 
 def daemon_runs_dir(args) -> str | None:

@@ -92,6 +92,7 @@ class LockstepTwin:
         rigd.twin.twin_process.TwinProcess (the physics in a process of its own); tests: a
         slow twin, a twin without physics."""
         self.twin = twin if twin is not None else Twin(cfg)
+        self.cfg = cfg                # the configuration it runs (None: a given twin's own): what shapes plan on
         self.threaded = threaded
         self.max_lag_s = max_lag_s
         self.lag = LagStats(max_lag_s)
