@@ -746,7 +746,8 @@ class RigService:
         from rigd.schedule.shape import resolve
         twin = self.recorded.twin if self.recorded is not None else None
         try:
-            resolve(schedule, twin.cfg if twin is not None else None, min(self.max_speed_rad_s, schedule.max_speed_rad_s),
+            resolve(schedule, twin.cfg if twin is not None else None,
+                    min(self.max_speed_rad_s, schedule.max_speed_rad_s),
                     self._twin_preset_name(twin) if twin is not None else None, source,
                     cameras=self.recorded is not None and self.recorded.cameras is not None)
         except ScheduleError as exc:
