@@ -88,7 +88,7 @@ def test_twin_invert_in_words_and_json(rigd_here):
     # (0.0895 m); at 10.0 rad/s its whirl is 0.0930 m wide: 10.32 is the speed, 10.0 was not
     (("--preset", BENCH, "--tip-radius", "9 cm", "--max-speed", "9"),
      "tip radius 0.09 m: needs 10.321 rad/s, above the speed limit 9 rad/s (refused, not clipped)"),
-    (("--preset", BENCH, "--tip-radius", "60"), "give the unit"),
+    (("--preset", BENCH, "--tip-radius", "60"), "--tip-radius 60: 60: give the unit"),     # as written, not 60.0
     (("--preset", BENCH, "--tip-radius", "21 cm", "--max-speed", "7.5"), "the path goes to 7.701 rad/s"),
 ])
 def test_twin_invert_refuses_in_one_line(args, words, rigd_here):

@@ -531,15 +531,16 @@ _FILE_RATE = {"rad/s": "rad/s^2", "rpm": "rpm/s"}
 _VALUE = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Z/^²0-9]+)\s*$")
 
 
-class _UnitError(ValueError):
-    pass
+class UnitError(ValueError):
+    """A value whose unit is missing or unknown (its message names the value and the units)."""
 
 
-def _length(value) -> float:
+def parse_length(value) -> float:
     """A length as a string with its unit ("60 cm", "24 in", "0.6 m") -> m. A bare number is
     refused: the file's `units` are of speeds, and a length has no default unit."""
     from rigd.units import LENGTH
     known = ", ".join(LENGTH)
+    given = value
     if isinstance(value, str):
         try:
             value = float(value)           # "60": a number with no unit (the regex would read "6" "0")
@@ -548,25 +549,26 @@ def _length(value) -> float:
     if isinstance(value, str):
         m = _VALUE.match(value)
         if not m:
-            raise _UnitError(f"{value!r}: expected a length with its unit ({known}), e.g. \"60 cm\"")
+            raise UnitError(f"{value!r}: expected a length with its unit ({known}), e.g. \"60 cm\"")
         unit = m.group(2).lower()
         if unit not in LENGTH:
-            raise _UnitError(f"{value!r}: unknown unit {unit!r} ({known})")
+            raise UnitError(f"{value!r}: unknown unit {unit!r} ({known})")
         return float(m.group(1)) * LENGTH[unit]
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        raise _UnitError(f"{value!r}: give the unit, e.g. \"{value:g} cm\" or \"{value:g} m\" (or the field "
+        shown = given.strip() if isinstance(given, str) else repr(given)      # as written: "60", not 60.0
+        raise UnitError(f"{shown}: give the unit, e.g. \"{value:g} cm\" or \"{value:g} m\" (or the field "
                          "in metres, with _m after its name)")
-    raise _UnitError(f"expected a string with a length unit, got {type(value).__name__}")
+    raise UnitError(f"expected a string with a length unit, got {type(value).__name__}")
 
 
 def _si(value, quantity: str, units: str):
     """A number in the file's units, or a string "120 rpm" -> rad/s (or rad/s^2); a length
     string "60 cm" -> m."""
     if quantity == "length":
-        return _length(value)
+        return parse_length(value)
     kind = "rate" if quantity == "rate" else "speed"
     if isinstance(value, bool):
-        raise _UnitError(f"expected a number or a string with a unit, got {value!r}")
+        raise UnitError(f"expected a number or a string with a unit, got {value!r}")
     if isinstance(value, (int, float)):
         unit = _FILE_RATE[units] if kind == "rate" else units
         return value * _UNITS[kind][unit] if _UNITS[kind][unit] != 1.0 else value
@@ -574,13 +576,13 @@ def _si(value, quantity: str, units: str):
         m = _VALUE.match(value)
         known = ", ".join(_UNITS[kind])
         if not m:
-            raise _UnitError(f"{value!r}: expected a number with a unit ({known}), e.g. "
+            raise UnitError(f"{value!r}: expected a number with a unit ({known}), e.g. "
                              + ('"30 rpm/s"' if kind == "rate" else '"120 rpm"'))
         unit = m.group(2).lower()               # "120 RPM" is what people write too
         if unit not in _UNITS[kind]:
-            raise _UnitError(f"{value!r}: unknown unit {unit!r} ({known})")
+            raise UnitError(f"{value!r}: unknown unit {unit!r} ({known})")
         return float(m.group(1)) * _UNITS[kind][unit]
-    raise _UnitError(f"expected a number or a string with a unit, got {type(value).__name__}")
+    raise UnitError(f"expected a number or a string with a unit, got {type(value).__name__}")
 
 
 def _unit_of(value, units: str) -> str:
@@ -604,11 +606,11 @@ def _convert_fields(node: dict, table: dict, units: str, where: str, origin: dic
         try:
             if quantity == "speeds":
                 if not isinstance(value, list):
-                    raise _UnitError("expected a list of speeds")
+                    raise UnitError("expected a list of speeds")
                 conv = [_si(v, "speed", units) for v in value]
             else:
                 conv = _si(value, quantity, units)
-        except _UnitError as exc:
+        except UnitError as exc:
             raise ScheduleError(f"{where}{neutral}: {exc}") from None
         del out[neutral]
         out[si] = conv
@@ -784,9 +786,11 @@ def load_text(text: str, source: str = "schedule") -> Schedule:
     check_text_size(len(text.encode("utf-8", "surrogatepass")), source)
     try:
         data = tomllib.loads(text)
+        return parse(data, source)
     except tomllib.TOMLDecodeError as exc:
         raise ScheduleError(f"{source}: not valid TOML: {exc}") from None
-    return parse(data, source)
+    except RecursionError:             # arrays or tables nested thousands deep: tomllib recurses
+        raise ScheduleError(f"{source}: not valid TOML: nested too deeply") from None
 
 
 def read_schedule_text(path: str | Path) -> str:
@@ -808,9 +812,4 @@ def read_schedule_text(path: str | Path) -> str:
 
 
 def load_schedule(path: str | Path) -> Schedule:
-    text = read_schedule_text(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScheduleError(f"{path}: not valid TOML: {exc}") from None
-    return parse(data, str(path))
+    return load_text(read_schedule_text(path), str(path))

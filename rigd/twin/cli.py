@@ -277,10 +277,10 @@ def _print_branch(points, short: str | None) -> None:
 
 
 def _length_arg(flag: str, text: str) -> float:
-    from rigd.schedule.model import _length, _UnitError
+    from rigd.schedule.model import UnitError, parse_length
     try:
-        v = _length(text.strip())
-    except _UnitError as exc:
+        v = parse_length(text.strip())
+    except UnitError as exc:
         raise ConfigError(f"{flag} {text}: {exc}") from None
     if not (math.isfinite(v) and 0 < v <= 100):
         raise ConfigError(f"{flag} {text}: a length above 0, at most 100 m")
