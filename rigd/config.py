@@ -353,6 +353,8 @@ def read_toml(path: Path) -> dict:
         raise ConfigError(f"{path}: no such file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:                      # nested thousands deep: tomllib recurses
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
     except OSError as exc:                      # a directory, no permission
         raise ConfigError(f"{path}: cannot read it: {exc.strerror or exc}") from None
 

@@ -135,3 +135,17 @@ def test_a_stalled_serial_write_is_a_link_fault_not_a_hang():
     os.close(slave)
     assert outcome == ["timed out"], outcome or "write() blocked for 30 s"
     assert WRITE_TIMEOUT_S <= 0.5
+
+
+def test_deeply_nested_toml_is_one_line_not_an_internal_error(tmp_path):
+    """Probe finding: a schedule (or config) nested thousands deep raised RecursionError in
+    the TOML reader: `rigd run` said "internal error ... please report it", the daemon's web
+    page dropped the connection. Now one line naming the file, exit 2."""
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
+    for args in (["run", deep, "--dry-run"], ["twin", "steady", "--config", deep, "--omega", "3"]):
+        r = subprocess.run([sys.executable, "-m", "rigd.cli", *args], capture_output=True, text=True,
+                           timeout=60, cwd=ROOT)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]
+        assert f"{deep}: not valid TOML: nested too deeply" in lines[0], lines
