@@ -18,6 +18,15 @@ from rigd.config import ConfigError
 from rigd.schedule.model import schedule_fingerprint
 
 
+class ResumeRefused(ConfigError):
+    """Why a run cannot be resumed, as `rigd run --resume WHERE` says it; `why` without that
+    prefix (the web page asks with no --resume)."""
+
+    def __init__(self, where, why: str):
+        super().__init__(f"--resume {where}: {why}")
+        self.why = why
+
+
 @dataclass
 class ResumePoint:
     segment: str                  # the path of the first segment to run, as the run printed it
@@ -35,11 +44,11 @@ def _read(run_dir: str) -> dict:
     try:
         meta = json.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"--resume {run_dir}: no run.json (is it a run folder?)") from None
+        raise ResumeRefused(run_dir, "no run.json (is it a run folder?)") from None
     except (OSError, ValueError) as exc:
-        raise ConfigError(f"--resume {run_dir}: run.json cannot be read ({exc})") from None
+        raise ResumeRefused(run_dir, f"run.json cannot be read ({exc})") from None
     if not isinstance(meta, dict):
-        raise ConfigError(f"--resume {run_dir}: run.json is not an object")
+        raise ResumeRefused(run_dir, "run.json is not an object")
     return meta
 
 
@@ -57,12 +66,12 @@ def latest_of(root: Path, schedule) -> str:
     or a daemon session with a job of it), or one ConfigError line."""
     from rigd.record.run_names import read_runs
     if not root.is_dir():
-        raise ConfigError(f"--resume latest: {root}: no such folder (--runs-dir)")
+        raise ResumeRefused("latest", f"{root}: no such folder (--runs-dir)")
     fingerprint = schedule.fingerprint()
     for folder, meta in reversed(read_runs(root)):
         if isinstance(meta, dict) and ran_this(meta, fingerprint):
             return str(folder)
-    raise ConfigError(f"--resume latest: no run of schedule {schedule.name!r} as it is now under {root} "
+    raise ResumeRefused("latest", f"no run of schedule {schedule.name!r} as it is now under {root} "
                       "(rigd runs lists them; --from SEGMENT starts it part-way)")
 
 
@@ -77,7 +86,7 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
     died = (meta.get("status") in (None, "running") and not is_live(Path(run_dir))) or "finalized_at" in meta
     if isinstance(meta.get("jobs"), list):                 # a daemon session: its jobs
         if died:                                           # its last job may be missing from jobs
-            raise ConfigError(f"--resume {run_dir}: the daemon ended without closing this session (killed?), "
+            raise ResumeRefused(run_dir, f"the daemon ended without closing this session (killed?), "
                               "so its last job may be missing from its record; --from SEGMENT starts the "
                               "schedule part-way")
         runs = [j for j in meta["jobs"] if isinstance(j, dict) and isinstance(j.get("schedule"), dict)]
@@ -85,7 +94,7 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
         if not mine:
             ran = sorted({repr(j["schedule"].get("name")) for j in runs})
             same_name = repr(schedule.name) in ran
-            raise ConfigError(f"--resume {run_dir}: no job of schedule {schedule.name!r} as it is now in this daemon "
+            raise ResumeRefused(run_dir, f"no job of schedule {schedule.name!r} as it is now in this daemon "
                               "session" + (" (one of that name ran: edited since?)" if same_name else
                                            f" (it ran {', '.join(ran)})" if ran else " (it ran no schedule)")
                               + "; --from SEGMENT starts it part-way")
@@ -94,13 +103,13 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
         status, cut = last.get("status"), last.get("cut_segment")
     else:                                                   # a standalone run
         if died:                                           # its figures are written as it closes
-            raise ConfigError(f"--resume {run_dir}: that run did not end (killed?), so its run.json lists no "
+            raise ResumeRefused(run_dir, f"that run did not end (killed?), so its run.json lists no "
                               "finished segments; --from SEGMENT starts the schedule part-way (its progress "
                               "lines said where it was)")
         stored = meta.get("schedule")
         if not isinstance(stored, dict) or schedule_fingerprint(stored) != fingerprint:
             name = stored.get("name") if isinstance(stored, dict) else None
-            raise ConfigError(f"--resume {run_dir}: it ran " + (f"schedule {name!r}" if name else "another schedule")
+            raise ResumeRefused(run_dir, "it ran " + (f"schedule {name!r}" if name else "another schedule")
                               + f", not this {schedule.name!r} as it is now (edited since?); --from SEGMENT "
                               "starts this one part-way")
         segs = [s for s in meta.get("segments") or [] if isinstance(s, dict) and isinstance(s.get("index"), int)]
@@ -108,10 +117,10 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
         finished = (segs[-1]["index"] + 1 - start) if segs else 0
         status, cut = meta.get("status"), meta.get("cut_segment")
     if status == "completed":
-        raise ConfigError(f"--resume {run_dir}: that run of {schedule.name!r} completed: nothing to resume")
+        raise ResumeRefused(run_dir, f"that run of {schedule.name!r} completed: nothing to resume")
     index = cut["index"] if isinstance(cut, dict) and isinstance(cut.get("index"), int) else start + finished
     if not 0 <= index < len(paths):
-        raise ConfigError(f"--resume {run_dir}: its last segment ({index} of {len(paths)}) is the schedule's "
+        raise ResumeRefused(run_dir, f"its last segment ({index} of {len(paths)}) is the schedule's "
                           "end: nothing to resume")
     from rigd.service.engine import shape_start
     where = paths[index]

@@ -119,7 +119,7 @@ class Schedules:
 
     def _resume(self, schedule, run) -> tuple[dict | None, str | None]:
         """Where a run of this schedule would resume (ResumePoint's fields), or why not."""
-        from rigd.service.resume import latest_of, resume_point
+        from rigd.service.resume import ResumeRefused, latest_of, resume_point
         root = self.runs_root
         if root is None:
             return None, "this daemon records no runs (--no-record): nothing to resume from"
@@ -132,8 +132,10 @@ class Schedules:
                     raise ConfigError(f"plan: run {run!r}: no run folder of that name under {root}")
                 run_dir = str(folder)
             point = resume_point(run_dir, schedule)
+        except ResumeRefused as exc:
+            return None, exc.why                    # no --resume here: the reason alone
         except ConfigError as exc:
-            return None, str(exc).replace("--resume latest: ", "").replace("--resume ", "")
+            return None, str(exc)
         return {"segment": point.segment, "index": point.index, "words": point.words,
                 "run": Path(point.run_dir).name}, None
 
