@@ -120,6 +120,8 @@ def test_unplug_mid_job_answers_link_lost_and_the_daemon_stays_up(bench):
         rig.hold(8.0, 20.0)
     assert time.monotonic() - bench.t_sim < 8.0
     assert daemon.poll() is None                  # still up
+    out = rig.status()                           # still unplugged (most runs): no rate said
+    assert out["connected"] or out["link"]["telemetry_hz"] == 0.0, out["link"]
     wait_for(lambda: rig.status()["connected"], 10, "the link to come back")
     st = rig.status()
     assert st["tripped"].startswith("link lost") and st["link_losses"] >= 1 and not st["armed"]

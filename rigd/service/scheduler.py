@@ -352,7 +352,9 @@ class RigService:
                 "link_losses": self.link_losses, "link_lost_at": self.link_lost_at,
                 "link_back_at": self.link_back_at, "twin": self.twin_status(),
                 "limits_pushed": not self._limits_due, "limits_pushed_at": self.limits_pushed_at,
-                "link": {**loop.link.summary(), "connected": bool(connected)}}
+                # unplugged, the last window's rate is not the link's now (the page said 100 Hz)
+                "link": {**loop.link.summary(), "connected": bool(connected),
+                         **({} if connected else {"telemetry_hz": 0.0})}}
 
     def twin_status(self) -> dict | None:
         """The lockstep twin for `status`: its preset, the latest tip radius and verticality
