@@ -15,10 +15,16 @@ else 401 (403 for a wrong token in the URL):
   POST /api/plan              the dry run of a schedule (schedules.py)
   POST /api/CMD               a control command (protocol.COMMANDS but telemetry): the JSON
                               body is the socket request's fields; the reply is the socket's
-  (a POST from another web page, by its Origin or Sec-Fetch-Site: 403)
-  GET  /runs/NAME/report      the run's report (`rigd report`, made when asked)
+                              (run: once its job started; 409 while one runs)
+  GET  /runs/NAME/report      the run's report (`rigd report`, made when asked; 202 meanwhile)
   GET  /runs/NAME/FILE.rrd    one of the run's recordings, as a download
-  GET  /viewer                Rerun's web viewer on the live stream (redirect)
+  GET  /viewer                Rerun's web viewer on the live stream (redirect; 202 while it starts)
+Any request from another web page, by its Origin or Sec-Fetch-Site, but a link to /: 403.
+
+No request is held for long (a browser keeps 6 connections to a host, shared by its tabs: held
+ones would keep a STOP waiting); at most MAX_THREADS connections, each with HEAD_S for its
+request's line and headers, and MAX_CONNECTIONS requests past the token, beyond which only
+URGENT ones are served.
 """
 from __future__ import annotations
 

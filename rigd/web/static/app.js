@@ -149,7 +149,7 @@ function listen() {
   if (typeof SharedWorker === "function") {
     const worker = new SharedWorker("/static/feed-worker.js", { name: "rigd live status" });
     worker.port.onmessage = (m) => (m.data.error ? onStreamError() : onSnapshot(m.data.data));
-    addEventListener("pagehide", () => worker.port.postMessage("bye"));
+    addEventListener("pagehide", () => worker.port.postMessage("bye"), { once: true });
     worker.port.start();
     return;
   }
@@ -355,6 +355,8 @@ async function start() {
   if (!info.viewer) $("viewer").hidden = true;
   if (typeof info.urgent_wait_s === "number") urgentWaitS = info.urgent_wait_s;
   listen();
+  // back from the back-forward cache: its port was let go at pagehide, so connect again
+  addEventListener("pageshow", (e) => { if (e.persisted) listen(); });
   loadHistory();
   setInterval(watchStale, 250);
   setInterval(loadHistory, 15000);
