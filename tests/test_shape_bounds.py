@@ -123,13 +123,19 @@ def test_the_branch_ended_on_is_named_only_near_its_whirl():
     and a line still wide (0.4126 m, +118.8 %) was said to have 'ended on the narrow branch'.
     Now a branch is named only within 5 % of its whirl, else 'no steady whirl'; the cameras'
     tip radius judges it where they measured."""
-    from rigd.record.shape_results import NO_WHIRL, result_lines
+    from rigd.record.shape_results import NO_WHIRL, result_lines, result_rows
     assert _progress({"narrow": 0.189}, 0.4126).result()["ended_on_branch"] == NO_WHIRL
     assert _progress({"narrow": 0.189}, 0.19).result()["ended_on_branch"] == "narrow"
     judged = _progress({"narrow": 0.189}, 0.19).result(measured_tip_radius_m=0.41)
     assert judged["ended_on_branch"] == NO_WHIRL and judged["ended_judged_on"] == "cameras"
     line, = result_lines([{"segment": "1.2", "shape": _progress({"narrow": 0.189}, 0.4126).result()}])
     assert "ended on no steady whirl (not settled" in line and "ended on the narrow" not in line, line
+    # the cameras' tip radius (added to the hold's figures after it) judges it in the lines and the report
+    row, = result_rows([{"segment": "1.2", "shape": _progress({"narrow": 0.189}, 0.19).result(),
+                         "measured_tip_radius_m": 0.41}])
+    assert row["ended_on_branch"] == NO_WHIRL and row["ended_judged_on"] == "cameras"
+    # a line without a jump has one whirl: the twin's error is no other branch
+    assert _progress({"single": 0.78}, 0.70).result()["ended_on_branch"] == "single"
 
 
 def test_feedforward_says_the_twin_reached_it():

@@ -347,3 +347,16 @@ def test_a_daemons_shape_job_prints_its_result_and_names_the_daemons_twin(tmp_pa
            "spiderwire-58in is not used" in p.stderr, p.stderr
     line, = [x for x in p.stdout.splitlines() if x.startswith("shape segment 1:")]
     assert "asked speed 7 rad/s on branch narrow" in line, p.stdout
+
+
+def test_twin_invert_refusals_speak_the_command_line_and_answer_json(rigd_here):
+    """On a line without a jump --branch narrow said 'use branch = "auto"' (the schedule's
+    words); a refusal with --json printed no JSON."""
+    p = rigd_here("twin", "invert", "--preset", "spiderwire-58in", "--verticality", "60 cm", "--branch", "narrow",
+                  "--max-speed", "20")
+    assert p.returncode == 2 and p.stderr.strip().endswith("use --branch auto"), p.stderr
+    p = rigd_here("twin", "invert", "--preset", BENCH, "--tip-radius", "30 cm", "--branch", "narrow", "--json")
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+    out = json.loads(p.stdout)
+    assert out["chosen_rad_s"] is None and "on the narrow branch: no steady whirl gives it" in out["refused"]
+    assert [s["branch"] for s in out["solutions"]] == ["wide", "middle"]     # none narrow

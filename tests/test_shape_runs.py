@@ -203,3 +203,15 @@ def test_the_examples_dry_run(example, preset, words, capsys):
     out = capsys.readouterr().out
     for w in words:
         assert w in out, out
+
+
+def test_a_shape_hold_cut_short_says_so_in_its_line(tmp_path):
+    """A trip (here the run's max_time_s) in a shape hold: the segment has no result, and
+    the lines said nothing of it; now one says it was cut and where a resume starts it."""
+    f = tmp_path / "s.toml"
+    f.write_text('name = "cut"\nmax_speed_rad_s = 12\n[abort]\nmax_time_s = 3\n[[segment]]\nkind = "shape"\n'
+                 'speed = 2.0\nduration_s = 10\nrate = 4\n')
+    p = _rigd("run", f, "--sim", "--speedup", "max", "--twin-preset", BENCH, "--runs-dir", tmp_path / "runs")
+    assert p.returncode != 0
+    assert "shape segment 1: asked speed 2 rad/s: CUT in its hold, at 1.2: no result; a resume starts it again " \
+           "from 1.1" in p.stdout, p.stdout

@@ -26,6 +26,8 @@ def ended_branch(by_branch: dict, tip_radius_m: float | None) -> str | None:
     within BRANCH_TOLERANCE_FRAC of; NO_WHIRL if none; None where nothing measured it."""
     if tip_radius_m is None or not by_branch:
         return None
+    if list(by_branch) == ["single"]:      # no jump on this line: one whirl at each speed, whatever the twin's error
+        return "single"
     name, whirl = min(by_branch.items(), key=lambda kv: abs(kv[1] - tip_radius_m))
     return name if abs(tip_radius_m - whirl) <= BRANCH_TOLERANCE_FRAC * whirl else NO_WHIRL
 
@@ -116,12 +118,16 @@ def result_rows(segments: list[dict]) -> list[dict]:
         key = field_of(r["track_quantity"])
         twin, measured = r.get(f"twin_{key}"), s.get(f"measured_{key}")
         goal = r["track_m"]
+        ended = r.get("ended_on_branch")
+        if s.get("measured_tip_radius_m") is not None:      # the cameras judge the branch where they measured
+            ended = ended_branch(r.get("tip_radius_by_branch_m") or {}, s["measured_tip_radius_m"])
         out.append({"segment": r["segment"], "asked": asked_words(r), "branch_asked": r.get("branch_asked"),
                     "planned_branch": r.get("branch"), "speed_rad_s": r.get("speed_rad_s"),
                     "track_quantity": r["track_quantity"], "track_m": goal, f"twin_{key}": twin,
                     f"measured_{key}": measured, "twin_error_frac": (twin - goal) / goal if twin is not None else None,
                     "measured_error_frac": (measured - goal) / goal if measured is not None else None,
-                    "ended_on_branch": r.get("ended_on_branch"), "reached_s": r.get("reached_s"),
+                    "ended_on_branch": ended, "ended_judged_on": "cameras" if s.get("measured_tip_radius_m")
+                    is not None else "twin", "reached_s": r.get("reached_s"),
                     "tolerance_frac": r.get("tolerance_frac"), "control": r.get("control"),
                     "limited_by": r.get("limited_by"), "reached_by": r.get("reached_by", "twin"),
                     "outer_loop_stopped": r.get("outer_loop_stopped"), "cut": bool(s.get("cut"))})
@@ -155,3 +161,17 @@ def result_lines(segments: list[dict]) -> list[str]:
             parts.append(f"the outer loop stopped: {r['outer_loop_stopped']}")
         out.append("; ".join(parts))
     return out
+
+
+def cut_line(primitives: list, cut: dict | None) -> str | None:
+    """Where a run was cut (a trip, Ctrl-C) inside a shape segment: a line saying so, since
+    the segment has no result (its hold did not end) and a resume starts it again."""
+    if not isinstance(cut, dict) or not isinstance(cut.get("index"), int) or not 0 <= cut["index"] < len(primitives):
+        return None
+    tag = primitives[cut["index"]][1].shape_tag
+    if tag is None:
+        return None
+    first = next(p for p, seg in primitives if (seg.shape_tag or {}).get("segment") == tag["segment"])
+    where = "in its hold" if tag["role"] == "hold" else f"on its way ({tag['role']})"
+    return (f"shape segment {tag['segment']}: asked {asked_words(tag)}: CUT {where}, at {cut['segment']}: no "
+            f"result; a resume starts it again from {first}")

@@ -342,8 +342,8 @@ def cmd_run(args) -> int:
         print(json.dumps(out, indent=2))
     else:
         print_table(outcome.segments, units=units)
-        from rigd.record.shape_results import result_lines
-        for line in result_lines(outcome.segments):
+        from rigd.record.shape_results import cut_line, result_lines
+        for line in result_lines(outcome.segments) + [x for x in [cut_line(schedule.primitives(), outcome.cut)] if x]:
             print(line)
         print(outcome.line + (f"; {outcome.held}" if outcome.held else "")
               + (f"; run folder {folder}" if folder else ""))

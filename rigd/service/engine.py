@@ -218,7 +218,7 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
             else:
                 stats = loop.run_segment(index, path, seg)
             if seg.shape_tag is not None:
-                stats["shape"] = _shape_stats(seg.shape_tag, watch, stats)
+                stats["shape"] = _shape_stats(seg.shape_tag, watch)
             stats["elapsed_s"] = round(loop.time_s - t0, 3)
             stats["remaining_s"] = span(*rest[index])
             segments.append(stats)
@@ -245,7 +245,7 @@ def _announce_shape(loop, seg, before, cameras: bool) -> None:
                f"{control_words(tag, cameras)}")
 
 
-def _shape_stats(tag: dict, watch, stats: dict) -> dict:
+def _shape_stats(tag: dict, watch) -> dict:
     """A shape primitive's figures: its role; the hold's carry the shape segment's results."""
     if tag["role"] != "hold":
         return {"segment": tag["segment"], "role": tag["role"]}
@@ -253,7 +253,7 @@ def _shape_stats(tag: dict, watch, stats: dict) -> dict:
     from rigd.schedule.shape import control_of
     cameras = watch is not None and watch.cameras is not None
     progress = watch.shape if watch is not None and watch.shape is not None else ShapeProgress(tag)
-    out = progress.result(stats.get("measured_tip_radius_m"))
+    out = progress.result()          # judged on the twin; the cameras' measurement, added later, rejudges it
     out["control"] = control_of(tag, cameras)
     if watch is not None and watch.trim is not None:
         closed_result(out, watch.trim, watch.shape.t0 if watch.shape is not None else None)

@@ -299,10 +299,14 @@ def cmd_invert(args) -> int:
     bmap = BranchMap(cfg, ceiling_for(args.max_speed))
     report = inversion_report(bmap, quantity, target, args.max_speed, name)
     try:                                   # the one a schedule would hold, or why none
-        chosen = choose(bmap.invert(quantity, target), args.branch, bmap, quantity, target, args.max_speed, name)
+        chosen = choose(bmap.invert(quantity, target), args.branch, bmap, quantity, target, args.max_speed, name,
+                        auto_words="--branch auto")
         chosen.path = plan_path(chosen, bmap, 0.0)
         check_path(chosen, args.max_speed, quantity, target, bmap, name)
     except ShapeError as exc:
+        if args.json:                      # the report still, with why none is held (the line as well)
+            print(json.dumps(report | {"chosen_rad_s": None, "branch_asked": args.branch,
+                                       "refused": f"{flag} {text}: {exc}"}, indent=2))
         raise ConfigError(f"{flag} {text}: {exc}") from None
     report["chosen_rad_s"] = chosen.omega_rad_s
     report["branch_asked"] = args.branch

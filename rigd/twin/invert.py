@@ -339,7 +339,7 @@ def plan_path(sol: Solution, bmap: BranchMap, start_rad_s: float = 0.0, margin: 
 
 
 def choose(solutions: list[Solution], branch: str, bmap: BranchMap, quantity: str, target: float,
-           limit: float, preset: str | None = None) -> Solution:
+           limit: float, preset: str | None = None, auto_words: str = 'branch = "auto"') -> Solution:
     """The solution a schedule holds: on the asked branch (auto: the stable one at the lowest
     speed), stable, within `limit`; ShapeError in one line naming the reachable range."""
     words = asked_text(quantity, target)
@@ -347,7 +347,7 @@ def choose(solutions: list[Solution], branch: str, bmap: BranchMap, quantity: st
         raise ShapeError(f"branch {branch!r}: one of {', '.join(BRANCHES)}")
     if branch != "auto" and not bmap.folds:
         raise ShapeError(f"branch {branch!r}: this line has no jump up to {bmap.ceiling:g} rad/s (one steady whirl "
-                         "at each speed): use branch = \"auto\"")
+                         f"at each speed): use {auto_words}")
     on = [s for s in solutions if branch == "auto" or s.branch == branch]
     reach = _Lazy(lambda: bmap.reachable_text(quantity, limit, preset))     # the costly part: only to refuse
     if not on:
