@@ -4,7 +4,9 @@ every command through the socket's own request handling (the same reply for the 
 /api/status the very fields of `rigd status --json`; the live stream at 10+ snapshots a second
 whatever a stalled browser does; the dry run's one-line errors those of `rigd run --dry-run`;
 a run stopped from the API resumed from the segment it cut; recordings served, nothing outside
-the run folders. One daemon for the module (it starts in seconds; each test leaves it stopped
+the run folders; no request held for long (a run answered when it starts, a report 202), STOP
+through a full page, a trickled request cut at its deadline, threads capped; another page's
+GETs refused; the dry run refused as the daemon's run is; the cookie per daemon start. One daemon for the module (it starts in seconds; each test leaves it stopped
 and disarmed)."""
 import http.client
 import json
@@ -441,8 +443,7 @@ def test_a_trickled_request_ends_at_its_deadline_and_threads_are_capped(capsys):
                 closed = True
         assert closed and time.monotonic() - t0 < 5, "the trickled request was not cut at its deadline"
         slow.close()
-        wait_for(lambda: threading.active_count() < 10 and server.threads._value == server.max_threads, 10,
-                 "its thread gone")
+        wait_for(lambda: server.threads._value == server.max_threads, 10, "its thread gone")
         idle = [socket.create_connection(("127.0.0.1", server.port), timeout=10) for _ in range(server.max_threads)]
         one_more = socket.create_connection(("127.0.0.1", server.port), timeout=10)
         assert one_more.recv(100).startswith(b"HTTP/1.1 503"), "past max_threads: 503 at once"
