@@ -260,6 +260,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _route(self) -> tuple[str, dict] | None:
         self._reader.until = None               # the headers are in: a body reads at `timeout`
+        self.connection.settimeout(self.timeout)    # and the reply writes so (a last read set less)
         url = urlsplit(self.path)
         query = parse_qs(url.query)
         if not self._admitted(query):
