@@ -7,6 +7,9 @@ Each code is scanned over its own settings; a setting qualifies when its steady 
 (time domain, settled) is within 0.2 % of the reference at both speeds. The cheapest
 qualifying setting of each is then timed, interleaved (rigd, MoorDyn, rigd, ...), medians:
 wall time per simulated second of stepping at steady whirl. Goal: rigd >= 3x faster.
+Both are timed through comparable drivers, each its fastest: rigd as a plain Twin.follow at
+constant speed, MoorDyn as a plain loop of 1 ms coupling steps with the tow point's path
+computed beforehand and nothing read back (tests/moordyn_peer.plain_step_cost).
 
 rigd settings: Twin.follow at constant speed, links x timestep, with the choices that leave
 a steady whirl alone and make big steps stable: two hinges per joint (no spin of a thin
@@ -91,8 +94,16 @@ def rigd_cost(links: int, dt: float, fast: bool, seconds: float) -> float:
     return (time.perf_counter() - w0) / (twin.time - t0)
 
 
-def moordyn_cost(b, segments: int, shape, seconds: float) -> float:
-    r = peer.steady_whirl(b, SPEEDS[-1], segments, shape=shape, t_max=seconds, tol=0.0)
+def moordyn_cost(b, segments: int, shape, seconds: float, ea: float = peer.EA_N) -> float:
+    """MoorDyn driven as a plain loop of 1 ms coupling steps, nothing read back: its fastest
+    driver (issue 24 item 4: timed through the scan's loop, which reads the drogue and checks
+    convergence every step, it ran 2x slower)."""
+    return peer.plain_step_cost(b, SPEEDS[-1], segments, shape, seconds, ea=ea)
+
+
+def moordyn_scan_loop_cost(b, segments: int, shape, seconds: float, ea: float = peer.EA_N) -> float:
+    """The scan's own loop (steady_whirl), for the record: the driver the bench timed before."""
+    r = peer.steady_whirl(b, SPEEDS[-1], segments, shape=shape, t_max=seconds, tol=0.0, ea=ea)
     return r.step_wall_s / r.simulated_s
 
 
@@ -164,6 +175,23 @@ def main() -> None:
         print("MoorDyn at 80 segments against the reference: "
               + ", ".join(f"{w} rad/s {r80[w] / IN:.5f} in ({100 * (r80[w] / ref[w][0] - 1):+.3f}%)" for w in SPEEDS))
 
+    # MoorDyn's own fastest setting within the tolerance: its internal step scales with the
+    # axial wave speed sqrt(EA / mass), so a softer line (still nearly inextensible) steps
+    # fewer times a second; the softest EA that keeps both speeds within TOL is timed
+    md_ea = peer.EA_N
+    if md_ok:
+        n = md_ok[0][1]
+        print(f"\nMoorDyn at {n} segments, softer lines (EA): a larger internal step")
+        for ea in (3.0, 1.0, 0.3):
+            errs = []
+            for w in SPEEDS:
+                r = peer.steady_whirl(b, w, n, shape=twin20[w][1], ea=ea)
+                errs.append(r.tip_radius_m / ref[w][0] - 1 if r.converged else float("nan"))
+            ok = all(abs(e) < TOL for e in errs)
+            print(f"  EA {ea:4g} N " + " ".join(f"{100 * e:+11.3f}%" for e in errs) + f"  {'yes' if ok else 'no'}")
+            if not ok:
+                break
+            md_ea = ea
     if not rigd_ok or not md_ok:
         sys.exit("no qualifying setting for " + ("rigd" if not rigd_ok else "MoorDyn"))
     # the cheapest by construction (cost grows with links and with 1/dt; the scan's own
@@ -173,15 +201,18 @@ def main() -> None:
 
     # ---- timed side by side, interleaved, at the cheapest qualifying settings
     rig_s, md_s = (3.0, 0.5) if args.quick else (10.0, 2.0)
-    rounds = {"rigd": [], "MoorDyn": [], "rigd preset": []}
+    rounds = {"rigd": [], "MoorDyn": [], "rigd preset": [], "MoorDyn scan loop": []}
     for _ in range(args.rounds):
         rounds["rigd"].append(rigd_cost(links, dt, True, rig_s))
-        rounds["MoorDyn"].append(moordyn_cost(b, segs, twin20[SPEEDS[-1]][1], md_s))
+        rounds["MoorDyn"].append(moordyn_cost(b, segs, twin20[SPEEDS[-1]][1], md_s, md_ea))
         rounds["rigd preset"].append(rigd_cost(20, 1e-3, False, min(rig_s, 2.0)))
+        rounds["MoorDyn scan loop"].append(moordyn_scan_loop_cost(b, segs, twin20[SPEEDS[-1]][1], md_s, md_ea))
     med = {k: statistics.median(v) for k, v in rounds.items()}
     print(f"\nat {SPEEDS[-1]} rad/s, medians of {args.rounds} interleaved rounds (wall s per simulated s):")
     print(f"  rigd    {links} links, {dt * 1e3:g} ms   {med['rigd']:.5f}  ({1 / med['rigd']:.0f}x real time)")
-    print(f"  MoorDyn {segs} segments       {med['MoorDyn']:.5f}  ({1 / med['MoorDyn']:.2f}x real time)")
+    print(f"  MoorDyn {segs} segments, EA {md_ea:g} N {med['MoorDyn']:.5f}  ({1 / med['MoorDyn']:.2f}x real time; a plain "
+          f"loop of 1 ms coupling steps; through the scan's loop, which reads it back each step: "
+          f"{1 / med['MoorDyn scan loop']:.2f}x)")
     print(f"  (rigd with the preset's own settings, 20 links, ball, implicit, 1 ms: "
           f"{med['rigd preset']:.5f}, {1 / med['rigd preset']:.2f}x real time; it is not tuned for speed)")
     ratio = med["MoorDyn"] / med["rigd"]

@@ -186,31 +186,15 @@ def _write_state(path: str, template: bytes, nodes: np.ndarray, vels: np.ndarray
         f.write(b"".join(out))
 
 
-def steady_whirl(b: dict, omega: float, segments: int = 20, shape: np.ndarray | None = None,
-                 t_max: float = 40.0, tol: float = 1e-4, coupling_dt: float = 1e-3,
-                 profile: list[tuple[float, float]] | None = None, min_revs: int = 1,
-                 ea: float = EA_N, cfl: float = CFL, keep_history: bool = False) -> PeerResult:
-    """MoorDyn's steady whirl at `omega`: the tip radius (horizontal distance of the line's
-    end from the axis) and verticality (tow point height minus the end's height).
-
-    `shape`: (M, 3) points of an initial shape, tow point first, in the frame turning with
-    the arm with the tow point at azimuth 0 (any height): the line starts there in a rigid
-    whirl at `omega`. None: start hanging at rest and follow `profile`, (time, speed) knots
-    of a piecewise-linear arm speed from (0, 0) (default: up to `omega` in 3 s); the speed
-    after the last knot is `omega`. A profile that goes past the upper fold and comes back
-    reaches the narrow branch from rest.
-
-    Converged when the tip radius over the last revolution (at least `min_revs` revolutions
-    after the start, or after the profile's last knot; checked every 1/8 revolution) varies
-    by less than `tol`, relative, peak to peak. A steady whirl has a constant tip radius, so
-    any drift or oscillation shows in that figure; the slowest mode seen here (the narrow
-    branch) shrinks by ~0.6 a revolution, so what is left to settle is ~1.5x `variation`.
-    """
+@contextlib.contextmanager
+def _system(b: dict, omega: float, segments: int, shape: np.ndarray | None, ea: float = EA_N,
+            cfl: float = CFL):
+    """A MoorDyn system of the benchmark, initialised; started in `shape` (tow point first, in
+    the frame turning with the arm) as a rigid whirl at `omega`, or hanging at rest (None)."""
     import moordyn
 
-    text, dtm = input_file(b, segments, ea, cfl)
-    rt = b["tow_radius"]
-    z0 = -DEPTH_M
+    text = input_file(b, segments, ea, cfl)[0]
+    rt, z0 = b["tow_radius"], -DEPTH_M
     with tempfile.TemporaryDirectory(prefix="rigd-moordyn-") as tmp:
         path = os.path.join(tmp, "tether.dat")
         with open(path, "w") as f:
@@ -234,65 +218,117 @@ def steady_whirl(b: dict, omega: float, segments: int = 20, shape: np.ndarray | 
                 _write_state(state, template, nodes, vels)
                 with _quiet_fd():
                     moordyn.LoadState(system, state)
-                knots = [(0.0, omega)]
-            else:
-                knots = [(0.0, 0.0)] + [(float(a), float(w)) for a, w in (profile or [(3.0, omega)])
-                                        if a > 0]
-                if abs(knots[-1][1] - omega) > 1e-12:
-                    raise ValueError("the profile must end at omega")
-            kt = np.array([k[0] for k in knots])
-            kw = np.array([k[1] for k in knots])
-            # the angle at each knot: the integral of the piecewise-linear speed
-            kth = np.concatenate([[0.0], np.cumsum(np.diff(kt) * (kw[1:] + kw[:-1]) / 2)])
-            ramp = kt[-1]
-
-            def theta(t):
-                if t >= ramp:
-                    return kth[-1] + omega * (t - ramp)
-                i = int(np.searchsorted(kt, t, side="right")) - 1
-                dt_, w0 = t - kt[i], kw[i]
-                slope = (kw[i + 1] - w0) / (kt[i + 1] - kt[i])
-                return kth[i] + w0 * dt_ + slope * dt_ * dt_ / 2
-
-            drogue = moordyn.GetPoint(system, 2)
-            period = 2 * math.pi / omega
-            per_rev = max(1, int(round(period / coupling_dt)))
-            dtc = period / per_rev                  # a whole number of coupling steps a revolution
-            hist_t, hist_r, hist_h = [], [], []
-            t = 0.0
-            k = 0
-            x0 = np.array([rt, 0.0, z0])
-            converged = False
-            variation = drift = float("nan")
-            n_max = int(math.ceil(t_max / dtc))
-            check = max(1, per_rev // 8)
-            wall0 = time.perf_counter()
-            while k < n_max:
-                th1 = theta(t + dtc)
-                x1 = np.array([rt * math.cos(th1), rt * math.sin(th1), z0])
-                moordyn.Step(system, x0, (x1 - x0) / dtc, t, dtc)
-                k += 1
-                t = k * dtc
-                x0 = x1
-                r = moordyn.GetPointPos(drogue)
-                hist_t.append(t)
-                hist_r.append(math.hypot(r[0], r[1]))
-                hist_h.append(z0 - r[2])
-                if not math.isfinite(hist_r[-1]):
-                    raise RuntimeError(f"MoorDyn went NaN at t = {t:.4f} s")
-                if k % check == 0 and t - ramp >= max(min_revs, 1) * period - 1e-9:
-                    w = np.asarray(hist_r[-per_rev:])
-                    variation = (w.max() - w.min()) / w.mean()
-                    if len(hist_r) >= 2 * per_rev:
-                        drift = abs(w.mean() / np.mean(hist_r[-2 * per_rev:-per_rev]) - 1)
-                    if variation < tol:
-                        converged = True
-                        break
-            step_wall = time.perf_counter() - wall0
-            steps = int(round(t / dtm))
+            yield system
         finally:
             with _quiet_fd():
                 moordyn.Close(system)
+
+
+def plain_step_cost(b: dict, omega: float, segments: int, shape: np.ndarray, seconds: float,
+                    cfl: float = CFL, coupling_dt: float = 1e-3, ea: float = EA_N) -> float:
+    """Wall s per simulated s of MoorDyn alone, driven the cheapest way a coupled code drives
+    it: a plain loop of 1 ms coupling steps (the tow point's positions and velocities
+    computed before the clock starts), nothing read back. steady_whirl's own loop also
+    reads the drogue and checks convergence every step, which costs more than MoorDyn's
+    steps at these segment counts (issue 24 item 4)."""
+    import moordyn
+
+    rt, z0 = b["tow_radius"], -DEPTH_M
+    n = int(round(seconds / coupling_dt))
+    th = omega * coupling_dt * np.arange(n + 1)
+    xs = [[rt * math.cos(a), rt * math.sin(a), z0] for a in th]
+    vs = [[(xs[k + 1][i] - xs[k][i]) / coupling_dt for i in range(3)] for k in range(n)]
+    with _system(b, omega, segments, shape, ea=ea, cfl=cfl) as system:
+        step = moordyn.Step
+        w0 = time.perf_counter()
+        for k in range(n):
+            step(system, xs[k], vs[k], k * coupling_dt, coupling_dt)
+        return (time.perf_counter() - w0) / seconds
+
+
+def steady_whirl(b: dict, omega: float, segments: int = 20, shape: np.ndarray | None = None,
+                 t_max: float = 40.0, tol: float = 1e-4, coupling_dt: float = 1e-3,
+                 profile: list[tuple[float, float]] | None = None, min_revs: int = 1,
+                 ea: float = EA_N, cfl: float = CFL, keep_history: bool = False) -> PeerResult:
+    """MoorDyn's steady whirl at `omega`: the tip radius (horizontal distance of the line's
+    end from the axis) and verticality (tow point height minus the end's height).
+
+    `shape`: (M, 3) points of an initial shape, tow point first, in the frame turning with
+    the arm with the tow point at azimuth 0 (any height): the line starts there in a rigid
+    whirl at `omega`. None: start hanging at rest and follow `profile`, (time, speed) knots
+    of a piecewise-linear arm speed from (0, 0) (default: up to `omega` in 3 s); the speed
+    after the last knot is `omega`. A profile that goes past the upper fold and comes back
+    reaches the narrow branch from rest.
+
+    Converged when the tip radius over the last revolution (at least `min_revs` revolutions
+    after the start, or after the profile's last knot; checked every 1/8 revolution) varies
+    by less than `tol`, relative, peak to peak. A steady whirl has a constant tip radius, so
+    any drift or oscillation shows in that figure; the slowest mode seen here (the narrow
+    branch) shrinks by ~0.6 a revolution, so what is left to settle is ~1.5x `variation`.
+    """
+    import moordyn
+
+    dtm = input_file(b, segments, ea, cfl)[1]
+    rt = b["tow_radius"]
+    z0 = -DEPTH_M
+    with _system(b, omega, segments, shape, ea, cfl) as system:
+        if shape is not None:
+            knots = [(0.0, omega)]
+        else:
+            knots = [(0.0, 0.0)] + [(float(a), float(w)) for a, w in (profile or [(3.0, omega)])
+                                    if a > 0]
+            if abs(knots[-1][1] - omega) > 1e-12:
+                raise ValueError("the profile must end at omega")
+        kt = np.array([k[0] for k in knots])
+        kw = np.array([k[1] for k in knots])
+        # the angle at each knot: the integral of the piecewise-linear speed
+        kth = np.concatenate([[0.0], np.cumsum(np.diff(kt) * (kw[1:] + kw[:-1]) / 2)])
+        ramp = kt[-1]
+
+        def theta(t):
+            if t >= ramp:
+                return kth[-1] + omega * (t - ramp)
+            i = int(np.searchsorted(kt, t, side="right")) - 1
+            dt_, w0 = t - kt[i], kw[i]
+            slope = (kw[i + 1] - w0) / (kt[i + 1] - kt[i])
+            return kth[i] + w0 * dt_ + slope * dt_ * dt_ / 2
+
+        drogue = moordyn.GetPoint(system, 2)
+        period = 2 * math.pi / omega
+        per_rev = max(1, int(round(period / coupling_dt)))
+        dtc = period / per_rev                  # a whole number of coupling steps a revolution
+        hist_t, hist_r, hist_h = [], [], []
+        t = 0.0
+        k = 0
+        x0 = np.array([rt, 0.0, z0])
+        converged = False
+        variation = drift = float("nan")
+        n_max = int(math.ceil(t_max / dtc))
+        check = max(1, per_rev // 8)
+        wall0 = time.perf_counter()
+        while k < n_max:
+            th1 = theta(t + dtc)
+            x1 = np.array([rt * math.cos(th1), rt * math.sin(th1), z0])
+            moordyn.Step(system, x0, (x1 - x0) / dtc, t, dtc)
+            k += 1
+            t = k * dtc
+            x0 = x1
+            r = moordyn.GetPointPos(drogue)
+            hist_t.append(t)
+            hist_r.append(math.hypot(r[0], r[1]))
+            hist_h.append(z0 - r[2])
+            if not math.isfinite(hist_r[-1]):
+                raise RuntimeError(f"MoorDyn went NaN at t = {t:.4f} s")
+            if k % check == 0 and t - ramp >= max(min_revs, 1) * period - 1e-9:
+                w = np.asarray(hist_r[-per_rev:])
+                variation = (w.max() - w.min()) / w.mean()
+                if len(hist_r) >= 2 * per_rev:
+                    drift = abs(w.mean() / np.mean(hist_r[-2 * per_rev:-per_rev]) - 1)
+                if variation < tol:
+                    converged = True
+                    break
+        step_wall = time.perf_counter() - wall0
+        steps = int(round(t / dtm))
     w = slice(-per_rev, None)
     hist = np.column_stack([hist_t, hist_r, hist_h])
     return PeerResult(omega_rad_s=omega, segments=segments,
