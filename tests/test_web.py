@@ -399,21 +399,32 @@ def test_a_full_page_still_answers_stop_and_status(daemon):
     """Requests past the token at once are capped; beyond the cap only stop, estop and status
     are served (a full page must never keep the owner from stopping the motor)."""
     streams = []
-    try:
-        for _ in range(WebServer.max_connections):
+
+    def fill() -> bool:
+        """Streams until one is refused: all of the cap ours (a stream of a test before may
+        take a moment to notice its client gone)."""
+        while streams:
+            streams.pop().close()
+        for _ in range(WebServer.max_connections + 1):
             c = http.client.HTTPConnection("127.0.0.1", daemon.port, timeout=30)
             c.request("GET", "/api/events", headers={"Authorization": f"token {daemon.token}"})
             r = c.getresponse()                     # the stream's socket is the response's
-            assert r.status == 200
+            if r.status != 200:
+                assert r.status == 503 and b"too many connections" in r.read()
+                r.close()
+                return len(streams) == WebServer.max_connections
             streams.append(r)
+        raise AssertionError(f"{len(streams)} streams at once: no cap")
+    try:
+        wait_for(fill, 20, f"{WebServer.max_connections} streams of this test's, and no more")
         status, reply = daemon.get("/api/runs")
         assert status == 503 and "too many connections" in reply["error"], reply
         assert daemon.get("/api/status")[0] == 200
         status, reply = daemon.post("stop")
         assert status == 200 and reply["ok"] and reply["confirmed"], reply
     finally:
-        for c in streams:
-            c.close()
+        for r in streams:
+            r.close()
     wait_for(lambda: daemon.get("/api/runs")[0] == 200, 20, "a slot free again")
 
 
