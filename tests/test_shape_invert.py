@@ -262,7 +262,8 @@ def test_resume_of_a_cut_shape_hold_starts_the_shape_segment_again(tmp_path):
         "segments": [{"index": i} for i in range(3)], "cut_segment": {"index": 3, "segment": "1.4"}}))
     point = resume_point(str(run), sched)
     assert (point.segment, point.index) == ("1.1", 0)
-    assert "1.4 was where it stopped" in point.words, point.words
+    assert "shape segment 1 again from its start" in point.words and "(segment 1.4 (hold), which it cut in run" \
+        in point.words, point.words
 
 
 def test_a_narrow_target_just_past_the_upper_fold_goes_past_it_by_the_margin_first(bench_map):

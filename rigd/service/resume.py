@@ -123,11 +123,14 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
         raise ResumeRefused(run_dir, f"its last segment ({index} of {len(paths)}) is the schedule's "
                           "end: nothing to resume")
     from rigd.service.engine import shape_start
-    where = paths[index]
+    where, where_kind = paths[index], primitives[index][1].kind
     why = "which it cut" if isinstance(cut, dict) else f"after the segments it finished ({status or 'no status'})"
     index = shape_start(primitives, index)          # a shape segment again from its path's start
     kind = primitives[index][1].kind
-    again = "" if paths[index] == where else f" (shape segment {primitives[index][1].shape_tag['segment']} " \
-        f"from its start: its path lands the line on its branch; {where} was where it stopped)"
-    return ResumePoint(paths[index], index, str(run_dir),
-                       f"from segment {paths[index]} ({kind}){again}, {why} in {Path(run_dir).name}")
+    if paths[index] == where:
+        words = f"from segment {where} ({kind}), {why} in {Path(run_dir).name}"
+    else:
+        words = (f"from segment {paths[index]} ({kind}): shape segment {primitives[index][1].shape_tag['segment']} "
+                 f"again from its start, its path landing the line on its branch (segment {where} ({where_kind}), "
+                 f"{why} in {Path(run_dir).name}, is part of it)")
+    return ResumePoint(paths[index], index, str(run_dir), words)
