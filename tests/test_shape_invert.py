@@ -309,8 +309,8 @@ class _FakeDaemon:
     """The client's side of a daemon: status names its twin, a run replies with what a shape
     job's reply carries (its hold's shape result)."""
 
-    def __init__(self, preset, result):
-        self.preset, self.result = preset, result
+    def __init__(self, preset, result, cut=None):
+        self.preset, self.result, self.cut = preset, result, cut
 
     def __call__(self, args, timeout=None):
         return self
@@ -318,6 +318,9 @@ class _FakeDaemon:
     def call(self, cmd, on_progress=None, **fields):
         if cmd == "status":
             return {"ok": True, "twin": {"preset": self.preset}}
+        if self.cut:
+            return {"ok": False, "status": "aborted", "error": "stopped", "segments": [],
+                    "cut_segment": self.cut}
         return {"ok": True, "segments": [{"segment": "1.2", "kind": "hold", "shape": self.result}]}
 
     def close(self):
@@ -348,6 +351,13 @@ def test_a_daemons_shape_job_prints_its_result_and_names_the_daemons_twin(tmp_pa
            "spiderwire-58in is not used" in p.stderr, p.stderr
     line, = [x for x in p.stdout.splitlines() if x.startswith("shape segment 1:")]
     assert "asked speed 7 rad/s on branch narrow" in line, p.stdout
+    # cut in its hold on the daemon: the reply's cut_segment carries the shape segment (engine's cut)
+    cut = {"index": 3, "segment": "1.4", "kind": "hold", "of": 4,
+           "shape": {"segment": "1", "asked": "speed 7 rad/s", "role": "hold", "restart_at": "1.1"}}
+    monkeypatch.setattr(serve_cli, "_connect", _FakeDaemon(BENCH, None, cut))
+    p = rigd_here("run", f)
+    assert p.returncode == 3 and "shape segment 1: asked speed 7 rad/s: CUT in its hold, at 1.4: no result; a " \
+        "resume starts it again from 1.1" in p.stdout, p.stdout + p.stderr
 
 
 def test_twin_invert_refusals_speak_the_command_line_and_answer_json(rigd_here):

@@ -163,15 +163,23 @@ def result_lines(segments: list[dict]) -> list[str]:
     return out
 
 
-def cut_line(primitives: list, cut: dict | None) -> str | None:
-    """Where a run was cut (a trip, Ctrl-C) inside a shape segment: a line saying so, since
-    the segment has no result (its hold did not end) and a resume starts it again."""
-    if not isinstance(cut, dict) or not isinstance(cut.get("index"), int) or not 0 <= cut["index"] < len(primitives):
-        return None
-    tag = primitives[cut["index"]][1].shape_tag
+def shape_cut(primitives: list, index: int) -> dict | None:
+    """For a cut (rigd.service.engine's `cut`, the reply's and run.json's `cut_segment`) of
+    the primitive at `index`: its shape segment, what it asked, the part cut and where a resume
+    starts it again (its first part); None where it is not part of a shape segment."""
+    tag = primitives[index][1].shape_tag
     if tag is None:
         return None
     first = next(p for p, seg in primitives if (seg.shape_tag or {}).get("segment") == tag["segment"])
-    where = "in its hold" if tag["role"] == "hold" else f"on its way ({tag['role']})"
-    return (f"shape segment {tag['segment']}: asked {asked_words(tag)}: CUT {where}, at {cut['segment']}: no "
-            f"result; a resume starts it again from {first}")
+    return {"segment": tag["segment"], "asked": asked_words(tag), "role": tag["role"], "restart_at": first}
+
+
+def cut_line(cut: dict | None) -> str | None:
+    """Where a run was cut (a trip, Ctrl-C) inside a shape segment: a line saying so, since
+    the segment has no result (its hold did not end) and a resume starts it again."""
+    shape = cut.get("shape") if isinstance(cut, dict) else None
+    if not isinstance(shape, dict):
+        return None
+    where = "in its hold" if shape["role"] == "hold" else f"on its way ({shape['role']})"
+    return (f"shape segment {shape['segment']}: asked {shape['asked']}: CUT {where}, at {cut.get('segment')}: no "
+            f"result; a resume starts it again from {shape['restart_at']}")

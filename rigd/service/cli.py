@@ -343,7 +343,7 @@ def cmd_run(args) -> int:
     else:
         print_table(outcome.segments, units=units)
         from rigd.record.shape_results import cut_line, result_lines
-        for line in result_lines(outcome.segments) + [x for x in [cut_line(schedule.primitives(), outcome.cut)] if x]:
+        for line in result_lines(outcome.segments) + [x for x in [cut_line(outcome.cut)] if x]:
             print(line)
         print(outcome.line + (f"; {outcome.held}" if outcome.held else "")
               + (f"; run folder {folder}" if folder else ""))

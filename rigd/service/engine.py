@@ -198,6 +198,9 @@ def execute(loop, primitives, watch: Watch | None = None, resume=None, on_segmen
         for index in range(start, len(primitives)):
             path, seg = primitives[index]
             cut = {"index": index, "segment": path, "kind": seg.kind, "of": len(primitives)}
+            if seg.shape_tag is not None:         # a shape segment's part: a line says so where it is cut
+                from rigd.record.shape_results import shape_cut
+                cut["shape"] = shape_cut(primitives, index)
             if on_start is not None:             # the nominal time from its start to the end
                 lo, hi = rest[index]
                 a, b = nominal_duration(seg)
@@ -394,6 +397,9 @@ def _lead_in(loop, job: Job, hooks: Hooks) -> dict | None:
     except BaseException as exc:
         exc.segments, exc.cut = [], {"index": job.start, "segment": path, "kind": seg.kind,
                                      "of": len(job.primitives)}
+        if seg.shape_tag is not None:
+            from rigd.record.shape_results import shape_cut
+            exc.cut["shape"] = shape_cut(job.primitives, job.start)
         raise
     finally:
         if undo is not None:

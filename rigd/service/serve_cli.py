@@ -113,8 +113,8 @@ def run_on_daemon(args, start=None, shapes: bool = False) -> int:
         for seg in (reply.get("segments") or [])[shown.shown:]:   # any the lines missed
             shown.segment(seg)
         shown.close()
-        from rigd.record.shape_results import result_lines
-        for line in result_lines(reply.get("segments") or []):
+        from rigd.record.shape_results import cut_line, result_lines
+        for line in result_lines(reply.get("segments") or []) + [x for x in [cut_line(reply.get("cut_segment"))] if x]:
             print(line)
     if not reply.get("ok"):
         print(f"rigd: run failed: {reply.get('error')}", file=sys.stderr)
