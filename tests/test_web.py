@@ -10,7 +10,9 @@ GETs refused; the dry run refused as the daemon's run is; the cookie per daemon 
 and disarmed)."""
 import http.client
 import json
+import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -436,7 +438,7 @@ class _Tiny(WebServer):
 def test_a_trickled_request_ends_at_its_deadline_and_threads_are_capped(capsys):
     """One deadline for a request's line and headers (a socket timeout restarts with each
     byte, so one byte every few seconds held a thread for ever), and no more threads than
-    max_threads: one more connection is answered 503 at once."""
+    max_threads: one more connection takes the place of the oldest idle one."""
     server = _Tiny(0, "t" * 43)
     threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True).start()
     try:
@@ -457,7 +459,8 @@ def test_a_trickled_request_ends_at_its_deadline_and_threads_are_capped(capsys):
         wait_for(lambda: server.threads._value == server.max_threads, 10, "its thread gone")
         idle = [socket.create_connection(("127.0.0.1", server.port), timeout=10) for _ in range(server.max_threads)]
         one_more = socket.create_connection(("127.0.0.1", server.port), timeout=10)
-        assert one_more.recv(100).startswith(b"HTTP/1.1 503"), "past max_threads: 503 at once"
+        assert idle[0].recv(100) == b"", "past max_threads: the oldest waiting connection dropped for the new one"
+        wait_for(lambda: server.threads._value == 0, 10, "the new connection's thread")
         for s in (one_more, *idle):
             s.close()
         # a client gone mid-reply is no traceback in the journal; anything else one line
@@ -559,3 +562,177 @@ def test_a_dry_run_is_worked_out_once_per_text():
     assert schedules.plan({"sha256": first["sha256"]})["plan"] == first["plan"] and seen == ["a.toml"]
     assert schedules.plan({"schedule": SHORT, "name": "b.toml"})["ok"] and seen == ["a.toml", "b.toml"]
     assert not schedules.plan({"schedule": "name = 'x'\n[[segment]\n", "name": "c.toml"})["ok"]
+
+
+# ------------------------------------------------------------------ issue 26's careless-user probe
+class _Rig:
+    """What the web server asks of the daemon's service, answering at once."""
+    max_speed_rad_s = 50.0
+
+    def __init__(self):
+        self.asked = []
+
+    def handle(self, req, alive=None, on_progress=None):
+        self.asked.append(req["cmd"] if isinstance(req, dict) else req)
+        return {"ok": True, "armed": False, "text": f"{req.get('cmd')} done"} if isinstance(req, dict) else \
+            {"ok": False, "error": "a request is a JSON object"}
+
+    def prepare_schedule(self, schedule, source):
+        pass
+
+
+def tiny_server():
+    server = _Tiny(0, "t" * 43)
+    server.attach(_Rig(), None, None)
+    threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True).start()
+    return server
+
+
+def raw_request(port: int, data: bytes, timeout_s: float = 10) -> bytes:
+    """All a connection gets back for `data` until the server closes it (or the timeout)."""
+    with socket.create_connection(("127.0.0.1", port), timeout=timeout_s) as s:
+        s.sendall(data)
+        got = b""
+        try:
+            while chunk := s.recv(65536):
+                got += chunk
+        except TimeoutError:
+            pass
+        return got
+
+
+def test_idle_connections_without_a_token_never_keep_out_a_stop():
+    """Before: past MAX_THREADS connections that never sent a byte (a local user's 1100 of
+    them), the page's STOP was answered 503 at accept, before its request was read, and the
+    hold ran on. Now each new connection takes the place of the oldest waiting for its head."""
+    server = tiny_server()
+    try:
+        idle = [socket.create_connection(("127.0.0.1", server.port), timeout=10) for _ in range(60)]
+        stop = (b"POST /api/stop HTTP/1.1\r\nHost: x\r\nAuthorization: token " + b"t" * 43 +
+                b"\r\nContent-Length: 0\r\nConnection: close\r\n\r\n")
+        reply = raw_request(server.port, stop)
+        assert reply.startswith(b"HTTP/1.1 200") and b'"stop done"' in reply, reply
+        assert server.service.asked == ["stop"]
+        assert server.threads._value >= 0 and len(server._waiting) <= server.max_threads
+        for s in idle:
+            s.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_a_null_body_a_chunked_body_and_head_are_answered_in_one_line():
+    """Before: a JSON null got no reply (30 s, then closed); a chunked body was ignored, the
+    command run as {} and its chunks read as a second request; HEAD / was a 501 HTML page."""
+    server = tiny_server()
+    auth = b"Authorization: token " + b"t" * 43 + b"\r\n"
+    try:
+        t0 = time.monotonic()
+        status, _, raw = _call(server.port, "POST", "/api/hold", b"null")
+        assert status == 400 and json.loads(raw) == {"ok": False, "error": "a request is a JSON object"}, raw
+        assert time.monotonic() - t0 < 5
+        chunked = (b"POST /api/hold HTTP/1.1\r\nHost: x\r\n" + auth + b"Content-Type: application/json\r\n"
+                   b"Transfer-Encoding: chunked\r\n\r\n1f\r\n" + b'{"speed_rad_s":6,"duration_s":1}'[:31] +
+                   b"\r\n0\r\n\r\n")
+        reply = raw_request(server.port, chunked)
+        head, _, body = reply.partition(b"\r\n\r\n")
+        assert head.startswith(b"HTTP/1.1 411") and reply.count(b"HTTP/1.1") == 1, reply
+        error = json.loads(body)["error"]
+        assert "Transfer-Encoding chunked" in error and "Content-Length" in error and "\n" not in error
+        assert server.service.asked == [None]                      # the null's refusal; no hold ran
+        reply = raw_request(server.port, b"HEAD / HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+        assert reply.startswith(b"HTTP/1.1 405") and b"Allow: GET, POST" in reply and reply.endswith(b"\r\n\r\n")
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def _call(port, method, path, body=None):
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    conn.request(method, path, body=body, headers={"Authorization": "token " + "t" * 43,
+                                                   "Content-Type": "application/json"})
+    r = conn.getresponse()
+    out = r.status, dict(r.getheaders()), r.read()
+    conn.close()
+    return out
+
+
+def test_deep_toml_is_one_line_from_plan_and_run(daemon):
+    text = "a=" + "[" * 5000 + "]" * 5000
+    plan = daemon.post("plan", {"schedule": text, "name": "deep.toml"})[1]
+    assert plan == {"ok": False, "error": "deep.toml: not valid TOML: nested too deeply"}, plan
+    status, run = daemon.post("run", {"schedule": text})
+    assert run["ok"] is False and run["error"].endswith("not valid TOML: nested too deeply"), run
+    assert "\n" not in run["error"] and daemon.get("/api/status")[1]["job"] is None
+
+
+def test_run_folders_by_any_name_and_no_link_out_of_the_runs_folder(daemon):
+    """Before: a run folder named "my run" could not be opened (the path was never
+    percent-decoded), and links under the runs folder were followed: a run folder linked to
+    one outside, and a recording linked to the token file, were served."""
+    runs = daemon.tmp / "runs"
+    outside = daemon.tmp / "outside"
+    outside.mkdir(exist_ok=True)
+    (outside / "run.json").write_text("{}")
+    (outside / "run.rrd").write_bytes(b"RRF2 outside")
+    spaced = runs / "20000101-000000-my run #1"
+    spaced.mkdir(exist_ok=True)
+    (spaced / "run.json").write_text(json.dumps({"name": "my run", "status": "completed"}))
+    (spaced / "run.rrd").write_bytes(b"RRF2 spaced")
+    token_file = next(daemon.tmp.glob("*.token"), None) or daemon.sock.with_name("rigd.token")
+    try:
+        (runs / "evil").symlink_to(outside)
+        (spaced / "run.0001.rrd").symlink_to(token_file)
+        listed = {r["folder"]: r for r in daemon.get("/api/runs")[1]["runs"]}
+        assert "evil" not in listed
+        row = listed[spaced.name]
+        assert row["report"] == "/runs/20000101-000000-my%20run%20%231/report", row
+        assert [f["name"] for f in row["recordings"]] == ["run.rrd"]          # not the link
+        status, headers, raw = daemon.request("GET", row["recordings"][0]["url"])
+        assert status == 200 and raw == b"RRF2 spaced", (status, raw)
+        for path in ("/runs/evil/run.rrd", "/runs/evil/report", f"/runs/{row['report'].split('/')[2]}/run.0001.rrd",
+                     "/runs/20000101-000000-my%20run%20%231%2F..%2F..%2Foutside/run.rrd", "/runs/%2E%2E/report"):
+            status, _, raw = daemon.request("GET", path)
+            assert status == 404 and daemon.token.encode() not in raw, (path, status)
+    finally:
+        for p in (runs / "evil", spaced / "run.0001.rrd"):
+            p.unlink(missing_ok=True)
+        shutil.rmtree(spaced)
+
+
+def test_web_bind_and_port_mistakes_are_one_line_before_any_warning(tmp_path):
+    """Before: --web-bind ::1 said "Address family for hostname not supported"; --web-bind
+    notahost warned "open beyond this machine" and then failed; --web 1 as a user blamed
+    --web-bind 127.0.0.1."""
+    user = []
+    if os.geteuid() == 0:                   # root may bind port 1: the case is a user's, run as nobody
+        import tempfile
+        user = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+        tmp_path = Path(tempfile.mkdtemp(dir="/tmp", prefix="rigd-web-"))   # pytest's parents are root's 0700
+        os.chown(tmp_path, 65534, 65534)
+    tmp_path.chmod(0o700)
+    for args, words in ((["--web", "0", "--web-bind", "::1"], "--web-bind ::1: IPv6 is not supported: give 127.0.0.1"),
+                        (["--web", "0", "--web-bind", "notahost"], "--web-bind notahost: "),
+                        (["--web", "1"], "--web 1: ports below 1024 need root")):
+        p = subprocess.run([*user, *RIGD, "serve", "--sim", *args, "--socket", str(tmp_path / "s.sock"),
+                            "--runs-dir", str(tmp_path / "runs"), "--serve-port", str(free_port())],
+                           capture_output=True, text=True, timeout=60, cwd=ROOT,
+                           env={**os.environ, "HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path / "config")})
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and len(lines) == 1 and words in lines[0], (args, p.stderr)
+        assert "open beyond this machine" not in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "runs").exists()
+    if user:
+        shutil.rmtree(tmp_path)
+
+
+def test_an_arm_the_rig_does_not_answer_says_arm_refused_once():
+    """Before: "arm refused: the rig did not answer setting parameter ... within 1 s: arm refused"."""
+    from test_end_states import mute_now, muted_service
+    service, device, faults = muted_service()
+    for _ in range(50):                         # its telemetry in: the arm gets as far as the limits
+        service._tick_between_jobs()
+    mute_now(device, faults, for_s=5.0)
+    reply = service.handle({"cmd": "arm"})
+    assert reply["ok"] is False and reply["text"].count("arm refused") == 1, reply
+    assert re.fullmatch(r"arm refused: the rig did not answer setting parameter \w+ within 1 s", reply["text"]), reply

@@ -186,7 +186,8 @@ class ControlLoop:
 
     def push_limits(self) -> None:
         """Set the firmware's safety parameters and read each back; RunAborted naming the
-        parameter if one is refused, differs or is not answered."""
+        parameter if one is refused, differs or is not answered (what it refused, the arm or a
+        new limit, is the caller's to say: `rigd arm` prefixes "arm refused: ")."""
         wanted = self.s.mcu_limits()
         t0, last_sent = self.session.clock(), {}
         pending = dict(wanted)
@@ -194,7 +195,7 @@ class ControlLoop:
             now = self.session.clock()
             if now - t0 > 1.0:
                 name = PARAM_NAMES[next(iter(pending))]
-                raise RunAborted(f"the rig did not answer setting parameter {name} within 1 s: arm refused")
+                raise RunAborted(f"the rig did not answer setting parameter {name} within 1 s")
             if self.armed:                 # a new limit while holding: the watchdog wants its duty
                 self._send_duty(self._last_duty)
             for p, v in pending.items():
@@ -213,10 +214,10 @@ class ControlLoop:
                 name = PARAM_NAMES[p]
                 if result != mav.RIG_RESULT_OK:
                     raise RunAborted(f"the rig refused parameter {name} = {wanted[p]} "
-                                     f"({RESULT_NAMES.get(result, result)}): arm refused")
+                                     f"({RESULT_NAMES.get(result, result)})")
                 if value != wanted[p]:
                     raise RunAborted(f"the rig's parameter {name} reads back {value}, rigd set {wanted[p]}: "
-                                     "arm refused (firmware fault or a different build?)")
+                                     "firmware fault or a different build?")
                 del pending[p]
         self._last_clock = None            # its waits fed the duty: not a late tick
 

@@ -11,17 +11,29 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from urllib.parse import quote
 
 LISTED = 50                 # the newest run folders the page lists
 REPORT_TIMEOUT_S = 600.0
 
 
 def run_folder(root: Path | None, name: str) -> Path | None:
-    """The run folder `name` under `root` (a bare folder name with a run.json), else None."""
+    """The run folder `name` under `root` (a bare folder name with a run.json, really inside
+    the root: a symbolic link out of it is not one), else None."""
     if root is None or not name or Path(name).name != name or name.startswith("."):
         return None
     folder = root / name
-    return folder if (folder / "run.json").is_file() else None
+    return folder if served(root, folder / "run.json") else None
+
+
+def served(root: Path | None, path: Path) -> bool:
+    """Whether the page may serve `path`: a regular file whose real path, links followed, is
+    inside the runs root (a link under it could name the token file, or anything the daemon reads)."""
+    try:
+        real, base = path.resolve(strict=True), root.resolve(strict=True)
+    except (OSError, RuntimeError, AttributeError):
+        return False
+    return real.is_relative_to(base) and real != base and real.is_file()
 
 
 def history(root: Path | None, known: callable) -> dict:
@@ -37,6 +49,8 @@ def history(root: Path | None, known: callable) -> dict:
                    reverse=True)[:LISTED]
     runs = []
     for name in names:
+        if not served(root, root / name / "run.json"):     # a link out of the runs folder: not listed
+            continue
         try:
             meta = json.loads((root / name / "run.json").read_text())
             if not isinstance(meta, dict):
@@ -52,9 +66,9 @@ def history(root: Path | None, known: callable) -> dict:
         row["jobs"] = _jobs(meta, known)
         row["cut_segment"] = meta.get("cut_segment") if isinstance(meta.get("cut_segment"), dict) else None
         row["schedule"] = _standalone_schedule(meta, known)
-        row["report"] = f"/runs/{folder.name}/report"
-        row["recordings"] = [{"name": p.name, "bytes": p.stat().st_size, "url": f"/runs/{folder.name}/{p.name}"}
-                             for p in recording_files(folder) if p.exists()]
+        row["report"] = f"/runs/{quote(folder.name)}/report"     # a name with a space or a # still opens
+        row["recordings"] = [{"name": p.name, "bytes": p.stat().st_size, "url": f"/runs/{quote(folder.name)}/{quote(p.name)}"}
+                             for p in recording_files(folder) if served(root, p)]
     return {"runs_dir": str(root), "runs": rows}
 
 

@@ -24,12 +24,15 @@ Any request from another web page, by its Origin or Sec-Fetch-Site, but a link t
 No request is held for long (a browser keeps 6 connections to a host, shared by its tabs: held
 ones would keep a STOP waiting); at most MAX_THREADS connections, each with HEAD_S for its
 request's line and headers, and MAX_CONNECTIONS requests past the token, beyond which only
-URGENT ones are served.
+URGENT ones are served. A connection past MAX_THREADS takes the place of the oldest still
+waiting for its request's head (one that never sends a byte holds nothing a STOP needs: as the
+TCP control door drops the oldest login); only with none waiting is it refused, 503 at once.
 """
 from __future__ import annotations
 
 import errno
 import io
+import os
 import ipaddress
 import json
 import shutil
@@ -41,13 +44,15 @@ import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib.resources import files
 from pathlib import Path
-from urllib.parse import parse_qs, urlsplit
+from collections import OrderedDict
+from urllib.parse import parse_qs, quote, unquote, urlsplit
 
 from rigd.service import protocol as P
+from rigd.service.status_text import STATE_STALE_S
 from rigd.web import DEFAULT_PORT  # noqa: F401  (the CLI's default, here beside the server)
 from rigd.web.access import Access
 from rigd.web.feed import RATE_HZ, Feed
-from rigd.web.history import Reports, history, run_folder
+from rigd.web.history import Reports, history, run_folder, served
 from rigd.web.schedules import Schedules
 from rigd.web.viewer import LiveViewer
 
@@ -61,11 +66,12 @@ COMMANDS = tuple(c for c in P.COMMANDS if c != "telemetry")   # telemetry stream
 REPORT_WAIT_S = 1.0                 # a report not made by then: 202 and a page that reloads
 KEEPALIVE_S = 1.0
 HEAD_S = 10.0                       # a request's line and headers, from accept (or the last reply)
-MAX_THREADS = 96                    # connections at once, a thread each; beyond, 503 at accept
+MAX_THREADS = 96                    # connections at once, a thread each; beyond, the oldest waiting dropped
+DROP_WAIT_S = 1.0                   # a dropped connection's thread ends in ms (its recv returns at once)
 MAX_CONNECTIONS = 32                # requests past the token at once; beyond, only URGENT
 URGENT = (("POST", "/api/stop"), ("POST", "/api/estop"), ("GET", "/api/status"))
-RUN_START_S = 15.0
-VIEWER_WAIT_S = 3.0                 # not listening by then: 202 and a page that reloads                  # /api/run answers once its job started, or after this
+RUN_START_S = 15.0                  # /api/run answers once its job started, or after this
+VIEWER_WAIT_S = 3.0                 # not listening by then: 202 and a page that reloads
 
 
 def bind_warning(host: str) -> str | None:
@@ -75,6 +81,10 @@ def bind_warning(host: str) -> str | None:
     except ValueError:
         loopback = False
     if loopback:
+        return None
+    try:                                        # a name that is no address: the bind says so, no warning
+        socket.getaddrinfo(host, None, socket.AF_INET)
+    except OSError:
         return None
     return (f"--web-bind {host}: the page is open beyond this machine: anyone who reaches it with the token can "
             "move the motor, and plain HTTP carries the token unencrypted")
@@ -101,12 +111,20 @@ class WebServer(ThreadingHTTPServer):
         self.reports: Reports | None = None
         self.closing = threading.Event()
         self.run_pending = False               # a run accepted and not yet started
+        self._waiting: OrderedDict = OrderedDict()   # connections waiting for a request's head, oldest first
+        self._waiting_lock = threading.Lock()
+        if ":" in host:                        # an IPv6 address: the server's socket is IPv4
+            raise RuntimeError(f"--web-bind {host}: IPv6 is not supported: give 127.0.0.1 (this machine only) "
+                               "or an IPv4 address of this machine")
         try:
             super().__init__((host, port), _Handler)       # a failed bind closes the server
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
                 raise RuntimeError(f"--web {host}:{port}: in use (another rigd daemon, or another program): "
                                    "choose another --web port") from None
+            if exc.errno == errno.EACCES and 0 < port < 1024:
+                raise RuntimeError(f"--web {port}: ports below 1024 need root: choose one of 1024 or above "
+                                   f"(the default is {DEFAULT_PORT})") from None
             raise RuntimeError(f"--web-bind {host}: {exc.strerror or exc}") from None
         self.host, self.port = host, self.server_address[1]
         self.access = Access(token, self.port)
@@ -125,10 +143,32 @@ class WebServer(ThreadingHTTPServer):
         self.feed = Feed(lambda: service.handle({"cmd": "status"}))
         self.service = service
 
+    def waiting(self, conn, yes: bool) -> None:
+        """Mark a connection as waiting for its request's head (droppable), or not."""
+        with self._waiting_lock:
+            if yes:
+                self._waiting[conn] = None
+            else:
+                self._waiting.pop(conn, None)
+
+    def _drop_oldest_waiting(self) -> bool:
+        with self._waiting_lock:
+            if not self._waiting:
+                return False
+            conn, _ = self._waiting.popitem(last=False)
+        try:
+            conn.shutdown(socket.SHUT_RDWR)       # its thread's read returns: the thread ends
+        except OSError:
+            pass
+        return True
+
     def process_request(self, request, client_address) -> None:
         """A thread for the connection, if fewer than max_threads run (each ends within head_s
-        of a stalled request, so a client trickling bytes cannot pile them up), else 503 now."""
-        if not self.threads.acquire(blocking=False):
+        of a stalled request, so a client trickling bytes cannot pile them up); else in place
+        of the oldest connection waiting for its request's head; else 503 now. Idle connections
+        without a token never keep out a STOP."""
+        if not self.threads.acquire(blocking=False) and not (
+                self._drop_oldest_waiting() and self.threads.acquire(timeout=DROP_WAIT_S)):
             try:
                 request.setblocking(False)
                 request.send(b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n\r\n")
@@ -187,6 +227,9 @@ class _Deadline(io.RawIOBase):
         return self.sock.recv_into(b)
 
 
+_REFUSED = object()                     # _body's "refused and answered already"
+
+
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     server_version = "rigd"
@@ -206,9 +249,11 @@ class _Handler(BaseHTTPRequestHandler):
 
     def handle_one_request(self) -> None:
         self._reader.until = time.monotonic() + self.server.head_s
+        self.server.waiting(self.connection, True)
         try:
             super().handle_one_request()
         finally:
+            self.server.waiting(self.connection, False)
             self._reader.until = None
             if self._slot:
                 self._slot = False
@@ -232,13 +277,13 @@ class _Handler(BaseHTTPRequestHandler):
     def _json(self, code: int, obj) -> None:
         self._send(code, (json.dumps(obj) + "\n").encode(), "application/json")
 
-    def _error(self, code: int, message: str) -> None:
+    def _error(self, code: int, message: str, headers: dict | None = None) -> None:
         if self.path.startswith("/api/"):
-            self._json(code, P.error(message))
+            self._send(code, (json.dumps(P.error(message)) + "\n").encode(), "application/json", headers)
         else:
             from html import escape
             self._send(code, f"<!DOCTYPE html><meta charset=utf-8><title>rigd</title><p>{escape(message)}</p>\n"
-                       .encode(), "text/html; charset=utf-8")
+                       .encode(), "text/html; charset=utf-8", headers)
 
     # ------------------------------------------------------------------ access
     def _admitted(self, query: dict) -> bool:
@@ -259,8 +304,15 @@ class _Handler(BaseHTTPRequestHandler):
         return False
 
     def _route(self) -> tuple[str, dict] | None:
+        self.server.waiting(self.connection, False)  # its head is in: no longer dropped for a new one
         self._reader.until = None               # the headers are in: a body reads at `timeout`
         self.connection.settimeout(self.timeout)    # and the reply writes so (a last read set less)
+        if self.headers.get("Transfer-Encoding"):
+            # not read here: its chunks would be read as the next request
+            self.close_connection = True
+            self._error(411, f"Transfer-Encoding {self.headers['Transfer-Encoding']}: not read here; send the "
+                             "body with a Content-Length")
+            return None
         url = urlsplit(self.path)
         query = parse_qs(url.query)
         if not self._admitted(query):
@@ -284,6 +336,9 @@ class _Handler(BaseHTTPRequestHandler):
         return url.path, query
 
     # ------------------------------------------------------------------ GET
+    def do_HEAD(self):
+        self._error(405, "HEAD: not served here; GET the page, or the API's routes", {"Allow": "GET, POST"})
+
     def do_GET(self):
         routed = self._route()
         if routed is None:
@@ -308,9 +363,9 @@ class _Handler(BaseHTTPRequestHandler):
                                   b"<title>rigd viewer</title><p>The Rerun web viewer is starting; this page "
                                   b"reloads.</p>\n", "text/html; charset=utf-8")
             return self._send(302, b"", "text/plain", {"Location": url}) if url else self._error(503, why)
-        parts = path.split("/")
+        parts = path.split("/")                 # split, then each part decoded once: %2F is no separator
         if len(parts) == 4 and parts[1] == "runs":
-            return self._run_file(parts[2], parts[3])
+            return self._run_file(unquote(parts[2]), unquote(parts[3]))
         self._error(404, f"{path}: no such page")
 
     def _static(self, name: str) -> None:
@@ -326,7 +381,8 @@ class _Handler(BaseHTTPRequestHandler):
                 "viewer": s.viewer.stream_url is not None, "stream_url": s.viewer.stream_url,
                 "runs_dir": str(s.runs_root) if s.runs_root else None,
                 "max_speed_rad_s": s.service.max_speed_rad_s, "rate_hz": RATE_HZ, "commands": list(COMMANDS),
-                "urgent_wait_s": P.URGENT_WAIT_S}       # the page's STOP waits as `rigd stop` does
+                "urgent_wait_s": P.URGENT_WAIT_S,       # the page's STOP waits as `rigd stop` does
+                "state_stale_s": STATE_STALE_S}         # and says "NOT confirmed" as `rigd status` does
 
     def _events(self) -> None:
         """Server-sent events until the browser goes (a write fails or times out) or the
@@ -365,11 +421,11 @@ class _Handler(BaseHTTPRequestHandler):
             return self._send(200, report.read_bytes(), "text/html; charset=utf-8",
                               {"Content-Security-Policy": REPORT_CSP})
         from rigd.record.run_folder import recording_files
-        paths = {p.name: p for p in recording_files(folder)}
+        paths = {p.name: p for p in recording_files(folder) if served(self.server.runs_root, p)}
         if file not in paths:
             return self._error(404, f"run {name}: no recording {file} (it has {', '.join(paths) or 'none'})")
-        try:
-            fh = open(paths[file], "rb")
+        try:                                    # no link swapped in since the check
+            fh = os.fdopen(os.open(paths[file], os.O_RDONLY | os.O_NOFOLLOW), "rb")
         except OSError as exc:
             return self._error(404, f"run {name}: {file}: {exc.strerror}")
         with fh:
@@ -378,7 +434,7 @@ class _Handler(BaseHTTPRequestHandler):
             self.send_response(200)
             self.send_header("Content-Type", "application/octet-stream")
             self.send_header("Content-Length", str(size))
-            self.send_header("Content-Disposition", f'attachment; filename="{name}-{file}"')
+            self.send_header("Content-Disposition", f"attachment; filename*=UTF-8''{quote(f'{name}-{file}')}")
             self.send_header("Cache-Control", "no-store")
             self.end_headers()
             left = size
@@ -400,7 +456,7 @@ class _Handler(BaseHTTPRequestHandler):
             return self._error(404, f"{path}: no such command (POST /api/plan, or /api/CMD for CMD one of "
                                     + ", ".join(COMMANDS) + ")")
         body = self._body()
-        if body is None:
+        if body is _REFUSED:
             return
         if name == "plan":
             return self._json(200, self.server.schedules.plan(body))
@@ -455,30 +511,31 @@ class _Handler(BaseHTTPRequestHandler):
         return self.headers.get("Sec-Fetch-Site") in (None, "same-origin", "none")
 
     def _body(self):
-        """The request's JSON (an empty body is {}), or None once refused in one line."""
+        """The request's JSON (an empty body is {}), or _REFUSED once refused in one line (a
+        JSON null is a body like [1, 2]: the protocol's own refusal)."""
         try:
             length = int(self.headers.get("Content-Length") or 0)
         except ValueError:
             length = -1
         if length < 0:
             self._json(400, P.error("Content-Length: not a length"))
-            return None
+            return _REFUSED
         if length > P.MAX_LINE:
             self.close_connection = True            # the body is not read: the connection cannot go on
             self._json(413, P.error(f"request longer than {P.MAX_LINE // 1024} KB"))
-            return None
+            return _REFUSED
         ctype = (self.headers.get("Content-Type") or "").split(";")[0].strip().lower()
         raw = self.rfile.read(length) if length else b""
         if length and ctype != "application/json":
             self._json(415, P.error(f"Content-Type {ctype or 'none'}: send application/json"))
-            return None
+            return _REFUSED
         if not raw.strip():
             return {}
         try:
             return json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError):
             self._json(400, P.error("not JSON"))
-            return None
+            return _REFUSED
 
     def _alive(self) -> bool:
         """False once the browser closed its end (checked while a job waits to start)."""
