@@ -736,3 +736,35 @@ def test_an_arm_the_rig_does_not_answer_says_arm_refused_once():
     reply = service.handle({"cmd": "arm"})
     assert reply["ok"] is False and reply["text"].count("arm refused") == 1, reply
     assert re.fullmatch(r"arm refused: the rig did not answer setting parameter \w+ within 1 s", reply["text"]), reply
+
+
+def test_a_long_schedules_dry_run_reply_is_its_first_and_last_rows():
+    """Before: a 100000-segment upload's dry run was a 25.6 MB reply (the schedule echoed, every
+    row). Now the first and last SHOWN_ROWS rows and the counts; the text stays in the daemon,
+    and the page starts it by its sha256."""
+    from rigd.web.schedules import SHOWN_ROWS, Schedules
+    n = 3 * SHOWN_ROWS
+    text = 'name = "long"\n' + "".join(f'[[segment]]\nkind = "hold"\nspeed_rad_s = {1 + i % 5}\nduration_s = 1\n'
+                                       for i in range(n))
+    schedules = Schedules(lambda schedule, source: None, None)
+    reply = schedules.plan({"schedule": text, "name": "long.toml"})
+    assert reply["ok"] and "schedule" not in reply, reply.keys()
+    plan = reply["plan"]
+    assert plan["segment_count"] == n and plan["rows_left_out"] == {"segments": n - 2 * SHOWN_ROWS}
+    assert [r["segment"] for r in plan["segments"]] == [str(i + 1) for i in [*range(SHOWN_ROWS),
+                                                                            *range(n - SHOWN_ROWS, n)]]
+    assert plan["total_s"] == n and len(json.dumps(reply)) < 60_000
+    assert schedules.text(reply["sha256"]) == text
+    short = schedules.plan({"schedule": SHORT, "name": "short.toml"})["plan"]
+    assert "rows_left_out" not in short and len(short["segments"]) == 2
+
+
+def test_a_run_by_the_sha256_of_its_dry_run(daemon):
+    sha = daemon.post("plan", {"schedule": SHORT, "name": "short.toml"})[1]["sha256"]
+    status, reply = daemon.post("run", {"sha256": "0" * 64})
+    assert status == 400 and "not a schedule this page has checked" in reply["error"], reply
+    status, reply = daemon.post("run", {"sha256": sha})
+    assert status == 200 and reply["ok"] and reply["started"], reply
+    wait_for(lambda: (daemon.get("/api/status")[1]["progress"] or {}).get("segment") == "1", 20, "its first hold")
+    stopped(daemon)
+    wait_for(lambda: daemon.get("/api/status")[1]["job"] is None, 20, "the run's end")

@@ -222,6 +222,11 @@ def test_the_page_watches_starts_stops_and_looks_back(tmp_path):
         page.wait(text_matches("command-reply", "^clear-estop: clear e-stop confirmed by the rig in \\d+ ms"), 20)
         page.click("#arm")
         page.wait(text_matches("command-reply", "^arm: armed \\(confirmed by the rig\\)$"), 20)
+        # armed, the loop's view of the rig old: "NOT confirmed since", as `rigd status` says it
+        shown = page.eval("(() => { show({...window.rigd.last, armed: true, estop: false, tripped: null, "
+                          "state_age_s: 2.04}, window.rigd.stamps.at(-1)[2]); "
+                          "return document.getElementById('safety').textContent; })()")
+        assert shown.startswith("armed as of 2.0 s ago, NOT confirmed since"), shown
 
         # six tabs of the page in one browser (HTTP/1.1: 6 connections to a host): all live, and
         # STOP goes (with a stream per tab the sixth never loaded and STOP waited for ever)

@@ -18,6 +18,8 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"   # a checkout's exa
 KEPT_TEXTS = 32
 KEPT_BYTES = 16 * 1024 * 1024
 KEPT_PLANS = 8                  # dry runs kept by the text's sha256 (a shape schedule's takes seconds)
+SHOWN_ROWS = 100                # a reply's plan: the first and last this many rows, and the count (100000
+                                # segments were a 25.6 MB reply, the schedule echoed and every row)
 FIELDS = ("example", "schedule", "name", "sha256", "run")
 
 
@@ -95,8 +97,15 @@ class Schedules:
         schedule, sha, plan = done
         self._keep(sha, name, text)
         resume, refused = self._resume(schedule, run)   # the runs change: asked each time
-        return {"ok": True, "name": name, "schedule": text, "sha256": sha, "plan": plan,
+        # the text is not sent back: the page starts it by its sha256 (text())
+        return {"ok": True, "name": name, "sha256": sha, "plan": _trimmed(plan),
                 "resume": resume, "resume_refused": refused}
+
+    def text(self, sha256: str) -> str | None:
+        """The text of a schedule checked here (by its fingerprint), else None."""
+        with self._lock:
+            kept = self._texts.get(sha256)
+        return kept[1] if kept else None
 
     def _planned(self, name: str, text: str) -> tuple:
         """(the schedule, its fingerprint, its dry run) as the daemon would run it, or ConfigError."""
@@ -146,3 +155,18 @@ class Schedules:
             while len(self._texts) > KEPT_TEXTS or (
                     len(self._texts) > 1 and sum(len(t) for _, t in self._texts.values()) > KEPT_BYTES):
                 self._texts.popitem(last=False)
+
+
+def _trimmed(plan: dict, shown: int = SHOWN_ROWS) -> dict:
+    """The plan with its row lists cut to the first and last `shown` rows; `rows_left_out`
+    says how many of each went (none: the plan as `rigd run --dry-run --json` prints it)."""
+    out, left = dict(plan), {}
+    for key in ("segments", "shapes"):
+        rows = plan.get(key)
+        if isinstance(rows, list) and len(rows) > 2 * shown:
+            out[key] = rows[:shown] + rows[-shown:]
+            left[key] = len(rows) - 2 * shown
+    if left:
+        out["rows_left_out"] = left
+        out["segment_count"] = len(plan["segments"])
+    return out

@@ -465,6 +465,12 @@ class _Handler(BaseHTTPRequestHandler):
         if "cmd" in body and body["cmd"] != name:
             return self._json(400, P.error(f"cmd {body['cmd']!r} in the body, {name!r} in the URL: give one"))
         if name == "run":
+            if "sha256" in body:                   # a schedule the page's dry run checked: its text kept here
+                text = self.server.schedules.text(body["sha256"]) if isinstance(body["sha256"], str) else None
+                if text is None:
+                    return self._json(400, P.error("run: sha256: not a schedule this page has checked since the "
+                                                   "daemon started; load its file again"))
+                body = {**{k: v for k, v in body.items() if k != "sha256"}, "schedule": text}
             return self._json(*self._start_run(body))
         # the one protocol: the socket's request, its checks and its reply
         reply = self.server.service.handle({**body, "cmd": name}, alive=self._alive)

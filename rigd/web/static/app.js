@@ -9,6 +9,7 @@ const RPM = 60 / (2 * Math.PI);
 const TRACE_S = 60;
 const STALE_S = 1.0;                 // no snapshot for this long: everything shown is stale
 let urgentWaitS = 20;                // how long a STOP waits for the daemon (/api/info: rigd stop's own wait)
+let stateStaleS = 0.25;              // armed, the loop's view older than this: not confirmed (/api/info: rigd status's)
 
 // what tests and people can read back: how many snapshots came, and when (the page's clock)
 // stamps: [page_s, seq, daemon wall_s] of the last 200
@@ -52,6 +53,10 @@ function show(st, wall) {
   if (st.estop) set("safety", "E-STOP LATCHED: clear e-stop, then arm", false, true);
   else if (st.tripped) set("safety", `TRIPPED: ${st.tripped}; nothing moves until arm`, false, true);
   else set("safety", (st.armed ? "armed" : "disarmed (the next job arms it)") + ", no trip");
+  const age = st.state_age_s;          // as `rigd status` says it (rigd/service/status_text.py)
+  if (st.armed && typeof age === "number" && age > stateStaleS)
+    set("safety", `armed as of ${age.toFixed(1)} s ago, NOT confirmed since: the control loop has not read the rig `
+        + "for that long (the daemon was held up); the rig's own watchdog may have stopped the motor", false, true);
   set("speed", `${speed(st.speed_rad_s)} estimated, ${speed(st.measured_rad_s)} measured`, !!st.speed_is_stale || !connected);
   set("setpoint", speed(st.setpoint_rad_s), !connected);
   set("duty", typeof st.duty === "number" ? `${st.duty.toFixed(3)} (${(100 * st.duty).toFixed(1)} %)` : "–", !connected);
@@ -225,9 +230,20 @@ async function dryRun(body) {
   if (!r.ok) { $("plan-error").textContent = r.error; return; }
   plan = r;
   const p = r.plan;
-  $("plan-title").textContent = `Dry run of ${r.name}: “${p.name}”, ${p.segments.length} segments, end = ${p.end}`;
+  const count = p.segment_count ?? p.segments.length;
+  $("plan-title").textContent = `Dry run of ${r.name}: “${p.name}”, ${count} segments, end = ${p.end}`;
   const body_ = $("plan").querySelector("tbody");
-  body_.replaceChildren(...p.segments.map(planRow));
+  const rows = p.segments.map(planRow);
+  const left = (p.rows_left_out || {}).segments;
+  if (left) {                          // a long schedule: its first and last rows (the daemon's reply)
+    const gap = document.createElement("tr");
+    const td = document.createElement("td");
+    td.colSpan = 99;
+    td.textContent = `… ${left} segments not shown …`;
+    gap.append(td);
+    rows.splice(p.segments.length / 2, 0, gap);
+  }
+  body_.replaceChildren(...rows);
   const t = p.total_s;
   $("plan-total").textContent = `total ${Array.isArray(t) ? `${hms(t[0])} to ${hms(t[1])}` : hms(t)}`
     + (p.pauses ? `, plus ${p.pauses} operator pause(s)` : "");
@@ -246,7 +262,7 @@ async function startRun(fromSegment) {
     $("run-reply").textContent = `${plan.plan.name}: not started: a ${st.job || "queued"} job is running; STOP it, or wait for its end`;
     return;
   }
-  const body = { schedule: plan.schedule };
+  const body = { sha256: plan.sha256 };   // the text the daemon checked, kept there
   if (fromSegment) body.from_segment = fromSegment;
   $("run-reply").textContent = `${plan.plan.name}: starting${fromSegment ? ` from segment ${fromSegment}` : ""}…`;
   $("start").disabled = true;
@@ -354,6 +370,7 @@ async function start() {
   }
   if (!info.viewer) $("viewer").hidden = true;
   if (typeof info.urgent_wait_s === "number") urgentWaitS = info.urgent_wait_s;
+  if (typeof info.state_stale_s === "number") stateStaleS = info.state_stale_s;
   listen();
   // back from the back-forward cache: its port was let go at pagehide, so connect again
   addEventListener("pageshow", (e) => { if (e.persisted) listen(); });
