@@ -769,3 +769,15 @@ def test_a_run_by_the_sha256_of_its_dry_run(daemon):
     wait_for(lambda: (daemon.get("/api/status")[1]["progress"] or {}).get("segment") == "1", 20, "its first hold")
     stopped(daemon)
     wait_for(lambda: daemon.get("/api/status")[1]["job"] is None, 20, "the run's end")
+
+
+def test_dry_runs_kept_are_bounded_by_their_segments(monkeypatch):
+    """A 100000-segment dry run holds ~140 MB in the daemon: eight of them were a gigabyte.
+    The kept ones are bounded by their segments together; the newest is always kept."""
+    from rigd.web import schedules as S
+    monkeypatch.setattr(S, "KEPT_PLAN_SEGMENTS", 3)
+    seen = []
+    schedules = S.Schedules(lambda schedule, source: seen.append(source), None)
+    for name in ("a.toml", "b.toml", "a.toml", "a.toml"):       # 2 segments each: one kept at a time
+        assert schedules.plan({"schedule": SHORT, "name": name})["ok"]
+    assert seen == ["a.toml", "b.toml", "a.toml"], seen

@@ -18,6 +18,7 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"   # a checkout's exa
 KEPT_TEXTS = 32
 KEPT_BYTES = 16 * 1024 * 1024
 KEPT_PLANS = 8                  # dry runs kept by the text's sha256 (a shape schedule's takes seconds)
+KEPT_PLAN_SEGMENTS = 100_000    # and their segments together (a 100000-segment one holds ~140 MB): the newest kept
 SHOWN_ROWS = 100                # a reply's plan: the first and last this many rows, and the count (100000
                                 # segments were a 25.6 MB reply, the schedule echoed and every row)
 FIELDS = ("example", "schedule", "name", "sha256", "run")
@@ -91,7 +92,8 @@ class Schedules:
             done = self._plans.get(key)
             if done is None:
                 done = self._plans[key] = self._planned(name, text)
-                while len(self._plans) > KEPT_PLANS:
+                while len(self._plans) > KEPT_PLANS or (len(self._plans) > 1 and sum(
+                        len(p["segments"]) for _, _, p in self._plans.values()) > KEPT_PLAN_SEGMENTS):
                     self._plans.popitem(last=False)
             self._plans.move_to_end(key)
         schedule, sha, plan = done
