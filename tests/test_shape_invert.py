@@ -59,7 +59,7 @@ def test_inside_the_band_the_narrow_whirl_goes_past_the_upper_fold_and_the_wide_
     assert narrow.tip_radius_m == pytest.approx(0.2109, abs=5e-4) and wide.tip_radius_m == pytest.approx(0.4457, abs=5e-4)
     lower, upper = bench_map.band
     up = plan_path(narrow, bench_map, 0.0)
-    assert [w.speed_rad_s for w in up] == pytest.approx([upper * 1.08, 7.0]) and up[0].dwell_s > 0
+    assert [w.speed_rad_s for w in up] == pytest.approx([upper * 1.08, 7.0], abs=1e-3) and up[0].dwell_s > 0
     assert [w.speed_rad_s for w in plan_path(narrow, bench_map, 8.0)] == pytest.approx([7.0])   # already past it
     assert [w.speed_rad_s for w in plan_path(wide, bench_map, 0.0)] == pytest.approx([7.0])     # from below
     down = plan_path(wide, bench_map, 8.0)                       # from the narrow side: below the band first
@@ -89,7 +89,7 @@ def test_twin_invert_in_words_and_json(rigd_here):
     (("--preset", BENCH, "--tip-radius", "9 cm", "--max-speed", "9"),
      "tip radius 0.09 m: needs 10.321 rad/s, above the speed limit 9 rad/s (refused, not clipped)"),
     (("--preset", BENCH, "--tip-radius", "60"), "--tip-radius 60: 60: give the unit"),     # as written, not 60.0
-    (("--preset", BENCH, "--tip-radius", "21 cm", "--max-speed", "7.5"), "the path goes to 7.701 rad/s"),
+    (("--preset", BENCH, "--tip-radius", "21 cm", "--max-speed", "7.2"), "the path goes to 7.274 rad/s"),
 ])
 def test_twin_invert_refuses_in_one_line(args, words, rigd_here):
     p = rigd_here("twin", "invert", *args)
@@ -119,21 +119,21 @@ def test_dry_run_prints_the_planned_speed_path_and_the_expected_shape(tmp_path, 
     assert p.returncode == 0, p.stderr
     plan = json.loads(p.stdout)
     rows = [(r["segment"], r["kind"], round(r["to_rad_s"], 3)) for r in plan["segments"]]
-    assert rows == [("1.1", "ramp", 7.701), ("1.2", "hold", 7.701), ("1.3", "ramp", 7.0), ("1.4", "hold", 7.0)]
+    assert rows == [("1.1", "ramp", 7.702), ("1.2", "hold", 7.702), ("1.3", "ramp", 7.0), ("1.4", "hold", 7.0)]
     shape, = plan["shapes"]
     assert shape["branch"] == "narrow" and shape["in_band"] and shape["control"].startswith("the asked speed")
     assert shape["expected_tip_radius_m"] == pytest.approx(0.2109, abs=5e-4)
     p = _dry(rigd_here, tmp_path, SHAPE.format(limit=30, ask='speed = 7.0', extra='branch = "narrow"'))
     assert "shape segment 1: speed 7 rad/s -> 7.0000 rad/s on the narrow (asked) branch, inside the hysteresis " \
            "band" in p.stdout
-    assert "speed path (rad/s) 0.000 -> 7.701 -> 7.000, held 10 s" in p.stdout
+    assert "speed path (rad/s) 0.000 -> 7.702 -> 7.000, held 10 s" in p.stdout
 
 
 @pytest.mark.parametrize("limit, ask, extra, words", [
     (30, 'tip_radius = "60 cm"', "", "tip radius 0.6 m: no steady whirl gives it; the reachable tip radius"),
     (30, 'tip_radius = "36.7 cm"', 'branch = "narrow"', "on the narrow branch: no steady whirl gives it"),
     (30, 'speed = 20', 'branch = "narrow"', "is unstable (growth rate +"),
-    (7.5, 'speed = 7.0', 'branch = "narrow"', "the path goes to 7.701 rad/s (past the upper fold (7.131 rad/s)"),
+    (7.2, 'speed = 7.0', 'branch = "narrow"', "the path goes to 7.274 rad/s (past the upper fold (7.131 rad/s)"),
     (30, 'verticality = 0.5', "", "verticality: 0.5: give the unit"),
     (30, 'verticality = "50 cm"\ntip_radius = "20 cm"', "", "give verticality, tip_radius or speed, one of them"),
 ])
@@ -190,7 +190,7 @@ def test_a_daemon_job_resolves_its_shapes_on_the_daemons_own_twin():
     finally:
         service.session.close()
     assert [(p, s.kind, round(getattr(s, "to_rad_s", None) or s.speed_rad_s, 3)) for p, s in job.primitives] == \
-        [("1.1", "ramp", 7.701), ("1.2", "hold", 7.701), ("1.3", "ramp", 7.0), ("1.4", "hold", 7.0)]
+        [("1.1", "ramp", 7.702), ("1.2", "hold", 7.702), ("1.3", "ramp", 7.0), ("1.4", "hold", 7.0)]
     assert job.primitives[-1][1].shape_tag["twin_preset"] == BENCH and job.watch is not None
     service = _service(None)
     try:
@@ -226,7 +226,7 @@ def test_the_daemons_page_plans_a_shape_example_on_the_daemons_twin():
         if recorded is not None:
             assert got["ok"], got
             assert [round(s["to_rad_s"], 3) for s in got["plan"]["segments"]][:6] == \
-                [2.946, 2.946, 7.701, 7.701, 7.0, 7.0]
+                [2.946, 2.946, 7.702, 7.702, 7.0, 7.0]
             assert [s["branch"] for s in got["plan"]["shapes"]] == ["wide", "narrow", "wide"]
         else:
             assert not got["ok"] and "segment 1 (shape)" in got["error"] and "rigd serve --twin-preset" in got["error"]
@@ -274,7 +274,7 @@ def test_a_narrow_target_just_past_the_upper_fold_goes_past_it_by_the_margin_fir
     narrow, = [s for s in bench_map.invert("speed", 7.16) if s.branch == "narrow"]
     assert not narrow.in_band
     path = plan_path(narrow, bench_map, 0.0)
-    assert [w.speed_rad_s for w in path] == pytest.approx([upper * 1.08, 7.16]) and path[0].dwell_s > 0
+    assert [w.speed_rad_s for w in path] == pytest.approx([upper * 1.08, 7.16], abs=1e-3) and path[0].dwell_s > 0
     far, = [s for s in bench_map.invert("speed", 8.0) if s.branch == "narrow"]      # past the margin: straight
     assert [w.speed_rad_s for w in plan_path(far, bench_map, 0.0)] == pytest.approx([8.0])
     # and from the narrow side to a wide target just below the lower fold: below by the margin first
@@ -284,19 +284,56 @@ def test_a_narrow_target_just_past_the_upper_fold_goes_past_it_by_the_margin_fir
 
 
 def test_refusals_name_what_is_reachable_within_the_path_limit_and_enough_digits(tmp_path, rigd_here):
-    """max 7.5, narrow 47.8 cm: the reachable range listed the narrow branch (0.441-0.514 m),
-    though every narrow target needs the path to 7.70; the path refusal named no range nor
+    """max 7.2 (7.5 before the path could stop at the limit), narrow 47.8 cm: the reachable
+    range listed the narrow branch (0.441-0.514 m), though every narrow target needs the path
+    past the upper fold; the path refusal named no range nor
     the limit that would do; a limit a hair under the speed read "needs 14.124 rad/s, above
     the speed limit 14.1242 rad/s"."""
-    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=7.5, ask='verticality = "47.8 cm"', extra='branch = "narrow"'))
+    p = _dry(rigd_here, tmp_path, SHAPE.format(limit=7.2, ask='verticality = "47.8 cm"', extra='branch = "narrow"'))
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
     err = p.stderr
-    assert "a limit >= 7.702 rad/s would do" in err and "the reachable verticality" in err, err
-    assert "narrow branch 0." not in err and "the narrow branch needs the path past the upper fold to 7.702" in err
+    assert "the path goes to 7.274 rad/s" in err and "a limit >= 7.274 rad/s would do" in err, err
+    assert "the reachable verticality" in err, err
+    assert "narrow branch 0." not in err and "the narrow branch needs the path past the upper fold to 7.274" in err
     f = tmp_path / "e.toml"
     f.write_text(SHAPE.format(limit=14.1242, ask='verticality = "55 cm"', extra=""))
     p = rigd_here("run", f, "--sim", "--dry-run", "--twin-preset", "spiderwire-58in")
     assert p.returncode == 2 and "needs 14.12425 rad/s, above the speed limit 14.1242 rad/s" in p.stderr, p.stderr
+
+
+def test_a_start_just_past_a_fold_is_not_counted_as_jumped(bench_map):
+    """Review 25b: a hold at 7.16 (0.4 % past the upper fold) then narrow 7.0 was planned
+    "7.160 -> 7.000: to the target" and ended on the wide branch. Only a start at the path's
+    top or past it counts as narrow, only one below the lower fold by the margin as wide."""
+    from rigd.twin.invert import plan_path
+    lower, upper = bench_map.band
+    narrow, = [s for s in bench_map.invert("speed", 7.0) if s.branch == "narrow"]
+    wide, = [s for s in bench_map.invert("speed", 6.9) if s.branch == "wide"]
+    assert [w.speed_rad_s for w in plan_path(narrow, bench_map, 7.16)] == pytest.approx([7.702, 7.0])
+    assert [w.speed_rad_s for w in plan_path(narrow, bench_map, 7.75)] == pytest.approx([7.0])
+    assert [w.speed_rad_s for w in plan_path(wide, bench_map, lower * 0.99)] == pytest.approx([lower * 0.92, 6.9])
+    assert [w.speed_rad_s for w in plan_path(wide, bench_map, lower * 0.9)] == pytest.approx([6.9])
+
+
+def test_a_speed_limit_inside_the_margin_stops_the_path_there_and_dwells_longer(bench_map):
+    """Review 25b: with a limit under 7.70 every narrow target was refused. Now the path goes
+    to the limit where that is >= 2 % past the fold, dwelling longer (8 s at 8 %, 9.9 s at
+    5.2 %), and the reachable list has the narrow branch exactly when it is accepted."""
+    from rigd.twin.invert import ShapeError, check_path, plan_path
+    narrow, = [s for s in bench_map.invert("speed", 7.3) if s.branch == "narrow"]
+    path = plan_path(narrow, bench_map, 0.0, limit=7.5)
+    assert [w.speed_rad_s for w in path] == pytest.approx([7.5, 7.3])
+    assert path[0].dwell_s == pytest.approx(8.0 * (0.08 / (7.5 / bench_map.band[1] - 1)) ** 0.5)
+    assert "only 5.2 % past it" in path[0].why
+    narrow.path = path
+    check_path(narrow, 7.5, "speed", 7.3, bench_map)             # accepted
+    assert "narrow" in [r[0] for r in bench_map.reachable("speed", 7.5)]
+    low, = [s for s in bench_map.invert("speed", 7.15) if s.branch == "narrow"]
+    low.path = plan_path(low, bench_map, 0.0, limit=7.2)          # 1 % past: not enough
+    assert max(w.speed_rad_s for w in low.path) == 7.274
+    with pytest.raises(ShapeError, match="a limit >= 7.274 rad/s would do"):
+        check_path(low, 7.2, "speed", 7.15, bench_map)
+    assert "narrow" not in [r[0] for r in bench_map.reachable("speed", 7.2)]
 
 
 def test_a_reachable_stretch_cut_by_the_limit_ends_at_the_limit(bench_map):

@@ -194,7 +194,7 @@ def test_the_report_carries_asked_against_achieved(bench_run, tmp_path):
 @pytest.mark.parametrize("example, preset, words", [
     ("shape-benchmark.toml", BENCH, ["verticality 0.6 m -> 2.9463 rad/s on the wide branch",
                                      "speed 7 rad/s -> 7.0000 rad/s on the narrow (asked) branch",
-                                     "2.946 -> 7.701 -> 7.000, held 60 s"]),
+                                     "2.946 -> 7.702 -> 7.000, held 60 s"]),
     ("shape-spiderwire.toml", "spiderwire-58in", ["verticality 0.6 m -> 13.29"]),
 ])
 def test_the_examples_dry_run(example, preset, words, capsys):
@@ -215,3 +215,21 @@ def test_a_shape_hold_cut_short_says_so_in_its_line(tmp_path):
     assert p.returncode != 0
     assert "shape segment 1: asked speed 2 rad/s: CUT in its hold, at 1.2: no result; a resume starts it again " \
            "from 1.1" in p.stdout, p.stdout
+
+
+def test_just_past_the_fold_under_a_low_limit_the_line_still_lands_on_the_narrow_branch(tmp_path):
+    """Review 25b: a hold at 7.16 (just past the upper fold, the line still wide) then narrow
+    7.0 went straight down and ended on the wide branch; and a limit of 7.5 (under the path's
+    7.70) refused every narrow target. Now the path goes to the limit (5.2 % past the fold),
+    dwells there 9.9 s and comes back; the twin ends on the narrow whirl (measured: 0.2108 m)."""
+    p = _run(tmp_path, 'name = "s72"\nmax_speed_rad_s = 7.5\n[[segment]]\nkind = "hold"\nspeed_rad_s = 7.16\n'
+                       'duration_s = 1\n[[segment]]\nkind = "shape"\nspeed = 7.0\nbranch = "narrow"\n'
+                       'duration_s = 8\n', "--twin-preset", BENCH, "--json")
+    segs = json.loads(p.stdout)["segments"]
+    dwell = segs[2]
+    assert dwell["segment"] == "2.2" and dwell["kind"] == "hold" and dwell["true_mean_rad_s"] == \
+        pytest.approx(7.5, abs=0.01) and dwell["duration_s"] == pytest.approx(9.9, abs=0.1)
+    hold, = _shape_holds(segs)
+    r = hold["shape"]
+    assert r["ended_on_branch"] == "narrow" and r["twin_tip_radius_m"] == pytest.approx(0.2108, rel=0.01), r
+    assert max(s["setpoint_rad_s"] for s in segs) <= 7.5 + 1e-9

@@ -147,7 +147,7 @@ def resolve(schedule: Schedule, twin_cfg, limit: float, preset: str | None = Non
         try:
             sol = choose(bmap.invert(seg.quantity, seg.target), seg.branch, bmap, seg.quantity, seg.target,
                          limit, preset)
-            sol.path = plan_path(sol, bmap, sp)
+            sol.path = plan_path(sol, bmap, sp, limit=limit)
             check_path(sol, limit, seg.quantity, seg.target, bmap, preset)
         except ShapeError as exc:
             raise ScheduleError(f"{source}: segment {i} (shape): {exc}") from None

@@ -301,7 +301,7 @@ def cmd_invert(args) -> int:
     try:                                   # the one a schedule would hold, or why none
         chosen = choose(bmap.invert(quantity, target), args.branch, bmap, quantity, target, args.max_speed, name,
                         auto_words="--branch auto")
-        chosen.path = plan_path(chosen, bmap, 0.0)
+        chosen.path = plan_path(chosen, bmap, 0.0, limit=args.max_speed)
         check_path(chosen, args.max_speed, quantity, target, bmap, name)
     except ShapeError as exc:
         if args.json:                      # the report still, with why none is held (the line as well)
@@ -331,7 +331,7 @@ def cmd_invert(args) -> int:
             why = "; ".join(w["why"] for w in s["path"])
             past = "" if s["path_within_limit"] else " (past the speed limit: refused)"
             print(f"      path from rest (rad/s): {steps}: {why}{past}")
-    print(bmap.reachable_text(quantity, args.max_speed, name))
+    print(bmap.reachable_text(quantity, args.max_speed, name, target))
     return 0
 
 

@@ -28,6 +28,7 @@ CEILING_FACTOR = 1.25         # the branch is traced to this times the speed lim
 MAX_CEILING = 200.0           # rad/s
 FOLD_MARGIN = 0.08            # past a fold by this fraction of its speed: the jump then takes ~2-3 s on the benchmark
 FOLD_DWELL_S = 8.0            # and this long there (the jump 4.6 s after passing it 4 % past, 7 s at 2 %)
+MIN_FOLD_MARGIN = 0.02        # a speed limit may cut the margin to this, no lower (the dwell grows as it shrinks)
 
 
 class ShapeError(ValueError):
@@ -266,7 +267,7 @@ class BranchMap:
         fold (by `margin`) is within the limit too."""
         key, stable = QUANTITIES.get(quantity, "omega_rad_s"), self.stable_points(limit)
         upper = self.upper
-        narrow_ok = upper is None or upper.omega_rad_s * (1 + margin) <= limit + 1e-9
+        narrow_ok = upper is None or fold_top(upper.omega_rad_s, limit, margin) <= limit + 1e-9
         runs: list[list] = []
         for i, p in enumerate(self.points):
             lab = self.label(max(i - 1, 0))                    # a fold point ends the piece before it
@@ -288,19 +289,24 @@ class BranchMap:
                     r[1], r[2], r[4] = min(r[1], v), max(r[2], v), limit
         return [tuple(r[:5]) for r in runs if r[3] < r[4]]
 
-    def reachable_text(self, quantity: str, limit: float, preset: str | None = None) -> str:
+    def reachable_text(self, quantity: str, limit: float, preset: str | None = None,
+                       asked: float | None = None) -> str:
+        """The reachable stretches in words; their ends with the digits that tell them from
+        `asked` (a refused 0.55 m never reads as inside "0.550-1.473 m")."""
+        def fmt(x: float) -> str:
+            return _fmt(x) if asked is None else apart(x, asked)[0]
         parts = []
         for lab, lo, hi, w0, w1 in self.reachable(quantity, limit):
             name = "" if lab == "single" else f"{lab} branch "
             parts.append(f"{name}{w0:.3f}-{w1:.3f} rad/s" if quantity == "speed" else
-                         f"{name}{_fmt(lo)}-{_fmt(hi)} m ({w0:.2f}-{w1:.2f} rad/s)")
+                         f"{name}{fmt(lo)}-{fmt(hi)} m ({w0:.2f}-{w1:.2f} rad/s)")
         of = f" of {preset}" if preset else ""
         words = "stable whirls" if quantity == "speed" else f"{quantity.replace('_', ' ')}"
         up = self.upper
         note = ""
-        if up is not None and up.omega_rad_s * (1 + FOLD_MARGIN) > limit + 1e-9:
+        if up is not None and fold_top(up.omega_rad_s, limit) > limit + 1e-9:
             note = (f" (the narrow branch needs the path past the upper fold to "
-                    f"{_ceil3(up.omega_rad_s * (1 + FOLD_MARGIN))} rad/s)")
+                    f"{fold_top(up.omega_rad_s, limit):.3f} rad/s)")
         return f"the reachable {words}{of} up to {limit:g} rad/s: " + (", ".join(parts) or "none (no stable whirl)") \
             + note
 
@@ -311,27 +317,49 @@ def _ceil3(x: float) -> str:
     return f"{math.ceil(x * 1000 - 1e-6) / 1000:.3f}"
 
 
+def fold_top(upper: float, limit: float = float("inf"), margin: float = FOLD_MARGIN) -> float:
+    """How far past the upper fold the narrow whirl's path goes: by `margin`, or to the speed
+    limit where that is lower; never under MIN_FOLD_MARGIN past it (check_path then refuses).
+    Rounded up at the third decimal so the path's top reads the same everywhere."""
+    import math
+    top = min(upper * (1 + margin), limit)
+    top = max(top, upper * (1 + MIN_FOLD_MARGIN))
+    return math.ceil(top * 1000 - 1e-6) / 1000
+
+
+def fold_dwell(upper: float, top: float, margin: float = FOLD_MARGIN, dwell_s: float = FOLD_DWELL_S) -> float:
+    """The dwell at `top`: FOLD_DWELL_S at the full margin, longer closer to the fold (the jump
+    took 2-3 s at 8 %, 4.6 s at 4 %, 7 s at 2 %; this keeps ~2x of it)."""
+    past = max(top / upper - 1, MIN_FOLD_MARGIN)
+    return dwell_s * max(1.0, (margin / past) ** 0.5)
+
+
 def plan_path(sol: Solution, bmap: BranchMap, start_rad_s: float = 0.0, margin: float = FOLD_MARGIN,
-              dwell_s: float = FOLD_DWELL_S) -> list[Waypoint]:
+              dwell_s: float = FOLD_DWELL_S, limit: float = float("inf")) -> list[Waypoint]:
     """The speeds to go through from `start_rad_s` to the solution so that the line lands on
     its branch. Inside the band, or just outside it within `margin` of a fold (where the jump
     is too slow to count on during the hold: 7.16 against the upper fold's 7.131 did not
-    jump), the narrow whirl past the upper fold by `margin` and back down (unless it starts
-    above the upper fold), the wide one from below the lower fold (unless it starts below
-    it). Elsewhere the speed alone decides: straight there."""
+    jump), the narrow whirl past the upper fold by `margin` (to `limit` where that is lower,
+    dwelling longer) and back down, unless it starts past that already; the wide one from
+    below the lower fold by `margin`, unless it starts there. A start just past a fold is not
+    counted as jumped (7.16, then narrow 7.0, stayed wide). Elsewhere the speed alone decides."""
     band = bmap.band
     target = Waypoint(sol.omega_rad_s, 0.0, "to the target")
     if band is None:
         return [target]
     lower, upper = band
-    top, bottom = upper * (1 + margin), lower * (1 - margin)
-    if sol.branch == "narrow" and sol.omega_rad_s < top:
-        if start_rad_s >= upper:
+    top, bottom = fold_top(upper, limit, margin), lower * (1 - margin)
+    if sol.branch == "narrow" and sol.omega_rad_s < upper * (1 + margin):
+        if start_rad_s >= top:
             return [target]
-        return [Waypoint(top, dwell_s, f"past the upper fold ({upper:.3f} rad/s): the line jumps to the narrow whirl"),
+        dwell = fold_dwell(upper, top, margin, dwell_s)
+        short = "" if dwell == dwell_s else \
+            f" (only {100 * (top / upper - 1):.1f} % past it, for the speed limit: dwell {dwell:.1f} s)"
+        return [Waypoint(top, dwell, f"past the upper fold ({upper:.3f} rad/s): the line jumps to the narrow whirl"
+                                     f"{short}"),
                 Waypoint(sol.omega_rad_s, 0.0, "back down to the target on the narrow branch")]
-    if sol.branch == "wide" and sol.omega_rad_s > bottom and (sol.in_band or start_rad_s > lower):
-        if start_rad_s <= lower:
+    if sol.branch == "wide" and sol.omega_rad_s > bottom and (sol.in_band or start_rad_s > bottom):
+        if start_rad_s <= bottom:
             return [Waypoint(sol.omega_rad_s, 0.0, "up to the target from below the band, on the wide branch")]
         return [Waypoint(bottom, dwell_s, f"below the lower fold ({lower:.3f} rad/s): the line jumps to the wide whirl"),
                 Waypoint(sol.omega_rad_s, 0.0, "up to the target from below, on the wide branch")]
@@ -349,7 +377,7 @@ def choose(solutions: list[Solution], branch: str, bmap: BranchMap, quantity: st
         raise ShapeError(f"branch {branch!r}: this line has no jump up to {bmap.ceiling:g} rad/s (one steady whirl "
                          f"at each speed): use {auto_words}")
     on = [s for s in solutions if branch == "auto" or s.branch == branch]
-    reach = _Lazy(lambda: bmap.reachable_text(quantity, limit, preset))     # the costly part: only to refuse
+    reach = _Lazy(lambda: bmap.reachable_text(quantity, limit, preset, target))     # the costly part: only to refuse
     if not on:
         where = "" if branch == "auto" else f" on the {branch} branch"
         raise ShapeError(f"{words}{where}: no steady whirl gives it; {reach}")
@@ -386,7 +414,7 @@ def check_path(sol: Solution, limit: float, quantity: str, target: float, bmap: 
     top = max(w.speed_rad_s for w in sol.path)
     if top > limit + 1e-9:
         via = next(w for w in sol.path if w.speed_rad_s == top)
-        reach = f"; {bmap.reachable_text(quantity, limit, preset)}" if bmap is not None else ""
+        reach = f"; {bmap.reachable_text(quantity, limit, preset, target)}" if bmap is not None else ""
         hi, lim = apart(top, limit)
         raise ShapeError(f"{asked_text(quantity, target)} on the {sol.branch} branch at "
                          f"{sol.omega_rad_s:.3f} rad/s: the path goes to {hi} rad/s ({via.why}), above the "
@@ -405,7 +433,7 @@ def inversion_report(bmap: BranchMap, quantity: str, target: float, limit: float
     the folds, and the reachable range (JSON-ready)."""
     sols = bmap.invert(quantity, target)
     for s in sols:
-        s.path = plan_path(s, bmap, 0.0)
+        s.path = plan_path(s, bmap, 0.0, limit=limit)
     return {"preset": preset, "quantity": quantity, "target_m": target, "speed_limit_rad_s": limit,
             "folds": [asdict(f) for f in bmap.folds], "band_rad_s": list(bmap.band) if bmap.band else None,
             "solutions": [solution_dict(s) | {"within_limit": s.omega_rad_s <= limit + 1e-9,
