@@ -61,6 +61,22 @@ def test_where_the_twins_slope_is_about_zero_the_loop_is_not_closed(rig_map, tmp
     assert "open_reason" in row
 
 
+def test_where_the_shape_is_merely_flat_the_refusal_names_no_turning_point(rig_map):
+    """Review 25b: verticality 147 cm (1.456 rad/s, 1.148 cm per rad/s, the stretch's turning
+    point 2.4 rad/s away) read "a turning point: no correction's sign is known", which is
+    false there; at the tip radius's peak it still says so."""
+    from rigd.schedule.shape import trim_bounds
+    sol, = [s for s in rig_map.invert("verticality", 1.47) if s.stable]
+    got = trim_bounds(rig_map, sol, 25.0, "verticality")
+    why = got["open_reason"]
+    assert "hardly changes with speed there (-1.148 cm per rad/s: a 1 % speed change moves it 0.011 %)" in why, why
+    assert "turning point" not in why and "sign" not in why
+    peak = max(rig_map.points[:40], key=lambda p: p.tip_radius_m)
+    top, = [s for s in rig_map.invert("tip_radius", peak.tip_radius_m - 2e-5) if s.omega_rad_s < peak.omega_rad_s]
+    assert "a turning point): no correction's sign is known" in trim_bounds(rig_map, top, 25.0, "tip_radius")[
+        "open_reason"]
+
+
 def _peaked(events, high=25.0, high_is="speed limit"):
     """A line whose tip radius peaks at 0.76 m at 3.3 rad/s (below the asked 0.78: more drag
     than the twin's), the twin's slope +0.15 m per rad/s at 2.95: every step up at first

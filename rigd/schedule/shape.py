@@ -54,8 +54,9 @@ def trim_bounds(bmap, sol, limit: float, quantity: str) -> dict:
     """What the outer loop may do at this solution: the speeds around it over which the asked
     shape moves one way with speed on the planned branch, stable, within `limit`
     (BranchMap.stretch), what ends it each side, and the twin's slope of the asked shape
-    against speed there. Where the slope is ~0 (a turning point: a correction's sign is not
-    known) or the range has no width, `open_reason` says why the hold stays feedforward."""
+    against speed there. Where the slope is ~0 (at a turning point a correction's sign is not
+    known; elsewhere the shape is merely flat) or the range has no width, `open_reason` says
+    why the hold stays feedforward."""
     key = QUANTITIES[quantity]
     w = sol.omega_rad_s
     lo, lo_is, hi, hi_is = bmap.stretch(sol, quantity, limit)
@@ -72,14 +73,26 @@ def trim_bounds(bmap, sol, limit: float, quantity: str) -> dict:
     slope = (vals[1] - vals[0]) / dx if None not in vals and dx > 0 else 0.0
     out = {"slope_m_per_rad_s": slope, "trim_low_rad_s": lo, "trim_high_rad_s": hi,
            "trim_low_is": lo_is, "trim_high_is": hi_is, "key": key}
-    # a 1 % speed change moving the shape by under 0.05 %: a turning point, no sign to correct by
-    if abs(slope) * w < MIN_SENSITIVITY * sol.value(quantity):
-        out["open_reason"] = (f"the twin's {quantity.replace('_', ' ')} hardly changes with speed there "
-                              f"({slope * 100:+.3f} cm per rad/s, a turning point): no correction's sign is known")
+    # a 1 % speed change moving the shape by under 0.05 %: at a turning point the sign of a
+    # correction is not known; on a merely flat stretch it is, but a small shape error would
+    # need a large speed move
+    sensitivity = abs(slope) * w / sol.value(quantity)
+    if sensitivity < MIN_SENSITIVITY:
+        what = f"the twin's {quantity.replace('_', ' ')} hardly changes with speed there ({slope * 100:+.3f} cm per rad/s"
+        if _at_turning_point(w, lo, lo_is, hi, hi_is):
+            out["open_reason"] = f"{what}, a turning point): no correction's sign is known"
+        else:
+            out["open_reason"] = (f"{what}: a 1 % speed change moves it {sensitivity:.3f} %): a small shape "
+                                  "error would need a large speed move")
     elif hi - lo < 1e-3 * w:
         out["open_reason"] = (f"no room to correct: the stretch is {lo:.5f}-{hi:.5f} rad/s "
                               f"({lo_is} to {hi_is})")
     return out
+
+
+def _at_turning_point(w: float, lo: float, lo_is: str, hi: float, hi_is: str, near: float = 0.02) -> bool:
+    """Whether the stretch around `w` ends at a turning point within `near` of its speed."""
+    return (lo_is == "turning point" and w - lo < near * w) or (hi_is == "turning point" and hi - w < near * w)
 
 
 def _tagged(seg, tag: dict):
