@@ -203,13 +203,39 @@ def test_a_daemon_job_resolves_its_shapes_on_the_daemons_own_twin():
         service.session.close()
 
 
-def test_a_daemon_job_with_shapes_is_not_resumed_part_way_from_the_client(tmp_path, rigd_here):
-    """Its parts are the daemon's plan (on the daemon's twin), not this side's: one line, exit 2."""
+def test_a_daemon_job_with_shapes_resumes_its_cut_shape_segment_by_number(tmp_path, rigd_here, monkeypatch):
+    """Review 25b: the daemon's CUT line promised "a resume starts it again from 1.1", and
+    `--resume latest` (or --from) was then refused for a schedule with shape segments. Their
+    parts are the daemon's plan, so the client names the shape segment by its number (the
+    daemon starts it from its own path's first part); a run with no cut is refused in one line."""
+    from rigd.schedule.model import load_schedule
+    from rigd.service import serve_cli
     f = tmp_path / "s.toml"
-    f.write_text(SHAPE.format(limit=30, ask='verticality = "60 cm"', extra=""))
-    p = rigd_here("run", f, "--from", "1.2")
-    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
-    assert "has shape segments, which the daemon plans on its own twin" in p.stderr, p.stderr
+    f.write_text(SHAPE.format(limit=30, ask='verticality = "60 cm"', extra="") +
+                 '[[segment]]\nkind = "hold"\nspeed_rad_s = 2.0\nduration_s = 5\n')
+    daemon = _FakeDaemon(BENCH, {})
+    monkeypatch.setattr(serve_cli, "_connect", daemon)
+    p = rigd_here("run", f, "--from", "1.3")
+    assert p.returncode == 0 and daemon.sent["from_segment"] == "1", p.stderr
+    assert "resuming from shape segment 1 again from its start on the daemon's plan" in p.stderr, p.stderr
+    p = rigd_here("run", f, "--from", "2")
+    assert p.returncode == 0 and daemon.sent["from_segment"] == "2", p.stderr
+    cut = {"index": 3, "segment": "1.4", "kind": "hold", "of": 5,
+           "shape": {"segment": "1", "asked": "verticality 0.6 m", "role": "hold", "restart_at": "1.1"}}
+    job = {"job": "run", "status": "aborted", "segments_finished": 3, "cut_segment": cut,
+           "schedule": {"name": "shape", "sha256": load_schedule(f).fingerprint()}}
+    run = tmp_path / "runs" / "20261222-100000-session"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({"status": "stopped", "jobs": [job]}))
+    p = rigd_here("run", f, "--resume", "latest", "--runs-dir", tmp_path / "runs")
+    assert p.returncode == 0 and daemon.sent["from_segment"] == "1", p.stderr
+    assert "segment 1.4 (hold), which it cut in 20261222-100000-session, is part of it" in p.stderr, p.stderr
+    del job["cut_segment"]
+    (run / "run.json").write_text(json.dumps({"status": "stopped", "jobs": [job]}))
+    daemon.sent = None
+    p = rigd_here("run", f, "--resume", "latest", "--runs-dir", tmp_path / "runs")
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and daemon.sent is None, p.stderr
+    assert "--from SEGMENT (a shape segment by its number) starts it part-way" in p.stderr, p.stderr
 
 
 def test_the_daemons_page_plans_a_shape_example_on_the_daemons_twin():
@@ -358,6 +384,9 @@ class _FakeDaemon:
     def call(self, cmd, on_progress=None, **fields):
         if cmd == "status":
             return {"ok": True, "twin": {"preset": self.preset}}
+        self.sent = fields
+        if on_progress:
+            on_progress({"event": "start", "of": 1})
         if self.cut:
             return {"ok": False, "status": "aborted", "error": "stopped", "segments": [],
                     "cut_segment": self.cut}

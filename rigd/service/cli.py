@@ -130,16 +130,20 @@ def _start_point(args, schedule):
             raise ConfigError(f"{flag}: empty; give {'a run folder, its name or latest' if flag == '--resume' else 'a segment path'}")
     if args.from_segment is not None and args.resume is not None:
         raise ConfigError("--from and --resume: give one (--resume works out the segment itself)")
-    if (args.resume or args.from_segment) and schedule.shapes() and not (args.dry_run or args.sim or args.port):
-        # the daemon plans its shape segments on its own twin: their parts here could differ
-        flag = "--resume" if args.resume else "--from"
-        raise ConfigError(f"{flag}: {args.schedule} has shape segments, which the daemon plans on its own twin; "
-                          "resume it with --sim or --port here, or run it whole")
+    # a daemon's job: the daemon plans its shape segments on its own twin, so their parts here
+    # could differ; a shape segment is named to it by its number (it starts it from its path)
+    planned = not (schedule.shapes() and not (args.dry_run or args.sim or args.port))
     if args.resume is not None:
         from rigd.record.run_names import resolve, runs_root
         if args.resume == "latest":                        # the newest run of this schedule
-            return resume_point(latest_of(runs_root(args.runs_dir), schedule), schedule)
-        return resume_point(resolve(args.resume, args.runs_dir), schedule)
+            return resume_point(latest_of(runs_root(args.runs_dir), schedule), schedule, planned)
+        return resume_point(resolve(args.resume, args.runs_dir), schedule, planned)
+    if args.from_segment is not None and not planned:
+        top = args.from_segment.split(".")[0]
+        if top in {n for n, _ in schedule.shapes()}:
+            return ResumePoint(top, -1, None, f"from shape segment {top} again from its start on the daemon's plan "
+                                              "(its path lands the line on its branch)")
+        return ResumePoint(args.from_segment, -1, None, f"from segment {args.from_segment}")
     if args.from_segment is not None:
         from rigd.service.engine import segment_index
         try:

@@ -75,12 +75,12 @@ def latest_of(root: Path, schedule) -> str:
                       "(rigd runs lists them; --from SEGMENT starts it part-way)")
 
 
-def resume_point(run_dir: str, schedule) -> ResumePoint:
-    """The segment `schedule` resumes at after the run folder `run_dir`, or one ConfigError."""
+def resume_point(run_dir: str, schedule, planned: bool = True) -> ResumePoint:
+    """The segment `schedule` resumes at after the run folder `run_dir`, or one ConfigError.
+    `planned` False: its shape segments are not planned here (a daemon's job: the daemon plans
+    them on its own twin), so the point is taken from the segment the run cut alone."""
     meta = _read(run_dir)
     fingerprint = schedule.fingerprint()
-    primitives = schedule.primitives()
-    paths = [p for p, _ in primitives]
     from rigd.record.run_folder import is_live
     # a run still "running" with no process, or one a later start marked interrupted
     died = (meta.get("status") in (None, "running") and not is_live(Path(run_dir))) or "finalized_at" in meta
@@ -118,6 +118,10 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
         status, cut = meta.get("status"), meta.get("cut_segment")
     if status == "completed":
         raise ResumeRefused(run_dir, f"that run of {schedule.name!r} completed: nothing to resume")
+    if not planned:
+        return _unplanned_point(run_dir, schedule, cut)
+    primitives = schedule.primitives()
+    paths = [p for p, _ in primitives]
     index = cut["index"] if isinstance(cut, dict) and isinstance(cut.get("index"), int) else start + finished
     if not 0 <= index < len(paths):
         raise ResumeRefused(run_dir, f"its last segment ({index} of {len(paths)}) is the schedule's "
@@ -134,3 +138,25 @@ def resume_point(run_dir: str, schedule) -> ResumePoint:
                  f"again from its start, its path landing the line on its branch (segment {where} ({where_kind}), "
                  f"{why} in {Path(run_dir).name}, is part of it)")
     return ResumePoint(paths[index], index, str(run_dir), words)
+
+
+def _unplanned_point(run_dir: str, schedule, cut) -> ResumePoint:
+    """Where a daemon's job with shape segments resumes, without this side's plan of them: the
+    shape segment the run cut (its number: the daemon starts it again from its path's first
+    part on its own plan), or the cut segment's own path where that is no part of a shape
+    (those paths do not depend on any plan). A run that stopped between segments, with no cut,
+    names its place by index in the daemon's plan only: refused, --from says where instead."""
+    name = Path(run_dir).name
+    shape = cut.get("shape") if isinstance(cut, dict) else None
+    if isinstance(shape, dict) and isinstance(shape.get("segment"), str):
+        return ResumePoint(shape["segment"], -1, str(run_dir),
+                           f"from shape segment {shape['segment']} again from its start on the daemon's plan, its "
+                           f"path landing the line on its branch (segment {cut.get('segment')} "
+                           f"({cut.get('kind')}), which it cut in {name}, is part of it)")
+    shapes = {n for n, _ in schedule.shapes()}
+    seg = cut.get("segment") if isinstance(cut, dict) else None
+    if isinstance(seg, str) and seg.split(".")[0] not in shapes:
+        return ResumePoint(seg, -1, str(run_dir), f"from segment {seg} ({cut.get('kind')}), which it cut in {name}")
+    raise ResumeRefused(run_dir, f"it cut no segment, and {schedule.name!r} has shape segments, whose parts the "
+                        "daemon numbers on its own plan; --from SEGMENT (a shape segment by its number) starts it "
+                        "part-way")

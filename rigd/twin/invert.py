@@ -353,8 +353,9 @@ def plan_path(sol: Solution, bmap: BranchMap, start_rad_s: float = 0.0, margin: 
         if start_rad_s >= top:
             return [target]
         dwell = fold_dwell(upper, top, margin, dwell_s)
-        short = "" if dwell == dwell_s else \
-            f" (only {100 * (top / upper - 1):.1f} % past it, for the speed limit: dwell {dwell:.1f} s)"
+        past = f"{100 * (top / upper - 1):.1f} % past it"
+        short = "" if dwell == dwell_s else f" (only {past}, for the speed limit: dwell {dwell:.1f} s)" \
+            if top <= limit + 1e-9 else f" ({past}, the least counted on: dwell {dwell:.1f} s)"
         return [Waypoint(top, dwell, f"past the upper fold ({upper:.3f} rad/s): the line jumps to the narrow whirl"
                                      f"{short}"),
                 Waypoint(sol.omega_rad_s, 0.0, "back down to the target on the narrow branch")]
