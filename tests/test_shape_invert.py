@@ -427,6 +427,8 @@ def test_a_daemons_shape_job_prints_its_result_and_names_the_daemons_twin(tmp_pa
     p = rigd_here("run", f)
     assert p.returncode == 3 and "shape segment 1: asked speed 7 rad/s: CUT in its hold, at 1.4: no result; a " \
         "resume starts it again from 1.1" in p.stdout, p.stdout + p.stderr
+    # no --twin-preset given: the default is no choice, and not called "not used" (review 25b)
+    assert f"on its own twin ({BENCH})" in p.stderr and "is not used" not in p.stderr, p.stderr
 
 
 def test_twin_invert_refusals_speak_the_command_line_and_answer_json(rigd_here):

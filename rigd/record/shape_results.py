@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from rigd.record.hold_curves import settled_start
 from rigd.schedule.events import SETTLED_FRACTION
-from rigd.schedule.shape import asked_words
+from rigd.schedule.shape import asked_words, shape_start
 from rigd.twin.quantities import field_of
 
 BRANCH_TOLERANCE_FRAC = 0.05      # a whirl's tip radius this near a branch's steady one is on that branch
@@ -170,7 +170,7 @@ def shape_cut(primitives: list, index: int) -> dict | None:
     tag = primitives[index][1].shape_tag
     if tag is None:
         return None
-    first = next(p for p, seg in primitives if (seg.shape_tag or {}).get("segment") == tag["segment"])
+    first = primitives[shape_start(primitives, index)][0]
     return {"segment": tag["segment"], "asked": asked_words(tag), "role": tag["role"], "restart_at": first}
 
 

@@ -171,6 +171,15 @@ def resolve(schedule: Schedule, twin_cfg, limit: float, preset: str | None = Non
     return schedule
 
 
+def shape_start(primitives, index: int) -> int:
+    """`index`, or where it is a part of a shape segment that segment's first part (a resume
+    starts there: its path lands the line on its branch)."""
+    tag = primitives[index][1].shape_tag
+    if tag is None:
+        return index
+    return next(i for i, (_, seg) in enumerate(primitives) if (seg.shape_tag or {}).get("segment") == tag["segment"])
+
+
 def speed_limit(schedule: Schedule, control_max_rad_s: float) -> float:
     """The limit a shape's path must keep: the schedule's own and the rig's, the lower."""
     return min(schedule.max_speed_rad_s, control_max_rad_s)

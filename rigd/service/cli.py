@@ -1,6 +1,7 @@
 """`rigd run` and `rigd identify` (contracts in README)."""
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
@@ -29,8 +30,9 @@ def add_parser(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--runs-dir", help="root of run folders (default ~/.local/share/rigd/runs)")
     p.add_argument("--no-record", action="store_true", help="no run folder")
-    p.add_argument("--twin-preset", default="spiderwire-58in",
+    p.add_argument("--twin-preset", default="spiderwire-58in", action=_Given,
                    help="the lockstep twin: a preset, or 'none' (default: %(default)s, the rig's own line)")
+    p.set_defaults(twin_preset_given=False)
     p.add_argument("--serve-port", type=int, help="serve the Rerun stream on this port for a viewer")
     from rigd.service.serve_cli import SOCKET_HELP
     p.add_argument("--socket", metavar="PATH", help="without --sim/--port: " + SOCKET_HELP)
@@ -119,6 +121,15 @@ def cmd_export(args) -> int:
     except RuntimeError as exc:            # rerun's reader on a damaged file
         raise ConfigError(f"{args.run_dir}: the recording cannot be read ({str(exc).splitlines()[0]})") from None
     return 0
+
+
+class _Given(argparse.Action):
+    """Stores the value and that it was given (`DEST_given`): a daemon's job says this side's
+    --twin-preset is not used only where the user gave one."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        setattr(namespace, f"{self.dest}_given", True)
 
 
 def _start_point(args, schedule):

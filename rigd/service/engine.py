@@ -17,6 +17,7 @@ from typing import Callable
 from rigd.control.loop import Preempted, RunAborted
 from rigd.schedule.model import RPM, Pause, Ramp, ScheduleAbort, SegmentAbort, next_setpoint
 from rigd.schedule.profile import nominal_duration, remaining, span
+from rigd.schedule.shape import shape_start
 from rigd.service.ending import Ending, conclude
 from rigd.service.runner import SimSession
 
@@ -356,14 +357,6 @@ def segment_index(primitives, segment: str) -> int:
         shown = ", ".join(paths[:12]) + (f", ... ({len(paths)} in all)" if len(paths) > 12 else "")
         raise ValueError(f"no segment {segment} in the schedule (its segments: {shown})")
     return shape_start(primitives, paths.index(segment))
-
-
-def shape_start(primitives, index: int) -> int:
-    """`index`, or where it is a part of a shape segment that segment's first part."""
-    tag = primitives[index][1].shape_tag
-    if tag is None:
-        return index
-    return next(i for i, (_, seg) in enumerate(primitives) if (seg.shape_tag or {}).get("segment") == tag["segment"])
 
 
 def resumed(job: Job, segment: str) -> Job:

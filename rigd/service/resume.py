@@ -126,7 +126,7 @@ def resume_point(run_dir: str, schedule, planned: bool = True) -> ResumePoint:
     if not 0 <= index < len(paths):
         raise ResumeRefused(run_dir, f"its last segment ({index} of {len(paths)}) is the schedule's "
                           "end: nothing to resume")
-    from rigd.service.engine import shape_start
+    from rigd.schedule.shape import shape_start
     where, where_kind = paths[index], primitives[index][1].kind
     why = "which it cut" if isinstance(cut, dict) else f"after the segments it finished ({status or 'no status'})"
     index = shape_start(primitives, index)          # a shape segment again from its path's start

@@ -146,7 +146,7 @@ def _daemon_twin_words(args) -> str:
     except ConfigError:
         st = {}
     preset = (st.get("twin") or {}).get("preset") if st.get("ok") else None
-    mine = getattr(args, "twin_preset", None)
+    mine = args.twin_preset if args.twin_preset_given else None     # the default is no choice to overrule
     other = "" if preset == mine or mine is None else f"; this side's --twin-preset {mine} is not used"
     return (f"rigd: the daemon plans the shape segments on its own twin ({preset or 'none it reported'}){other}")
 
@@ -414,7 +414,7 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
         recorded.link_summary = session.link.summary
     if recorded:
         recorded.budget_mb = args.record_budget_mb
-    twin_preset = None if getattr(args, "twin_preset", "none") == "none" else args.twin_preset
+    twin_preset = None if args.twin_preset == "none" else args.twin_preset
     from rigd.service.estop_latch import HostEstopLatch
     latch = HostEstopLatch.for_port(args.port) if args.port else None     # --sim: a new rig each time
     service = RigService(session, settings, recorded, twin_preset=twin_preset, latch=latch)
