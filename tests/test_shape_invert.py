@@ -442,3 +442,41 @@ def test_twin_invert_refusals_speak_the_command_line_and_answer_json(rigd_here):
     out = json.loads(p.stdout)
     assert out["chosen_rad_s"] is None and "on the narrow branch: no steady whirl gives it" in out["refused"]
     assert [s["branch"] for s in out["solutions"]] == ["wide", "middle"]     # none narrow
+
+
+class _InterruptedDaemon(_FakeDaemon):
+    """A daemon whose run the user interrupts (a real SIGINT in the client's wait); the job's
+    reply, with its cut, comes after the stop."""
+
+    def call(self, cmd, on_progress=None, **fields):
+        import os
+        import signal
+        if cmd == "run":
+            os.kill(os.getpid(), signal.SIGINT)
+        if cmd == "stop":
+            return {"ok": True, "text": "motor stopped (stop confirmed by the rig)"}
+        return super().call(cmd, on_progress, **fields)
+
+    def reply_within(self, timeout):
+        return {"ok": False, "status": "stopped", "segments": [], "cut_segment": self.cut}
+
+
+def test_ctrl_c_on_a_daemons_shape_job_prints_its_cut_line(tmp_path, rigd_here, monkeypatch):
+    """Review 25b: Ctrl-C on the client stopped the job and printed no CUT line (the job's
+    reply was never read); now the reply that comes after the stop gives it."""
+    import signal
+    from rigd.service import serve_cli
+    cut = {"index": 3, "segment": "1.4", "kind": "hold", "of": 4,
+           "shape": {"segment": "1", "asked": "speed 7 rad/s", "role": "hold", "restart_at": "1.1"}}
+    monkeypatch.setattr(serve_cli, "_connect", _InterruptedDaemon(BENCH, None, cut))
+    f = tmp_path / "s.toml"
+    f.write_text(SHAPE.format(limit=30, ask="speed = 7.0", extra='branch = "narrow"'))
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    try:
+        p = rigd_here("run", f)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    assert p.returncode == 130 and "interrupted by SIGINT: motor stopped" in p.stderr, p.stderr
+    assert "shape segment 1: asked speed 7 rad/s: CUT in its hold, at 1.4: no result; a resume starts it again " \
+        "from 1.1" in p.stdout, p.stdout

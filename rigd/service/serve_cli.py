@@ -100,7 +100,7 @@ def run_on_daemon(args, start=None, shapes: bool = False) -> int:
             print(f"rigd: run: {_no_answer('stop', exc)['error']}", file=sys.stderr)
             return EXIT_STOP_UNCONFIRMED
         except KeyboardInterrupt:
-            return _stop_after_signal(args, got)
+            return _stop_after_signal(args, got, client)
     finally:
         shown.close()
         if not got:                                # after a signal ours stay: a late second one
@@ -162,9 +162,10 @@ def daemon_runs_dir(args) -> str | None:
     return str(Path(folder).parent) if folder else None
 
 
-def _stop_after_signal(args, got: list[int]) -> int:
+def _stop_after_signal(args, got: list[int], client=None) -> int:
     """A signal ended `rigd run` handed to the daemon: stop the motor there (an e-stop if a
-    second signal came meanwhile), and exit as the daemon's answer says."""
+    second signal came meanwhile), and exit as the daemon's answer says; the job's reply, if
+    it comes on `client` soon after, gives the shape segments' lines (a CUT one too)."""
     stop = _call(args, "stop", timeout=URGENT_WAIT_S)
     name = signal.Signals(got[0]).name
     said = f"rigd: interrupted by {name}: {stop.get('text') or stop.get('error')}"
@@ -175,6 +176,11 @@ def _stop_after_signal(args, got: list[int]) -> int:
     print(said, file=sys.stderr)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)        # said and done: a late one must not cut the exit
+    reply = client.reply_within(STATUS_WAIT_S) if client is not None and not args.json else None
+    if reply:                                     # the job ends as the stop preempts it
+        from rigd.record.shape_results import cut_line, result_lines
+        for line in result_lines(reply.get("segments") or []) + [x for x in [cut_line(reply.get("cut_segment"))] if x]:
+            print(line)
     if not stop.get("ok"):
         return EXIT_STOP_UNCONFIRMED
     return EXIT_SIGNAL.get(got[0], 130)

@@ -539,6 +539,25 @@ class Client:
                 raise failed
             return obj
 
+    def reply_within(self, timeout: float) -> dict | None:
+        """After a call a signal interrupted: its reply when it comes within `timeout` (progress
+        lines skipped, and a line the interruption broke), else None. The connection is not
+        used after this (a timeout leaves its reader out of step)."""
+        self.sock.settimeout(timeout)
+        try:
+            while True:
+                line = self.file.readline()
+                if not line:
+                    return None
+                try:
+                    obj = json.loads(line)
+                except ValueError:
+                    continue
+                if isinstance(obj, dict) and "ok" in obj:
+                    return obj
+        except OSError:                    # the timeout too
+            return None
+
     def close(self):
         for f in (self.file, self.sock):
             try:
