@@ -295,14 +295,18 @@ def test_a_stopped_run_resumes_from_the_segment_it_cut(daemon):
         p = daemon.get("/api/status")[1]["progress"]
         return p is not None and p["segment"] == path and p["segment_elapsed_s"] > 0.3
 
+    def history():
+        return daemon.get("/api/runs")[1]["runs"][0]["jobs"]
+
     def ended(n):                               # the run's end: in the history, as the page reads it
-        jobs = daemon.get("/api/runs")[1]["runs"][0]["jobs"]
+        jobs = history()                        # (the daemon is the module's: earlier tests' jobs are there too)
         return len(jobs) >= n and jobs[0]["status"] not in (None, "running") and jobs
 
+    before = len(history())
     run()
     wait_for(lambda: at_segment("2"), 30, "the run's second hold")
     stopped(daemon)
-    jobs = wait_for(lambda: ended(1), 30, "the stopped run in the history")
+    jobs = wait_for(lambda: ended(before + 1), 30, "the stopped run in the history")
     assert jobs[0]["cut_segment"]["segment"] == "2", jobs
     folder = Path(daemon.get("/api/status")[1]["run_folder"]).name
     again = daemon.post("plan", {"sha256": plan["sha256"], "run": folder})[1]
@@ -310,7 +314,7 @@ def test_a_stopped_run_resumes_from_the_segment_it_cut(daemon):
     run(from_segment=again["resume"]["segment"])
     wait_for(lambda: at_segment("2"), 90, "the resumed run at its second hold")
     stopped(daemon)
-    jobs = wait_for(lambda: ended(2), 30, "the resumed run in the history")
+    jobs = wait_for(lambda: ended(before + 2), 30, "the resumed run in the history")
     assert jobs[0]["cut_segment"]["segment"] == "2", jobs
     assert [j["schedule"]["from_index"] for j in jobs[:2]] == [1, 0] and jobs[1]["schedule"]["known"]
 
