@@ -96,8 +96,8 @@ def rigd_cost(links: int, dt: float, fast: bool, seconds: float) -> float:
 
 def moordyn_cost(b, segments: int, shape, seconds: float, ea: float = peer.EA_N) -> float:
     """MoorDyn driven as a plain loop of 1 ms coupling steps, nothing read back: its fastest
-    driver (issue 24 item 4: timed through the scan's loop, which reads the drogue and checks
-    convergence every step, it ran 2x slower)."""
+    driver (issue 24 item 4). Measured: the scan's loop, which reads the drogue and checks
+    convergence every step, costs about the same (1.007x) at these segment counts."""
     return peer.plain_step_cost(b, SPEEDS[-1], segments, shape, seconds, ea=ea)
 
 

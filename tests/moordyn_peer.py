@@ -228,9 +228,9 @@ def plain_step_cost(b: dict, omega: float, segments: int, shape: np.ndarray, sec
                     cfl: float = CFL, coupling_dt: float = 1e-3, ea: float = EA_N) -> float:
     """Wall s per simulated s of MoorDyn alone, driven the cheapest way a coupled code drives
     it: a plain loop of 1 ms coupling steps (the tow point's positions and velocities
-    computed before the clock starts), nothing read back. steady_whirl's own loop also
-    reads the drogue and checks convergence every step, which costs more than MoorDyn's
-    steps at these segment counts (issue 24 item 4)."""
+    computed before the clock starts), nothing read back (issue 24 item 4). steady_whirl's
+    own loop also reads the drogue and checks convergence every step; measured at 24 segments
+    that costs about the same (1.007x): MoorDyn's own steps dominate."""
     import moordyn
 
     rt, z0 = b["tow_radius"], -DEPTH_M

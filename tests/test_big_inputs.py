@@ -143,9 +143,11 @@ def test_deeply_nested_toml_is_one_line_not_an_internal_error(tmp_path):
     page dropped the connection. Now one line naming the file, exit 2."""
     deep = tmp_path / "deep.toml"
     deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
-    for args in (["run", deep, "--dry-run"], ["twin", "steady", "--config", deep, "--omega", "3"]):
+    for args in (["run", deep, "--dry-run"], ["twin", "steady", "--config", deep, "--omega", "3"],
+                 ["run", ROOT / "examples" / "thesis-experiment.toml", "--sim", "--model", deep]):
         r = subprocess.run([sys.executable, "-m", "rigd.cli", *args], capture_output=True, text=True,
                            timeout=60, cwd=ROOT)
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]
         assert f"{deep}: not valid TOML: nested too deeply" in lines[0], lines
+

@@ -242,7 +242,8 @@ def test_bad_requests_get_clear_errors_and_the_connection_stays(daemon):
     c = Client(path)
     for raw, want in ((b"not json\n", "not JSON"), (b"[1, 2]\n", "not a JSON array"),
                       (b"5\n", "not a JSON number"), (b'"status"\n', "not a JSON string"),
-                      (b'{"no": "cmd"}\n', 'needs "cmd"')):
+                      (b'{"no": "cmd"}\n', 'needs "cmd"'),
+                      (b"[" * 5000 + b"]" * 5000 + b"\n", "not JSON")):      # deep: the connection dropped
         c.file.write(raw)
         c.file.flush()
         reply = json.loads(c.file.readline())

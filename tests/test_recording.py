@@ -2,6 +2,7 @@
 import csv
 from pathlib import Path
 import json
+import socket
 import subprocess
 import sys
 
@@ -223,8 +224,11 @@ def test_a_viewer_that_connects_late_gets_the_whole_run(tmp_path):
     # a hold long enough that the run is still serving whenever the viewer gets to connect (on a
     # loaded machine it took more than the 3 s left of a 6 s hold); ended once the viewer has it
     sched.write_text('name = "late"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 8\nduration_s = 120\n')
+    with socket.socket() as s:                       # a free port (a fixed one may be another's)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
     proc = subprocess.Popen([sys.executable, "-m", "rigd.cli", "run", str(sched), "--sim", "--speedup", "1",
-                             "--runs-dir", str(tmp_path / "runs"), "--serve-port", "9471"],
+                             "--runs-dir", str(tmp_path / "runs"), "--serve-port", str(port)],
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:
         url = None
@@ -232,7 +236,7 @@ def test_a_viewer_that_connects_late_gets_the_whole_run(tmp_path):
             if "live view: rerun " in line:
                 url = line.split("live view: rerun ", 1)[1].strip()
                 break
-        assert url == "rerun+http://127.0.0.1:9471/proxy"
+        assert url == f"rerun+http://127.0.0.1:{port}/proxy"
         time.sleep(3.0)                                # the viewer joins ~3 s into the run
         late = tmp_path / "late.rrd"
         viewer = subprocess.Popen([str(Path(sys.executable).parent / "rerun"), url, "--save", str(late)],

@@ -59,7 +59,7 @@ def test_status_just_after_a_frozen_daemon_thaws_never_says_armed_without_saying
     rig = Rig.connect(socket=bench.sock)
     rig.set_speed(6.0)
     wait_for(lambda: abs(rig.status()["speed_rad_s"] - 6.0) < 0.3, 20, "the hold at 6 rad/s")
-    assert rig.status()["state_age_s"] < 0.25            # a loop that runs reads the rig every tick
+    wait_for(lambda: rig.status()["state_age_s"] < 0.25, 20, "a fresh view")   # read every tick while it runs
     os.kill(daemon.pid, signal.SIGSTOP)
     time.sleep(1.5)                                      # past the rig's 0.5 s watchdog
     os.kill(daemon.pid, signal.SIGCONT)

@@ -144,7 +144,8 @@ def test_without_the_token_the_page_and_the_api_refuse(daemon):
 
 def test_commands_are_the_sockets_own_bad_json_is_one_line(daemon):
     for body, words in ((b"{bad", "not JSON"), (b"[1, 2]", "a request is a JSON object"),
-                        (b"null", "a request is a JSON object")):        # null: no reply in 30 s, before
+                        (b"null", "a request is a JSON object"),          # null: no reply in 30 s, before
+                        (b"[" * 5000 + b"]" * 5000, "not JSON")):          # nested thousands deep
         status, _, raw = daemon.request("POST", "/api/hold", body)
         reply = json.loads(raw)
         assert status == 400 and reply["ok"] is False and reply["error"].startswith(words), reply

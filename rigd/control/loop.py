@@ -441,10 +441,10 @@ class ControlLoop:
         tel = self.link.telemetry
         now = self.session.clock()
         dt, self._last_clock = (now - self._last_clock if self._last_clock is not None else self.s.tick_s), now
-        self._sensed_at = now
         warning = self.lateness.note(dt, now)
         if self.lateness.last_s >= self.s.watchdog_ms / 1e3:
             self._gap = (now, self.lateness.last_s)
+        self._sensed_at = now              # after the gap: a status read between sees the old age
         if warning:
             self.warn(warning)
         if tel is self._last_tel and self.lateness.last_s >= self.s.late_warn_s:

@@ -45,7 +45,10 @@ class MotorModel(BaseModel):
     @classmethod
     def load(cls, path: str | Path) -> "MotorModel":
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            try:
+                data = tomllib.load(fh)
+            except RecursionError:         # nested thousands deep: tomllib recurses
+                raise ValueError("not valid TOML: nested too deeply") from None
         return cls.model_validate(data.get("model", data))
 
     def to_toml(self, gains: dict | None = None) -> str:

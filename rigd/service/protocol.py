@@ -158,7 +158,7 @@ def parse_line(line: bytes | str):
     """A request line -> the validated request (raises BadRequest)."""
     try:
         obj = json.loads(line)
-    except (json.JSONDecodeError, UnicodeDecodeError):
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):   # RecursionError: nested thousands deep
         raise BadRequest("not JSON") from None
     return parse(obj)
 

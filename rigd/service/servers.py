@@ -244,7 +244,7 @@ class _Handler(socketserver.BaseRequestHandler):
                 continue
             try:
                 obj = json.loads(line)
-            except (json.JSONDecodeError, UnicodeDecodeError):
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):   # nested thousands deep
                 self._reply(P.error("not JSON"))
                 continue
             if isinstance(obj, dict) and obj.get("cmd") == "telemetry":
@@ -474,7 +474,7 @@ class TcpControlServer(_Server, socketserver.TCPServer):
 def _given_token(line: bytes) -> bytes:
     try:
         obj = json.loads(line) if line.endswith(b"\n") else None
-    except (json.JSONDecodeError, UnicodeDecodeError):
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
         return b""
     return obj["token"].encode() if isinstance(obj, dict) and isinstance(obj.get("token"), str) else b""
 

@@ -9,7 +9,7 @@
  *   [0] version (=2)  [1] record count n  [2] fade-in time (s, 0 = none)  [3..5] wind (m/s)
  *   then n records of RIGD_REC doubles:
  *   body id, kind, k_a, k_b, end offset along the body's local z (m), law, d/nu (s/m), 1 spare
- * kinds: 0 isotropic drag on the COM velocity, applied at the link's lower end (ADAMS);
+ * kinds: 0 isotropic drag on the COM velocity, applied at the record's point on the link (ADAMS; its lower end or its COM, drag.applied_at);
  *        1 cross-flow: k_a on the normal component, k_b on the tangential one, at the COM;
  *        2 isotropic drag at the COM (sphere / drogue).
  * laws (k_a's coefficient against Re = speed * d/nu; speed: the normal one for kind 1):

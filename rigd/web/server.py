@@ -539,7 +539,7 @@ class _Handler(BaseHTTPRequestHandler):
             return {}
         try:
             return json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError):
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):   # RecursionError: nested thousands deep
             self._json(400, P.error("not JSON"))
             return _REFUSED
 
