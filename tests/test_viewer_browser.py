@@ -12,9 +12,7 @@ check holds as soon as the data past the first ramp is in. The picture is judged
 pixels in the layout's regions (rigd/record/blueprint.py: the left half's speed plot on top,
 the right half's 3D tether on top) at the fixed 1400 x 900 viewport; the egui canvas has no
 DOM to read, and the viewer's URL carries no time for a gRPC source."""
-import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -24,9 +22,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-ROOT = Path(__file__).resolve().parents[1]
-PW = Path(os.environ.get("PLAYWRIGHT_CORE_DIR", ROOT / ".ci" / "node" / "node_modules" / "playwright-core"))
-HAVE = shutil.which("node") and Path("/usr/bin/chromium").exists() and PW.exists()
+from browser_support import HAVE, NodeScript
 pytestmark = pytest.mark.skipif(not HAVE and not os.environ.get("CI"),
                                 reason="needs Debian's chromium and playwright-core (see .ci/run)")
 
@@ -105,36 +101,11 @@ def tether_drawn(png: Path) -> tuple[int, float]:
     return int(line.sum()), (float((xs.max() - xs.min()) / hsv.shape[1]) if len(xs) else 0.0)
 
 
-class Viewer:
+class Viewer(NodeScript):
     """tests/browser/viewer.mjs, each answer waited for with a bound."""
 
     def __init__(self, url: str):
-        import queue
-        import threading
-        self.proc = subprocess.Popen(["node", str(ROOT / "tests" / "browser" / "viewer.mjs"), url],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env={**os.environ, "PLAYWRIGHT_CORE_DIR": str(PW)})
-        self.lines: queue.Queue = queue.Queue()
-        threading.Thread(target=lambda: [self.lines.put(x) for x in self.proc.stdout], daemon=True).start()
-
-    def ask(self, cmd: dict | None, timeout_s: float) -> dict:
-        import queue
-        if cmd is not None:
-            self.proc.stdin.write(json.dumps(cmd) + "\n")
-            self.proc.stdin.flush()
-        try:
-            return json.loads(self.lines.get(timeout=timeout_s))
-        except queue.Empty:
-            raise AssertionError(f"viewer.mjs gave no answer to {cmd} in {timeout_s:g} s") from None
-
-    def close(self) -> str:
-        try:
-            self.proc.stdin.write(json.dumps({"quit": True}) + "\n")
-            self.proc.stdin.close()        # node ends at the end of its input: without this, wait() timed out (30 s)
-            self.proc.wait(30)
-        except (OSError, subprocess.TimeoutExpired):
-            self.proc.kill()
-        return self.proc.stderr.read()
+        super().__init__("viewer.mjs", url)
 
 
 def two_hold_run(tmp_path) -> Path:

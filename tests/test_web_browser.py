@@ -12,13 +12,9 @@ confirmed after `rigd stop`'s 20 s, live again when it thaws; a STOP to a dead d
 confirmed; STOP and E-STOP in view however the page is scrolled, wide or phone-narrow. Without
 the token the page and the API refuse; no request of any page leaves loopback. About 40 s here
 (20 of them the frozen daemon's STOP)."""
-import json
 import os
-import queue
 import re
-import shutil
 import signal
-import subprocess
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -26,11 +22,9 @@ from pathlib import Path
 
 import pytest
 
+from browser_support import HAVE, NodeScript
 from test_web import Daemon
 
-ROOT = Path(__file__).resolve().parents[1]
-PW = Path(os.environ.get("PLAYWRIGHT_CORE_DIR", ROOT / ".ci" / "node" / "node_modules" / "playwright-core"))
-HAVE = shutil.which("node") and Path("/usr/bin/chromium").exists() and PW.exists()
 pytestmark = pytest.mark.skipif(not HAVE and not os.environ.get("CI"),
                                 reason="needs Debian's chromium and playwright-core (see .ci/run)")
 
@@ -40,24 +34,14 @@ SCHEDULE = ('name = "web browser"\n[[segment]]\nkind = "ramp"\nto_rad_s = 6\ndur
 BAD = 'name = "bad"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 6\nduraton_s = 1\n'
 
 
-class Page:
+class Page(NodeScript):
     """tests/browser/web.mjs, each answer waited for with a bound."""
 
     def __init__(self, url: str):
-        self.proc = subprocess.Popen(["node", str(ROOT / "tests" / "browser" / "web.mjs"), url],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env={**os.environ, "PLAYWRIGHT_CORE_DIR": str(PW)})
-        self.lines: queue.Queue = queue.Queue()
-        threading.Thread(target=lambda: [self.lines.put(x) for x in self.proc.stdout], daemon=True).start()
+        super().__init__("web.mjs", url)
 
     def ask(self, cmd: dict | None, timeout_s: float = 30) -> dict:
-        if cmd is not None:
-            self.proc.stdin.write(json.dumps(cmd) + "\n")
-            self.proc.stdin.flush()
-        try:
-            answer = json.loads(self.lines.get(timeout=timeout_s))
-        except queue.Empty:
-            raise AssertionError(f"web.mjs gave no answer to {cmd} in {timeout_s:g} s") from None
+        answer = super().ask(cmd, timeout_s)
         assert "error" not in answer, (cmd, answer)
         return answer
 
@@ -77,15 +61,6 @@ class Page:
 
     def click(self, selector: str) -> None:
         self.ask({"click": selector})
-
-    def close(self) -> str:
-        try:
-            self.proc.stdin.write(json.dumps({"quit": True}) + "\n")
-            self.proc.stdin.close()             # node waits for the end of its stdin before it exits
-            self.proc.wait(30)
-        except (OSError, subprocess.TimeoutExpired):
-            self.proc.kill()
-        return self.proc.stderr.read()
 
 
 def text_matches(el_id: str, pattern: str) -> str:
