@@ -157,7 +157,8 @@ class Faults:
     def estop_open(self, t: float) -> bool:
         return any(w.active(t) for w in self.estop)
 
-    def supply(self, t: float, nominal: float) -> float:
+    def supply(self, t: float, nominal: float | None = None) -> float | None:
+        """The sagged supply voltage at t, else `nominal` (None: the plant's own)."""
         for w in self.sag:
             if w.active(t):
                 return w.value

@@ -70,6 +70,8 @@ class MotorPlant:
         n = self.tach.markers_per_rev
         self._marker_offsets = [self._rng.gauss(0.0, self.tach.marker_error_rad) if self.tach.marker_error_rad else 0.0
                                 for _ in range(n)]
+        self._decay_for: tuple[float, float] | None = None
+        self._decay = 0.0
 
     def step(self, dt: float, duty: float, direction: int = 0, supply_v: float | None = None,
              stalled: bool = False) -> list[float]:
@@ -89,7 +91,9 @@ class MotorPlant:
         # current: exact first-order response over the step at the present speed
         tau_e = m.inductance_h / m.resistance_ohm
         i_inf = (volts - m.k_nm_per_a * self.omega_rad_s) / m.resistance_ohm
-        decay = math.exp(-dt / tau_e)
+        if self._decay_for != (dt, tau_e):     # the same step every time: exp() once
+            self._decay_for, self._decay = (dt, tau_e), math.exp(-dt / tau_e)
+        decay = self._decay
         i_mean = i_inf + (self.current_a - i_inf) * (1 - decay) * tau_e / dt
         self.current_a = i_inf + (self.current_a - i_inf) * decay
         torque = m.k_nm_per_a * i_mean - m.viscous_nms * self.omega_rad_s
@@ -112,6 +116,8 @@ class MotorPlant:
 
     def _noise(self, edges: list[float], dt: float) -> list[float]:
         t = self.tach
+        if not edges and not t.spurious_hz:   # nothing to perturb and no draw to make
+            return edges
         rng = self._rng
         if t.jitter_s:
             edges = [e + rng.gauss(0.0, t.jitter_s) for e in edges]

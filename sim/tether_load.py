@@ -11,7 +11,9 @@ Two forms:
 """
 from __future__ import annotations
 
-import numpy as np
+import bisect
+import math
+
 
 from rigd.twin.engine import Twin
 from rigd.twin.presets import load_twin_config
@@ -31,13 +33,23 @@ class SteadyTetherLoad:
     """tau(omega) = omega^2 * c(|omega|), c interpolated from the table (drag ~ omega^2)."""
 
     def __init__(self, table=SPIDERWIRE_TABLE):
-        w = np.array([p[0] for p in table], float)
-        self._w = w
-        self._c = np.array([p[1] for p in table], float) / w ** 2
+        # plain floats: np.interp on one scalar per 1 ms step was a tenth of a virtual run
+        self._w = [float(p[0]) for p in table]
+        self._c = [float(p[1]) / (float(p[0]) * float(p[0])) for p in table]
 
     def torque(self, t: float, angle_rad: float, omega_rad_s: float) -> float:
         w = abs(omega_rad_s)
-        return float(np.sign(omega_rad_s) * w * w * np.interp(w, self._w, self._c))
+        return math.copysign(w * w * self._interp(w), omega_rad_s) if omega_rad_s else 0.0
+
+    def _interp(self, w: float) -> float:
+        """c at w, linear between the table's points, its end values beyond (as np.interp)."""
+        xs, cs = self._w, self._c
+        if w <= xs[0]:
+            return cs[0]
+        if w >= xs[-1]:
+            return cs[-1]
+        j = bisect.bisect_right(xs, w) - 1
+        return (cs[j + 1] - cs[j]) / (xs[j + 1] - xs[j]) * (w - xs[j]) + cs[j]
 
 
 class TwinTetherLoad:

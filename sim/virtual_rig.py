@@ -137,23 +137,28 @@ class VirtualRig:
         f = self.faults
         driven = self.state in (mav.RIG_STATE_ARMED, mav.RIG_STATE_FAILSAFE)
         duty = self.duty / 65535 if driven else 0.0
-        edges = self.plant.step(SLICE_S, duty, self.direction, supply_v=f.supply(t0, 12.0),
-                                stalled=f.stalled(t0))
-        edges = [t for t in edges if not f.tach_lost(t)] + f.chatter_edges(t0, t0 + SLICE_S)
-        for t in sorted(edges):
+        if f.sag or f.stall or f.tach_dropout or f.tach_chatter:
+            edges = self.plant.step(SLICE_S, duty, self.direction, supply_v=f.supply(t0),
+                                    stalled=f.stalled(t0))
+            edges = sorted([t for t in edges if not f.tach_lost(t)] + f.chatter_edges(t0, t0 + SLICE_S))
+        else:                                 # no plant fault (the usual case: the same, cheaper)
+            edges = self.plant.step(SLICE_S, duty, self.direction)
+        for t in edges:
             self._edge(int(t * TICKS_PER_S) - self._epoch)
         self.ticks += int(SLICE_S * TICKS_PER_S)
         now = self.ticks
         self._check_tach_loss(now)
-        rx, self._rx_queue = self._rx_queue[:UART_BYTES_PER_SLICE], self._rx_queue[UART_BYTES_PER_SLICE:]
-        self._rx_frame += rx
-        for frame in split_frames(self._rx_frame, FIRMWARE_MAX_PAYLOAD):   # as the firmware frames
-            for m in self._rx.parse_buffer(frame) or []:
-                self._handle(m, now)
+        if self._rx_queue:
+            rx, self._rx_queue = self._rx_queue[:UART_BYTES_PER_SLICE], self._rx_queue[UART_BYTES_PER_SLICE:]
+            self._rx_frame += rx
+        if self._rx_frame:
+            for frame in split_frames(self._rx_frame, FIRMWARE_MAX_PAYLOAD):   # as the firmware frames
+                for m in self._rx.parse_buffer(frame) or []:
+                    self._handle(m, now)
         self._poll(now)
-        sent = self._tx_buffer[:UART_BYTES_PER_SLICE]
-        self._tx_buffer = self._tx_buffer[UART_BYTES_PER_SLICE:]
-        self._out += sent
+        if self._tx_buffer:
+            self._out += self._tx_buffer[:UART_BYTES_PER_SLICE]
+            del self._tx_buffer[:UART_BYTES_PER_SLICE]
 
     # ---------------------------------------------------------------- the MCU's behaviour
     def _edge(self, ticks: int) -> None:

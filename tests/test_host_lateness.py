@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import time
 
@@ -95,6 +96,19 @@ def test_lateness_is_measured_and_warned_of_once_per_quiet_spell():
     s = lat.summary()
     assert s["ticks"] == 1003 and s["ticks_over_warn"] == 3 and s["max_ms"] == 80.0
     assert s["p50_ms"] == 2.0 and s["p99_ms"] == 2.0
+
+
+def test_the_last_seconds_worst_tick_is_the_worst_within_one_second():
+    """What a trip judges the host by: the worst lateness among the ticks of the last second
+    (kept as a decreasing window, checked here against every tick of that second)."""
+    rng = random.Random(3)
+    lat, ticks, t = TickLateness(TICK, warn_s=0.05, watchdog_s=0.25), [], 0.0
+    for _ in range(3000):
+        dt = TICK + rng.choice((0.0, 0.0, rng.uniform(0, 0.02), rng.uniform(0, 0.3)))
+        t += dt
+        lat.note(dt, t)
+        ticks.append((t, max(0.0, dt - TICK)))
+        assert lat.recent_max_s() == max(late for at, late in ticks if at >= t - 1.0)
 
 
 # ------------------------------------------------------------------ end to end, real time

@@ -32,7 +32,9 @@ class TickLateness:
         self.max_s = 0.0
         self.over_warn = 0
         self.last_s = 0.0
-        self._recent: deque[tuple[float, float]] = deque()   # (t, lateness) of the last second
+        # (t, lateness) of the last second, latenesses decreasing: its first is the worst
+        # (a plain window cost a 100-entry scan per tick, a tenth of a virtual run's time)
+        self._recent: deque[tuple[float, float]] = deque()
         self._warned_at: float | None = None
         self._unwarned = 0
 
@@ -44,9 +46,12 @@ class TickLateness:
         self.ticks += 1
         self.hist[min(int(round(late / _BIN_S)), _BINS - 1)] += 1
         self.max_s = max(self.max_s, late)
-        self._recent.append((t, late))
-        while self._recent and self._recent[0][0] < t - 1.0:
-            self._recent.popleft()
+        recent = self._recent
+        while recent and recent[-1][1] <= late:
+            recent.pop()                       # never the worst again while this one is recent
+        recent.append((t, late))
+        while recent[0][0] < t - 1.0:
+            recent.popleft()
         if late < self.warn_s:
             return None
         self.over_warn += 1
@@ -60,7 +65,7 @@ class TickLateness:
 
     def recent_max_s(self) -> float:
         """The latest second's worst lateness."""
-        return max((late for _, late in self._recent), default=0.0)
+        return self._recent[0][1] if self._recent else 0.0
 
     def percentile_s(self, q: float) -> float:
         if not self.ticks:

@@ -167,7 +167,7 @@ class FirmwareInTheLoop:
         time constant is ~0.3 s)."""
         t0 = self.plant.time_s
         f = self.faults
-        edges = self.plant.step(SLICE_S, self.duty, self.direction, supply_v=f.supply(t0, 12.0),
+        edges = self.plant.step(SLICE_S, self.duty, self.direction, supply_v=f.supply(t0),
                                 stalled=f.stalled(t0))
         for t in sorted([t for t in edges if not f.tach_lost(t)] + f.chatter_edges(t0, t0 + SLICE_S)):
             if t - self._last_fed > 2 * self.pulse_s:         # pin events must not overlap
