@@ -19,7 +19,7 @@ from rigd.twin.engine import Twin
 from rigd.twin.presets import load_twin_config
 
 # spiderwire-58in, default settings: (omega rad/s, steady load torque N m)
-SPIDERWIRE_TABLE = ((6.0, 2.1383e-05), (12.0, 2.0641e-04), (18.0, 5.1256e-04), (25.0, 1.0003e-03))
+SPIDERWIRE_TABLE = ((6.0, 2.1418e-05), (12.0, 2.0661e-04), (18.0, 5.1286e-04), (25.0, 1.0008e-03))
 
 
 def steady_table(preset: str, omegas, overrides: list[str] = ()) -> tuple[tuple[float, float], ...]:

@@ -32,7 +32,7 @@ def test_benchmark_preset_converts_thesis_units_once(benchmark_cfg):
 
 def test_spiderwire_preset():
     c = load_twin_config("spiderwire-58in")
-    assert c.tether.links == 29 and c.drogue is None and c.drag.cd == 0.25
+    assert c.tether.links == 36 and c.physics.timestep == 1e-3 and c.drogue is None and c.drag.cd == 0.25
     assert c.tether.length == pytest.approx(58 * INCH)
     # 3 yd weigh 0.1341 g
     assert c.tether.linear_mass == pytest.approx(0.1341e-3 / (3 * 0.9144), rel=2e-3)

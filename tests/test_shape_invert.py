@@ -91,8 +91,8 @@ def test_twin_invert_in_words_and_json(rigd_here):
     (("--preset", BENCH, "--tip-radius", "60"), "--tip-radius 60: 60: give the unit"),     # as written, not 60.0
     (("--preset", BENCH, "--tip-radius", "21 cm", "--max-speed", "7.2"), "the path goes to 7.274 rad/s"),
     # the reachable range's end with the digits that tell it from the asked value (read "0.550-1.473 m")
-    (("--preset", "spiderwire-58in", "--verticality", "55 cm", "--max-speed", "14.12"),
-     "up to 14.12 rad/s: 0.5502-1.473 m"),
+    (("--preset", "spiderwire-58in", "--verticality", "55 cm", "--max-speed", "14.1"),
+     "up to 14.1 rad/s: 0.551-1.473 m"),
 ])
 def test_twin_invert_refuses_in_one_line(args, words, rigd_here):
     p = rigd_here("twin", "invert", *args)
@@ -325,9 +325,9 @@ def test_refusals_name_what_is_reachable_within_the_path_limit_and_enough_digits
     assert "the reachable verticality" in err, err
     assert "narrow branch 0." not in err and "the narrow branch needs the path past the upper fold to 7.274" in err
     f = tmp_path / "e.toml"
-    f.write_text(SHAPE.format(limit=14.1242, ask='verticality = "55 cm"', extra=""))
+    f.write_text(SHAPE.format(limit=14.1201, ask='verticality = "55 cm"', extra=""))
     p = rigd_here("run", f, "--sim", "--dry-run", "--twin-preset", "spiderwire-58in")
-    assert p.returncode == 2 and "needs 14.12425 rad/s, above the speed limit 14.1242 rad/s" in p.stderr, p.stderr
+    assert p.returncode == 2 and "needs 14.1202 rad/s, above the speed limit 14.1201 rad/s" in p.stderr, p.stderr
 
 
 def test_a_start_just_past_a_fold_is_not_counted_as_jumped(bench_map):

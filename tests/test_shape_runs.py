@@ -45,7 +45,7 @@ rate = 4
 
 def test_without_a_camera_60_cm_is_held_by_feedforward_within_the_twins_error(tmp_path):
     """The rig's line with cd 0.30 against the twin's 0.25, no camera: the speed is the twin's
-    inversion (13.29 rad/s), the twin hangs at 60 cm, and the true line at the speed the rig
+    inversion (13.288 rad/s), the twin hangs at 60 cm, and the true line at the speed the rig
     held hangs within the twin's error of it (its own steady whirl there: measured 60.8 cm,
     +1.4 %); the run says feedforward only, in its events and its lines."""
     from rigd.twin.invert import BranchMap
@@ -81,7 +81,7 @@ def test_without_a_camera_60_cm_is_held_by_feedforward_within_the_twins_error(tm
 def test_with_a_rendered_camera_the_outer_loop_brings_60_cm_to_the_cameras_accuracy(tmp_path):
     """The same line, a rendered side camera (5 frames/s): the outer loop moves the speed off
     the twin's inversion until the camera sees 60 cm, within 2 % (the issue's bar; measured
-    +0.14 %, the rendered truth +0.16 %, where feedforward alone left +1.4 %), never past the
+    +0.19 %, the rendered truth +0.16 %, where feedforward alone left +1.4 %), never past the
     speed limit, and the run says it was closed on the cameras' shape."""
     pytest.importorskip("cv2")
     from rigd.plots.run_data import RunData
@@ -95,7 +95,7 @@ def test_with_a_rendered_camera_the_outer_loop_brings_60_cm_to_the_cameras_accur
           f"{r['twin_verticality_m']:.5f} m, speed {r['speed_rad_s_twin']:.4f} -> {r['speed_rad_s']:.4f} rad/s; "
           f"{r['control']}")
     assert hold["measured_verticality_m"] == pytest.approx(0.60, rel=0.02)
-    assert hold["measured_verticality_m"] == pytest.approx(0.60, rel=0.004)          # measured +0.14 %
+    assert hold["measured_verticality_m"] == pytest.approx(0.60, rel=0.004)          # measured +0.19 %
     assert cam["truth_verticality_m"] == pytest.approx(0.60, rel=0.004)              # the line itself: +0.16 %
     first = r["outer_loop"]["corrections"][0]
     assert first["measured_m"] == pytest.approx(0.6084, abs=0.002)     # what feedforward alone gave
@@ -105,11 +105,11 @@ def test_with_a_rendered_camera_the_outer_loop_brings_60_cm_to_the_cameras_accur
     point, = hold_points(run)                         # the curves plot: asked against achieved
     assert point["asked_verticality_m"] == 0.60 and point["measured_verticality_m"] == hold["measured_verticality_m"]
     said = [text for _, text in run.events if text.startswith("shape segment 1:")]
-    assert "closed on the cameras' shape" in said[0] and any("setpoint 13.2920 ->" in x for x in said), said
+    assert "closed on the cameras' shape" in said[0] and any("setpoint 13.2883 ->" in x for x in said), said
 
 
 def test_the_outer_loop_stops_at_the_speed_limit_and_says_so(tmp_path):
-    """A limit of 13.35 rad/s: the twin's 13.292 is within it, the true line's 60 cm (13.42)
+    """A limit of 13.35 rad/s: the twin's 13.288 is within it, the true line's 60 cm (13.42)
     is not. The loop goes to the limit and no further, and the event and the result say so."""
     pytest.importorskip("cv2")
     from rigd.plots.run_data import RunData
@@ -195,7 +195,7 @@ def test_the_report_carries_asked_against_achieved(bench_run, tmp_path):
     ("shape-benchmark.toml", BENCH, ["verticality 0.6 m -> 2.9463 rad/s on the wide branch",
                                      "speed 7 rad/s -> 7.0000 rad/s on the narrow (asked) branch",
                                      "2.946 -> 7.702 -> 7.000, held 60 s"]),
-    ("shape-spiderwire.toml", "spiderwire-58in", ["verticality 0.6 m -> 13.29"]),
+    ("shape-spiderwire.toml", "spiderwire-58in", ["verticality 0.6 m -> 13.288"]),
 ])
 def test_the_examples_dry_run(example, preset, words, capsys):
     from rigd.cli import main

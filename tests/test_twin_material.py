@@ -56,7 +56,7 @@ def test_damping_does_not_move_steady_whirl(steady):
         assert p.verticality_m == pytest.approx(undamped["verticality_m"][i], rel=5e-4)
 
 
-@pytest.mark.parametrize("tow_end,expected", [("pinned", (0.17, 0.22, 0.19)), ("clamped", (0.67, 1.04, 1.27))])
+@pytest.mark.parametrize("tow_end,expected", [("pinned", (0.17, 0.22, 0.19)), ("clamped", (0.76, 1.18, 1.41))])
 def test_bending_stiffness_raises_verticality_a_little(tow_end, expected):
     # verticality (the tip's drop below the tow point) with EI against EI = 0, branch solver
     stiff = model_curves(load_twin_config(PRESET, overrides=[f"tether.tow_end={tow_end}"]), np.array(SPEEDS))
