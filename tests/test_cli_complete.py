@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from net_support import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 HOLD = 'name = "short"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 6\nduration_s = {d}\n'
@@ -146,7 +147,7 @@ def a_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("runs")
     sched = d / "short.toml"
     sched.write_text(HOLD.format(d=2))
-    rigd("run", sched, "--sim", "--runs-dir", d / "runs", "--twin-preset", "none", "--serve-port", _free_port(),
+    rigd("run", sched, "--sim", "--runs-dir", d / "runs", "--twin-preset", "none", "--serve-port", free_port(),
          check=0, timeout=120)
     return d
 
@@ -168,12 +169,6 @@ def test_export_csv_dash_writes_to_stdout(a_run, tmp_path):
     assert not (tmp_path / "-").exists()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_errors_are_one_line_naming_what_to_do(tmp_path):
     sched = tmp_path / "short.toml"
     sched.write_text(HOLD.format(d=1))
@@ -189,7 +184,7 @@ def test_errors_are_one_line_naming_what_to_do(tmp_path):
                           code=1)
     assert "ports here" in line or "no serial ports here" in line
     one_line_error(rigd("serve", "--sim", "--speedup", "max", "--socket", tmp_path / "s.sock",
-                        "--serve-port", _free_port()), "--speedup max")
+                        "--serve-port", free_port()), "--speedup max")
     line = one_line_error(rigd("run", sched, "--sim", "--no-record", "--set", "control.kpp=0.1"), "did you mean")
     assert "control.kp'" in line
     cfg = tmp_path / "rig.toml"
@@ -203,7 +198,7 @@ def test_serve_viewer_without_rerun_is_one_line(tmp_path):
     env = {**os.environ, "PATH": "/usr/bin:/bin"}
     code = ("import sys; sys.modules['rerun_cli'] = None; from rigd.cli import main; "
             f"sys.exit(main(['serve', '--sim', '--viewer', '--runs-dir', {str(tmp_path)!r}, "
-            f"'--socket', {str(tmp_path / 's.sock')!r}, '--serve-port', '{_free_port()}']))")
+            f"'--socket', {str(tmp_path / 's.sock')!r}, '--serve-port', '{free_port()}']))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     one_line_error(r, "--viewer: no Rerun viewer")
     assert not any(tmp_path.glob("*/run.json"))

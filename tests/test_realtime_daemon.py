@@ -4,7 +4,6 @@ pair (about 2 s) and keeps its jobs short."""
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -13,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+import net_support
+from net_support import free_port
 from rigd.client import Rig, RigError
 from rigd.control.model import MotorModel
 from rigd.link import rigd_mavlink as mav
@@ -22,21 +23,8 @@ RIGD = [sys.executable, "-m", "rigd.cli"]
 
 
 def wait_for(cond, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            if cond():
-                return
-        except (OSError, RigError):
-            pass
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A daemon not yet up (no socket) or not yet answering is not yet."""
+    return net_support.wait_for(cond, timeout, what, ignore=(OSError, RigError))
 
 
 class Bench:

@@ -2,7 +2,6 @@
 import csv
 from pathlib import Path
 import json
-import socket
 import subprocess
 import sys
 
@@ -10,6 +9,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from net_support import free_port
 from rigd import _sim_import
 from rigd.record.run_folder import RunFolder
 from rigd.twin.lockstep import LockstepTwin
@@ -119,7 +119,9 @@ def test_an_unfinished_run_is_finalized_by_the_next(tmp_path):
 
 
 def test_a_diverging_twin_restarts_and_never_stops_the_rig():
-    twin = LockstepTwin(load_twin_config("spiderwire-58in"), threaded=False)
+    # the rig's line at a 4 ms step diverges (bench/bench_live_setting.py); the motor unloaded at
+    # 0.9 duty passes 40 rad/s (the preset itself at 29 links diverged there, at 36 it does not)
+    twin = LockstepTwin(load_twin_config("spiderwire-58in", overrides=["physics.timestep=0.004"]), threaded=False)
     from sim.plant import MotorPlant
     plant = MotorPlant()
     for k in range(3000):                      # the motor's own 0.3 s spin-up, fed at 100 Hz
@@ -224,9 +226,7 @@ def test_a_viewer_that_connects_late_gets_the_whole_run(tmp_path):
     # a hold long enough that the run is still serving whenever the viewer gets to connect (on a
     # loaded machine it took more than the 3 s left of a 6 s hold); ended once the viewer has it
     sched.write_text('name = "late"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 8\nduration_s = 120\n')
-    with socket.socket() as s:                       # a free port (a fixed one may be another's)
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "rigd.cli", "run", str(sched), "--sim", "--speedup", "1",
                              "--runs-dir", str(tmp_path / "runs"), "--serve-port", str(port)],
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from net_support import free_port, wait_for
 from rigd.service import servers
 from rigd.service.servers import Client, SocketSecurityError, TcpControlServer, UnixControlServer
 
@@ -86,15 +87,6 @@ class Squatters:
         self.done.set()
         for t in self.threads:
             t.join(10)
-
-
-def wait_for(cond, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def test_forty_squatters_cannot_lock_out_the_owners_stop_and_status(tmp_path, monkeypatch):
@@ -243,12 +235,6 @@ def test_the_owner_stops_a_held_motor_over_tcp_while_forty_squat(tmp_path, monke
           f"stop took {took * 1e3:.0f} ms; {stop['text']}")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _tree(root: Path, token: Path) -> tuple:
     """Every path under root, the token file's (inode, mtime_ns, content) and each run's
     status (the first daemon's own live files grow: only a second daemon's marks count)."""
@@ -267,10 +253,10 @@ def test_a_second_daemon_is_refused_before_it_touches_a_file(tmp_path):
     d = tmp_path / "d"
     d.mkdir(mode=0o700)
     runs = tmp_path / "runs"
-    port = _free_port()
+    port = free_port()
     base = [*RIGD, "serve", "--sim", "--twin-preset", "none", "--runs-dir", str(runs)]
     first = subprocess.Popen([*base, "--socket", str(d / "rigd.sock"), "--tcp", str(port),
-                              "--serve-port", str(_free_port())],
+                              "--serve-port", str(free_port())],
                              stdout=subprocess.DEVNULL, stderr=open(tmp_path / "first.log", "w"))
     try:
         def up():
@@ -285,9 +271,9 @@ def test_a_second_daemon_is_refused_before_it_touches_a_file(tmp_path):
         before = _tree(tmp_path, d / "rigd.token")
         for what, sock, tcp in (("same socket and port", d / "rigd.sock", port),
                                 ("same port", other / "rigd.sock", port),
-                                ("same socket", d / "rigd.sock", _free_port())):
+                                ("same socket", d / "rigd.sock", free_port())):
             t0 = time.monotonic()
-            r = subprocess.run([*base, "--socket", str(sock), "--tcp", str(tcp), "--serve-port", str(_free_port())],
+            r = subprocess.run([*base, "--socket", str(sock), "--tcp", str(tcp), "--serve-port", str(free_port())],
                                capture_output=True, text=True, timeout=60)
             print(f"{what}: refused in {time.monotonic() - t0:.2f} s: {r.stderr.strip()}")
             assert _tree(tmp_path, d / "rigd.token") == before, what    # nothing written, made or removed

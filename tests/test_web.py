@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pytest
 
+from net_support import free_port, wait_for
 from rigd.service.servers import Client
 from rigd.web.feed import Feed
 from rigd.web.server import WebServer, bind_warning
@@ -31,22 +32,6 @@ ROOT = Path(__file__).resolve().parents[1]
 RIGD = [sys.executable, "-m", "rigd.cli"]
 SHORT = ('name = "web short"\n[[segment]]\nkind = "hold"\nspeed_rad_s = 6\nduration_s = 1\n'
          '[[segment]]\nkind = "hold"\nspeed_rad_s = 7\nduration_s = 30\n')
-
-
-def wait_for(cond, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        got = cond()
-        if got:
-            return got
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Daemon:
