@@ -363,6 +363,9 @@ def test_a_post_from_another_web_page_is_refused(daemon):
     status, _, raw = daemon.request("POST", "/api/clear_estop", b"", headers=own)
     assert status == 200 and json.loads(raw)["ok"], raw
     assert daemon.get("/api/status")[1]["estop"] is False
+    # leave the module's daemon as found: after an e-stop a run waits for an explicit arm (a test
+    # that ran next on this worker was refused "tripped (e-stop cleared): re-arm")
+    assert daemon.post("arm")[1]["ok"]
     stopped(daemon)
 
 
