@@ -1,8 +1,9 @@
 """Live, in real time: the 100 Hz control loop over a pty to the simulated rig (a separate
 `rigd sim --realtime` process), with the lockstep twin in its thread and the recording on.
 Prints the loop-period jitter and the CPU use of the controlling process, for the 5-link
-and the 29-link twin. Goals (issue 6): jitter p99 <= 1 ms; CPU <= 30 % of one core (5-link);
-29-link still real time (no lag events, no restart) with at least 5x headroom (issue 12).
+and the rig's line (36 links since issue 24; the goals were set for its 29). Goals (issue 6):
+jitter p99 <= 1 ms; CPU <= 30 % of one core (5-link); the rig's line still real time (no lag
+events, no restart) with at least 5x headroom (issue 12).
 Run: python bench/bench_live.py [--seconds 20]
 """
 from __future__ import annotations
@@ -83,7 +84,7 @@ def main() -> None:
               f"{r['jitter_ms_max']:7.2f} {r['cpu_pct_of_one_core']:10.1f} {r['twin_busy_pct']:11.1f} "
               f"{100 / max(r['twin_busy_pct'], 1e-9):7.1f}x "
               f"{r['twin_lag_events']:4d} {r['twin_resets']:6d}")
-    print("goals: jitter p99 <= 1 ms; CPU <= 30 % of one core with the 5-link twin; 29-link: no lag, "
+    print("goals: jitter p99 <= 1 ms; CPU <= 30 % of one core with the 5-link twin; the rig's line: no lag, "
           "no restart, headroom (real time over the twin's busy share) >= 5x")
 
 

@@ -1,12 +1,12 @@
 """Cost of one twin physics step with drag, against a bare mj_step of the same model.
 
 Measured side by side in one run, interleaved (A B A B ...) and reported as medians, for
-the 5-link benchmark and the 29-link experiment presets:
+the 5-link benchmark and the rig's line (spiderwire-58in: 36 links since issue 24, 29 before):
   bare      mj_step of the exported model with no drag callback, one Python call per step
   bare-n    the same, nstep=10 per call (how the twin calls it)
   twin      Twin.follow at constant speed: compiled drag inside the step, arm set per 10 steps
   numpy     a vectorised numpy drag between mj_step1 and mj_step2 (the naive way)
-Goals (issue 12): twin/bare <= 1.2; the 29-link line at 1 kHz >= 25x real time, the 5-link
+Goals (issue 12): twin/bare <= 1.2; the rig's line at 1 kHz >= 25x real time (set for 29 links), the 5-link
 benchmark >= 80x (issue 2 had asked twin/bare <= 2.0 and 50x).
 Run: python bench/bench_twin_step.py [--seconds S]
 """

@@ -44,6 +44,8 @@ class SteadyTetherLoad:
     def _interp(self, w: float) -> float:
         """c at w, linear between the table's points, its end values beyond (as np.interp)."""
         xs, cs = self._w, self._c
+        if math.isnan(w):
+            return math.nan
         if w <= xs[0]:
             return cs[0]
         if w >= xs[-1]:

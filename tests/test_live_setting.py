@@ -51,6 +51,8 @@ def test_the_live_setting_is_within_0_2_percent_of_the_converged_line(converged)
 
 
 def test_the_old_29_links_miss_it_at_the_top_of_the_range(converged):
+    """The branch solver's steady whirl at 29 links (the time domain agrees with it to 0.01 %:
+    bench/bench_live_setting.py)."""
     old = model_curves(load_twin_config(PRESET, overrides=["tether.links=29"]), SPEEDS[1:])
     err = old["tip_radius_m"][0] / converged["tip_radius_m"][1] - 1
     assert TOL < err < 3.2e-3                             # measured +0.274 % (the chords run wide)

@@ -454,3 +454,51 @@ def test_a_twin_run_recording_has_the_arm(tmp_path):
     rec.disconnect()
     seen = _entities(tmp_path / "twin.rrd")
     assert "/twin/arm" in seen and "/twin/tether" in seen
+
+
+class _CountingTwin:
+    """A twin without physics that records the longest stretch it was asked to integrate."""
+
+    def __init__(self):
+        self.time, self.longest, self.rests = 0.0, 0.0, []
+
+    def advance_to(self, t, angle, omega):
+        self.longest = max(self.longest, t - self.time)
+        self.time = t
+        return 1
+
+    def observe(self):
+        return None
+
+    def reset_to_rest(self, t, angle=0.0, omega=0.0):
+        self.rests.append(t)
+        self.time = t
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_an_idle_gap_between_jobs_restarts_the_line_at_rest_not_integrated(threaded):
+    """Reproduced on the daemon's soak (firmware in simavr, a job every 10 minutes): the twin
+    is posted only while a job runs, so the next job's first post came 390 s on, the twin's
+    process tried to integrate the idle line through it, missed its 2 s tick deadline and was
+    restarted at every job after the first, and run.json said the twin lagged 393 s."""
+    import time
+    fake = _CountingTwin()
+    twin = LockstepTwin(None, threaded=threaded, twin=fake)
+    t = 1000.0                                          # the MCU clock when the first job began
+    for k in range(100):                                # a job: 1 s of ticks
+        twin.post(t + k * 0.01, 0.0, 0.0)
+    for k in range(100):                                # the next job, 390 s later
+        twin.post(t + 390.0 + k * 0.01, 0.0, 0.0)
+    deadline = time.monotonic() + 10
+    while threaded and fake.time < 390.98 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    twin.close()
+    # restarted once, at the first post after the gap (threaded: at the latest post the worker took)
+    assert len(fake.rests) == 1 and 390.0 <= fake.rests[0] < 391.0, fake.rests
+    assert twin.resyncs == 1 and twin.resets == 0
+    assert fake.longest < 1.0                           # never the gap in one go
+    # the gap is not lag (threaded, the burst of posts can outrun the worker by its 1 s of ticks)
+    assert twin.lag_summary()["max_s"] < (1.0 if threaded else 0.05)

@@ -91,8 +91,8 @@ def test_twin_invert_in_words_and_json(rigd_here):
     (("--preset", BENCH, "--tip-radius", "60"), "--tip-radius 60: 60: give the unit"),     # as written, not 60.0
     (("--preset", BENCH, "--tip-radius", "21 cm", "--max-speed", "7.2"), "the path goes to 7.274 rad/s"),
     # the reachable range's end with the digits that tell it from the asked value (read "0.550-1.473 m")
-    (("--preset", "spiderwire-58in", "--verticality", "55 cm", "--max-speed", "14.1"),
-     "up to 14.1 rad/s: 0.551-1.473 m"),
+    (("--preset", "spiderwire-58in", "--verticality", "55 cm", "--max-speed", "14.119"),
+     "up to 14.119 rad/s: 0.5501-1.473 m"),
 ])
 def test_twin_invert_refuses_in_one_line(args, words, rigd_here):
     p = rigd_here("twin", "invert", *args)

@@ -19,7 +19,7 @@ def add_parser(sub) -> None:
     p.add_argument("-o", "--output", default="report.html", help="the HTML file to write")
     p.add_argument("--no-branch", action="store_true",
                    help="leave the twin's branch off the curves against speed (it is traced: tens of "
-                        "seconds for a 29-link twin)")
+                        "seconds for the rig's 36-link twin)")
     from rigd.display_units import add_option
     add_option(p)                           # --units: the segment tables and the tether's pictures
     p.set_defaults(func=cmd_report)

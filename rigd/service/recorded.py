@@ -404,7 +404,8 @@ class RecordedRun:
         if self.twin is not None:
             extra |= {"twin_lag": self.twin.lag_summary(), "twin_lag_events": self.twin.lag_events,
                      "twin_skipped_posts": self.twin.skipped, "twin_busy_s": round(self.twin.busy_s, 3),
-                     "twin_resets": self.twin.resets, "twin_last_error": self.twin.last_error}
+                     "twin_resets": self.twin.resets, "twin_resyncs_after_idle": self.twin.resyncs,
+                     "twin_last_error": self.twin.last_error}
             self.twin.close()
             end = self._last_rel
             if end is not None and self.curves.end(end) is not None:

@@ -13,6 +13,12 @@ of wall time per tick of rig time reads a growing lag. `lag_s` is the latest val
 `lag_summary()` gives the maximum, the 99th percentile (from a fixed log-spaced histogram:
 bounded memory for runs of days, ~2 % resolution), and how often and for how long (rig
 time) the lag exceeded `max_lag_s`.
+
+A gap in the posts longer than IDLE_GAP_S (a daemon posts only while a job runs: between
+jobs the motor is stopped, often for minutes) is not followed step by step: the twin
+restarts hanging at rest at the new sample's time (`resyncs`). Integrating a hanging line
+through a 6-minute idle took the twin's process past its 2 s tick deadline at every job after
+the first (a restart each, and a "lag" of 390 s in run.json).
 """
 from __future__ import annotations
 
@@ -28,6 +34,9 @@ from rigd.twin.engine import Observation, Twin, TwinUnstable
 # lag histogram: 1 µs .. 10⁴ s, 100 bins a decade (bin edges 2.3 % apart); 0 and below in bin 0
 _LAG_LO, _LAG_DECADES, _LAG_PER_DECADE = 1e-6, 10, 100
 _LAG_BINS = _LAG_DECADES * _LAG_PER_DECADE + 2
+# s without a post after which the line is taken to hang at rest (after a stop from 25 rad/s
+# its joints turn at 0.24 rad/s 8 s later: tests/test_twin_robustness.py)
+IDLE_GAP_S = 10.0
 
 
 def _lag_bin(lag: float) -> int:
@@ -98,7 +107,7 @@ class LockstepTwin:
         self.lag = LagStats(max_lag_s)
         self.latest: Observation | None = None
         self._t0: float | None = None
-        self._post: tuple[float, float, float] | None = None
+        self._post: tuple[float, float, float, bool] | None = None   # t, angle, speed, restart first
         self._given_t: float | None = None     # rig time (since t0) of the latest sample handed over
         self._twin_t = 0.0                     # the twin's simulated time (since t0), as last advanced
         self._cv = threading.Condition()
@@ -106,6 +115,7 @@ class LockstepTwin:
         self.busy_s = 0.0             # wall time spent stepping, for the benchmark
         self.skipped = 0              # posts the worker never took (it was behind)
         self.resets = 0               # times the physics diverged and the twin restarted
+        self.resyncs = 0              # times it restarted at rest after an idle gap in the posts
         self.last_error: str | None = None
         if threaded:
             self._thread = threading.Thread(target=self._worker, name="rigd-twin", daemon=True)
@@ -128,24 +138,34 @@ class LockstepTwin:
         if self._t0 is None:
             self._t0 = t_mcu
             self._twin_t = float(self.twin.time)
-        item = (t_mcu - self._t0, angle, omega)
+        t = t_mcu - self._t0
+        idle = self._given_t is not None and t - self._given_t > IDLE_GAP_S
+        item = (t, angle, omega, idle)
+        if idle:
+            self.resyncs += 1
         if not self.threaded:
             self._advance(*item)
-            self._given_t = item[0]
-            self.lag.add(item[0], item[0] - self._twin_t)
+            self._given_t = t
+            self.lag.add(t, t - self._twin_t)
             return
         with self._cv:
-            if self._given_t is not None:
+            if self._given_t is not None and not idle:
                 self.lag.add(self._given_t, self._given_t - self._twin_t)
             if self._post is not None:
                 self.skipped += 1              # the worker is behind: the stale post is dropped
-            self._post = item
-            self._given_t = item[0]
+                idle = idle or self._post[3]   # ...but not the restart it asked for
+            if idle:
+                self._twin_t = t               # restarting there: not behind by the gap
+            self._post = (t, angle, omega, idle)
+            self._given_t = t
             self._cv.notify()
 
-    def _advance(self, t: float, angle: float, omega: float) -> None:
+    def _advance(self, t: float, angle: float, omega: float, idle: bool = False) -> None:
         w0 = time.perf_counter()
         try:
+            if idle:                           # hang the line at rest at t instead of integrating the gap
+                self.latest = None
+                self.twin.reset_to_rest(t, angle, omega)
             if self.twin.advance_to(t, angle, omega):
                 self.latest = self.twin.observe()
         except TwinUnstable as exc:
