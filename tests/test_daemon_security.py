@@ -99,7 +99,11 @@ def test_a_line_over_the_limit_is_refused_and_the_connection_closed(unix):
     c.file.flush()
     reply = json.loads(c.file.readline())
     assert not reply["ok"] and f"longer than {MAX_LINE // 1024} KB" in reply["error"]
-    assert c.file.readline() == b""                  # closed
+    try:
+        rest = c.file.readline()
+    except ConnectionResetError:    # closed with the long line's tail unread: the kernel resets (seen
+        rest = b""                  # beside two busy loops), the reply above already read
+    assert rest == b""                               # closed
     assert not any(isinstance(o, dict) and o.get("cmd") == "mark" for o in service.seen)
     c.close()
 
