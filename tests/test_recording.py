@@ -502,3 +502,24 @@ def test_an_idle_gap_between_jobs_restarts_the_line_at_rest_not_integrated(threa
     assert fake.longest < 1.0                           # never the gap in one go
     # the gap is not lag (threaded, the burst of posts can outrun the worker by its 1 s of ticks)
     assert twin.lag_summary()["max_s"] < (1.0 if threaded else 0.05)
+
+
+def test_a_sample_and_an_event_at_one_time_read_back_at_that_time(tmp_path):
+    """The recording's clock is whole nanoseconds: a sample's time was truncated to them
+    (rerun's column path) while an event's was rounded (its set_time), so a job's first
+    sample could read back 1 ns before the job's start in run.json (rounded to the
+    microsecond): a plot then drew it in the idle time between two daemon jobs (seen beside
+    two busy loops, where the jobs' times fall on other floats)."""
+    from rigd.record.export import read_channels
+    from rigd.record.run_recording import RunRecording
+    times = [sum([0.01] * n) for n in (1442, 1824, 2917)]          # a 10 ms tick's clock, summed
+    assert any(t * 1e9 < round(t * 1e9) for t in times)             # floats just under the nanosecond
+    rec = RunRecording(tmp_path / "t.rrd", flush_s=0.01)
+    for t in times:
+        rec.rig(t, 1.0, 2.0, 0.1, 0.0)
+        rec.event(t, f"at {t!r}")
+    rec.close()
+    scalars, events, _ = read_channels(tmp_path / "t.rrd")
+    expect = [round(t, 6) for t in times]                           # run.json's times
+    assert list(scalars["/rig/setpoint_rad_s"][0]) == expect
+    assert [t for t, _ in events] == expect

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from rigd.record.timeline import duration_column
 from rigd.twin.engine import Observation
 
 TIMELINE = "time"
@@ -75,7 +76,7 @@ class TwinStream:
     def flush(self) -> None:
         if not self._times:
             return
-        index = [rr.TimeColumn(TIMELINE, duration=np.asarray(self._times))]
+        index = [duration_column(TIMELINE, self._times)]
         for path, values in self._values.items():
             self.rec.send_columns(path, indexes=index,
                                   columns=rr.Scalars.columns(scalars=np.asarray(values)))
@@ -83,7 +84,7 @@ class TwinStream:
         self._times.clear()
         if self._node_times:
             self.rec.send_columns(NODE_RADIUS,
-                                  indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(self._node_times))],
+                                  indexes=[duration_column(TIMELINE, self._node_times)],
                                   columns=rr.Scalars.columns(scalars=np.asarray(self._node_radii)))
             self._node_times.clear()
             self._node_radii.clear()
