@@ -56,3 +56,19 @@ def test_the_old_29_links_miss_it_at_the_top_of_the_range(converged):
     old = model_curves(load_twin_config(PRESET, overrides=["tether.links=29"]), SPEEDS[1:])
     err = old["tip_radius_m"][0] / converged["tip_radius_m"][1] - 1
     assert TOL < err < 3.2e-3                             # measured +0.274 % (the chords run wide)
+
+
+def test_the_accurate_setting_is_the_fine_reference_and_nearer_the_converged_line(converged):
+    """`--accurate`: the preset's [accurate] table (116 links at 0.5 ms) over its live setting,
+    nothing else changed; its steady whirl within 0.03 % of the converged line at both ends
+    of the range (measured 0.018 / 0.014 % at 25 rad/s; the branch solver: the time domain
+    agrees with it to 0.01 %)."""
+    live, fine = load_twin_config(PRESET).model_dump(), load_twin_config(PRESET, accurate=True).model_dump()
+    assert (fine["tether"]["links"], fine["physics"]["timestep"]) == (116, 5e-4)
+    fine["tether"]["links"], fine["physics"]["timestep"] = live["tether"]["links"], live["physics"]["timestep"]
+    assert fine == live
+    curves = model_curves(load_twin_config(PRESET, accurate=True), SPEEDS)
+    for key in ("tip_radius_m", "verticality_m"):
+        err = np.abs(np.asarray(curves[key]) / converged[key] - 1)
+        print(key, err)
+        assert err.max() < 3e-4

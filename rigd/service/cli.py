@@ -33,6 +33,8 @@ def add_parser(sub) -> None:
     p.add_argument("--twin-preset", default="spiderwire-58in", action=_Given,
                    help="the lockstep twin: a preset, or 'none' (default: %(default)s, the rig's own line)")
     p.set_defaults(twin_preset_given=False)
+    from rigd.service.target import TWIN_ACCURATE_HELP
+    p.add_argument("--twin-accurate", action="store_true", help=TWIN_ACCURATE_HELP)
     p.add_argument("--serve-port", type=int, help="serve the Rerun stream on this port for a viewer")
     from rigd.service.serve_cli import SOCKET_HELP
     p.add_argument("--socket", metavar="PATH", help="without --sim/--port: " + SOCKET_HELP)
@@ -181,7 +183,7 @@ def _resolve_shapes(args, schedule) -> None:
     cfg = None
     if args.twin_preset != "none":
         from rigd.twin.presets import load_twin_config
-        cfg = load_twin_config(args.twin_preset)
+        cfg = load_twin_config(args.twin_preset, accurate=args.twin_accurate)
     try:
         resolve(schedule, cfg, speed_limit(schedule, settings_of(args).control.max_speed_rad_s), args.twin_preset,
                 str(args.schedule), cameras=bool(args.camera))

@@ -241,6 +241,8 @@ def add_daemon_parsers(sub) -> None:
                    help="disk budget of the daemon's recording segments, MB; the oldest go first")
     p.add_argument("--twin-preset", default="spiderwire-58in",
                    help="the lockstep twin: a preset, or 'none' (default: %(default)s, the rig's own line)")
+    from rigd.service.target import TWIN_ACCURATE_HELP
+    p.add_argument("--twin-accurate", action="store_true", help=TWIN_ACCURATE_HELP)
     p.add_argument("--serve-port", type=int, default=9876, metavar="PORT",
                    help="TCP port of the Rerun stream for viewers")
     p.add_argument("--viewer", action="store_true", help="also start a Rerun viewer attached to it")

@@ -145,11 +145,16 @@ def loop_settings(args, model):
     return LoopSettings.from_config(control, model, cfg.link)
 
 
+TWIN_ACCURATE_HELP = ("the lockstep twin at its preset's accurate setting (its [accurate] table: for the rig's "
+                      "line 116 links at 0.5 ms, about 0.4x real time here): in real time it falls behind and "
+                      "skips samples (run.json's twin_lag says how far); in --sim it slows the run")
+
+
 def twin_config(args):
-    if getattr(args, "no_record", True) or getattr(args, "twin_preset", "none") == "none":
+    if args.no_record or args.twin_preset == "none":
         return None
     from rigd.twin.presets import load_twin_config
-    return load_twin_config(args.twin_preset)
+    return load_twin_config(args.twin_preset, accurate=args.twin_accurate)
 
 
 def open_record(args, name: str, schedule: dict, settings, twin_cfg, cameras=()):
@@ -163,7 +168,8 @@ def open_record(args, name: str, schedule: dict, settings, twin_cfg, cameras=())
             ("sim (firmware in simavr)" if args.fil else "sim (virtual rig)"),
             "config": settings_of(args).model_dump(), "motor_model": settings.model.model_dump(),
             "twin": twin_cfg.model_dump() if twin_cfg else None,
-            "twin_preset": getattr(args, "twin_preset", None) if twin_cfg else None}
+            "twin_preset": args.twin_preset if twin_cfg else None,
+            "twin_accurate": args.twin_accurate if twin_cfg else None}
     root = args.runs_dir or DEFAULT_ROOT
     try:
         folder = RunFolder(root, name, meta)

@@ -20,11 +20,14 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE.toml", help="TOML over the preset (may set `preset`)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="SI override of one key, e.g. drag.cd=0.3 (repeatable)")
+    p.add_argument("--accurate", action="store_true",
+                   help="the preset's accurate setting (its [accurate] table: more links, a shorter step; "
+                        "slower) instead of its live one")
 
 
 def _load(args) -> TwinConfig:
     from rigd.twin.presets import load_twin_config
-    return load_twin_config(args.preset, args.config, args.overrides)
+    return load_twin_config(args.preset, args.config, args.overrides, accurate=args.accurate)
 
 
 def _floats(text: str) -> list[float]:
@@ -507,7 +510,9 @@ def cmd_fit(args) -> int:
         raise ConfigError(f"--param {repeated[0]}: given twice")
     if Path(args.data).is_dir() and not args.preset and not args.config:
         try:                               # a run folder: the twin it ran with, unless told otherwise
-            args.preset = json.loads((Path(args.data) / "run.json").read_text()).get("twin_preset")
+            meta = json.loads((Path(args.data) / "run.json").read_text())
+            args.preset = meta.get("twin_preset")
+            args.accurate = args.accurate or meta.get("twin_accurate") is True
         except (OSError, ValueError, AttributeError):
             pass
     cfg = _load(args)

@@ -1,4 +1,10 @@
-"""Named tether presets, written in their sources' units, and the twin config loader."""
+"""Named tether presets, written in their sources' units, and the twin config loader.
+
+A preset's own setting (links, joint kind, integrator, timestep) is its live one: the cheapest
+chosen by accuracy (README, "The rig's live setting"), or for a dataset's preset the dataset's.
+Its optional [accurate] table, in the preset's units, is the finer setting the live one was
+judged against; `--accurate` (`rigd twin ...`) and `--twin-accurate` (`rigd run`, `rigd
+serve`) merge it over the preset."""
 from __future__ import annotations
 
 from importlib import resources
@@ -11,18 +17,26 @@ def preset_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files(__name__).iterdir() if p.name.endswith(".toml"))
 
 
-def preset_layer(name: str) -> dict:
-    """The preset as an SI dict (not yet validated)."""
+def preset_layer(name: str, accurate: bool = False) -> dict:
+    """The preset as an SI dict (not yet validated), at its accurate setting if asked."""
     if name not in preset_names():
         raise ConfigError(f"--preset {name}: unknown preset (known: {', '.join(preset_names())})")
     path = resources.files(__name__) / f"{name}.toml"
     with resources.as_file(path) as p:
-        return layer_from_toml(read_toml(Path(p)), f"preset {name}")
+        data = read_toml(Path(p))
+    finer = data.pop("accurate", None)
+    if accurate:
+        if finer is None:
+            raise ConfigError(f"--accurate: preset {name} has no accurate setting (it is a dataset's model: "
+                              f"its setting is the dataset's); set tether.links or physics.timestep with --set")
+        data = deep_merge(data, finer)
+    return layer_from_toml(data, f"preset {name}" + (" (accurate)" if accurate else ""))
 
 
 def load_twin_config(preset: str | None = None, config_file: str | Path | None = None,
-                     overrides: list[str] = ()) -> TwinConfig:
-    """Preset, then a TOML file over it, then --set overrides; validated at each layer.
+                     overrides: list[str] = (), accurate: bool = False) -> TwinConfig:
+    """Preset (at its accurate setting if asked), then a TOML file over it, then --set
+    overrides; validated at each layer.
 
     A config file may name its base with a top-level `preset = "..."`.
     """
@@ -33,8 +47,11 @@ def load_twin_config(preset: str | None = None, config_file: str | Path | None =
         base = file_data.pop("preset", None)
         if preset is None and base is not None:
             preset = base
+    if accurate and preset is None:
+        raise ConfigError("--accurate: the accurate setting is a preset's: give --preset NAME "
+                          "(or a config file naming its `preset`)")
     if preset is not None:
-        data = preset_layer(preset)
+        data = preset_layer(preset, accurate)
         source = f"preset {preset}"
         validate(data, source)
     if config_file is not None:

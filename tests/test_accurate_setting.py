@@ -1,0 +1,82 @@
+"""Issue 24 item 2: the live setting unless told `--accurate` (`rigd twin ...`) or
+`--twin-accurate` (`rigd run`, `rigd serve`): then the preset's [accurate] table, the fine
+reference the live setting was judged against. A dataset's preset has none: a one-line
+refusal. The run folder says which setting its twin ran, and a fit from it follows it."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from rigd.config import ConfigError
+from rigd.twin.presets import load_twin_config
+
+SCHEDULE = """name = "short"
+[[segment]]
+kind = "ramp"
+to_rad_s = 12
+duration_s = 0.5
+[[segment]]
+kind = "hold"
+speed_rad_s = 12
+duration_s = 0.5
+"""
+
+
+def rigd(*args, timeout=120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rigd.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_each_physical_preset_has_a_finer_accurate_setting():
+    for name, links, step in (("spiderwire-58in", 116, 5e-4), ("russell-anderson-1977-physical", 40, 5e-4)):
+        live, fine = load_twin_config(name), load_twin_config(name, accurate=True)
+        assert (fine.tether.links, fine.physics.timestep) == (links, step)
+        assert fine.tether.links > live.tether.links and fine.physics.timestep < live.physics.timestep
+    # --set still has the last word
+    assert load_twin_config("spiderwire-58in", overrides=["tether.links=58"], accurate=True).tether.links == 58
+
+
+def test_a_datasets_preset_and_no_preset_are_refused_in_one_line():
+    with pytest.raises(ConfigError, match="russell-anderson-1977 has no accurate setting"):
+        load_twin_config("russell-anderson-1977", accurate=True)
+    for args in (["--preset", "russell-anderson-1977"], []):
+        p = rigd("twin", "config", *args, "--accurate")
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+        assert "--accurate" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_twin_config_shows_the_accurate_setting():
+    p = rigd("twin", "config", "--preset", "spiderwire-58in", "--accurate", "--json")
+    assert p.returncode == 0, p.stderr
+    cfg = json.loads(p.stdout)
+    assert (cfg["tether"]["links"], cfg["physics"]["timestep"]) == (116, 5e-4)
+
+
+def test_a_run_with_the_accurate_twin_says_so_and_a_fit_from_it_follows(tmp_path, monkeypatch):
+    sched = tmp_path / "s.toml"
+    sched.write_text(SCHEDULE)
+    p = rigd("run", sched, "--sim", "--twin-accurate", "--runs-dir", tmp_path / "runs", "--json")
+    assert p.returncode == 0, p.stderr
+    (folder,) = (tmp_path / "runs").iterdir()
+    meta = json.loads((folder / "run.json").read_text())
+    assert meta["twin_accurate"] is True and meta["twin_preset"] == "spiderwire-58in"
+    assert meta["twin"]["tether"]["links"] == 116 and meta["twin"]["physics"]["timestep"] == 5e-4
+    # `rigd twin fit --data RUN` without --preset fits on the twin the run ran (the fit's own
+    # work is tested elsewhere: here only the twin it is handed)
+    from rigd.twin import cli
+    handed = []
+    monkeypatch.setattr("rigd.twin.fit.read_data", lambda path: None)
+    monkeypatch.setattr("rigd.twin.fit.fit", lambda cfg, data, params: handed.append(cfg) or {})
+    args = cli_args(cli, ["twin", "fit", "--data", str(folder), "--param", "drag.cd", "--json"])
+    args.func(args)
+    assert handed[0].tether.links == 116 and args.preset == "spiderwire-58in"
+
+
+def cli_args(cli, argv):
+    import argparse
+    parser = argparse.ArgumentParser()
+    cli.add_parser(parser.add_subparsers())
+    return parser.parse_args(argv)
