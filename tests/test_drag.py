@@ -13,8 +13,16 @@ def _forces_after(cfg, seconds=3.0, omega=6.0):
     twin = Twin(cfg)
     twin.follow(ConstantSpeed(omega, 1.0), seconds)
     m, d = twin.model, twin.data
-    mujoco.mj_forward(m, d)          # runs the C callback at this state
-    return twin, d.xfrc_applied.copy(), drag.drag_wrench_numpy(m, d)
+    mujoco.mj_forward(m, d)          # positions and velocities at this state
+    return twin, compiled_wrench(m, d), drag.drag_wrench_numpy(m, d)
+
+
+def compiled_wrench(m, d) -> np.ndarray:
+    """The compiled drag's body wrenches (rigd_drag_xfrc, the records the callback sums)."""
+    drag.write_xfrc(m, d)
+    out = d.xfrc_applied.copy()
+    d.xfrc_applied[:] = 0.0
+    return out
 
 
 @pytest.mark.parametrize("overrides", [
@@ -34,20 +42,51 @@ def test_compiled_drag_matches_numpy(overrides):
     np.testing.assert_allclose(c_forces, np_forces, rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.parametrize("preset, overrides", [
+    ("russell-anderson-1977", []),                                   # ball joints, a drogue
+    ("russell-anderson-1977", ["drag.model=crossflow", "drag.ct=0.05", "environment.wind=[1.5, -0.5, 0.2]"]),
+    ("spiderwire-58in", []),                                         # two hinges per joint, 36 links
+    ("spiderwire-58in", ["drag.applied_at=lower-end", "environment.wind=[0.0, 2.0, 0.0]"]),
+])
+def test_the_callbacks_joint_forces_are_the_body_wrenches_through_the_jacobians(preset, overrides):
+    """The callback adds the drag to qfrc_passive itself, in O(bodies + dofs) (subtree sums
+    through cdof); MuJoCo's own mapping of the same body wrenches (mj_applyFT: the full
+    Jacobian of each body's COM) must give the same generalized forces."""
+    cfg = load_twin_config(preset, overrides=overrides)
+    twin = Twin(cfg)
+    twin.follow(ConstantSpeed(8.0, 1.0), 2.5)
+    m, d = twin.model, twin.data
+    d.qvel[1:] += np.random.default_rng(1).normal(0.0, 0.5, m.nv - 1)   # links moving relative to each other
+    mujoco.mj_forward(m, d)
+    with_drag = d.qfrc_passive.copy()
+    drag.uninstall()
+    try:
+        mujoco.mj_forward(m, d)
+        without = d.qfrc_passive.copy()
+    finally:
+        drag.install()
+    wrench = drag.drag_wrench_numpy(m, d)
+    expected = np.zeros(m.nv)
+    for b in range(1, m.nbody):
+        mujoco.mj_applyFT(m, d, wrench[b, :3].copy(), wrench[b, 3:].copy(), d.xipos[b].copy(), b, expected)
+    assert np.abs(expected).max() > 1e-7
+    np.testing.assert_allclose(with_drag - without, expected, rtol=1e-9, atol=1e-12 * np.abs(expected).max())
+
+
 def test_fade_in_scales_drag_smoothly():
     cfg = load_twin_config("russell-anderson-1977", overrides=["drag.fade_in=4.0"])
     twin = Twin(cfg)
     twin.follow(ConstantSpeed(5.0, 0.0), 2.0)  # half-way through the fade: STEP = 0.5
     m, d = twin.model, twin.data
     mujoco.mj_forward(m, d)
-    faded = d.xfrc_applied.copy()
+    faded = compiled_wrench(m, d)
     cfg_full = load_twin_config("russell-anderson-1977", overrides=["drag.fade_in=0.0"])
     full = Twin(cfg_full)
     full.data.qpos[:] = d.qpos
     full.data.qvel[:] = d.qvel
     full.data.time = d.time
     mujoco.mj_forward(full.model, full.data)
-    np.testing.assert_allclose(faded, 0.5 * full.data.xfrc_applied, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(faded, 0.5 * compiled_wrench(full.model, full.data), rtol=1e-9, atol=1e-15)
 
 
 def test_crosswind_pushes_the_hanging_tether_downwind():
@@ -114,7 +153,7 @@ def test_a_reynolds_law_scales_one_links_force_by_its_coefficient():
         d.qvel[0] = 2.0                         # the arm turns: the hanging link moves sideways
         mujoco.mj_forward(m, d)
         b = m.nbody - 1
-        forces[law] = np.linalg.norm(d.xfrc_applied[b, :3])
+        forces[law] = np.linalg.norm(compiled_wrench(m, d)[b, :3])
         speed = 2.0 * np.linalg.norm(d.xipos[b, :2])
     re = speed * cfg.tether.diameter / cfg.environment.kinematic_viscosity
     assert 5 < re < 100                          # the regime where C(Re) departs most from 1
@@ -127,7 +166,9 @@ def test_a_law_at_rest_gives_no_force_and_no_nan():
         "drag.law=white", "drogue.law=schiller-naumann", "drag.fade_in=0"])
     twin = Twin(cfg)
     mujoco.mj_forward(twin.model, twin.data)
-    assert np.all(np.isfinite(twin.data.xfrc_applied)) and np.abs(twin.data.xfrc_applied).max() == 0.0
+    f = compiled_wrench(twin.model, twin.data)
+    assert np.all(np.isfinite(f)) and np.abs(f).max() == 0.0
+    assert np.all(np.isfinite(twin.data.qfrc_passive))
 
 
 def test_a_cylinder_law_on_the_isotropic_form_is_refused_in_one_line():

@@ -17,9 +17,14 @@
  *        Naumann's C = 24/Re (1 + 0.15 Re^0.687) up to Re 1000, 0.44 above. For 1 and 2 the
  *        k's "C" is a factor on the correlation. Written as force per speed, so both stay
  *        finite (and the force continuous) at rest, where C(Re) grows without bound.
- * The k's already include 1/2 rho C A. Forces go to xfrc_applied, which MuJoCo accumulates
- * into qfrc_smooth later in the same step (the passive stage runs before the acceleration
- * stage), so nothing here needs MuJoCo functions: only its struct layout.
+ * The k's already include 1/2 rho C A. The callback adds the drag's generalized forces to
+ * qfrc_passive itself, in O(bodies + dofs): each body's wrench is moved to its tree's
+ * reference point (subtree_com of its root, where cdof and cvel live), summed over subtrees
+ * from the leaves up, and each dof takes cdof . (its body's subtree sum). Written to
+ * xfrc_applied instead, MuJoCo maps each body's wrench through a full Jacobian (mj_applyFT):
+ * 15 us of a 57 us step at 36 links, 26 %, O(bodies x dofs). rigd_drag_xfrc writes the
+ * same wrenches to xfrc_applied for what reads body forces (cfrc_int, the arm's load) and
+ * for tests. Nothing here needs MuJoCo functions: only its struct layout.
  */
 #include <math.h>
 #include <string.h>
@@ -59,56 +64,115 @@ static double speed_times_c(double speed, int law, double d_over_nu) {
   return speed;
 }
 
-void rigd_passive(const mjModel* m, mjData* d) {
+/* The drag parameters of a model rigd built, or NULL (another model: left alone). */
+static const mjtNum* drag_params(const mjModel* m) {
   int id = find_params(m);
-  if (id < 0) return;
+  if (id < 0) return NULL;
   const mjtNum* p = m->numeric_data + m->numeric_adr[id];
   /* version 1 (an MJCF exported by an older rigd) had zeros where law and d/nu now are: the
    * constant law, read the same way */
-  if ((int)p[0] != RIGD_LAYOUT && (int)p[0] != 1) return;
+  if ((int)p[0] != RIGD_LAYOUT && (int)p[0] != 1) return NULL;
+  return p;
+}
+
+/* Record r's wrench at its body's COM, faded in: force out[0..2], torque out[3..5]; returns
+ * the body id. */
+static int record_wrench(const mjModel* m, const mjData* d, const mjtNum* p, int r, double fade,
+                         double out[6]) {
+  const mjtNum* wind = p + 3;
+  const mjtNum* rec = p + RIGD_HDR + RIGD_REC * r;
+  int b = (int)rec[0];
+  int kind = (int)rec[1];
+  int law = (int)rec[5];
+  const mjtNum* xi = d->xipos + 3 * b;
+  const mjtNum* root = d->subtree_com + 3 * m->body_rootid[b];
+  const mjtNum* w = d->cvel + 6 * b;      /* angular velocity */
+  const mjtNum* vc = d->cvel + 6 * b + 3; /* linear velocity at the root's subtree com */
+  double rx = xi[0] - root[0], ry = xi[1] - root[1], rz = xi[2] - root[2];
+  /* COM velocity relative to the air */
+  double v[3] = {vc[0] + w[1] * rz - w[2] * ry - wind[0],
+                 vc[1] + w[2] * rx - w[0] * rz - wind[1],
+                 vc[2] + w[0] * ry - w[1] * rx - wind[2]};
+  double f[3], arm[3] = {0, 0, 0};
+  if (kind == 1) {
+    const mjtNum* R = d->xmat + 9 * b;    /* row-major: local z axis is column 2 */
+    double t[3] = {R[2], R[5], R[8]};
+    double vt = v[0] * t[0] + v[1] * t[1] + v[2] * t[2];
+    double vn[3] = {v[0] - vt * t[0], v[1] - vt * t[1], v[2] - vt * t[2]};
+    double sn = rec[2] * speed_times_c(sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), law, rec[6]);
+    double st = rec[3] * fabs(vt);
+    for (int k = 0; k < 3; k++) f[k] = -(sn * vn[k] + st * vt * t[k]);
+  } else {
+    double s = rec[2] * speed_times_c(sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), law, rec[6]);
+    for (int k = 0; k < 3; k++) f[k] = -s * v[k];
+    if (kind == 0) {
+      /* point of application: body origin + R * (0,0,offset), relative to the COM */
+      const mjtNum* R = d->xmat + 9 * b;
+      const mjtNum* x = d->xpos + 3 * b;
+      for (int k = 0; k < 3; k++) arm[k] = x[k] + R[3 * k + 2] * rec[4] - xi[k];
+    }
+  }
+  out[0] = fade * f[0];
+  out[1] = fade * f[1];
+  out[2] = fade * f[2];
+  out[3] = fade * (arm[1] * f[2] - arm[2] * f[1]);
+  out[4] = fade * (arm[2] * f[0] - arm[0] * f[2]);
+  out[5] = fade * (arm[0] * f[1] - arm[1] * f[0]);
+  return b;
+}
+
+/* MuJoCo's passive-force callback: the drag's generalized forces added to qfrc_passive. */
+void rigd_passive(const mjModel* m, mjData* d) {
+  const mjtNum* p = drag_params(m);
+  if (p == NULL || m->nbody < 2) return;
   int n = (int)p[1];
   double fade = smoothstep(d->time, p[2]);
-  const mjtNum* wind = p + 3;
+  /* per body: the wrench on its subtree about its root's subtree com, [torque, force] as
+   * cdof's [rot, lin] */
+  double sub[6 * m->nbody];
+  memset(sub, 0, sizeof sub);
   for (int r = 0; r < n; r++) {
-    const mjtNum* rec = p + RIGD_HDR + RIGD_REC * r;
-    int b = (int)rec[0];
-    int kind = (int)rec[1];
-    int law = (int)rec[5];
+    double wr[6];
+    int b = record_wrench(m, d, p, r, fade, wr);
     const mjtNum* xi = d->xipos + 3 * b;
-    const mjtNum* root = d->subtree_com + 3 * m->body_rootid[b];
-    const mjtNum* w = d->cvel + 6 * b;      /* angular velocity */
-    const mjtNum* vc = d->cvel + 6 * b + 3; /* linear velocity at the root's subtree com */
-    double rx = xi[0] - root[0], ry = xi[1] - root[1], rz = xi[2] - root[2];
-    /* COM velocity relative to the air */
-    double v[3] = {vc[0] + w[1] * rz - w[2] * ry - wind[0],
-                   vc[1] + w[2] * rx - w[0] * rz - wind[1],
-                   vc[2] + w[0] * ry - w[1] * rx - wind[2]};
-    double f[3], arm[3] = {0, 0, 0};
-    if (kind == 1) {
-      const mjtNum* R = d->xmat + 9 * b;    /* row-major: local z axis is column 2 */
-      double t[3] = {R[2], R[5], R[8]};
-      double vt = v[0] * t[0] + v[1] * t[1] + v[2] * t[2];
-      double vn[3] = {v[0] - vt * t[0], v[1] - vt * t[1], v[2] - vt * t[2]};
-      double sn = rec[2] * speed_times_c(sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), law, rec[6]);
-      double st = rec[3] * fabs(vt);
-      for (int k = 0; k < 3; k++) f[k] = -(sn * vn[k] + st * vt * t[k]);
-    } else {
-      double s = rec[2] * speed_times_c(sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), law, rec[6]);
-      for (int k = 0; k < 3; k++) f[k] = -s * v[k];
-      if (kind == 0) {
-        /* point of application: body origin + R * (0,0,offset), relative to the COM */
-        const mjtNum* R = d->xmat + 9 * b;
-        const mjtNum* x = d->xpos + 3 * b;
-        for (int k = 0; k < 3; k++) arm[k] = x[k] + R[3 * k + 2] * rec[4] - xi[k];
-      }
-    }
-    mjtNum* out = d->xfrc_applied + 6 * b;
-    out[0] = fade * f[0];
-    out[1] = fade * f[1];
-    out[2] = fade * f[2];
-    out[3] = fade * (arm[1] * f[2] - arm[2] * f[1]);
-    out[4] = fade * (arm[2] * f[0] - arm[0] * f[2]);
-    out[5] = fade * (arm[0] * f[1] - arm[1] * f[0]);
+    const mjtNum* c = d->subtree_com + 3 * m->body_rootid[b];
+    double rx = xi[0] - c[0], ry = xi[1] - c[1], rz = xi[2] - c[2];
+    double* s = sub + 6 * b;
+    s[0] += wr[3] + ry * wr[2] - rz * wr[1];
+    s[1] += wr[4] + rz * wr[0] - rx * wr[2];
+    s[2] += wr[5] + rx * wr[1] - ry * wr[0];
+    s[3] += wr[0];
+    s[4] += wr[1];
+    s[5] += wr[2];
+  }
+  /* children come after their parents in MuJoCo's body order; a tree's root (parent: the
+   * world) keeps its sum, since another tree's reference point differs */
+  for (int b = m->nbody - 1; b > 0; b--) {
+    int parent = m->body_parentid[b];
+    if (parent > 0)
+      for (int k = 0; k < 6; k++) sub[6 * parent + k] += sub[6 * b + k];
+  }
+  for (int i = 0; i < m->nv; i++) {
+    const mjtNum* axis = d->cdof + 6 * i;
+    const double* s = sub + 6 * m->dof_bodyid[i];
+    d->qfrc_passive[i] += axis[0] * s[0] + axis[1] * s[1] + axis[2] * s[2]
+                        + axis[3] * s[3] + axis[4] * s[4] + axis[5] * s[5];
+  }
+}
+
+/* The same wrenches, at each body's COM, into xfrc_applied (bodies without a record: 0).
+ * For what reads body forces after the step (mj_rnePostConstraint's cfrc_int) and tests;
+ * whoever calls it clears xfrc_applied before the next step, or the drag counts twice. */
+void rigd_drag_xfrc(const mjModel* m, mjData* d) {
+  const mjtNum* p = drag_params(m);
+  if (p == NULL) return;
+  int n = (int)p[1];
+  double fade = smoothstep(d->time, p[2]);
+  memset(d->xfrc_applied, 0, sizeof(mjtNum) * 6 * m->nbody);
+  for (int r = 0; r < n; r++) {
+    double wr[6];
+    int b = record_wrench(m, d, p, r, fade, wr);
+    for (int k = 0; k < 6; k++) d->xfrc_applied[6 * b + k] += wr[k];
   }
 }
 

@@ -19,6 +19,9 @@ _lib.rigd_abi_version.restype = ctypes.c_int
 # a ctypes function pointer: MuJoCo's bindings call its address directly, without Python
 _CALLBACK = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)(
     ctypes.cast(_lib.rigd_passive, ctypes.c_void_p).value)
+_WRITE_XFRC = getattr(_lib, "rigd_drag_xfrc", None)
+if _WRITE_XFRC is not None:
+    _WRITE_XFRC.argtypes, _WRITE_XFRC.restype = [ctypes.c_void_p, ctypes.c_void_p], None
 
 
 def check_abi() -> None:
@@ -30,7 +33,7 @@ def check_abi() -> None:
             "installed; reinstall rigd (pip install -e .) so it is rebuilt")
     # a build from older sources would read the records another way (or skip them)
     layout = getattr(_lib, "rigd_drag_layout", None)
-    if layout is None or layout() != DRAG_VERSION:
+    if layout is None or layout() != DRAG_VERSION or _WRITE_XFRC is None:   # (older: drag in xfrc_applied)
         raise RuntimeError(
             f"rigd's drag callback was compiled from older sources (record layout "
             f"{layout() if layout else 1}, this rigd writes {DRAG_VERSION}); reinstall rigd "
@@ -45,6 +48,14 @@ def install() -> None:
 
 def uninstall() -> None:
     mujoco.set_mjcb_passive(None)
+
+
+def write_xfrc(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """The compiled drag's wrenches at each body's COM into data.xfrc_applied, at data's
+    state (positions and velocities computed: after mj_forward). The callback itself adds
+    the drag to qfrc_passive; this is for what reads body forces (mj_rnePostConstraint's
+    cfrc_int) and for tests. Clear xfrc_applied before stepping again, or the drag counts twice."""
+    _WRITE_XFRC(model._address, data._address)
 
 
 def drag_coefficient(re: float, law: int) -> float:

@@ -217,7 +217,11 @@ class Twin:
     def observe(self) -> Observation:
         m, d = self.model, self.data
         mujoco.mj_forward(m, d)           # positions, velocities and forces at this instant
-        mujoco.mj_rnePostConstraint(m, d)  # joint reaction forces (cfrc_int)
+        # joint reaction forces (cfrc_int), with the drag as the body forces it is (the step
+        # adds it to qfrc_passive, which cfrc_int does not see)
+        drag.write_xfrc(m, d)
+        mujoco.mj_rnePostConstraint(m, d)
+        d.xfrc_applied[:] = 0.0
         links = self._links
         axes = d.xmat[links].reshape(-1, 3, 3)[:, :, 2]
         ends = d.xpos[links] - axes * self._link_len
