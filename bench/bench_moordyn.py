@@ -3,7 +3,8 @@
 The benchmark (physical preset, russell-anderson-1977-physical) at constant arm speed, at
 3.872 and 5.808 rad/s (5.808: the largest discretisation error of the pre-jump speeds).
 Reference: the branch solver at 40 links (MoorDyn at 80 segments is printed beside it).
-Each code is scanned over its own settings; a setting qualifies when its steady tip radius
+Each code is scanned over its own settings (MoorDyn: segments x EA, each qualifying pair
+timed); a setting qualifies when its steady tip radius
 (time domain, settled) is within 0.2 % of the reference at both speeds. The cheapest
 qualifying setting of each is then timed, interleaved (rigd, MoorDyn, rigd, ...), medians:
 wall time per simulated second of stepping at steady whirl. Goal: rigd >= 3x faster.
@@ -150,11 +151,14 @@ def main() -> None:
             print(f"{links:5d} {dt * 1e3:5.0f} " + " ".join(f"{100 * e:+11.3f}%" for e in errs)
                   + f" {1e3 * statistics.median(costs):9.2f}  {'yes' if ok else 'no'}")
 
-    # ---- MoorDyn: segment count; the first that qualifies (cost grows as N^2)
+    # ---- MoorDyn: segment count x EA. The first three counts that qualify at EA 10 N, then
+    # softer lines at each: its internal step scales with the axial wave speed sqrt(EA /
+    # mass), so a softer line (still nearly inextensible) steps fewer times a second, and a
+    # softer line at more segments can beat a stiffer one at fewer (cost ~ N^2 / sqrt(EA))
     seg_counts = (20, 24, 28, 40) if args.quick else (16, 20, 22, 24, 28, 32, 40)
     print("\nMoorDyn (EA 10 N, RK2, dtM 0.5 segment/wave speed), steady tip radius against the reference")
     print(f"{'segs':>5} " + " ".join(f"{w:>8} err" for w in SPEEDS) + f" {'ms/sim s':>9}  ok")
-    md_ok = []
+    md_pairs = []                                   # (segments, EA N) within TOL at both speeds
     for n in seg_counts:
         errs, costs, conv = [], [], True
         for w in SPEEDS:
@@ -164,23 +168,17 @@ def main() -> None:
             conv &= r.converged
         ok = conv and all(abs(e) < TOL for e in errs)
         if ok:
-            md_ok.append((statistics.median(costs), n))
+            md_pairs.append((n, peer.EA_N))
         print(f"{n:5d} " + " ".join(f"{100 * e:+11.3f}%" for e in errs)
               + f" {1e3 * statistics.median(costs):9.2f}  {'yes' if ok else 'no'}{'' if conv else ' (not settled)'}")
-        if ok:
+        if len(md_pairs) == 3:
             break
     r80 = None
     if not args.quick:
         r80 = {w: peer.steady_whirl(b, w, 80, shape=twin20[w][1]).tip_radius_m for w in SPEEDS}
         print("MoorDyn at 80 segments against the reference: "
               + ", ".join(f"{w} rad/s {r80[w] / IN:.5f} in ({100 * (r80[w] / ref[w][0] - 1):+.3f}%)" for w in SPEEDS))
-
-    # MoorDyn's own fastest setting within the tolerance: its internal step scales with the
-    # axial wave speed sqrt(EA / mass), so a softer line (still nearly inextensible) steps
-    # fewer times a second; the softest EA that keeps both speeds within TOL is timed
-    md_ea = peer.EA_N
-    if md_ok:
-        n = md_ok[0][1]
+    for n, _ in list(md_pairs):
         print(f"\nMoorDyn at {n} segments, softer lines (EA): a larger internal step")
         for ea in (3.0, 1.0, 0.3):
             errs = []
@@ -191,13 +189,18 @@ def main() -> None:
             print(f"  EA {ea:4g} N " + " ".join(f"{100 * e:+11.3f}%" for e in errs) + f"  {'yes' if ok else 'no'}")
             if not ok:
                 break
-            md_ea = ea
-    if not rigd_ok or not md_ok:
+            md_pairs.append((n, ea))
+    if not rigd_ok or not md_pairs:
         sys.exit("no qualifying setting for " + ("rigd" if not rigd_ok else "MoorDyn"))
     # the cheapest by construction (cost grows with links and with 1/dt; the scan's own
     # timings are short and noisy on a busy machine): fewest links, then the largest step
     _, links, dt = min(rigd_ok, key=lambda c: (c[1], -c[2]))
-    _, segs = md_ok[0]
+    # MoorDyn's qualifying pairs timed each (its plain loop), the cheapest kept
+    shape = twin20[SPEEDS[-1]][1]
+    pair_cost = {pair: moordyn_cost(b, pair[0], shape, 0.5, pair[1]) for pair in md_pairs}
+    print("\nMoorDyn's qualifying settings, a plain loop each (wall s per simulated s): "
+          + ", ".join(f"{n} segs EA {ea:g} N {c:.4f}" for (n, ea), c in sorted(pair_cost.items())))
+    segs, md_ea = min(pair_cost, key=pair_cost.get)
 
     # ---- timed side by side, interleaved, at the cheapest qualifying settings
     rig_s, md_s = (3.0, 0.5) if args.quick else (10.0, 2.0)
