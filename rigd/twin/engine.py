@@ -39,12 +39,13 @@ def stability_advice(cfg: TwinConfig) -> list[str]:
     return advice
 
 
-_BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+_BAD_STATE = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                mujoco.mjtWarning.mjWARN_BADQACC)]
 
 
 def _bad_state_warnings(d) -> int:
     """How many times MuJoCo has found a non-finite or huge state and reset the data."""
-    return sum(int(d.warning[int(w)].number) for w in _BAD_STATE)
+    return int(d.warning.number[_BAD_STATE].sum())     # one array read: this runs twice a chunk
 
 
 def _mujoco_warning(text: str) -> None:
@@ -179,14 +180,36 @@ class Twin:
         `on_chunk(twin)` runs after every chunk; returning True stops early.
         """
         n, dt = self.chunk_steps, self.dt
+        plan, k = None, 0
         while self.time < until_s - 0.5 * dt:
-            steps = min(n, max(1, int(round((until_s - self.time) / dt))))
             t0 = self.time
-            th0, w0, _ = motion.state(t0)
-            w1 = motion.omega(t0 + steps * dt)
-            self._chunk(float(th0), float(w0), float(w1), steps)
+            if plan is None or k == len(plan[0]) or plan[0][k] != t0:
+                plan, k = self._plan(motion, t0, until_s), 0
+            starts, steps, theta0, omega0, omega1 = plan
+            self._chunk(float(theta0[k]), float(omega0[k]), float(omega1[k]), steps[k])
+            k += 1
             if on_chunk is not None and on_chunk(self):
                 return
+
+    PLAN_CHUNKS = 64
+
+    def _plan(self, motion: Motion, t0: float, until_s: float) -> tuple:
+        """The next chunks' start times, steps and arm states, the motion evaluated once for
+        all of them (as numpy arrays: per chunk it cost as much as 10 steps of a 5-link line).
+        The times are those MuJoCo's clock will read (it adds the timestep once a step);
+        follow() plans again wherever the clock says otherwise."""
+        n, dt = self.chunk_steps, self.dt
+        starts, steps, t = [], [], t0
+        while t < until_s - 0.5 * dt and len(starts) < self.PLAN_CHUNKS:
+            k = min(n, max(1, int(round((until_s - t) / dt))))
+            starts.append(t)
+            steps.append(k)
+            for _ in range(k):
+                t += dt
+        at = np.asarray(starts)
+        theta0, omega0, _ = motion.state(at)
+        omega1 = motion.omega(at + np.asarray(steps) * dt)
+        return starts, steps, np.atleast_1d(theta0), np.atleast_1d(omega0), np.atleast_1d(omega1)
 
     def advance_to(self, t_s: float, arm_angle_rad: float, omega_rad_s: float) -> int:
         """Lockstep feed: run physics up to `t_s` towards the measured arm state.
