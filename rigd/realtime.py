@@ -15,15 +15,23 @@ Only real-time sessions ask for any of it: a virtual-time loop runs flat out and
 Python threads share one interpreter lock; `elevate` also shortens the interval after which
 a thread holding it must hand it over to one that asks (5 ms by default), so a woken loop
 waits at most about a millisecond for it.
+
+The cyclic garbage collector holds that lock too while it runs, and a full collection walks
+every object the process has: rigd's imports alone (numpy, MuJoCo, rerun, OpenCV, matplotlib)
+make about 100 000, and one full collection of a `rigd run` took 62 ms here. `freeze_heap`,
+as the real-time loop starts, moves what exists then out of the collector's reach for good
+(the modules, the twin, the recording's setup), so later full collections walk only what
+the run made since.
 """
 from __future__ import annotations
 
+import gc
 import os
 import resource
 import sys
 import threading
 
-__all__ = ["elevate", "nice_process", "restore", "permitted", "describe", "LOOP", "READER", "DEVICE"]
+__all__ = ["elevate", "nice_process", "restore", "permitted", "describe", "freeze_heap", "LOOP", "READER", "DEVICE"]
 
 # SCHED_FIFO priorities (1..99): the simulated rig (standing in for hardware with its own
 # clock) above the host's reader, the reader above the loop (the loop waits for what it reads)
@@ -84,6 +92,17 @@ def nice_process(enabled: bool = True) -> str:
         except OSError:
             pass
     return f"nice {NICE}" if got else "normal (no permission to lower the nice value)"
+
+
+def freeze_heap(collect: bool = False) -> int:
+    """Every object alive now out of the cyclic collector's later passes (gc.freeze: no
+    pause, nothing is scanned); the number frozen in all. `collect` first frees the cycles
+    that are garbage already (a pause: before the loop runs, not as it starts), which
+    freezing would otherwise keep for good."""
+    if collect:
+        gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 def restore() -> None:

@@ -396,3 +396,39 @@ def test_a_lossy_link_still_holds_the_speed(rig, tmp_path, fault):
     true = [w for _, t, w, d in r.samples if d > 0][-300:]
     print(f"{fault}: hold mean {hold['mean_rad_s']:.3f} rad/s, true {sum(true) / len(true):.3f}")
     assert abs(hold["mean_rad_s"] - 15) < 0.1
+
+
+# ------------------------------------------------------------------ issue 22: the collector's pauses
+def _full_collection_ms(rounds: int = 3) -> float:
+    import gc
+    took = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        gc.collect()
+        took.append((time.perf_counter() - t0) * 1e3)
+    return sorted(took)[rounds // 2]
+
+
+def test_a_real_time_loop_keeps_the_collectors_full_passes_short(rig):
+    """A full garbage collection holds the interpreter lock while it walks every object:
+    in a `rigd run --port` forced every 6 s one took 76-117 ms and made the loop's ticks up to
+    115 ms late (6 over the 50 ms warning); rigd's imports alone are ~100 000 objects. As the
+    real-time loop starts, what exists is frozen out of the collector's reach: the same
+    forced collections took 2-14 ms and the worst tick was 14 ms late."""
+    import gc
+
+    from rigd.service.runner import PortSession
+    r = rig(False)
+    heap = [[i] for i in range(200_000)]                # a big process's long-lived objects (tracked)
+    gc.unfreeze()
+    before = _full_collection_ms()
+    session = PortSession(str(r.link))
+    try:
+        session.advance(0.01)                           # the loop's first tick
+        assert session.frozen_objects >= len(heap)
+        after = _full_collection_ms()
+    finally:
+        session.close()
+        gc.unfreeze()
+    print(f"a full collection: {before:.1f} ms before the loop started, {after:.1f} ms after")
+    assert after < before / 5

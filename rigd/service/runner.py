@@ -94,6 +94,10 @@ class PortSession:
     realtime = True
 
     def __init__(self, port: str, cfg: LinkConfig | None = None):
+        # out of the garbage collector's reach (rigd.realtime): what exists before the link's
+        # reader runs (the collection first: a pause nothing waits on yet), and what exists
+        # when the loop starts (the twin, the recording: see advance)
+        self.frozen_objects = realtime.freeze_heap(collect=True)
         self.link = RigLink(cfg or LinkConfig(port=port)).open()
         self.process_priority = realtime.nice_process(self.link.cfg.realtime_priority)
         self._next = time.perf_counter()
@@ -107,6 +111,7 @@ class PortSession:
         if threading.get_ident() not in self._elevated:    # a thread that drives the rig
             self._elevated.add(threading.get_ident())
             self.priority = realtime.elevate(realtime.LOOP, self.link.cfg.realtime_priority)
+            self.frozen_objects = realtime.freeze_heap()   # what exists as the loop starts
         self._dt = dt
         self._next += dt
         delay = self._next - time.perf_counter()
