@@ -18,10 +18,11 @@ waits at most about a millisecond for it.
 
 The cyclic garbage collector holds that lock too while it runs, and a full collection walks
 every object the process has: rigd's imports alone (numpy, MuJoCo, rerun, OpenCV, matplotlib)
-make about 100 000, and one full collection of a `rigd run` took 62 ms here. `freeze_heap`,
-as the real-time loop starts, moves what exists then out of the collector's reach for good
-(the modules, the twin, the recording's setup), so later full collections walk only what
-the run made since.
+make about 95 000, and a full collection in a real-time `rigd run` took 76-117 ms here (the
+loop's tick as late). `freeze_heap`, before the link's reader starts and again as the loop
+starts, moves what exists then out of the collector's reach (the modules, the twin, the
+recording's setup) until the session closes, so full collections walk only what the run
+made since.
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ import resource
 import sys
 import threading
 
-__all__ = ["elevate", "nice_process", "restore", "permitted", "describe", "freeze_heap", "LOOP", "READER", "DEVICE"]
+__all__ = ["elevate", "nice_process", "restore", "permitted", "describe", "freeze_heap", "unfreeze_heap", "LOOP", "READER", "DEVICE"]
 
 # SCHED_FIFO priorities (1..99): the simulated rig (standing in for hardware with its own
 # clock) above the host's reader, the reader above the loop (the loop waits for what it reads)
@@ -94,15 +95,20 @@ def nice_process(enabled: bool = True) -> str:
     return f"nice {NICE}" if got else "normal (no permission to lower the nice value)"
 
 
-def freeze_heap(collect: bool = False) -> int:
-    """Every object alive now out of the cyclic collector's later passes (gc.freeze: no
-    pause, nothing is scanned); the number frozen in all. `collect` first frees the cycles
-    that are garbage already (a pause: before the loop runs, not as it starts), which
-    freezing would otherwise keep for good."""
-    if collect:
-        gc.collect()
+def freeze_heap(full: bool = False) -> int:
+    """Every object alive now out of the cyclic collector's later passes (gc.freeze); the
+    number frozen in all. A collection first, so that what is garbage already is freed, not
+    kept for good: `full` (a pause of tens of ms: before anything waits on the process) or
+    of the young generations only (about a millisecond: as the loop starts)."""
+    gc.collect() if full else gc.collect(1)
     gc.freeze()
     return gc.get_freeze_count()
+
+
+def unfreeze_heap() -> None:
+    """The frozen objects back in the collector's reach (a real-time session's end: what the
+    process does next is not urgent, and may run many sessions)."""
+    gc.unfreeze()
 
 
 def restore() -> None:

@@ -80,3 +80,24 @@ def cli_args(cli, argv):
     parser = argparse.ArgumentParser()
     cli.add_parser(parser.add_subparsers())
     return parser.parse_args(argv)
+
+
+def test_the_accurate_twin_is_refused_where_it_cannot_apply(tmp_path):
+    """In real time its process would be handed ever longer stretches to catch up until one
+    took over its 2 s answer limit (a restart every few seconds); with no twin the flag would
+    do nothing; a daemon runs its own twin. Each a one-line refusal naming the flag."""
+    from rigd.control.model import MotorModel
+    from sim.plant import MotorParams
+    sched, model = tmp_path / "s.toml", tmp_path / "motor.toml"
+    sched.write_text(SCHEDULE)
+    model.write_text(MotorModel.from_plant_params(MotorParams()).to_toml())
+    for extra, why in ((["--port", tmp_path / "no-rig", "--model", model], "cannot follow a rig in real time"),
+                       (["--sim", "--twin-preset", "none"], "this run has no twin"),
+                       (["--sim", "--no-record"], "this run has no twin"),
+                       (["--sim", "--twin-preset", "russell-anderson-1977"], "has no accurate setting"),
+                       ([], "the daemon runs with its own settings")):
+        p = rigd("run", sched, *extra, "--twin-accurate", "--runs-dir", tmp_path / "runs",
+                 "--socket", tmp_path / "none.sock")
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, (extra, p.stderr)
+        assert "--twin-accurate" in p.stderr and why in p.stderr and "--set" not in p.stderr, (extra, p.stderr)
+    assert not (tmp_path / "runs").exists()

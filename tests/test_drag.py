@@ -193,3 +193,15 @@ def test_a_build_from_older_sources_is_refused(monkeypatch):
     monkeypatch.setattr(drag, "_lib", OldBuild())
     with pytest.raises(RuntimeError, match="older sources.*reinstall rigd"):
         drag.check_abi()
+
+
+def test_a_build_that_puts_the_drag_in_xfrc_applied_is_refused(monkeypatch):
+    """A callback from before the drag contract had a number wrote body wrenches to
+    xfrc_applied, which this rigd's observation adds again for the arm's load: refused,
+    saying which contract each side has."""
+    class XfrcBuild:                                    # the right ABI and record layout, no contract
+        rigd_abi_version = staticmethod(mujoco.mj_version)
+        rigd_drag_layout = staticmethod(lambda: drag.DRAG_VERSION)
+    monkeypatch.setattr(drag, "_lib", XfrcBuild())
+    with pytest.raises(RuntimeError, match=r"drag contract 1; .*needs contract 2\).*reinstall rigd"):
+        drag.check_abi()

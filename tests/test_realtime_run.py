@@ -368,17 +368,23 @@ def test_a_supply_sag_is_ridden_through_and_reported_true(rig, tmp_path):
     assert hold["kind"] == "hold"
     # the hold's mean is over its part after it settled within 2 % (all of it if it never
     # did), so where the sag falls in it (when `rigd run` got going: later on a loaded
-    # machine) moves the figure within that band (11.96 to 12.20 measured): what is
+    # machine) moves the figure within that band (11.96-12.13 measured with start-up delays
+    # of 0-6 s, 12.20 beside two busy loops): what is
     # asserted is that the figure is the plant's truth over that same part
     driven = [(t, w) for _, t, w, d in r.samples if d > 0]
     end = driven[-1][0]                                   # the stop follows the hold at once
     start = end - hold["duration_s"]
-    assert start < 14.0 and end > 16.0, f"the sag was not inside the hold ({start:.2f}-{end:.2f} s)"
+    assert start < 14.0 and end > 19.5, f"the sag was not inside the hold ({start:.2f}-{end:.2f} s)"
     part = start + (hold["settle_s"] or 0.0)
     true = [w for t, w in driven if t >= part]
+    dip = min(w for t, w in driven if 14.0 <= t <= 16.5)
+    after = max(abs(w - 12) for t, w in driven if t >= 19.0)
     print(f"hold {start:.2f}-{end:.2f} s, settled at {hold['settle_s']}: mean {hold['mean_rad_s']:.3f} rad/s, "
-          f"true {sum(true) / len(true):.3f}")
-    assert abs(hold["mean_rad_s"] - sum(true) / len(true)) < 0.1
+          f"true {sum(true) / len(true):.3f}; true speed in the sag down to {dip:.2f}, 3 s after it within {after:.2f}")
+    assert abs(hold["mean_rad_s"] - sum(true) / len(true)) < 0.1    # measured 0.02-0.05
+    # ridden through, on the plant's truth: the regulator holds the dip and brings the speed
+    # back (measured: down to 8.6-8.8 rad/s; within 0.31 rad/s from 2 s after the sag)
+    assert dip > 8.3 and after < 0.6
 
 
 @pytest.mark.parametrize("fault", ["drop=0.02", "garbage=0.03"])
@@ -412,23 +418,25 @@ def _full_collection_ms(rounds: int = 3) -> float:
 def test_a_real_time_loop_keeps_the_collectors_full_passes_short(rig):
     """A full garbage collection holds the interpreter lock while it walks every object:
     in a `rigd run --port` forced every 6 s one took 76-117 ms and made the loop's ticks up to
-    115 ms late (6 over the 50 ms warning); rigd's imports alone are ~100 000 objects. As the
-    real-time loop starts, what exists is frozen out of the collector's reach: the same
+    115 ms late (6 over the 50 ms warning); rigd's imports alone are ~95 000 objects. What
+    exists before the link's reader starts and what exists as the loop starts (the twin, the
+    recording) is frozen out of the collector's reach until the session closes: the same
     forced collections took 2-14 ms and the worst tick was 14 ms late."""
     import gc
 
     from rigd.service.runner import PortSession
     r = rig(False)
-    heap = [[i] for i in range(200_000)]                # a big process's long-lived objects (tracked)
     gc.unfreeze()
+    heap = [[i] for i in range(200_000)]              # a big process's long-lived objects (tracked)
     before = _full_collection_ms()
     session = PortSession(str(r.link))
     try:
-        session.advance(0.01)                           # the loop's first tick
-        assert session.frozen_objects >= len(heap)
+        setup = [[i] for i in range(200_000)]         # made after the link opened: the twin, the recording
+        session.advance(0.01)                         # the loop's first tick
+        assert session.frozen_objects >= len(heap) + len(setup)
         after = _full_collection_ms()
     finally:
         session.close()
-        gc.unfreeze()
-    print(f"a full collection: {before:.1f} ms before the loop started, {after:.1f} ms after")
-    assert after < before / 5
+    assert gc.get_freeze_count() == 0                 # back in reach: the process may run another
+    print(f"a full collection: {before:.1f} ms before the session, {after:.2f} ms while the loop ran")
+    assert after < before / 20                        # measured 54-59 ms and under 0.1 ms

@@ -32,7 +32,7 @@ import numpy as np
 import rerun as rr
 
 from rigd.record.storage import FaultLatch, describe, free_bytes, writer_failed
-from rigd.record.timeline import duration_column
+from rigd.record.timeline import duration_column, timestamp_column
 
 RIG_SCALARS = ("speed_rad_s", "setpoint_rad_s", "duty", "arm_angle_rad", "speed_error_rad_s")
 # the plant's own speed, only where the run has the plant's truth (an in-process simulated rig,
@@ -380,7 +380,7 @@ class RunRecording:
         if not t:
             return
         arr = np.asarray(values, dtype=float)
-        index = [duration_column("time", t), rr.TimeColumn("wall", timestamp=np.asarray(wall))]
+        index = [duration_column("time", t), timestamp_column("wall", wall)]
         for i, name in enumerate(names):
             cols = rr.Scalars.columns(scalars=arr[:, i])
             for s in self._streams:

@@ -183,7 +183,7 @@ def _resolve_shapes(args, schedule) -> None:
     cfg = None
     if args.twin_preset != "none":
         from rigd.twin.presets import load_twin_config
-        cfg = load_twin_config(args.twin_preset, accurate=args.twin_accurate)
+        cfg = load_twin_config(args.twin_preset, accurate=args.twin_accurate, option="--twin-accurate")
     try:
         resolve(schedule, cfg, speed_limit(schedule, settings_of(args).control.max_speed_rad_s), args.twin_preset,
                 str(args.schedule), cameras=bool(args.camera))

@@ -97,7 +97,7 @@ class PortSession:
         # out of the garbage collector's reach (rigd.realtime): what exists before the link's
         # reader runs (the collection first: a pause nothing waits on yet), and what exists
         # when the loop starts (the twin, the recording: see advance)
-        self.frozen_objects = realtime.freeze_heap(collect=True)
+        self.frozen_objects = realtime.freeze_heap(full=True)
         self.link = RigLink(cfg or LinkConfig(port=port)).open()
         self.process_priority = realtime.nice_process(self.link.cfg.realtime_priority)
         self._next = time.perf_counter()
@@ -138,4 +138,5 @@ class PortSession:
     def close(self) -> None:
         if threading.get_ident() in self._elevated:
             realtime.restore()             # what the thread does next (reports, plots) is not urgent
+        realtime.unfreeze_heap()
         self.link.close()

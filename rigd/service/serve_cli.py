@@ -50,7 +50,8 @@ def run_on_daemon(args, start=None, shapes: bool = False) -> int:
     before it runs, since this side's --twin-preset is then not used), and whose results are
     printed after it as a standalone run prints them."""
     local = [flag for flag, on in (("--set", args.overrides), ("--config", args.config), ("--model", args.model),
-                                   ("--fault", args.fault), ("--fil", args.fil)) if on]
+                                   ("--fault", args.fault), ("--fil", args.fil),
+                                   ("--twin-accurate", args.twin_accurate)) if on]
     if local:
         raise ConfigError(f"{', '.join(local)}: the daemon runs with its own settings and model; give them "
                           "to `rigd serve`, or run here with --sim or --port PATH")

@@ -146,15 +146,28 @@ def loop_settings(args, model):
 
 
 TWIN_ACCURATE_HELP = ("the lockstep twin at its preset's accurate setting (its [accurate] table: for the rig's "
-                      "line 116 links at 0.5 ms, about 0.4x real time here): in real time it falls behind and "
-                      "skips samples (run.json's twin_lag says how far); in --sim it slows the run")
+                      "line 116 links at 0.5 ms, about 0.4x real time here); with --sim only: in step with "
+                      "virtual time it slows the run, and it could not keep up with a rig in real time")
 
 
 def twin_config(args):
+    if args.twin_accurate:
+        _check_twin_accurate(args)
     if args.no_record or args.twin_preset == "none":
         return None
     from rigd.twin.presets import load_twin_config
-    return load_twin_config(args.twin_preset, accurate=args.twin_accurate)
+    return load_twin_config(args.twin_preset, accurate=args.twin_accurate, option="--twin-accurate")
+
+
+def _check_twin_accurate(args) -> None:
+    # in real time the twin's process would be handed ever longer stretches to catch up
+    # (each 2.8x the last at 0.36x real time) until one took over its 2 s answer limit: a
+    # restart every few seconds, not a lagging twin
+    if args.port:
+        raise ConfigError("--twin-accurate: the accurate twin steps at about 0.4x real time and cannot follow "
+                          "a rig in real time (--port); use it with --sim, or `rigd twin run --accurate` afterwards")
+    if args.no_record or args.twin_preset == "none":
+        raise ConfigError("--twin-accurate: this run has no twin (--no-record or --twin-preset none)")
 
 
 def open_record(args, name: str, schedule: dict, settings, twin_cfg, cameras=()):

@@ -52,6 +52,9 @@ static double smoothstep(double x, double x1) {
 
 int rigd_abi_version(void) { return mjVERSION_HEADER; }
 int rigd_drag_layout(void) { return RIGD_LAYOUT; }
+/* what the callback does with the forces: 1 (before this number existed) wrote them to
+ * xfrc_applied; 2 adds them to qfrc_passive, and rigd_drag_xfrc gives the wrenches */
+int rigd_drag_contract(void) { return 2; }
 
 /* speed * C(Re): the drag force per k and per unit velocity, Re = speed * d_over_nu */
 static double speed_times_c(double speed, int law, double d_over_nu) {
@@ -75,10 +78,10 @@ static const mjtNum* drag_params(const mjModel* m) {
   return p;
 }
 
-/* Record r's wrench at its body's COM, faded in: force out[0..2], torque out[3..5]; returns
- * the body id. */
+/* Record r's wrench at its body's COM, faded in: force out[0..2], torque out[3..5]; the COM
+ * relative to the root's subtree com in com[3]; returns the body id. */
 static int record_wrench(const mjModel* m, const mjData* d, const mjtNum* p, int r, double fade,
-                         double out[6]) {
+                         double out[6], double com[3]) {
   const mjtNum* wind = p + 3;
   const mjtNum* rec = p + RIGD_HDR + RIGD_REC * r;
   int b = (int)rec[0];
@@ -89,6 +92,7 @@ static int record_wrench(const mjModel* m, const mjData* d, const mjtNum* p, int
   const mjtNum* w = d->cvel + 6 * b;      /* angular velocity */
   const mjtNum* vc = d->cvel + 6 * b + 3; /* linear velocity at the root's subtree com */
   double rx = xi[0] - root[0], ry = xi[1] - root[1], rz = xi[2] - root[2];
+  com[0] = rx, com[1] = ry, com[2] = rz;
   /* COM velocity relative to the air */
   double v[3] = {vc[0] + w[1] * rz - w[2] * ry - wind[0],
                  vc[1] + w[2] * rx - w[0] * rz - wind[1],
@@ -132,11 +136,9 @@ void rigd_passive(const mjModel* m, mjData* d) {
   double sub[6 * m->nbody];
   memset(sub, 0, sizeof sub);
   for (int r = 0; r < n; r++) {
-    double wr[6];
-    int b = record_wrench(m, d, p, r, fade, wr);
-    const mjtNum* xi = d->xipos + 3 * b;
-    const mjtNum* c = d->subtree_com + 3 * m->body_rootid[b];
-    double rx = xi[0] - c[0], ry = xi[1] - c[1], rz = xi[2] - c[2];
+    double wr[6], at[3];
+    int b = record_wrench(m, d, p, r, fade, wr, at);
+    double rx = at[0], ry = at[1], rz = at[2];
     double* s = sub + 6 * b;
     s[0] += wr[3] + ry * wr[2] - rz * wr[1];
     s[1] += wr[4] + rz * wr[0] - rx * wr[2];
@@ -170,8 +172,8 @@ void rigd_drag_xfrc(const mjModel* m, mjData* d) {
   double fade = smoothstep(d->time, p[2]);
   memset(d->xfrc_applied, 0, sizeof(mjtNum) * 6 * m->nbody);
   for (int r = 0; r < n; r++) {
-    double wr[6];
-    int b = record_wrench(m, d, p, r, fade, wr);
+    double wr[6], at[3];
+    int b = record_wrench(m, d, p, r, fade, wr, at);
     for (int k = 0; k < 6; k++) d->xfrc_applied[6 * b + k] += wr[k];
   }
 }

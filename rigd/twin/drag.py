@@ -19,9 +19,14 @@ _lib.rigd_abi_version.restype = ctypes.c_int
 # a ctypes function pointer: MuJoCo's bindings call its address directly, without Python
 _CALLBACK = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)(
     ctypes.cast(_lib.rigd_passive, ctypes.c_void_p).value)
-_WRITE_XFRC = getattr(_lib, "rigd_drag_xfrc", None)
-if _WRITE_XFRC is not None:
-    _WRITE_XFRC.argtypes, _WRITE_XFRC.restype = [ctypes.c_void_p, ctypes.c_void_p], None
+DRAG_CONTRACT = 2                 # the callback adds to qfrc_passive; rigd_drag_xfrc gives the wrenches
+
+
+def _built_contract() -> int:
+    try:
+        return _lib.rigd_drag_contract()
+    except AttributeError:        # a build from sources before the contract had a number: xfrc_applied
+        return 1
 
 
 def check_abi() -> None:
@@ -31,13 +36,15 @@ def check_abi() -> None:
         raise RuntimeError(
             f"rigd's drag callback was compiled against MuJoCo {built} but MuJoCo {running} is "
             "installed; reinstall rigd (pip install -e .) so it is rebuilt")
-    # a build from older sources would read the records another way (or skip them)
-    layout = getattr(_lib, "rigd_drag_layout", None)
-    if layout is None or layout() != DRAG_VERSION or _WRITE_XFRC is None:   # (older: drag in xfrc_applied)
+    # a build from older sources would read the records another way (or skip them), or put
+    # the forces where this rigd does not look for them
+    layout = getattr(_lib, "rigd_drag_layout", lambda: 1)()
+    contract = _built_contract()
+    if layout != DRAG_VERSION or contract != DRAG_CONTRACT:
         raise RuntimeError(
-            f"rigd's drag callback was compiled from older sources (record layout "
-            f"{layout() if layout else 1}, this rigd writes {DRAG_VERSION}); reinstall rigd "
-            "(pip install -e .) so it is rebuilt")
+            f"rigd's drag callback was compiled from older sources (record layout {layout}, drag contract "
+            f"{contract}; this rigd writes layout {DRAG_VERSION} and needs contract {DRAG_CONTRACT}); "
+            "reinstall rigd (pip install -e .) so it is rebuilt")
 
 
 def install() -> None:
@@ -55,7 +62,7 @@ def write_xfrc(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     state (positions and velocities computed: after mj_forward). The callback itself adds
     the drag to qfrc_passive; this is for what reads body forces (mj_rnePostConstraint's
     cfrc_int) and for tests. Clear xfrc_applied before stepping again, or the drag counts twice."""
-    _WRITE_XFRC(model._address, data._address)
+    _lib.rigd_drag_xfrc(ctypes.c_void_p(model._address), ctypes.c_void_p(data._address))
 
 
 def drag_coefficient(re: float, law: int) -> float:

@@ -179,13 +179,13 @@ class Twin:
 
         `on_chunk(twin)` runs after every chunk; returning True stops early.
         """
-        n, dt = self.chunk_steps, self.dt
+        dt = self.dt
         plan, k = None, 0
         while self.time < until_s - 0.5 * dt:
             t0 = self.time
             if plan is None or k == len(plan[0]) or plan[0][k] != t0:
                 plan, k = self._plan(motion, t0, until_s), 0
-            starts, steps, theta0, omega0, omega1 = plan
+            _, steps, theta0, omega0, omega1 = plan
             self._chunk(float(theta0[k]), float(omega0[k]), float(omega1[k]), steps[k])
             k += 1
             if on_chunk is not None and on_chunk(self):

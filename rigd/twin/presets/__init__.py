@@ -17,8 +17,9 @@ def preset_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files(__name__).iterdir() if p.name.endswith(".toml"))
 
 
-def preset_layer(name: str, accurate: bool = False) -> dict:
-    """The preset as an SI dict (not yet validated), at its accurate setting if asked."""
+def preset_layer(name: str, accurate: bool = False, option: str = "--accurate") -> dict:
+    """The preset as an SI dict (not yet validated), at its accurate setting if asked
+    (`option`: the flag that asked, for the refusal)."""
     if name not in preset_names():
         raise ConfigError(f"--preset {name}: unknown preset (known: {', '.join(preset_names())})")
     path = resources.files(__name__) / f"{name}.toml"
@@ -27,14 +28,15 @@ def preset_layer(name: str, accurate: bool = False) -> dict:
     finer = data.pop("accurate", None)
     if accurate:
         if finer is None:
-            raise ConfigError(f"--accurate: preset {name} has no accurate setting (it is a dataset's model: "
-                              f"its setting is the dataset's); set tether.links or physics.timestep with --set")
+            advice = "; set tether.links or physics.timestep with --set" if option == "--accurate" else ""
+            raise ConfigError(f"{option}: preset {name} has no accurate setting (it is a dataset's model: "
+                              f"its setting is the dataset's){advice}")
         data = deep_merge(data, finer)
     return layer_from_toml(data, f"preset {name}" + (" (accurate)" if accurate else ""))
 
 
 def load_twin_config(preset: str | None = None, config_file: str | Path | None = None,
-                     overrides: list[str] = (), accurate: bool = False) -> TwinConfig:
+                     overrides: list[str] = (), accurate: bool = False, option: str = "--accurate") -> TwinConfig:
     """Preset (at its accurate setting if asked), then a TOML file over it, then --set
     overrides; validated at each layer.
 
@@ -48,10 +50,10 @@ def load_twin_config(preset: str | None = None, config_file: str | Path | None =
         if preset is None and base is not None:
             preset = base
     if accurate and preset is None:
-        raise ConfigError("--accurate: the accurate setting is a preset's: give --preset NAME "
+        raise ConfigError(f"{option}: the accurate setting is a preset's: give --preset NAME "
                           "(or a config file naming its `preset`)")
     if preset is not None:
-        data = preset_layer(preset, accurate)
+        data = preset_layer(preset, accurate, option)
         source = f"preset {preset}"
         validate(data, source)
     if config_file is not None:
