@@ -350,6 +350,9 @@ def report(windows: list[dict], verdict: dict, note: dict) -> None:
     print(f"jobs: {verdict['jobs_completed']} of {verdict['jobs']} completed ({yes(g['every_job_completed'])})")
     print(f"daemon: exit {note['daemon_exit']}; 'host late' warnings on its stderr: {note['host_late_warnings']}; "
           f"trips: {note['trips']}; run folder {note['run_folder']}")
+    print(f"twin: restarts {note.get('twin_resets')} (warned on stderr: {note['twin_restart_warnings']}), "
+          f"restarted at rest after an idle gap {note.get('twin_resyncs_after_idle')}, lag p99/max "
+          f"{note.get('twin_lag_p99_s')}/{note.get('twin_lag_max_s')} s (run.json at the daemon's close)")
 
 
 def parse_args() -> argparse.Namespace:
@@ -430,13 +433,27 @@ def soak(args, work: Path, children: Children) -> int:
             "status_every_s": args.status_every_s, "twin": twin, "daemon_exit": daemon.returncode,
             "host_late_warnings": sum("host late" in x for x in stderr), "trips": trips,
             "daemon_stderr_trips": [x for x in stderr if "trip" in x][:10],
-            "run_folder": sampler.run_folder, "cpus": os.cpu_count()}
+            "run_folder": sampler.run_folder, "cpus": os.cpu_count(),
+            "twin_restart_warnings": sum("live twin restarted" in x for x in stderr),
+            **twin_figures(sampler.run_folder)}
     report(windows, verdict, note)
     if args.json:
         print(json.dumps({"windows": windows, **verdict, "run": note,
                           "goals": {"status_ms": STATUS_GOAL_MS, "rss_spread_mb": RSS_SPREAD_GOAL_MB,
                                     "hold_rms_ratio": RMS_RATIO_GOAL, "every_job_completed": True}}))
     return 0 if all(verdict["goals_met"].values()) else 1
+
+
+def twin_figures(run_folder: str | None) -> dict:
+    """The live twin's restarts, idle-gap restarts and lag from the daemon's final run.json
+    (read before the work folder is removed); {} where there is none."""
+    try:
+        meta = json.loads((Path(run_folder) / "run.json").read_text())
+    except (TypeError, OSError, ValueError):
+        return {}
+    lag = meta.get("twin_lag") or {}
+    return {"twin_resets": meta.get("twin_resets"), "twin_resyncs_after_idle": meta.get("twin_resyncs_after_idle"),
+            "twin_lag_p99_s": lag.get("p99_s"), "twin_lag_max_s": lag.get("max_s")}
 
 
 def main() -> int:

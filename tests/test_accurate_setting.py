@@ -101,3 +101,34 @@ def test_the_accurate_twin_is_refused_where_it_cannot_apply(tmp_path):
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, (extra, p.stderr)
         assert "--twin-accurate" in p.stderr and why in p.stderr and "--set" not in p.stderr, (extra, p.stderr)
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_config_files_own_accurate_table_is_merged_when_asked(tmp_path):
+    """A copied preset keeps its [accurate] table: as `--config` it is read (not refused as
+    an unknown key), and `--accurate` merges the file's own table; a file without one
+    takes its preset's, and the file's keys still lie over it."""
+    from importlib import resources
+    copy = tmp_path / "copy.toml"
+    copy.write_text((resources.files("rigd.twin.presets") / "spiderwire-58in.toml").read_text())
+    assert load_twin_config(config_file=copy).tether.links == 36
+    fine = load_twin_config(config_file=copy, accurate=True)
+    assert (fine.tether.links, fine.physics.timestep) == (116, 5e-4)
+    own = tmp_path / "own.toml"
+    own.write_text('preset = "russell-anderson-1977"\n[accurate]\ntether.links = 10\n')
+    assert load_twin_config(config_file=own).tether.links == 5
+    assert load_twin_config(config_file=own, accurate=True).tether.links == 10
+    over = tmp_path / "over.toml"
+    over.write_text('preset = "spiderwire-58in"\n[tether]\nlinks = 30\n')
+    cfg = load_twin_config(config_file=over, accurate=True)
+    assert (cfg.tether.links, cfg.physics.timestep) == (30, 5e-4)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('preset = "spiderwire-58in"\naccurate = 3\n')
+    with pytest.raises(ConfigError, match="bad.toml: accurate: must be a table"):
+        load_twin_config(config_file=bad)
+
+
+def test_converge_refuses_to_start_from_the_accurate_settings_links():
+    """4N of 116 links is 464, above what a configuration allows and hours of work: refused
+    in one line, naming --links."""
+    p = rigd("twin", "converge", "--preset", "spiderwire-58in", "--accurate", "--omega", "10")
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--links" in p.stderr, p.stderr

@@ -161,3 +161,16 @@ def test_the_residuals_light_forward_pass_gives_mj_forwards_forces_to_the_bit():
         assert np.abs(light).max() > 0
         np.testing.assert_array_equal(light, s.d.qfrc_smooth)
     mujoco.mj_forward(s.m, s.d)
+
+
+def test_a_trace_of_the_rigs_line_can_start_high_in_its_range():
+    """`rigd twin branch --preset spiderwire-58in --omega 15:20` failed ("no steady whirl
+    found near 11.379 rad/s"): the walk up from rest to the start speed took 29 even steps,
+    too long near 11 rad/s on this line. It now walks again in shorter steps where one fails,
+    and lands on the same whirl as a trace from rest."""
+    cfg = load_twin_config("spiderwire-58in")
+    points, folds = trace_branch(cfg, 15.0, 16.0, stability=False)
+    assert folds == [] and points[0].omega_rad_s == 15.0 and points[-1].omega_rad_s == pytest.approx(16.0)
+    ref = model_curves(cfg, np.array([15.0]))
+    assert points[0].tip_radius_m == pytest.approx(ref["tip_radius_m"][0], rel=1e-6)
+    assert points[0].verticality_m == pytest.approx(ref["verticality_m"][0], rel=1e-6)

@@ -423,7 +423,8 @@ def _serve(args, sock_path: Path, servers: list, token, viewer) -> int:
         recorded.link_summary = session.link.summary
     if recorded:
         recorded.budget_mb = args.record_budget_mb
-    twin_preset = None if args.twin_preset == "none" else args.twin_preset
+    twin_preset = None if args.twin_preset == "none" else (         # status's and the jobs' word for it
+        args.twin_preset + (" (accurate)" if args.twin_accurate else ""))
     from rigd.service.estop_latch import HostEstopLatch
     latch = HostEstopLatch.for_port(args.port) if args.port else None     # --sim: a new rig each time
     service = RigService(session, settings, recorded, twin_preset=twin_preset, latch=latch)

@@ -229,13 +229,7 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
     x = np.zeros(n)
     omega = float(omega_start)
     if omega > 0:                       # start on the branch connected to rest
-        for w in np.linspace(0.0, omega, 30)[1:]:
-            tangent = np.zeros(n + 1)
-            tangent[-1] = 1.0
-            y, _ = s.correct(x, w, tangent, np.concatenate([x, [w]]))
-            if y is None:
-                raise SolverFailed(f"no steady whirl found near {w:.3f} rad/s")
-            x = y[:-1]
+        x = _walk_up_from_rest(s, omega)
     y = np.concatenate([x, [omega]])
     tangent = np.zeros(n + 1)
     tangent[-1] = 1.0
@@ -250,7 +244,7 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
                 break
             step *= 0.5
         else:
-            raise SolverFailed(f"continuation stalled near {y[-1]:.3f} rad/s (try a smaller --ds)")
+            raise SolverFailed(f"continuation stalled near {y[-1]:.3f} rad/s", hint="try a smaller --ds")
         t_new = y_new - y
         t_new /= np.linalg.norm(t_new)
         if y[-1] < omega_stop < y_new[-1]:
@@ -277,6 +271,38 @@ def trace_branch(cfg: TwinConfig, omega_start: float, omega_stop: float, ds: flo
             folds.append({"omega_rad_s": out[i].omega_rad_s, "tip_radius_m": out[i].tip_radius_m,
                           "verticality_m": out[i].verticality_m})
     return [p for p in out if p.omega_rad_s <= omega_stop + 1e-9], folds
+
+
+START_STEPS = 29          # the walk from rest to a trace's start speed, in even steps...
+START_STEP_MIN = 1e-3     # ...halved where the corrector fails, down to this (rad/s)
+
+
+def _walk_up_from_rest(s: "SteadySolver", omega: float) -> np.ndarray:
+    """The equilibrium at `omega` on the branch connected to rest, by natural continuation in
+    speed from rest: 29 even steps, as ever; where one fails (the rig's line from 13 rad/s
+    up needs steps under about 0.45 rad/s near 11), again from rest in steps of at most
+    0.25 rad/s, each halved where the corrector fails."""
+    tangent = np.zeros(s.n + 1)
+    tangent[-1] = 1.0
+    x = np.zeros(s.n)
+    for w in np.linspace(0.0, omega, START_STEPS + 1)[1:]:
+        y, _ = s.correct(x, w, tangent, np.concatenate([x, [w]]))
+        if y is None:
+            break
+        x = y[:-1]
+    else:
+        return x
+    x, w, step = np.zeros(s.n), 0.0, min(0.25, omega)
+    while w < omega:
+        target = min(omega, w + step)
+        y, _ = s.correct(x, target, tangent, np.concatenate([x, [target]]))
+        if y is None:
+            step /= 2
+            if step < START_STEP_MIN:
+                raise SolverFailed(f"no steady whirl found near {target:.3f} rad/s")
+            continue
+        x, w, step = y[:-1], target, min(0.25, 1.5 * step)
+    return x
 
 
 @one_blas_thread()

@@ -175,7 +175,7 @@ def add_parser(sub) -> None:
     motion.add_argument("--omega", type=float, help="constant speed, rad/s (smooth spin-up)")
     motion.add_argument("--profile", help="const:W[:SPINUP] | ramp:T=W,... | adams-angle:X0,H0,X1,H1 "
                                           "| adams-speed:X0,H0,X1,H1")
-    p.add_argument("--spinup-s", type=float, default=5.0, help="spin-up time with --omega")
+    p.add_argument("--spinup-s", type=float, default=5.0, help="spin-up time with --omega, s (default 5)")
     p.add_argument("--duration", type=float, required=True, help="simulated seconds")
     p.add_argument("--csv", help="write every sample (one per 10 physics steps)")
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
@@ -346,6 +346,9 @@ def cmd_converge(args) -> int:
     if args.links is not None and not 1 <= args.links <= 50:
         raise ConfigError(f"--links {args.links}: 1 to 50 (4N links are solved too)")
     cfg = _load(args)
+    if args.links is None and cfg.tether.links > 50:      # the configuration's own N, e.g. --accurate's
+        raise ConfigError(f"rigd twin converge: the configuration has {cfg.tether.links} links, so 4N = "
+                          f"{4 * cfg.tether.links} would be solved (minutes to hours of work); give --links N (1 to 50)")
     results = converge(cfg, args.omega, args.links, args.branch)
     if args.json:
         print(json.dumps([asdict(c) for c in results], indent=2))

@@ -21,6 +21,7 @@ import numpy as np
 
 from rigd.config import TwinConfig
 from rigd.twin.branch import BranchPoint, SteadySolver, fold_jumps, one_blas_thread, trace_branch
+from rigd.twin.errors import SolverFailed
 from rigd.twin.quantities import QUANTITIES, apart, asked_text
 
 BRANCHES = ("auto", "wide", "narrow")
@@ -80,7 +81,13 @@ class BranchMap:
         self.cfg, self.ceiling = cfg, float(ceiling_rad_s)
         self.solver = SteadySolver(cfg)
         self.raw: list[np.ndarray] = []
-        self.points, _ = trace_branch(cfg, 0.0, self.ceiling, solver=self.solver, raw=self.raw, stability=False)
+        try:
+            self.points, _ = trace_branch(cfg, 0.0, self.ceiling, solver=self.solver, raw=self.raw,
+                                          stability=False)
+        except SolverFailed as exc:     # its --ds is not this command's: the ceiling is
+            raise SolverFailed(f"{exc.where}, tracing the branch up to {self.ceiling:g} rad/s",
+                               hint="a lower top speed stops the trace short of it: rigd twin invert "
+                                    "--max-speed, or the rig's control.max_speed_rad_s for a shape segment") from None
         self.raw = self.raw[:len(self.points)]
         jumps = fold_jumps(self.points)
         self._fold_index = [j.index for j in jumps]

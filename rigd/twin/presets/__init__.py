@@ -37,26 +37,34 @@ def preset_layer(name: str, accurate: bool = False, option: str = "--accurate") 
 
 def load_twin_config(preset: str | None = None, config_file: str | Path | None = None,
                      overrides: list[str] = (), accurate: bool = False, option: str = "--accurate") -> TwinConfig:
-    """Preset (at its accurate setting if asked), then a TOML file over it, then --set
-    overrides; validated at each layer.
+    """Preset (at its accurate setting if asked), then a TOML file over it (with its own
+    [accurate] table if asked), then --set overrides; validated at each layer.
 
     A config file may name its base with a top-level `preset = "..."`.
     """
     data: dict = {}
     source = "defaults"
+    finer = None
     if config_file is not None:
         file_data = read_toml(Path(config_file))
         base = file_data.pop("preset", None)
+        finer = file_data.pop("accurate", None)       # a copied preset's, or the file's own
         if preset is None and base is not None:
             preset = base
-    if accurate and preset is None:
-        raise ConfigError(f"{option}: the accurate setting is a preset's: give --preset NAME "
-                          "(or a config file naming its `preset`)")
+        if finer is not None and not isinstance(finer, dict):
+            raise ConfigError(f"{config_file}: accurate: must be a table of the keys it sets, like "
+                              f"[accurate] tether.links = 116")
+    if accurate and preset is None and finer is None:
+        raise ConfigError(f"{option}: the accurate setting is a preset's or a config file's [accurate] table: "
+                          "give --preset NAME, or a config file naming its `preset` or carrying the table")
     if preset is not None:
-        data = preset_layer(preset, accurate, option)
+        # the file's own table, where it has one, says it all
+        data = preset_layer(preset, accurate and finer is None, option)
         source = f"preset {preset}"
         validate(data, source)
     if config_file is not None:
+        if accurate and finer is not None:
+            file_data = deep_merge(file_data, finer)
         data = deep_merge(data, layer_from_toml(file_data, str(config_file)))
         source = str(config_file)
         validate(data, source)
