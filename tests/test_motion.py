@@ -55,3 +55,17 @@ def test_parse_profile_forms_and_errors():
         parse_profile("ramp:0=0,0=5")
     with pytest.raises(ValueError, match="X1 must exceed X0"):
         parse_profile("adams-speed:5,0,1,15")
+
+
+@pytest.mark.parametrize("text, why", [
+    ("const:nan", "nan: every number must be finite"), ("const:18:inf", "inf: every number must be finite"),
+    ("ramp:0=0,1=nan", "nan: every number must be finite"), ("adams-angle:0,0,1,nan", "must be finite"),
+    ("const:250:1", "speed 250 rad/s: at most 200"), ("adams-speed:0,0,1,1e5", "at most 200"),
+    ("ramp:0=0,1=-300", "speed -300 rad/s"), ("const:18:-1", "SPINUP_S -1: must be >= 0"),
+    ("const:18:1:2", "expected const:W or const:W:SPINUP_S"),
+])
+def test_a_profile_out_of_range_is_refused_saying_why(text, why):
+    """These reached the integrator, which diverged and advised more bending damping
+    (`rigd twin run --profile const:nan` exited 1); --omega had the checks."""
+    with pytest.raises(ValueError, match=f"--profile {text}: .*{why}"):
+        parse_profile(text)

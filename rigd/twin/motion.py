@@ -5,6 +5,7 @@ it feeds measured angles to Twin.advance_to one tick at a time.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,6 +132,23 @@ class AdamsSpeedStep(_AdamsForm):
         return pre + np.where(t > a, mid, 0.0) + post, w, d1
 
 
+MAX_SPEED_RAD_S = 200.0      # as `rigd twin run --omega`: far past any rig
+
+
+def _numbers(fields: list[str]) -> list[float]:
+    out = [float(x) for x in fields]
+    bad = [x for x in out if not math.isfinite(x)]
+    if bad:
+        raise ValueError(f"{bad[0]}: every number must be finite")
+    return out
+
+
+def _speeds(speeds: list[float]) -> None:
+    bad = [w for w in speeds if abs(w) > MAX_SPEED_RAD_S]
+    if bad:
+        raise ValueError(f"speed {bad[0]:g} rad/s: at most {MAX_SPEED_RAD_S:g} in size")
+
+
 def parse_profile(text: str) -> Motion:
     """CLI form of a profile.
 
@@ -142,19 +160,26 @@ def parse_profile(text: str) -> Motion:
     kind, _, args = text.partition(":")
     try:
         if kind == "const":
-            parts = [float(x) for x in args.split(":")]
+            parts = _numbers(args.split(":"))
+            if len(parts) not in (1, 2):
+                raise ValueError("expected const:W or const:W:SPINUP_S")
+            _speeds(parts[:1])
+            if len(parts) == 2 and parts[1] < 0:
+                raise ValueError(f"SPINUP_S {parts[1]:g}: must be >= 0")
             return ConstantSpeed(*parts)
         if kind == "ramp":
-            knots = [tuple(float(v) for v in k.split("=")) for k in args.split(",")]
+            knots = [tuple(_numbers(k.split("="))) for k in args.split(",")]
             if any(len(k) != 2 for k in knots):
                 raise ValueError("each knot is TIME=SPEED")
+            _speeds([k[1] for k in knots])
             return PiecewiseLinearSpeed(tuple(k[0] for k in knots), tuple(k[1] for k in knots))
         if kind in ("adams-angle", "adams-speed"):
-            vals = [float(x) for x in args.split(",")]
+            vals = _numbers(args.split(","))
             if len(vals) != 4:
                 raise ValueError("needs X0,H0,X1,H1")
             if vals[2] <= vals[0]:
                 raise ValueError("X1 must exceed X0")
+            _speeds([vals[1], vals[3]])                       # H0, H1: rad/s in both forms
             return (AdamsAngleStep if kind == "adams-angle" else AdamsSpeedStep)(*vals)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"--profile {text}: {exc}") from None
