@@ -100,7 +100,10 @@ def freeze_heap(full: bool = False) -> int:
     number frozen in all. A collection first, so that what is garbage already is freed, not
     kept for good: `full` (a pause of tens of ms: before anything waits on the process) or
     of the young generations only (about a millisecond: as the loop starts)."""
-    gc.collect() if full else gc.collect(1)
+    if full:
+        gc.collect()
+    else:
+        gc.collect(1)
     gc.freeze()
     return gc.get_freeze_count()
 
